@@ -1,0 +1,1 @@
+"""Dataset converters, installed as ``occdata.converters``: one subpackage per source dataset."""

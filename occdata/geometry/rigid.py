@@ -1,0 +1,46 @@
+"""Homogeneous 4x4 transforms applied to point arrays."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def check_transform(T: np.ndarray, name: str = "transform") -> np.ndarray:
+    """Return T as float64 (4, 4), or raise ValueError."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"{name} must be a (4, 4) homogeneous matrix, got shape {T.shape}")
+    if not np.all(np.isfinite(T)) or not np.allclose(T[3], [0, 0, 0, 1]):
+        raise ValueError(f"{name} must be finite with last row (0, 0, 0, 1)")
+    return T
+
+
+def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Map (N, 3) points by a 4x4 transform; returns float64 (N, 3)."""
+    T = check_transform(T)
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"points must be an (N, 3) array, got shape {p.shape}")
+    return p @ T[:3, :3].T + T[:3, 3]
+
+
+def invert(T: np.ndarray) -> np.ndarray:
+    """Inverse of an affine 4x4 transform (rotation, reflection or general linear part)."""
+    T = check_transform(T)
+    out = np.eye(4)
+    Linv = np.linalg.inv(T[:3, :3])
+    out[:3, :3] = Linv
+    out[:3, 3] = -Linv @ T[:3, 3]
+    return out
+
+
+def homogeneous(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Build a 4x4 transform from a (3, 3) linear part and a (3,) translation."""
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = t
+    return T
+
+
+MIRROR_Y = np.diag([1.0, -1.0, 1.0, 1.0])
+"""The sample-frame mirror y -> -y that a horizontal image flip is (CONVENTIONS.md, 'The sample frame')."""
