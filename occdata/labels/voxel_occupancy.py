@@ -33,116 +33,128 @@ class OccupancyStats:
     n_steps: int
 
 
-@numba.njit(cache=True, nogil=True, fastmath=False)
+@numba.njit(cache=True, nogil=True, inline="always")
+def _axis_setup(o, d, t0, lo, vs, n):  # pragma: no cover - compiled
+    """Entry index, step and first crossing parameter of one axis, for the point at t0."""
+    i = int(np.floor((o + t0 * d - lo) / vs))
+    # the entry point lies on the box boundary when the segment starts outside: clamp into the grid
+    if i < 0:
+        i = 0
+    elif i >= n:
+        i = n - 1
+    if d > 0.0:
+        return i, 1, (lo + (i + 1) * vs - o) / d
+    if d < 0.0:
+        return i, -1, (lo + i * vs - o) / d
+    return i, 0, np.inf
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _clip(o, d, lo, hi, t0, t1):  # pragma: no cover - compiled
+    """Clip the parameter interval (t0, t1) of o + t d to the slab lo < x < hi (t0 >= t1: empty)."""
+    if d == 0.0:
+        if lo < o < hi:
+            return t0, t1
+        return 1.0, 0.0
+    ta = (lo - o) / d
+    tb = (hi - o) / d
+    if ta > tb:
+        ta, tb = tb, ta
+    return max(t0, ta), min(t1, tb)
+
+
+@numba.njit(cache=True, nogil=True)
 def _occupancy_kernel(points, origins, lo, hi, vs, shape, out):  # pragma: no cover - compiled
     n = points.shape[0]
     per_point_origin = origins.shape[0] != 1
     nx, ny, nz = shape[0], shape[1], shape[2]
+    lox, loy, loz = lo[0], lo[1], lo[2]
+    vsx, vsy, vsz = vs[0], vs[1], vs[2]
     sx = ny * nz
     sy = nz
     flat = out.reshape(-1)
     steps = 0
     dropped = 0
     rays = 0
-    o = np.empty(3)
-    d = np.empty(3)
-    idx = np.empty(3, np.int64)
-    step = np.empty(3, np.int64)
-    tnext = np.empty(3)
-    strides = np.array([sx, sy, 1], np.int64)
     for k in range(n):
         j = k if per_point_origin else 0
-        finite = True
-        for a in range(3):
-            pa = points[k, a]
-            oa = origins[j, a]
-            if not (np.isfinite(pa) and np.isfinite(oa)):
-                finite = False
-            o[a] = oa
-            d[a] = pa - oa
-        if not finite:
+        ox, oy, oz = origins[j, 0], origins[j, 1], origins[j, 2]
+        px, py, pz = points[k, 0], points[k, 1], points[k, 2]
+        if not (
+            np.isfinite(px) and np.isfinite(py) and np.isfinite(pz)
+            and np.isfinite(ox) and np.isfinite(oy) and np.isfinite(oz)
+        ):
             dropped += 1
             continue
-        # Clip the segment o + t d, t in (0, 1), to the grid box (slab method).
-        t0 = 0.0
-        t1 = 1.0
-        hit = True
-        for a in range(3):
-            if d[a] == 0.0:
-                # parallel to the slab: inside only if strictly between its planes
-                if not (lo[a] < o[a] < hi[a]):
-                    hit = False
-                    break
-            else:
-                ta = (lo[a] - o[a]) / d[a]
-                tb = (hi[a] - o[a]) / d[a]
-                if ta > tb:
-                    ta, tb = tb, ta
-                if ta > t0:
-                    t0 = ta
-                if tb < t1:
-                    t1 = tb
-        if not hit or t0 >= t1:
+        dx, dy, dz = px - ox, py - oy, pz - oz
+        # Clip the open segment o + t d, t in (0, 1), to the grid box (slab method).
+        t0, t1 = _clip(ox, dx, lox, hi[0], 0.0, 1.0)
+        t0, t1 = _clip(oy, dy, loy, hi[1], t0, t1)
+        t0, t1 = _clip(oz, dz, loz, hi[2], t0, t1)
+        if t0 >= t1:
             continue
         rays += 1
-        # Entry voxel: the point at t0 (on the box boundary if the segment starts outside), clamped.
-        for a in range(3):
-            x = o[a] + t0 * d[a]
-            i = int(np.floor((x - lo[a]) / vs[a]))
-            na = shape[a]
-            if i < 0:
-                i = 0
-            elif i >= na:
-                i = na - 1
-            idx[a] = i
-            if d[a] > 0.0:
-                step[a] = 1
-                tnext[a] = (lo[a] + (i + 1) * vs[a] - o[a]) / d[a]
-            elif d[a] < 0.0:
-                step[a] = -1
-                tnext[a] = (lo[a] + i * vs[a] - o[a]) / d[a]
-            else:
-                step[a] = 0
-                tnext[a] = np.inf
-        f = idx[0] * sx + idx[1] * sy + idx[2]
+        ix, stx, tnx = _axis_setup(ox, dx, t0, lox, vsx, nx)
+        iy, sty, tny = _axis_setup(oy, dy, t0, loy, vsy, ny)
+        iz, stz, tnz = _axis_setup(oz, dz, t0, loz, vsz, nz)
+        f = ix * sx + iy * sy + iz
         t = t0
+        # reciprocals: a multiply per step instead of a division (used only on axes with d != 0)
+        rdx = 1.0 / dx if dx != 0.0 else 0.0
+        rdy = 1.0 / dy if dy != 0.0 else 0.0
+        rdz = 1.0 / dz if dz != 0.0 else 0.0
+        # Crossing parameters are recomputed from the plane positions (not accumulated) so that rounding
+        # does not drift along long rays; a voxel is marked only if the segment spends t > 0 inside it.
         while True:
-            a = 0
-            if tnext[1] < tnext[a]:
-                a = 1
-            if tnext[2] < tnext[a]:
-                a = 2
-            te = tnext[a]
-            if te > t1:
-                te = t1
-            if te > t:
-                flat[f] = 0
-                steps += 1
-                t = te
-            if tnext[a] >= t1:
-                break
-            i = idx[a] + step[a]
-            if i < 0 or i >= shape[a]:
-                break
-            idx[a] = i
-            f += step[a] * strides[a]
-            tnext[a] = (lo[a] + (i + (1 if step[a] > 0 else 0)) * vs[a] - o[a]) / d[a]
+            if tnx <= tny and tnx <= tnz:
+                te = tnx if tnx < t1 else t1
+                if te > t:
+                    flat[f] = 0
+                    steps += 1
+                    t = te
+                if tnx >= t1:
+                    break
+                ix += stx
+                if ix < 0 or ix >= nx:
+                    break
+                f += stx * sx
+                tnx = (lox + (ix + (stx > 0)) * vsx - ox) * rdx
+            elif tny <= tnz:
+                te = tny if tny < t1 else t1
+                if te > t:
+                    flat[f] = 0
+                    steps += 1
+                    t = te
+                if tny >= t1:
+                    break
+                iy += sty
+                if iy < 0 or iy >= ny:
+                    break
+                f += sty * sy
+                tny = (loy + (iy + (sty > 0)) * vsy - oy) * rdy
+            else:
+                te = tnz if tnz < t1 else t1
+                if te > t:
+                    flat[f] = 0
+                    steps += 1
+                    t = te
+                if tnz >= t1:
+                    break
+                iz += stz
+                if iz < 0 or iz >= nz:
+                    break
+                f += stz
+                tnz = (loz + (iz + (stz > 0)) * vsz - oz) * rdz
     # Occupied last, so that it wins over free.
     for k in range(n):
-        inside = True
-        f = 0
-        for a in range(3):
-            pa = points[k, a]
-            if not np.isfinite(pa):
-                inside = False
-                break
-            i = np.floor((pa - lo[a]) / vs[a])
-            if i < 0 or i >= shape[a]:
-                inside = False
-                break
-            f += int(i) * strides[a]
-        if inside:
-            flat[f] = 1
+        px, py, pz = points[k, 0], points[k, 1], points[k, 2]
+        if not (np.isfinite(px) and np.isfinite(py) and np.isfinite(pz)):
+            continue
+        fx = np.floor((px - lox) / vsx)
+        fy = np.floor((py - loy) / vsy)
+        fz = np.floor((pz - loz) / vsz)
+        if 0 <= fx < nx and 0 <= fy < ny and 0 <= fz < nz:
+            flat[int(fx) * sx + int(fy) * sy + int(fz)] = 1
     return steps, dropped, rays
 
 
