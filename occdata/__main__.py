@@ -1,0 +1,5 @@
+import sys
+
+from occdata.cli.main import main
+
+sys.exit(main())
