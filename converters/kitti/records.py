@@ -6,11 +6,11 @@ the arrays (image, raw velodyne points, labels of every requested label set).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from occdata.converters.kitti.layout import KittiEntry
 from occdata.converters.kitti.parse import KittiObjects, read_calib, read_image, read_labels, read_velodyne
 from occdata.errors import InputError
 from occdata.geometry import kitti_frame, kitti_to_boxes, points_in_boxes, transform_points
@@ -51,18 +51,6 @@ def keep_points(points_frame: np.ndarray, origin_frame: np.ndarray) -> np.ndarra
     """
     finite = np.all(np.isfinite(points_frame), axis=1)
     return finite & ((points_frame[:, 0] > 0) | (origin_frame[0] > 0))
-
-
-@dataclass(frozen=True)
-class KittiEntry:
-    """Where one KITTI frame's files are (label None for the test split)."""
-
-    split: str
-    frame_id: str
-    image: Path
-    velodyne: Path
-    calib: Path
-    label: Path | None
 
 
 def objects_columns(

@@ -21,7 +21,14 @@ def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3:
         raise ValueError(f"points must be an (N, 3) array, got shape {p.shape}")
-    return p @ T[:3, :3].T + T[:3, 3]
+    # Written out rather than a BLAS matmul: as fast for (N, 3), and bit-identical on every machine, which
+    # the tests of "exactly the same labels" rely on.
+    R, t = T[:3, :3], T[:3, 3]
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    out = np.empty((len(p), 3), dtype=np.float64)
+    for r in range(3):
+        out[:, r] = R[r, 0] * x + R[r, 1] * y + R[r, 2] * z + t[r]
+    return out
 
 
 def invert(T: np.ndarray) -> np.ndarray:
