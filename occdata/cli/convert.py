@@ -1,0 +1,74 @@
+"""``occdata convert kitti|waymo SOURCE STORE``."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from occdata.cli.label_options import add_label_options, label_config_from_args
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--workers", type=int, default=1, metavar="N", help="processes converting in parallel (default 1)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing store (the old one stays readable until the new one is committed)")
+    p.add_argument("--skip-bad", action="store_true",
+                   help="convert the rest when a frame is unreadable; the manifest records what was skipped and why")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_label_options(p)
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "convert",
+        help="normalize a dataset (KITTI, Waymo) into a store",
+        description="Convert a dataset into a store: Parquet tables and Zarr arrays with labels. Re-running on a "
+        "finished store does nothing; on an interrupted one it finishes the missing parts.",
+    )
+    which = p.add_subparsers(dest="dataset", metavar="DATASET", required=True)
+    k = which.add_parser(
+        "kitti",
+        help="the KITTI 3D object benchmark",
+        description="Convert a KITTI 3D object root (training/ and testing/ with image_2, velodyne, calib, label_2; "
+        "ImageSets/ if present, else the standard split lists) into STORE.",
+    )
+    k.add_argument("source", metavar="KITTI_ROOT")
+    k.add_argument("store", metavar="STORE")
+    k.add_argument("--splits", nargs="+", choices=("train", "val", "trainval", "test"), default=None,
+                   help="splits to convert (default: every split found)")
+    k.add_argument("--image-format", choices=("raw", "png"), default="raw",
+                   help="store decoded pixels, compressed (fast to load; default) or the original PNG bytes")
+    _add_common(k)
+    k.set_defaults(run=run_kitti)
+    try:
+        from occdata.cli import convert_waymo
+    except ModuleNotFoundError as e:
+        if e.name != "occdata.cli.convert_waymo":
+            raise
+    else:
+        convert_waymo.add_parser(which, _add_common)
+
+
+def run_kitti(args: argparse.Namespace) -> int:
+    from occdata.converters.kitti.convert import convert_kitti
+
+    t0 = time.perf_counter()
+    report = convert_kitti(
+        args.source,
+        args.store,
+        splits=args.splits,
+        label_config=label_config_from_args(args, "kitti"),
+        label_set=args.label_set or "default",
+        workers=args.workers,
+        overwrite=args.overwrite,
+        skip_bad=args.skip_bad,
+        image_format=args.image_format,
+        progress=not args.no_progress,
+    )
+    dt = time.perf_counter() - t0
+    rate = report.frames_written / dt if dt > 0 else 0.0
+    print(f"{args.store}: {report.frames_written} frames written in {report.parts_written} parts "
+          f"({rate:.1f} frames/s), {report.parts_reused} parts already done, {len(report.skipped)} skipped")
+    for s in report.skipped:
+        print(f"  skipped {s['split']}/{s['frame_id']}: {s['reason']}")
+    return 0
