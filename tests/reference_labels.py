@@ -1,0 +1,316 @@
+"""Brute-force references of the label semantics of ../shared/CONVENTIONS.md, written without occdata.
+
+Nothing here imports ``occdata.labels``: the formulas are written again from the contract, as slowly and
+plainly as affordable, so that a test comparing them with occdata checks the semantics and not a copy of the
+implementation.
+
+- Depth bins: the bin index is computed in exact arithmetic (``fractions.Fraction`` for UD and LID, 60-digit
+  ``decimal`` logarithms for SID) on the exact binary values of the floats given, so it is the contract's
+  ``floor(formula)`` without rounding; float code can only differ from it within a few ulps of a bin edge.
+- Depth-index map: one Python loop over the points (project with K by the homogeneous division
+  ``(u, v, 1) ~ K p``, pixel ``(floor(v + 0.5), floor(u + 0.5))``, cell ``(r // s, c // s)``, smallest bin).
+- Frustum occupancy: three nested loops.
+- Voxel occupancy: for every segment, the parameters t of its crossings with EVERY plane of the grid (plus
+  t = 0 and t = 1) are sorted; each consecutive pair ta < tb whose midpoint lies in the open grid box and in
+  no grid plane marks the voxel of that midpoint free (the segment passes through that voxel's interior
+  there); each point marks its own voxel occupied, and occupied wins. A segment lying in a grid plane
+  passes through no voxel interior (its midpoints lie on the plane), and a zero-length segment
+  (point == origin) marks nothing free.
+
+Also a few lines that read the KITTI files (calib, velodyne, label_2, the PNG header) without occdata.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from decimal import Decimal, localcontext
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+UNKNOWN, FREE, OCCUPIED = -1, 0, 1
+DEPTH_MODES = ("UD", "LID", "SID")
+
+# --------------------------------------------------------------------------------------------------------
+# KITTI files
+
+
+def read_kitti_calib(path: str | Path) -> dict[str, np.ndarray]:
+    """Parse a KITTI ``calib/*.txt``: P0..P3 (3, 4), R0_rect (3, 3), Tr_velo_to_cam (3, 4), float64."""
+    shapes = {"P0": (3, 4), "P1": (3, 4), "P2": (3, 4), "P3": (3, 4), "R0_rect": (3, 3), "Tr_velo_to_cam": (3, 4)}
+    out: dict[str, np.ndarray] = {}
+    for line in Path(path).read_text().splitlines():
+        if ":" not in line:
+            continue
+        key, values = line.split(":", 1)
+        if key.strip() in shapes:
+            out[key.strip()] = np.array([float(v) for v in values.split()]).reshape(shapes[key.strip()])
+    missing = set(shapes) - set(out)
+    if missing:
+        raise ValueError(f"{path}: missing {sorted(missing)}")
+    return out
+
+
+def read_kitti_velodyne(path: str | Path) -> np.ndarray:
+    """(N, 3) float64 velodyne xyz of a KITTI ``velodyne/*.bin`` (float32 x, y, z, reflectance)."""
+    return np.fromfile(path, dtype="<f4").reshape(-1, 4)[:, :3].astype(np.float64)
+
+
+def read_kitti_labels(path: str | Path) -> dict[str, np.ndarray]:
+    """The objects of a KITTI ``label_2/*.txt`` except DontCare.
+
+    Returns bbox (M, 4) x1 y1 x2 y2, dimensions_hwl (M, 3), location (M, 3), rotation_y (M,), alpha (M,).
+    """
+    rows = [line.split() for line in Path(path).read_text().splitlines() if line.strip()]
+    rows = [r for r in rows if r[0] != "DontCare"]
+    a = np.array([[float(v) for v in r[1:15]] for r in rows], dtype=np.float64).reshape(-1, 14)
+    return {
+        "alpha": a[:, 2],
+        "bbox": a[:, 3:7],
+        "dimensions_hwl": a[:, 7:10],
+        "location": a[:, 10:13],
+        "rotation_y": a[:, 13],
+    }
+
+
+def png_size(path: str | Path) -> tuple[int, int]:
+    """(H, W) of a PNG, from its IHDR chunk."""
+    head = Path(path).read_bytes()[:24]
+    if head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        raise ValueError(f"{path} is not a PNG")
+    w, h = struct.unpack(">II", head[16:24])
+    return int(h), int(w)
+
+
+def velo_to_cam(calib: dict[str, np.ndarray]) -> np.ndarray:
+    """(4, 4) velodyne -> image-2 camera, ``[I | K^-1 P2[:, 3]] R0_rect Tr_velo_to_cam`` (CONVENTIONS.md)."""
+    K = calib["P2"][:, :3]
+    rect_to_cam = np.eye(4)
+    rect_to_cam[:3, 3] = np.linalg.solve(K, calib["P2"][:, 3])
+    r0 = np.eye(4)
+    r0[:3, :3] = calib["R0_rect"]
+    tr = np.vstack([calib["Tr_velo_to_cam"], [0.0, 0.0, 0.0, 1.0]])
+    return rect_to_cam @ r0 @ tr
+
+
+# --------------------------------------------------------------------------------------------------------
+# Depth bins
+
+
+def _ln(x: Decimal) -> Decimal:
+    return x.ln()
+
+
+def ref_depth_bin(depth: float, mode: str, num_bins: int, depth_min: float, depth_max: float) -> int:
+    """The contract's bin index of one depth, in exact arithmetic; -1 if invalid.
+
+    UD: floor((d - dmin) D / (dmax - dmin)). LID: floor(-0.5 + 0.5 sqrt(1 + 8 (d - dmin) / bin)) with
+    bin = 2 (dmax - dmin) / (D (1 + D)), i.e. the largest k with k (k + 1) <= 2 (d - dmin) / bin (no index if
+    the square root's argument is below 1, which puts the index below 0). SID: floor(D (ln(1 + d) -
+    ln(1 + dmin)) / (ln(1 + dmax) - ln(1 + dmin))). Valid iff finite and in [0, D).
+    """
+    mode = mode.upper()
+    if mode not in DEPTH_MODES:
+        raise ValueError(f"unknown mode {mode!r}")
+    d = float(depth)
+    if not math.isfinite(d):
+        return -1
+    n = int(num_bins)
+    fd, lo, hi = Fraction(d), Fraction(float(depth_min)), Fraction(float(depth_max))
+    if mode == "UD":
+        k = math.floor((fd - lo) * n / (hi - lo))
+    elif mode == "LID":
+        q = 2 * (fd - lo) * n * (n + 1) / (2 * (hi - lo))  # 2 (d - dmin) / bin
+        if q < 0:
+            return -1
+        k = int(math.isqrt(int(4 * q) + 1) // 2)  # a close guess, corrected exactly below
+        while k > 0 and k * (k + 1) > q:
+            k -= 1
+        while (k + 1) * (k + 2) <= q:
+            k += 1
+    else:
+        if d <= -1.0:
+            return -1
+        with localcontext() as ctx:
+            ctx.prec = 60
+            one = Decimal(1)
+            a = _ln(one + Decimal(d)) - _ln(one + Decimal(float(depth_min)))
+            b = _ln(one + Decimal(float(depth_max))) - _ln(one + Decimal(float(depth_min)))
+            k = math.floor(Decimal(n) * a / b)
+    return int(k) if 0 <= k < n else -1
+
+
+def ref_continuous_index(depth: float, mode: str, num_bins: int, depth_min: float, depth_max: float) -> float:
+    """The contract's real-valued bin coordinate (before floor), in 60-digit decimal arithmetic."""
+    n = int(num_bins)
+    with localcontext() as ctx:
+        ctx.prec = 60
+        d, lo, hi = Decimal(float(depth)), Decimal(float(depth_min)), Decimal(float(depth_max))
+        if mode.upper() == "UD":
+            return float((d - lo) / ((hi - lo) / n))
+        if mode.upper() == "LID":
+            size = 2 * (hi - lo) / (n * (1 + n))
+            arg = 1 + 8 * (d - lo) / size
+            return float(-Decimal("0.5") + Decimal("0.5") * arg.sqrt()) if arg >= 0 else math.nan
+        if d <= -1:
+            return math.nan
+        one = Decimal(1)
+        return float(n * (_ln(one + d) - _ln(one + lo)) / (_ln(one + hi) - _ln(one + lo)))
+
+
+def ref_depth_bins(depths, mode: str, num_bins: int, depth_min: float, depth_max: float) -> np.ndarray:
+    """:func:`ref_depth_bin` of every depth, int64 with the input's shape."""
+    d = np.asarray(depths, dtype=np.float64)
+    flat = [ref_depth_bin(v, mode, num_bins, depth_min, depth_max) for v in d.reshape(-1).tolist()]
+    return np.array(flat, dtype=np.int64).reshape(d.shape)
+
+
+# --------------------------------------------------------------------------------------------------------
+# Depth-index map and frustum occupancy
+
+
+def ref_depth_index_map(
+    points_cam: np.ndarray,
+    K: np.ndarray,
+    image_size: tuple[int, int],
+    stride: int,
+    mode: str,
+    num_bins: int,
+    depth_min: float,
+    depth_max: float,
+    bins_of_points: np.ndarray | None = None,
+) -> np.ndarray:
+    """Smallest valid bin of the points of each (ceil(H/s), ceil(W/s)) cell, -1 if none; int16, by a loop.
+
+    ``bins_of_points`` (N,) may give the precomputed :func:`ref_depth_bins` of the points' depths (z).
+    """
+    h, w = int(image_size[0]), int(image_size[1])
+    s = int(stride)
+    hf, wf = (h + s - 1) // s, (w + s - 1) // s
+    out = np.full((hf, wf), -1, dtype=np.int16)
+    p = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
+    Km = np.asarray(K, dtype=np.float64)
+    for i in range(len(p)):
+        x, y, z = (float(v) for v in p[i])
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)) or z <= 0:
+            continue
+        hu = Km[0, 0] * x + Km[0, 1] * y + Km[0, 2] * z
+        hv = Km[1, 0] * x + Km[1, 1] * y + Km[1, 2] * z
+        hz = Km[2, 0] * x + Km[2, 1] * y + Km[2, 2] * z
+        u, v = hu / hz, hv / hz
+        if not (math.isfinite(u) and math.isfinite(v)):
+            continue
+        r, c = math.floor(v + 0.5), math.floor(u + 0.5)
+        if not (0 <= r < h and 0 <= c < w):
+            continue
+        if bins_of_points is not None:
+            k = int(bins_of_points[i])
+        else:
+            k = ref_depth_bin(z, mode, num_bins, depth_min, depth_max)
+        if k < 0:
+            continue
+        cell = out[r // s, c // s]
+        if cell < 0 or k < cell:
+            out[r // s, c // s] = k
+    return out
+
+
+def ref_frustum_occupancy(depth_index: np.ndarray, num_bins: int) -> np.ndarray:
+    """(D, Hf, Wf) int8: 1 at d == index, 0 for d < index (index >= 0), -1 otherwise; by loops."""
+    di = np.asarray(depth_index)
+    hf, wf = di.shape
+    out = np.full((int(num_bins), hf, wf), -1, dtype=np.int8)
+    for d in range(int(num_bins)):
+        for i in range(hf):
+            for j in range(wf):
+                k = int(di[i, j])
+                if k >= 0 and d == k:
+                    out[d, i, j] = 1
+                elif k >= 0 and d < k:
+                    out[d, i, j] = 0
+    return out
+
+
+# --------------------------------------------------------------------------------------------------------
+# Voxel occupancy
+
+
+def grid_shape(range_min, range_max, voxel_size) -> tuple[int, int, int]:
+    """(X, Y, Z) = round((range_max - range_min) / voxel_size)."""
+    lo, hi, vs = (np.asarray(v, dtype=np.float64).reshape(3) for v in (range_min, range_max, voxel_size))
+    return tuple(int(round(float(n))) for n in (hi - lo) / vs)
+
+
+def ref_voxel_occupancy(
+    points: np.ndarray,
+    origins: np.ndarray,
+    range_min,
+    range_max,
+    voxel_size,
+    batch: int = 2048,
+) -> tuple[np.ndarray, int]:
+    """Voxel occupancy by sorting every segment's crossings with every grid plane.
+
+    Parameters
+    ----------
+    points : (N, 3) float, sample frame.
+    origins : (3,) or (N, 3) ray origins.
+    range_min, range_max, voxel_size : the grid (3 values each; a scalar voxel size applies to all axes).
+    batch : rays per vectorised batch.
+
+    Returns
+    -------
+    (X, Y, Z) int8 labels and the number of points dropped (a non-finite coordinate in the point or in its
+    origin: such a point contributes nothing, neither free space nor its own voxel).
+    """
+    lo = np.asarray(range_min, dtype=np.float64).reshape(3)
+    vs = np.broadcast_to(np.asarray(voxel_size, dtype=np.float64), (3,)).copy()
+    shape = grid_shape(lo, range_max, vs)
+    n_axis = np.asarray(shape)
+    planes = [lo[a] + np.arange(shape[a] + 1) * vs[a] for a in range(3)]  # plane i of axis a: lo + i vs
+    upper = np.array([planes[a][-1] for a in range(3)])
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    o = np.asarray(origins, dtype=np.float64)
+    o = np.broadcast_to(o.reshape(1, 3), p.shape) if o.size == 3 else o.reshape(-1, 3)
+    keep = np.all(np.isfinite(p), axis=1) & np.all(np.isfinite(o), axis=1)
+    n_dropped = int(np.count_nonzero(~keep))
+    p, o = p[keep], o[keep]
+    free = np.zeros(shape, dtype=bool)
+    # A segment whose bounding box misses the grid box cannot pass through a voxel: skip it (speed only).
+    reach = np.all((np.maximum(p, o) > lo) & (np.minimum(p, o) < upper), axis=1) & np.any(p != o, axis=1)
+    pr, orr = p[reach], o[reach]
+    for start in range(0, len(pr), batch):
+        pb, ob = pr[start : start + batch], orr[start : start + batch]
+        d = pb - ob
+        ts = [np.zeros((len(pb), 1)), np.ones((len(pb), 1))]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for a in range(3):
+                t = (planes[a][None, :] - ob[:, a : a + 1]) / d[:, a : a + 1]
+                ts.append(np.where(np.isfinite(t) & (t > 0) & (t < 1), t, 1.0))
+        t = np.sort(np.concatenate(ts, axis=1), axis=1)
+        ta, tb = t[:, :-1], t[:, 1:]
+        mid = (ta + tb) / 2
+        ok = tb > ta
+        f = np.empty(mid.shape + (3,), dtype=np.int64)
+        for a in range(3):
+            x = ob[:, a : a + 1] + mid * d[:, a : a + 1]
+            ok &= (x > lo[a]) & (x < upper[a])
+            # The midpoint lies in a plane of this axis only if the segment does (d = 0 there): then it
+            # passes through no voxel interior. For d != 0 the open interval between consecutive crossings
+            # holds no plane of this axis.
+            k = np.clip(np.rint((x - lo[a]) / vs[a]), 0, shape[a]).astype(np.int64)
+            ok &= x != planes[a][k]
+            fa = np.floor((x - lo[a]) / vs[a])
+            ok &= (fa >= 0) & (fa < shape[a])
+            f[..., a] = np.where(ok, fa, 0)
+        idx = f[ok]
+        free[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+    out = np.full(shape, UNKNOWN, dtype=np.int8)
+    out[free] = FREE
+    f = np.floor((p - lo) / vs)
+    inside = np.all((f >= 0) & (f < n_axis), axis=1)
+    idx = f[inside].astype(np.int64)
+    out[idx[:, 0], idx[:, 1], idx[:, 2]] = OCCUPIED
+    return out, n_dropped
