@@ -27,11 +27,25 @@ import struct
 from decimal import Decimal, localcontext
 from fractions import Fraction
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 UNKNOWN, FREE, OCCUPIED = -1, 0, 1
 DEPTH_MODES = ("UD", "LID", "SID")
+
+
+class RefStats(NamedTuple):
+    """What :func:`ref_voxel_occupancy` found.
+
+    n_dropped : points with a non-finite coordinate in the point or its origin; n_rays_in_grid : segments
+    that pass through at least one voxel interior; n_steps : (segment, voxel) passages, summed.
+    """
+
+    n_dropped: int
+    n_rays_in_grid: int
+    n_steps: int
+
 
 # --------------------------------------------------------------------------------------------------------
 # KITTI files
@@ -39,7 +53,14 @@ DEPTH_MODES = ("UD", "LID", "SID")
 
 def read_kitti_calib(path: str | Path) -> dict[str, np.ndarray]:
     """Parse a KITTI ``calib/*.txt``: P0..P3 (3, 4), R0_rect (3, 3), Tr_velo_to_cam (3, 4), float64."""
-    shapes = {"P0": (3, 4), "P1": (3, 4), "P2": (3, 4), "P3": (3, 4), "R0_rect": (3, 3), "Tr_velo_to_cam": (3, 4)}
+    shapes = {
+        "P0": (3, 4),
+        "P1": (3, 4),
+        "P2": (3, 4),
+        "P3": (3, 4),
+        "R0_rect": (3, 3),
+        "Tr_velo_to_cam": (3, 4),
+    }
     out: dict[str, np.ndarray] = {}
     for line in Path(path).read_text().splitlines():
         if ":" not in line:
@@ -250,7 +271,7 @@ def ref_voxel_occupancy(
     range_max,
     voxel_size,
     batch: int = 2048,
-) -> tuple[np.ndarray, int]:
+) -> tuple[np.ndarray, RefStats]:
     """Voxel occupancy by sorting every segment's crossings with every grid plane.
 
     Parameters
@@ -262,8 +283,8 @@ def ref_voxel_occupancy(
 
     Returns
     -------
-    (X, Y, Z) int8 labels and the number of points dropped (a non-finite coordinate in the point or in its
-    origin: such a point contributes nothing, neither free space nor its own voxel).
+    (X, Y, Z) int8 labels and a :class:`RefStats`. A point with a non-finite coordinate, in itself or in its
+    origin, is dropped: it contributes nothing, neither free space nor its own voxel.
     """
     lo = np.asarray(range_min, dtype=np.float64).reshape(3)
     vs = np.broadcast_to(np.asarray(voxel_size, dtype=np.float64), (3,)).copy()
@@ -278,6 +299,7 @@ def ref_voxel_occupancy(
     n_dropped = int(np.count_nonzero(~keep))
     p, o = p[keep], o[keep]
     free = np.zeros(shape, dtype=bool)
+    n_rays = n_steps = 0
     # A segment whose bounding box misses the grid box cannot pass through a voxel: skip it (speed only).
     reach = np.all((np.maximum(p, o) > lo) & (np.minimum(p, o) < upper), axis=1) & np.any(p != o, axis=1)
     pr, orr = p[reach], o[reach]
@@ -305,6 +327,8 @@ def ref_voxel_occupancy(
             fa = np.floor((x - lo[a]) / vs[a])
             ok &= (fa >= 0) & (fa < shape[a])
             f[..., a] = np.where(ok, fa, 0)
+        n_rays += int(np.count_nonzero(ok.any(axis=1)))
+        n_steps += int(np.count_nonzero(ok))
         idx = f[ok]
         free[idx[:, 0], idx[:, 1], idx[:, 2]] = True
     out = np.full(shape, UNKNOWN, dtype=np.int8)
@@ -313,4 +337,39 @@ def ref_voxel_occupancy(
     inside = np.all((f >= 0) & (f < n_axis), axis=1)
     idx = f[inside].astype(np.int64)
     out[idx[:, 0], idx[:, 1], idx[:, 2]] = OCCUPIED
-    return out, n_dropped
+    return out, RefStats(n_dropped, n_rays, n_steps)
+
+
+# --------------------------------------------------------------------------------------------------------
+# A KITTI frame for the tests (this part uses occdata.geometry, the code that builds the sample frame)
+
+
+class KittiSample(NamedTuple):
+    """One real KITTI frame: its raw files and its sample frame."""
+
+    calib: dict[str, np.ndarray]
+    frame: object  # occdata.geometry.KittiFrame
+    points_velo: np.ndarray  # (N, 3)
+    points_frame: np.ndarray  # (N, 3) sample frame
+    image_size: tuple[int, int]  # (H, W) of image_2
+    labels: dict[str, np.ndarray]
+
+
+def load_kitti_sample(root: str | Path, frame_id: str, split: str = "training") -> KittiSample:
+    """Read calib, velodyne, label_2 and the image size of a frame; map the points to the sample frame."""
+    from occdata.geometry import KittiCalibration, kitti_frame, transform_points
+
+    base = Path(root) / split
+    calib = read_kitti_calib(base / "calib" / f"{frame_id}.txt")
+    frame = kitti_frame(KittiCalibration(**calib))
+    velo = read_kitti_velodyne(base / "velodyne" / f"{frame_id}.bin")
+    label_path = base / "label_2" / f"{frame_id}.txt"
+    labels = read_kitti_labels(label_path) if label_path.exists() else {}
+    return KittiSample(
+        calib=calib,
+        frame=frame,
+        points_velo=velo,
+        points_frame=transform_points(frame.lidar_to_frame, velo),
+        image_size=png_size(base / "image_2" / f"{frame_id}.png"),
+        labels=labels,
+    )
