@@ -276,6 +276,7 @@ def flip_sample_leaves(sample: Mapping[str, Any]) -> Sample:
         - depth_index, frustum_occupancy: recomputed from the mirrored points with the new K.
     """
     h, w = image_size(sample)
+    num_objects(sample)  # a flip drops nothing, but per-object arrays that disagree are a broken sample
     out = dict(sample)
     out["image"] = np.ascontiguousarray(np.asarray(sample["image"])[:, ::-1])
     out["K"] = flip_intrinsics(sample["K"], w)

@@ -1,0 +1,543 @@
+"""Augmentations transform every label exactly, on the real KITTI frames shipped in occdata/demo_data.
+
+The samples are built here from the raw files with a small independent reader (calib lines "KEY: values",
+15-field label_2 lines, float32 velodyne records, image_2 via OpenCV), so that every check compares an
+augmented sample with what the RAW label, calibration and scan say, not with another part of occdata.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from occdata.geometry import (
+    KittiCalibration,
+    box_corners,
+    feature_shape,
+    flip_intrinsics,
+    flip_matrix,
+    invert,
+    kitti_corners_rect,
+    kitti_frame,
+    kitti_to_boxes,
+    points_in_boxes,
+    project,
+    transform_points,
+    wrap_angle,
+)
+from occdata.labels import LabelConfig, VoxelGrid, frustum_occupancy, make_image_labels, voxel_occupancy
+from occdata.transforms import (
+    DEFAULT_MIN_VISIBLE,
+    Compose,
+    RandomCropScale,
+    RandomFlip,
+    Resize,
+    Transform,
+    affine_sample_leaves,
+    crop_scale_matrix,
+    flip_sample_leaves,
+    object_keys,
+    resize_matrix,
+)
+
+FRAMES = ("000000", "000001", "000003", "000006")
+CONFIG = LabelConfig()  # the paper's KITTI grid (y range symmetric), LID 80 bins on [2, 46.8), stride 4
+CLASSES = ("Car", "Van", "Truck", "Pedestrian", "Person_sitting", "Cyclist", "Tram", "Misc")
+SEEDS = (0, 1, 2, 3)
+# box_corners of a mirrored box (y -> -y, yaw -> -yaw) lists the mirror of corner PERM[k] as corner k: the
+# mirror swaps the +w/2 and -w/2 sides of each face.
+FLIP_CORNER_PERM = np.array([1, 0, 3, 2, 5, 4, 7, 6])
+
+
+# --- an independent reader of the raw KITTI files ---------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Raw:
+    """What the raw files of one frame say: image (H, W, 3) uint8 RGB, P2 (3, 4), velodyne (N, 3) float64,
+    and per object (DontCare excluded): bbox (M, 4), alpha, rotation_y (M,), corners (M, 8, 3) in the
+    rectified camera; ignore (G, 4) the DontCare boxes."""
+
+    image: np.ndarray
+    P2: np.ndarray
+    velo: np.ndarray
+    bbox: np.ndarray
+    alpha: np.ndarray
+    rotation_y: np.ndarray
+    corners_rect: np.ndarray
+    ignore: np.ndarray
+
+
+def read_calib(path: Path) -> KittiCalibration:
+    values = {}
+    for line in path.read_text().splitlines():
+        key, sep, rest = line.partition(":")
+        if sep:
+            values[key.strip()] = np.array(rest.split(), dtype=np.float64)
+    shapes = {
+        "P0": (3, 4),
+        "P1": (3, 4),
+        "P2": (3, 4),
+        "P3": (3, 4),
+        "R0_rect": (3, 3),
+        "Tr_velo_to_cam": (3, 4),
+    }
+    return KittiCalibration(**{k: values[k].reshape(s) for k, s in shapes.items()})
+
+
+def build_sample(root: Path, frame_id: str, config: LabelConfig = CONFIG) -> tuple[dict, Raw]:
+    """A sample of training frame ``frame_id`` with every leaf the transforms know, and the raw data."""
+    base = root / "training"
+    calib = read_calib(base / "calib" / f"{frame_id}.txt")
+    frame = kitti_frame(calib)
+    rows = [line.split() for line in (base / "label_2" / f"{frame_id}.txt").read_text().splitlines() if line]
+    assert all(len(r) == 15 for r in rows)
+    objects = [r for r in rows if r[0] != "DontCare"]
+    num = np.array([[float(v) for v in r[1:]] for r in objects], dtype=np.float64).reshape(-1, 14)
+    ignore = np.array([[float(v) for v in r[4:8]] for r in rows if r[0] == "DontCare"]).reshape(-1, 4)
+    truncation, occlusion, alpha, bbox = num[:, 0], num[:, 1].astype(np.int64), num[:, 2], num[:, 3:7]
+    hwl, location, rotation_y = num[:, 7:10], num[:, 10:13], num[:, 13]
+    velo = (
+        np.fromfile(base / "velodyne" / f"{frame_id}.bin", dtype="<f4")
+        .reshape(-1, 4)[:, :3]
+        .astype(np.float64)
+    )
+    image = cv2.cvtColor(cv2.imread(str(base / "image_2" / f"{frame_id}.png")), cv2.COLOR_BGR2RGB)
+    points = transform_points(frame.lidar_to_frame, velo)
+    di = make_image_labels(points, frame.K, image.shape[:2], frame.cam_to_frame, config)
+    origins = frame.lidar_origin if config.ray_origin == "lidar" else frame.camera_origin
+    sample = {
+        "image": image,
+        "K": frame.K,
+        "cam_to_frame": frame.cam_to_frame,
+        "lidar_to_frame": frame.lidar_to_frame,
+        "boxes_3d": kitti_to_boxes(location, hwl, rotation_y, frame.rect_to_frame),
+        "boxes_2d": bbox.copy(),
+        "rotation_y": rotation_y.copy(),
+        "alpha": alpha.copy(),
+        "labels": np.array([CLASSES.index(r[0]) for r in objects], dtype=np.int64),
+        "truncation": truncation,
+        "occlusion": occlusion,
+        "raw_index": np.arange(len(objects)),  # an unknown per-object key: must follow the object filter
+        "ignore_boxes_2d": ignore,
+        "points": points,
+        "point_origins": frame.lidar_origin,
+        "depth_index": di,
+        "frustum_occupancy": frustum_occupancy(di, config.bins.num_bins),
+        "voxel_occupancy": voxel_occupancy(points, origins, config.grid),
+        "label_config": config,
+    }
+    raw = Raw(
+        image, calib.P2, velo, bbox, alpha, rotation_y, kitti_corners_rect(location, hwl, rotation_y), ignore
+    )
+    return sample, raw
+
+
+@pytest.fixture(scope="module")
+def kitti(kitti_root) -> dict[str, tuple[dict, Raw]]:
+    return {fid: build_sample(kitti_root, fid) for fid in FRAMES}
+
+
+# --- the augmentations under test, with the pixel map each makes of the raw image ------------------------
+
+
+def rng(seed: int) -> np.random.Generator:
+    return np.random.default_rng(seed)
+
+
+def augment(case: str, seed: int, sample: dict) -> tuple[dict, np.ndarray, bool]:
+    """Apply one case; return the output, the map raw pixel -> output pixel (3, 3), and whether it flips.
+
+    The map of a crop comes from the transform's own parameters (same seed), not from the output's K.
+    """
+    h, w = sample["image"].shape[:2]
+    if case == "identity":
+        return sample, np.eye(3), False
+    if case == "flip":
+        return RandomFlip(p=1.0)(sample, rng(seed)), flip_matrix(w), True
+    if case == "crop":
+        t = RandomCropScale(p=1.0)
+        return t(sample, rng(seed)), t.sample_params(sample, rng(seed))["matrix"], False
+    if case == "resize":
+        return Resize()(sample, rng(seed)), resize_matrix((h, w), (384, 1280)), False
+    if case == "flip+crop":
+        g = rng(seed)
+        assert RandomFlip(p=1.0).sample_params(sample, g)["flip"]
+        flipped = flip_sample_leaves(sample)
+        A = RandomCropScale(p=1.0).sample_params(flipped, g)["matrix"]
+        out = Compose([RandomFlip(p=1.0), RandomCropScale(p=1.0)])(sample, rng(seed))
+        return out, A @ flip_matrix(w), True
+    raise AssertionError(case)
+
+
+CASES = [("identity", 0), ("flip", 0), ("resize", 0)] + [("crop", s) for s in SEEDS] + [("flip+crop", 5)]
+CASE_IDS = [f"{c}-{s}" for c, s in CASES]
+
+
+def apply_pixel_map(M: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    return uv @ M[:2, :2].T + M[:2, 2]
+
+
+# --- 1. 3D boxes project where the raw label and P2 put them ---------------------------------------------
+
+
+@pytest.mark.parametrize("frame_id", FRAMES)
+@pytest.mark.parametrize(("case", "seed"), CASES, ids=CASE_IDS)
+def test_box_corners_project_where_the_raw_label_puts_them(kitti, frame_id, case, seed):
+    sample, raw = kitti[frame_id]
+    out, M, flipped = augment(case, seed, sample)
+    idx = out["raw_index"]
+    assert len(out["boxes_3d"]) == len(idx)
+    corners = box_corners(out["boxes_3d"])
+    uv, depth = project(transform_points(invert(out["cam_to_frame"]), corners.reshape(-1, 3)), out["K"])
+    rect = raw.corners_rect[idx]
+    if flipped:
+        rect = rect[:, FLIP_CORNER_PERM]
+    hom = np.concatenate([rect.reshape(-1, 3), np.ones((rect.size // 3, 1))], axis=1) @ raw.P2.T
+    expected = apply_pixel_map(M, hom[:, :2] / hom[:, 2:])
+    assert np.all(depth > 0) and np.all(hom[:, 2] > 0)
+    np.testing.assert_allclose(uv, expected, rtol=0, atol=1e-3)
+
+
+@pytest.mark.parametrize("frame_id", FRAMES)
+@pytest.mark.parametrize(("case", "seed"), CASES, ids=CASE_IDS)
+def test_intrinsics_are_the_pixel_map_applied_to_the_raw_camera(kitti, frame_id, case, seed):
+    sample, _ = kitti[frame_id]
+    out, M, flipped = augment(case, seed, sample)
+    # A crop or resize is K' = A K; a flip is K' = F K diag(-1, 1, 1) (the mirrored scene, x_cam -> -x_cam).
+    expected = M @ sample["K"] @ (np.diag([-1.0, 1.0, 1.0]) if flipped else np.eye(3))
+    np.testing.assert_allclose(out["K"], expected, rtol=1e-12, atol=1e-9)
+    np.testing.assert_array_equal(out["cam_to_frame"], sample["cam_to_frame"])
+    assert np.linalg.det(out["lidar_to_frame"][:3, :3]) == pytest.approx(-1.0 if flipped else 1.0)
+
+
+# --- 2. the depth-index map is the one made afresh from the raw scan --------------------------------------
+
+
+@pytest.mark.parametrize("frame_id", FRAMES)
+@pytest.mark.parametrize(("case", "seed"), CASES, ids=CASE_IDS)
+def test_depth_index_is_made_afresh_from_the_raw_scan(kitti, frame_id, case, seed):
+    sample, raw = kitti[frame_id]
+    out, _, _ = augment(case, seed, sample)
+    points = transform_points(out["lidar_to_frame"], raw.velo)
+    np.testing.assert_array_equal(out["points"], points)  # bit for bit: a mirror is an exact negation
+    size = out["image"].shape[:2]
+    di = make_image_labels(points, out["K"], size, out["cam_to_frame"], CONFIG)
+    assert out["depth_index"].dtype == np.int16 and out["depth_index"].shape == feature_shape(size, 4)
+    np.testing.assert_array_equal(out["depth_index"], di)
+    np.testing.assert_array_equal(out["frustum_occupancy"], frustum_occupancy(di, CONFIG.bins.num_bins))
+    assert np.count_nonzero(di >= 0) > 1000  # the map is not trivially empty
+
+
+@pytest.mark.parametrize(("case", "seed"), CASES, ids=CASE_IDS)
+def test_points_stay_in_their_boxes(kitti, case, seed):
+    sample, _ = kitti["000000"]
+    out, _, _ = augment(case, seed, sample)
+    counts = points_in_boxes(sample["points"], sample["boxes_3d"])[out["raw_index"]]
+    np.testing.assert_array_equal(points_in_boxes(out["points"], out["boxes_3d"]), counts)
+    assert counts.sum() > 100
+
+
+def test_flip_of_the_depth_map_agrees_when_the_width_is_a_multiple_of_the_stride(kitti):
+    # Frame 000000 is 1224 = 306 * 4 wide: cell j mirrors to cell Wf-1-j, up to points on pixel boundaries.
+    sample, _ = kitti["000000"]
+    out = RandomFlip(p=1.0)(sample, rng(0))
+    mirrored = sample["depth_index"][:, ::-1]
+    valid = (mirrored >= 0) | (out["depth_index"] >= 0)
+    assert np.mean(mirrored[valid] == out["depth_index"][valid]) > 0.99
+
+
+def test_flip_of_the_depth_map_is_wrong_when_the_width_is_not_a_multiple_of_the_stride(kitti):
+    # Frame 000001 is 1242 = 310 * 4 + 2 wide: mirroring the label map would shift every cell by half a cell.
+    sample, _ = kitti["000001"]
+    out = RandomFlip(p=1.0)(sample, rng(0))
+    mirrored = sample["depth_index"][:, ::-1]
+    valid = (mirrored >= 0) | (out["depth_index"] >= 0)
+    assert np.mean(mirrored[valid] == out["depth_index"][valid]) < 0.9
+
+
+# --- 3. the voxel grid is the one made afresh from the raw scan ------------------------------------------
+
+
+@pytest.mark.parametrize("frame_id", FRAMES)
+@pytest.mark.parametrize(("case", "seed"), [("flip", 0), ("crop", 0), ("flip+crop", 5)])
+def test_voxel_occupancy_is_made_afresh_from_the_raw_scan(kitti, frame_id, case, seed):
+    sample, raw = kitti[frame_id]
+    out, _, _ = augment(case, seed, sample)
+    L = out["lidar_to_frame"]
+    np.testing.assert_array_equal(out["point_origins"], L[:3, 3])
+    fresh = voxel_occupancy(transform_points(L, raw.velo), L[:3, 3], CONFIG.grid)
+    assert out["voxel_occupancy"].dtype == np.int8
+    np.testing.assert_array_equal(out["voxel_occupancy"], fresh)
+
+
+def test_flip_of_an_asymmetric_grid_is_recomputed(kitti):
+    sample, raw = kitti["000006"]
+    grid = VoxelGrid((2.0, -20.0, -3.0), (46.8, 30.08, 1.0), 0.16)
+    assert not grid.is_y_symmetric()
+    config = LabelConfig(grid=grid)
+    s = dict(sample, label_config=config)
+    s["voxel_occupancy"] = voxel_occupancy(s["points"], s["point_origins"], grid)
+    out = RandomFlip(p=1.0)(s, rng(0))
+    L = out["lidar_to_frame"]
+    fresh = voxel_occupancy(transform_points(L, raw.velo), L[:3, 3], grid)
+    np.testing.assert_array_equal(out["voxel_occupancy"], fresh)
+    assert not np.array_equal(out["voxel_occupancy"], s["voxel_occupancy"][:, ::-1])  # reversal is wrong here
+    # the image labels follow the same config
+    di = make_image_labels(
+        transform_points(L, raw.velo), out["K"], out["image"].shape[:2], s["cam_to_frame"], config
+    )
+    np.testing.assert_array_equal(out["depth_index"], di)
+
+
+def test_flip_with_camera_ray_origins(kitti_root):
+    config = LabelConfig(ray_origin="camera")
+    sample, raw = build_sample(kitti_root, "000003", config)
+    out = RandomFlip(p=1.0)(sample, rng(0))
+    points = transform_points(out["lidar_to_frame"], raw.velo)
+    fresh = voxel_occupancy(points, out["cam_to_frame"][:3, 3], config.grid)
+    np.testing.assert_array_equal(out["voxel_occupancy"], fresh)
+
+
+# --- 4. images -------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("frame_id", FRAMES)
+@pytest.mark.parametrize(("case", "seed"), CASES, ids=CASE_IDS)
+def test_image_is_the_warp_given_by_the_sample_intrinsics(kitti, frame_id, case, seed):
+    sample, raw = kitti[frame_id]
+    out, _, flipped = augment(case, seed, sample)
+    source, K = raw.image, sample["K"]
+    if flipped:
+        source, K = raw.image[:, ::-1], flip_intrinsics(K, raw.image.shape[1])
+    A = out["K"] @ np.linalg.inv(K)  # the sample's pixel map, recovered from its camera
+    np.testing.assert_allclose(A[[0, 1, 2, 2, 2], [1, 0, 0, 1, 2]], [0, 0, 0, 0, 1], atol=1e-12)
+    assert A[0, 0] == pytest.approx(A[1, 1], rel=1e-12)
+    assert out["image"].dtype == np.uint8 and out["image"].flags.c_contiguous
+    if case in ("identity", "flip"):
+        np.testing.assert_allclose(A, np.eye(3), atol=1e-12)
+        np.testing.assert_array_equal(out["image"], source)
+        return
+    h_out, w_out = out["image"].shape[:2]
+    assert (h_out, w_out) == (384, 1280)
+    warped = cv2.warpAffine(
+        source, A[:2], (w_out, h_out), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0
+    )
+    np.testing.assert_array_equal(out["image"], warped)
+
+
+def test_crop_keeps_pixel_centres():
+    # The window centre goes to the output centre and the window's outer pixel edges to the output's.
+    A = crop_scale_matrix((300.25, 180.0), 640.0, (384, 1280))
+    assert A[0, 0] == A[1, 1] == 2.0
+    np.testing.assert_allclose(A[:2] @ [300.25, 180.0, 1.0], [639.5, 191.5])
+    np.testing.assert_allclose(A[:2] @ [300.25 - 320.0, 180.0, 1.0], [-0.5, 191.5])
+    # A resize is u' = s (u + 0.5) - 0.5 horizontally (CONVENTIONS, 'Boxes'), centred vertically.
+    R = resize_matrix((375, 1242), (384, 1280))
+    s = 1280 / 1242
+    np.testing.assert_allclose(R, [[s, 0, s * 0.5 - 0.5], [0, s, 191.5 - s * 187.0], [0, 0, 1]], atol=1e-12)
+
+
+# --- 5. 2D boxes and angles ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("frame_id", FRAMES)
+def test_flip_of_2d_boxes_and_angles(kitti, frame_id):
+    sample, raw = kitti[frame_id]
+    out = RandomFlip(p=1.0)(sample, rng(0))
+    w = raw.image.shape[1]
+    b = raw.bbox
+    np.testing.assert_array_equal(
+        out["boxes_2d"], np.stack([w - 1 - b[:, 2], b[:, 1], w - 1 - b[:, 0], b[:, 3]], 1)
+    )
+    g = raw.ignore
+    expected_ignore = np.stack([w - 1 - g[:, 2], g[:, 1], w - 1 - g[:, 0], g[:, 3]], 1)
+    np.testing.assert_array_equal(out["ignore_boxes_2d"], expected_ignore)
+    np.testing.assert_array_equal(out["rotation_y"], wrap_angle(np.pi - raw.rotation_y))
+    np.testing.assert_array_equal(out["alpha"], wrap_angle(np.pi - raw.alpha))
+    assert np.all((out["rotation_y"] >= -np.pi) & (out["rotation_y"] < np.pi))
+    # the 3D yaw agrees with KITTI's rotation_y after the flip too (yaw = -ry - pi/2 for KITTI's frame)
+    np.testing.assert_allclose(np.cos(out["boxes_3d"][:, 6] + out["rotation_y"] + np.pi / 2), 1.0, atol=1e-12)
+    for k in ("labels", "truncation", "occlusion", "raw_index"):
+        np.testing.assert_array_equal(out[k], sample[k])
+
+
+@pytest.mark.parametrize("frame_id", FRAMES)
+@pytest.mark.parametrize("seed", SEEDS)
+def test_crop_of_2d_boxes_clips_and_drops_by_the_documented_rule(kitti, frame_id, seed):
+    sample, raw = kitti[frame_id]
+    t = RandomCropScale(p=1.0)
+    A = t.sample_params(sample, rng(seed))["matrix"]
+    out = t(sample, rng(seed))
+    h, w = 384, 1280
+    full = np.concatenate([apply_pixel_map(A, raw.bbox[:, :2]), apply_pixel_map(A, raw.bbox[:, 2:])], axis=1)
+    clipped = np.clip(full, -0.5, [w - 0.5, h - 0.5, w - 0.5, h - 0.5])
+    area = np.prod(np.clip(clipped[:, 2:] - clipped[:, :2], 0, None), axis=1)
+    fraction = area / np.prod(full[:, 2:] - full[:, :2], axis=1)
+    keep = (area > 0) & (fraction >= DEFAULT_MIN_VISIBLE)
+    np.testing.assert_array_equal(out["raw_index"], np.flatnonzero(keep))
+    np.testing.assert_allclose(out["boxes_2d"], clipped[keep], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(out["visible_fraction"], fraction[keep], rtol=1e-12)
+    for k in object_keys(out):
+        assert len(out[k]) == keep.sum(), k
+    np.testing.assert_array_equal(out["rotation_y"], raw.rotation_y[keep])
+    np.testing.assert_array_equal(out["alpha"], raw.alpha[keep])
+    ign = out["ignore_boxes_2d"]
+    assert np.all(ign[:, 2] > ign[:, 0]) and np.all(ign[:, 3] > ign[:, 1])
+    assert np.all(ign >= -0.5) and np.all(ign[:, [0, 2]] <= w - 0.5) and np.all(ign[:, [1, 3]] <= h - 0.5)
+
+
+def test_objects_leaving_the_crop_are_dropped_from_every_per_object_array(kitti):
+    sample, raw = kitti["000006"]
+    # A window over u in [0, 530] (its outer edges map to the output's): car 0 (u 548..572) leaves the image,
+    # car 1 (u 505..575) keeps 35 % of its box, cars 2 and 3 stay whole; both DontCare regions (u > 578) go.
+    A = crop_scale_matrix((265.0, 187.0), 530.0, (384, 1280))
+    out = affine_sample_leaves(sample, A, (384, 1280), min_visible=0.5)
+    np.testing.assert_array_equal(out["raw_index"], [2, 3])
+    for k in object_keys(sample):
+        assert k in out and len(out[k]) == 2, k
+    np.testing.assert_array_equal(out["boxes_3d"], sample["boxes_3d"][[2, 3]])
+    np.testing.assert_array_equal(out["labels"], sample["labels"][[2, 3]])
+    np.testing.assert_array_equal(out["visible_fraction"], [1.0, 1.0])
+    assert out["ignore_boxes_2d"].shape == (0, 4)
+    lenient = affine_sample_leaves(sample, A, (384, 1280), min_visible=0.0)
+    np.testing.assert_array_equal(lenient["raw_index"], [1, 2, 3])
+    b = raw.bbox[1]
+    assert lenient["visible_fraction"][0] == pytest.approx((530.0 - b[0]) / (b[2] - b[0]), rel=1e-9)
+    assert lenient["boxes_2d"][0, 2] == 1280 - 0.5  # clipped to the output's outer pixel edge
+    # A second crop inside the first multiplies the visible fraction: it stays relative to the object's
+    # original 2D box, exactly as one crop by the composed map gives.
+    B = crop_scale_matrix((639.5, 191.5), 960.0, (384, 1280))
+    twice = affine_sample_leaves(lenient, B, (384, 1280), min_visible=0.0)
+    once = affine_sample_leaves(sample, B @ A, (384, 1280), min_visible=0.0)
+    np.testing.assert_array_equal(twice["raw_index"], once["raw_index"])
+    np.testing.assert_allclose(twice["visible_fraction"], once["visible_fraction"], rtol=1e-9)
+    np.testing.assert_allclose(twice["boxes_2d"], once["boxes_2d"], rtol=0, atol=1e-9)
+
+
+# --- 6. purity, determinism, p ---------------------------------------------------------------------------
+
+
+def _assert_same(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for k in a:
+        if isinstance(a[k], np.ndarray):
+            assert a[k].dtype == b[k].dtype, k
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+        else:
+            assert a[k] == b[k], k
+
+
+TRANSFORMS = {
+    "flip": RandomFlip(p=1.0),
+    "crop": RandomCropScale(p=1.0),
+    "resize": Resize(),
+    "compose": Compose([RandomFlip(), RandomCropScale()]),
+}
+
+
+@pytest.mark.parametrize("name", TRANSFORMS)
+def test_input_is_not_mutated_and_same_seed_gives_same_output(kitti, name):
+    sample, _ = kitti["000001"]
+    before = copy.deepcopy(sample)
+    t = TRANSFORMS[name]
+    first = t(sample, rng(7))
+    _assert_same(sample, before)
+    _assert_same(first, t(sample, rng(7)))
+    assert first is not sample
+
+
+def test_p_zero(kitti):
+    sample, _ = kitti["000003"]
+    out = RandomFlip(p=0.0)(sample, rng(0))
+    assert out is not sample and out.keys() == sample.keys()
+    assert all(out[k] is sample[k] for k in sample)
+    # GUPNet warps every image to its input size: an unfired crop is exactly Resize.
+    _assert_same(RandomCropScale(p=0.0)(sample, rng(0)), Resize()(sample, rng(0)))
+
+
+def test_resize_to_own_size_is_the_identity(kitti):
+    sample, _ = kitti["000006"]
+    h, w = sample["image"].shape[:2]
+    out = Resize((h, w))(sample, rng(0))
+    np.testing.assert_array_equal(resize_matrix((h, w), (h, w)), np.eye(3))
+    np.testing.assert_array_equal(out.pop("visible_fraction"), np.ones(len(sample["boxes_2d"])))
+    _assert_same(out, sample)
+
+
+def test_flip_twice_restores_the_sample(kitti):
+    sample, _ = kitti["000001"]
+    twice = flip_sample_leaves(flip_sample_leaves(sample))
+    # negations and reversals undo exactly; W - 1 - (W - 1 - x) only to rounding
+    for k in ("image", "points", "point_origins", "lidar_to_frame", "depth_index", "voxel_occupancy"):
+        np.testing.assert_array_equal(twice[k], sample[k], err_msg=k)
+    for k in ("K", "boxes_2d", "ignore_boxes_2d", "rotation_y", "alpha"):
+        np.testing.assert_allclose(twice[k], sample[k], rtol=0, atol=1e-9, err_msg=k)
+    np.testing.assert_allclose(np.cos(twice["boxes_3d"][:, 6] - sample["boxes_3d"][:, 6]), 1.0, atol=1e-12)
+
+
+def test_crop_parameters_follow_gupnet():
+    sample = {"image": np.zeros((375, 1242, 3), np.uint8), "K": np.eye(3)}
+    t = RandomCropScale(scale=0.4, shift=0.1, p=1.0)
+    params = [t.sample_params(sample, rng(s)) for s in range(400)]
+    factor = np.array([p["factor"] for p in params])
+    centre = np.array([p["centre"] for p in params])
+    assert np.all((factor >= 0.6) & (factor <= 1.4)) and np.any(factor == 0.6) and np.any(factor == 1.4)
+    offset = (centre - [620.5, 187.0]) / [1242, 375]
+    assert np.all(np.abs(offset) <= 0.2 + 1e-12) and np.any(np.abs(offset) > 0.19)
+    for p in params[:20]:
+        A = p["matrix"]
+        assert A[0, 0] == A[1, 1] == pytest.approx(1280 / (1242 * p["factor"]))
+        np.testing.assert_allclose(A[:2] @ [*p["centre"], 1.0], [639.5, 191.5], atol=1e-9)
+    unfired = RandomCropScale(p=0.0).sample_params(sample, rng(0))
+    assert not unfired["crop"] and unfired["factor"] == 1.0
+    np.testing.assert_array_equal(unfired["matrix"], resize_matrix((375, 1242), (384, 1280)))
+
+
+def test_transform_base_class_split():
+    class Shift(Transform):
+        def sample_params(self, sample, rng):
+            return {"dx": float(rng.integers(1, 5))}
+
+        def apply(self, sample, params):
+            return dict(sample, K=sample["K"] + [[0, 0, params["dx"]], [0, 0, 0], [0, 0, 0]])
+
+    sample = {"image": np.zeros((4, 4, 3), np.uint8), "K": np.eye(3)}
+    out = Compose([Shift(), Shift()])(sample, rng(0))
+    g = rng(0)
+    dx = Shift().sample_params(sample, g)["dx"] + Shift().sample_params(sample, g)["dx"]
+    assert out["K"][0, 2] == dx and sample["K"][0, 2] == 0
+
+
+# --- errors ----------------------------------------------------------------------------------------------
+
+
+def test_errors(kitti):
+    sample, _ = kitti["000000"]
+    with pytest.raises(ValueError, match="p must be"):
+        RandomFlip(p=1.5)
+    with pytest.raises(ValueError, match="scale"):
+        RandomCropScale(scale=1.0)
+    with pytest.raises(TypeError, match="Generator"):
+        RandomFlip(p=1.0)(sample, 0)
+    with pytest.raises(ValueError, match="label_config"):
+        flip_sample_leaves({k: v for k, v in sample.items() if k != "label_config"})
+    with pytest.raises(ValueError, match="points"):
+        affine_sample_leaves({k: v for k, v in sample.items() if k != "points"}, np.eye(3), (370, 1224))
+    asym = LabelConfig(grid=VoxelGrid((2.0, -20.0, -3.0), (46.8, 30.08, 1.0), 0.16))
+    bare = {"image": sample["image"], "K": sample["K"], "label_config": asym}
+    with pytest.raises(ValueError, match="points"):
+        flip_sample_leaves(dict(bare, voxel_occupancy=np.zeros(asym.grid.shape, np.int8)))
+    shifted = sample["cam_to_frame"].copy()
+    shifted[1, 3] = 0.1  # the frame's y = 0 plane off the camera's x_cam = 0 plane: a flip is not y -> -y
+    with pytest.raises(ValueError, match="x_cam = 0"):
+        flip_sample_leaves(dict(sample, cam_to_frame=shifted))
+    with pytest.raises(ValueError, match="positive"):
+        affine_sample_leaves(sample, flip_matrix(1224), (370, 1224))
+    with pytest.raises(ValueError, match="disagree"):
+        RandomFlip(p=1.0)(dict(sample, alpha=sample["alpha"][:-1]), rng(0))
