@@ -14,6 +14,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from occdata.geometry import (
     KittiCalibration,
@@ -295,6 +297,11 @@ def test_flip_of_an_asymmetric_grid_is_recomputed(kitti):
     np.testing.assert_array_equal(out["depth_index"], di)
 
 
+def test_flip_reversal_equals_recomputation_on_a_symmetric_grid(kitti):
+    sample, _ = kitti["000003"]
+    _assert_same(RandomFlip(p=1.0, recompute_voxels=True)(sample, rng(0)), RandomFlip(p=1.0)(sample, rng(0)))
+
+
 def test_flip_with_camera_ray_origins(kitti_root):
     config = LabelConfig(ray_origin="camera")
     sample, raw = build_sample(kitti_root, "000003", config)
@@ -341,6 +348,51 @@ def test_crop_keeps_pixel_centres():
     R = resize_matrix((375, 1242), (384, 1280))
     s = 1280 / 1242
     np.testing.assert_allclose(R, [[s, 0, s * 0.5 - 0.5], [0, s, 191.5 - s * 187.0], [0, 0, 1]], atol=1e-12)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    cu=st.floats(-200, 1400),
+    cv=st.floats(-100, 500),
+    width=st.floats(50, 3000),
+    h_out=st.integers(1, 600),
+    w_out=st.integers(1, 1500),
+    boxes=st.lists(
+        st.tuples(st.floats(-300, 1500), st.floats(-300, 700), st.floats(0, 400), st.floats(0, 300)),
+        max_size=8,
+    ),
+    min_visible=st.floats(0, 1),
+)
+def test_affine_object_filter_properties(cu, cv, width, h_out, w_out, boxes, min_visible):
+    b = np.array([[x, y, x + bw, y + bh] for x, y, bw, bh in boxes], dtype=np.float64).reshape(-1, 4)
+    sample = {
+        "image": np.zeros((8, 10, 3), np.uint8),
+        "K": np.eye(3),
+        "boxes_2d": b,
+        "labels": np.arange(len(b)),
+    }
+    A = crop_scale_matrix((cu, cv), width, (h_out, w_out))
+    # the window's horizontal extent maps onto the output's outer pixel edges, its centre to the centre
+    np.testing.assert_allclose(
+        A[0, 0] * np.array([cu - width / 2, cu + width / 2]) + A[0, 2], [-0.5, w_out - 0.5]
+    )
+    np.testing.assert_allclose(A[:2] @ [cu, cv, 1.0], [(w_out - 1) / 2, (h_out - 1) / 2], atol=1e-9)
+    out = affine_sample_leaves(sample, A, (h_out, w_out), min_visible=min_visible)
+    kept = out["labels"]
+    assert out["image"].shape == (h_out, w_out, 3) and len(out["boxes_2d"]) == len(kept)
+    ob = out["boxes_2d"]
+    assert np.all(ob[:, 2] > ob[:, 0]) and np.all(ob[:, 3] > ob[:, 1])
+    assert (
+        np.all(ob >= -0.5) and np.all(ob[:, [0, 2]] <= w_out - 0.5) and np.all(ob[:, [1, 3]] <= h_out - 0.5)
+    )
+    assert np.all(out["visible_fraction"] >= min_visible) and np.all(out["visible_fraction"] <= 1.0 + 1e-12)
+    # a dropped object is one without visible area, or below the threshold
+    full = np.concatenate([apply_pixel_map(A, b[:, :2]), apply_pixel_map(A, b[:, 2:])], axis=1)
+    for i in np.setdiff1d(np.arange(len(b)), kept):
+        c = np.clip(full[i], -0.5, [w_out - 0.5, h_out - 0.5, w_out - 0.5, h_out - 0.5])
+        area = max(c[2] - c[0], 0) * max(c[3] - c[1], 0)
+        whole = (full[i, 2] - full[i, 0]) * (full[i, 3] - full[i, 1])
+        assert area <= 0 or area < min_visible * whole
 
 
 # --- 5. 2D boxes and angles ------------------------------------------------------------------------------

@@ -230,9 +230,10 @@ def _check_flip_plane(cam_to_frame: np.ndarray) -> None:
     """Raise unless the mirror y -> -y of the frame is the image flip, i.e. cam_to_frame survives a flip.
 
     The flipped camera sees the mirrored scene with x_cam negated, so the flipped sample's cam_to_frame is
-    MIRROR_Y @ C @ diag(-1, 1, 1, 1); it equals C exactly when the frame's y axis is -x_cam (row 1 of the
-    rotation is (-1, 0, 0), rows 0 and 2 have no x_cam component) and the frame's origin lies in x_cam = 0
-    (translation y = 0), which is how CONVENTIONS defines the frame.
+    MIRROR_Y @ C @ diag(-1, 1, 1, 1); it equals C exactly when the frame's y axis is along x_cam (row 1 of
+    the rotation is (+-1, 0, 0), so rows 0 and 2 have no x_cam component) and the frame's origin lies in
+    x_cam = 0 (translation y = 0). CONVENTIONS' frame (y = -x_cam, origin in x_cam = 0) is such a frame, and
+    the ones occdata.geometry builds satisfy it to the last bit (the entries are exact zeros).
     """
     C = check_transform(cam_to_frame, "cam_to_frame")
     mirrored = MIRROR_Y @ C @ np.diag([-1.0, 1.0, 1.0, 1.0])
@@ -252,13 +253,18 @@ def _mirror_y(points: np.ndarray) -> np.ndarray:
     return out
 
 
-def flip_sample_leaves(sample: Mapping[str, Any]) -> Sample:
+def flip_sample_leaves(sample: Mapping[str, Any], recompute_voxels: bool = False) -> Sample:
     """Flip a sample horizontally: the image u -> W - 1 - u, the scene y -> -y (CONVENTIONS, 'Boxes').
 
     Parameters
     ----------
     sample : dict
         A sample (see the module docstring). Not modified.
+    recompute_voxels : bool
+        Recompute voxel_occupancy from the mirrored points even when the grid is y-symmetric. The reversal
+        is exact in real arithmetic; in floating point the two could differ only where a point or a ray's
+        crossing lies within an ulp of a voxel plane (never seen on real scans), at the price of one ray
+        traversal (~0.05-0.3 s for a KITTI scan).
 
     Returns
     -------
@@ -302,7 +308,7 @@ def flip_sample_leaves(sample: Mapping[str, Any]) -> Sample:
             raise ValueError(
                 f"voxel_occupancy has shape {vox.shape}, the label_config grid {config.grid.shape}"
             )
-        if config.grid.is_y_symmetric():
+        if config.grid.is_y_symmetric() and not recompute_voxels:
             # Voxel iy covers [ymin + iy s, ymin + (iy+1) s); with ymin = -ymax its mirror is voxel Y-1-iy.
             out["voxel_occupancy"] = np.ascontiguousarray(vox[:, ::-1, :])
         else:

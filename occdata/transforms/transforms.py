@@ -79,10 +79,14 @@ class RandomFlip(Transform):
     p : float
         Probability of flipping; ``p = 1`` always flips, ``p = 0`` never (the output is then a new dict
         holding the input's leaves).
+    recompute_voxels : bool
+        Recompute the voxel grid from the mirrored points even when its y range is symmetric (see
+        :func:`~occdata.transforms.functional.flip_sample_leaves`).
     """
 
-    def __init__(self, p: float = 0.5):
+    def __init__(self, p: float = 0.5, recompute_voxels: bool = False):
         self.p = _check_probability(p)
+        self.recompute_voxels = bool(recompute_voxels)
 
     def sample_params(self, sample: Mapping[str, Any], rng: np.random.Generator) -> Params:
         # One draw whatever p is (as GUPNet): the random stream does not depend on p being 0 or 1.
@@ -92,10 +96,10 @@ class RandomFlip(Transform):
         if not params["flip"]:
             image_size(sample)
             return dict(sample)
-        return flip_sample_leaves(sample)
+        return flip_sample_leaves(sample, recompute_voxels=self.recompute_voxels)
 
     def __repr__(self) -> str:
-        return f"RandomFlip(p={self.p})"
+        return f"RandomFlip(p={self.p}, recompute_voxels={self.recompute_voxels})"
 
 
 class Resize(Transform):
