@@ -42,6 +42,7 @@ from occdata.transforms import (
     Transform,
     affine_sample_leaves,
     crop_scale_matrix,
+    filter_objects,
     flip_sample_leaves,
     object_keys,
     resize_matrix,
@@ -520,6 +521,21 @@ def test_resize_to_own_size_is_the_identity(kitti):
     np.testing.assert_array_equal(resize_matrix((h, w), (h, w)), np.eye(3))
     np.testing.assert_array_equal(out.pop("visible_fraction"), np.ones(len(sample["boxes_2d"])))
     _assert_same(out, sample)
+
+
+def test_samples_without_pixels_and_with_an_image_size(kitti):
+    sample, _ = kitti["000006"]
+    two = filter_objects(sample, [True, True, False, False])  # M = 2: as many rows as image_size has
+    two["image_size"] = np.array(two["image"].shape[:2])
+    bare = {k: v for k, v in two.items() if k != "image"}
+    for t in (RandomFlip(p=1.0), RandomCropScale(p=1.0), Resize()):
+        full, part = t(two, rng(3)), t(bare, rng(3))
+        np.testing.assert_array_equal(full["image_size"], full["image"].shape[:2])
+        assert full["image_size"].dtype == two["image_size"].dtype
+        del full["image"]
+        _assert_same(part, full)
+    with pytest.raises(ValueError, match="disagrees"):
+        RandomFlip(p=1.0)(dict(two, image_size=(1, 1)), rng(0))
 
 
 def test_flip_twice_restores_the_sample(kitti):

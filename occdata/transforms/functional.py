@@ -6,8 +6,9 @@ with their shapes, dtypes and frames (../shared/CONVENTIONS.md):
 ==================== ============== ======= ============================================================
 key                  shape          dtype   meaning
 ==================== ============== ======= ============================================================
-image                (H, W, 3)      uint8   RGB image (required)
-K                    (3, 3)         float64 intrinsics of ``image`` (required)
+image                (H, W, 3)      uint8   RGB image
+image_size           (2,)           int     (H, W) of the image; follows a crop / resize
+K                    (3, 3)         float64 intrinsics of the image (required)
 cam_to_frame         (4, 4)         float64 image camera (OpenCV axes) -> sample frame
 lidar_to_frame       (4, 4)         float64 raw LiDAR -> sample frame (determinant -1 after a flip)
 boxes_3d             (M, 7)         float64 (x, y, z, l, w, h, yaw), sample frame, metres / radians
@@ -24,9 +25,11 @@ voxel_occupancy      (X, Y, Z)      int8    CONVENTIONS 'Voxel occupancy'
 label_config         --             --      occdata.labels.LabelConfig; never transformed
 ==================== ============== ======= ============================================================
 
-Any key may be absent except ``image`` and ``K``; only what is present is transformed. Keys not listed pass
-through unchanged, except that an unknown array whose first dimension equals the number of objects M is
-taken to be a per-object array and follows the object filter (see :func:`object_keys`).
+Any key may be absent except ``K`` and one of ``image`` / ``image_size`` (a sample without pixels is
+transformed all the same: its size says what the image would be); only what is present is transformed.
+Keys not listed pass through unchanged (``index``, ``frame_id``, ...), except that an unknown array whose
+first dimension equals the number of objects M is taken to be a per-object array and follows the object
+filter (see :func:`object_keys`).
 
 Every function returns a new dict and never writes into its input; leaves that a transform does not change
 are shared with the input, not copied.
@@ -76,6 +79,9 @@ OBJECT_KEYS = (
 NON_OBJECT_KEYS = frozenset(
     {
         "image",
+        "image_size",
+        "index",
+        "frame_id",
         "K",
         "cam_to_frame",
         "lidar_to_frame",
@@ -111,11 +117,37 @@ def check_image(image: np.ndarray) -> tuple[int, int]:
 
 
 def image_size(sample: Mapping[str, Any]) -> tuple[int, int]:
-    """``(H, W)`` of the sample's image; raises ValueError if the sample has no image or no K."""
-    for key in ("image", "K"):
-        if key not in sample:
-            raise ValueError(f"a sample must hold {key!r}; it has {sorted(sample)}")
-    return check_image(sample["image"])
+    """``(H, W)`` of the sample's image, from ``image`` or, for a sample without pixels, ``image_size``.
+
+    Raises ValueError if the sample has no K, neither an image nor an image size, or two sizes that disagree.
+    """
+    if "K" not in sample:
+        raise ValueError(f"a sample must hold 'K'; it has {sorted(sample)}")
+    if "image" in sample:
+        size = check_image(sample["image"])
+        if "image_size" in sample and _size_of(sample["image_size"]) != size:
+            raise ValueError(f"image_size {sample['image_size']!r} disagrees with the image's {size}")
+        return size
+    if "image_size" in sample:
+        return _size_of(sample["image_size"])
+    raise ValueError(f"a sample must hold 'image' (or 'image_size'); it has {sorted(sample)}")
+
+
+def _size_of(value) -> tuple[int, int]:
+    try:
+        h, w = (int(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"image_size must be (H, W), got {value!r}") from None
+    if h < 1 or w < 1:
+        raise ValueError(f"image_size must be positive, got {value!r}")
+    return h, w
+
+
+def _with_size(value, size: tuple[int, int]):
+    """``size`` in the container type of ``value`` (tuple, list or numpy array of the same dtype)."""
+    if isinstance(value, np.ndarray):
+        return np.array(size, dtype=value.dtype)
+    return type(value)(size) if isinstance(value, (tuple, list)) else size
 
 
 def num_objects(sample: Mapping[str, Any]) -> int | None:
@@ -271,7 +303,7 @@ def flip_sample_leaves(sample: Mapping[str, Any], recompute_voxels: bool = False
     dict
         A new sample, with
 
-        - image: ``image[:, ::-1]`` (C-contiguous copy);
+        - image: ``image[:, ::-1]`` (C-contiguous copy); image_size unchanged;
         - K: :func:`~occdata.geometry.flip_intrinsics` (cx -> W - 1 - cx; closed form, exact);
         - boxes_2d, ignore_boxes_2d: (x1, x2) -> (W - 1 - x2, W - 1 - x1);
         - boxes_3d: y -> -y, yaw -> -yaw; rotation_y, alpha: a -> pi - a, wrapped to [-pi, pi);
@@ -284,7 +316,8 @@ def flip_sample_leaves(sample: Mapping[str, Any], recompute_voxels: bool = False
     h, w = image_size(sample)
     num_objects(sample)  # a flip drops nothing, but per-object arrays that disagree are a broken sample
     out = dict(sample)
-    out["image"] = np.ascontiguousarray(np.asarray(sample["image"])[:, ::-1])
+    if "image" in sample:
+        out["image"] = np.ascontiguousarray(np.asarray(sample["image"])[:, ::-1])
     out["K"] = flip_intrinsics(sample["K"], w)
     if "cam_to_frame" in sample:
         _check_flip_plane(sample["cam_to_frame"])
@@ -419,6 +452,7 @@ def affine_sample_leaves(
 
         - image: ``cv2.warpAffine(image, A[:2], (W_out, H_out), INTER_LINEAR, BORDER_CONSTANT, 0)``; OpenCV
           samples dst(x) = src(A^-1 x) at integer pixel coordinates, which is the pixel-centre convention;
+          image_size: out_size (in the input's container type);
         - K: ``A @ K``;
         - boxes_2d: A applied, then clipped to the output's extent [-0.5, W_out - 0.5] x [-0.5, H_out - 0.5];
         - visible_fraction (M,) float64: the clipped box's area over the unclipped one's, multiplied into any
@@ -440,14 +474,17 @@ def affine_sample_leaves(
         raise ValueError(f"min_visible must lie in [0, 1], got {min_visible!r}")
     image_size(sample)
     out = dict(sample)
-    out["image"] = cv2.warpAffine(
-        np.ascontiguousarray(sample["image"]),
-        A[:2],
-        (w_out, h_out),
-        flags=cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_CONSTANT,
-        borderValue=0,
-    )
+    if "image" in sample:
+        out["image"] = cv2.warpAffine(
+            np.ascontiguousarray(sample["image"]),
+            A[:2],
+            (w_out, h_out),
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0,
+        )
+    if "image_size" in sample:
+        out["image_size"] = _with_size(sample["image_size"], (h_out, w_out))
     out["K"] = affine_intrinsics(check_intrinsics(sample["K"]), A)
     if "ignore_boxes_2d" in sample:
         ign = clip_boxes_2d(affine_boxes_2d(sample["ignore_boxes_2d"], A), (h_out, w_out))
