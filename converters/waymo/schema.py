@@ -131,7 +131,7 @@ def _file_descriptor() -> descriptor_pb2.FileDescriptorProto:
         ],
     )
     association = _message("Association", [_field("laser_object_id", 1, "string")])
-    # Not declared (kept as unknown fields): laser_keypoints = 8, camera_keypoints = 9 (oneof keypoints_oneof).
+    # Not declared (kept as unknown fields): laser_keypoints = 8, camera_keypoints = 9 (oneof).
     label = _message(
         "Label",
         [
@@ -152,7 +152,11 @@ def _file_descriptor() -> descriptor_pb2.FileDescriptorProto:
     )
     polygon = _message(
         "Polygon2dProto",
-        [_field("x", 1, "double", repeated=True), _field("y", 2, "double", repeated=True), _field("id", 3, "string")],
+        [
+            _field("x", 1, "double", repeated=True),
+            _field("y", 2, "double", repeated=True),
+            _field("id", 3, "string"),
+        ],
     )
 
     # --- dataset.proto -------------------------------------------------------------------------------------

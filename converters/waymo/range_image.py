@@ -1,0 +1,449 @@
+"""Waymo range images -> points, in pure numpy (the conventions of the official ``range_image_utils``).
+
+Layout of a range image (H rows = beams, W columns = azimuth bins, C channels):
+
+- channels: 0 range (m; a pixel without a return has range <= 0 and is dropped), 1 intensity, 2 elongation,
+  3 is-in-no-label-zone.
+- row r has inclination ``incl[r]``, where ``incl`` is the calibration's ``beam_inclinations`` REVERSED (they
+  are stored ascending, row 0 is the highest beam), or, without an explicit list, the uniform cell centres
+  ``min + (i + 0.5) (max - min) / H``, i = 0..H-1, also reversed.
+- column c has, in the LiDAR frame, azimuth ``az[c] = pi - (2c + 1) pi / W - atan2(E[1, 0], E[0, 0])``, E the
+  LiDAR -> vehicle extrinsic: column 0 starts at the vehicle's -x direction (azimuth +pi in the vehicle frame)
+  and the columns go clockwise seen from above (decreasing azimuth). The yaw correction makes the columns
+  uniform in the VEHICLE frame's azimuth even for the side LiDARs, which are yawed by +-90 degrees.
+- the point in the LiDAR frame is ``r (cos az cos incl, sin az cos incl, sin incl)``, then mapped by E.
+- TOP LiDAR only: ``range_image_pose`` gives per pixel (roll, pitch, yaw, x, y, z) of vehicle -> world at the
+  instant the pixel was measured, rotation ``Rz(yaw) Ry(pitch) Rx(roll)``. A point is mapped by that pose to
+  the world, then by the inverse frame pose to the vehicle frame AT THE FRAME'S TIMESTAMP (this removes the
+  ego-motion smear of the 0.1 s spin). The second return shares the first return's pixel poses.
+
+Storage: v1 ``RangeImage.range_image_compressed`` (and ``range_image_pose_compressed``,
+``camera_projection_compressed``) is a zlib-compressed serialised ``MatrixFloat`` (``MatrixInt32``), whose
+``shape.dims`` are [H, W, C] and ``data`` the row-major values; v2 stores the same values as a flat ``values``
+list and a ``shape`` column.
+"""
+
+from __future__ import annotations
+
+import zlib
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from google.protobuf.message import DecodeError
+
+from occdata.errors import InputError
+
+from . import schema
+from .model import LaserCalibration, LaserScan, RangeImageReturn, Source
+
+__all__ = [
+    "PointCloud",
+    "beam_inclinations",
+    "column_azimuths",
+    "decode_matrix",
+    "encode_matrix",
+    "frame_point_cloud",
+    "pixel_pose_transforms",
+    "point_camera_projection",
+    "range_image_to_points",
+    "rotation_from_rpy",
+    "rpy_from_rotation",
+]
+
+_NO_SOURCE = Source("<range image>")
+
+
+def _fail(source: Source | None, message: str) -> InputError:
+    return (source or _NO_SOURCE).error(message)
+
+
+def decode_matrix(
+    blob: bytes,
+    kind: str = "float",
+    compressed: bool = True,
+    channels: int | None = None,
+    source: Source | None = None,
+    what: str = "range image",
+) -> np.ndarray:
+    """Decode a (zlib-compressed) serialised ``MatrixFloat`` / ``MatrixInt32`` into its shaped array.
+
+    Parameters
+    ----------
+    blob
+        The bytes of e.g. ``RangeImage.range_image_compressed``.
+    kind
+        'float' (MatrixFloat -> float32) or 'int32' (MatrixInt32 -> int32).
+    compressed
+        Whether ``blob`` is zlib-compressed (v1 ``*_compressed`` fields are).
+    channels
+        If given, the required size of the last dimension (4 for range images, 6 for poses and projections).
+    source, what
+        For error messages.
+
+    Returns
+    -------
+    ndarray, shape ``shape.dims`` (usually (H, W, C)), float32 or int32, C-contiguous.
+    """
+    try:
+        raw = zlib.decompress(blob) if compressed else blob
+    except zlib.error as e:
+        raise _fail(source, f"{what}: not zlib data ({e})") from None
+    cls = schema.MatrixFloat if kind == "float" else schema.MatrixInt32
+    msg = cls()
+    try:
+        msg.ParseFromString(raw)
+    except DecodeError as e:
+        raise _fail(source, f"{what}: not a serialised {cls.DESCRIPTOR.name} ({e})") from None
+    dims = tuple(int(d) for d in msg.shape.dims)
+    data = np.asarray(msg.data, dtype=np.float32 if kind == "float" else np.int32)
+    return _shaped(data, dims, channels, source, what)
+
+
+def _shaped(data: np.ndarray, dims: tuple[int, ...], channels: int | None, source, what: str) -> np.ndarray:
+    if len(dims) != 3 or any(d <= 0 for d in dims):
+        raise _fail(source, f"{what}: shape {list(dims)} is not [H, W, C] with positive sizes")
+    if data.size != int(np.prod(dims)):
+        raise _fail(source, f"{what}: {data.size} values do not fill its shape {list(dims)}")
+    if channels is not None and dims[2] != channels:
+        raise _fail(source, f"{what}: {dims[2]} channels, expected {channels}")
+    return data.reshape(dims)
+
+
+def encode_matrix(array: np.ndarray, compress: bool = True, level: int = 6) -> bytes:
+    """Inverse of :func:`decode_matrix`: a float32 array -> MatrixFloat, an integer array -> MatrixInt32.
+
+    Used by tests and simulations to write range images exactly as v1 stores them.
+    """
+    a = np.asarray(array)
+    msg = schema.MatrixInt32() if np.issubdtype(a.dtype, np.integer) else schema.MatrixFloat()
+    msg.shape.dims.extend(int(d) for d in a.shape)
+    msg.data.extend(a.ravel().tolist())
+    raw = msg.SerializeToString()
+    return zlib.compress(raw, level) if compress else raw
+
+
+def beam_inclinations(calibration: LaserCalibration, height: int, source: Source | None = None) -> np.ndarray:
+    """Inclination of each range-image row, row 0 the highest beam.
+
+    Parameters
+    ----------
+    calibration
+        The LiDAR's calibration.
+    height
+        H, the range image's number of rows.
+
+    Returns
+    -------
+    (H,) float64, radians, descending.
+
+    Raises
+    ------
+    InputError
+        If the calibration lists explicit inclinations whose count is not H.
+    """
+    if calibration.beam_inclinations is not None and len(calibration.beam_inclinations) > 0:
+        incl = np.asarray(calibration.beam_inclinations, dtype=np.float64)
+        if len(incl) != height:
+            raise _fail(
+                source,
+                f"LiDAR {calibration.laser_name}: the range image has {height} rows but the calibration "
+                f"lists {len(incl)} beam inclinations",
+            )
+    else:
+        lo, hi = float(calibration.beam_inclination_min), float(calibration.beam_inclination_max)
+        if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo):
+            raise _fail(
+                source, f"LiDAR {calibration.laser_name}: beam inclination range [{lo}, {hi}] is empty"
+            )
+        incl = lo + (np.arange(height, dtype=np.float64) + 0.5) * ((hi - lo) / height)
+    return incl[::-1].copy()
+
+
+def column_azimuths(extrinsic: np.ndarray, width: int) -> np.ndarray:
+    """Azimuth of each range-image column in the LiDAR frame.
+
+    Returns
+    -------
+    (W,) float64, radians: ``pi - (2c + 1) pi / W - atan2(E[1, 0], E[0, 0])``.
+    """
+    E = np.asarray(extrinsic, dtype=np.float64)
+    yaw = np.arctan2(E[1, 0], E[0, 0])
+    c = np.arange(width, dtype=np.float64)
+    return np.pi - (2.0 * c + 1.0) * (np.pi / width) - yaw
+
+
+def rotation_from_rpy(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (intrinsic z-y'-x''; the range-image pose).
+
+    Parameters
+    ----------
+    roll, pitch, yaw : (...,) float, radians
+
+    Returns
+    -------
+    (..., 3, 3) float64
+    """
+    r, p, y = (np.asarray(a, dtype=np.float64) for a in (roll, pitch, yaw))
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    R = np.empty(np.broadcast(r, p, y).shape + (3, 3))
+    R[..., 0, 0] = cy * cp
+    R[..., 0, 1] = cy * sp * sr - sy * cr
+    R[..., 0, 2] = cy * sp * cr + sy * sr
+    R[..., 1, 0] = sy * cp
+    R[..., 1, 1] = sy * sp * sr + cy * cr
+    R[..., 1, 2] = sy * sp * cr - cy * sr
+    R[..., 2, 0] = -sp
+    R[..., 2, 1] = cp * sr
+    R[..., 2, 2] = cp * cr
+    return R
+
+
+def rpy_from_rotation(R: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`rotation_from_rpy` for |pitch| < 90 deg: (..., 3, 3) -> (..., 3) roll, pitch, yaw."""
+    R = np.asarray(R, dtype=np.float64)
+    roll = np.arctan2(R[..., 2, 1], R[..., 2, 2])
+    pitch = np.arcsin(np.clip(-R[..., 2, 0], -1.0, 1.0))
+    yaw = np.arctan2(R[..., 1, 0], R[..., 0, 0])
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
+def pixel_pose_transforms(pixel_pose: np.ndarray) -> np.ndarray:
+    """Per-pixel (roll, pitch, yaw, x, y, z) -> (..., 4, 4) float64, vehicle (pixel time) -> world."""
+    pp = np.asarray(pixel_pose, dtype=np.float64)
+    T = np.zeros(pp.shape[:-1] + (4, 4))
+    T[..., :3, :3] = rotation_from_rpy(pp[..., 0], pp[..., 1], pp[..., 2])
+    T[..., :3, 3] = pp[..., 3:6]
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def range_image_to_points(
+    range_image: np.ndarray,
+    calibration: LaserCalibration,
+    pixel_pose: np.ndarray | None = None,
+    frame_pose: np.ndarray | None = None,
+    source: Source | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Convert one return of one LiDAR to points in the vehicle frame.
+
+    Parameters
+    ----------
+    range_image : (H, W, C) float, C >= 1
+        Channel 0 is the range, metres.
+    calibration
+        The LiDAR's calibration (extrinsic, beam inclinations).
+    pixel_pose : (H, W, 6) float or None
+        Per-pixel vehicle -> world poses (TOP LiDAR). When given, ``frame_pose`` is required and points are
+        expressed in the vehicle frame at the frame's timestamp.
+    frame_pose : (4, 4) float or None
+        Vehicle -> world at the frame's timestamp.
+
+    Returns
+    -------
+    points : (N, 3) float64
+        Vehicle frame, metres; only pixels with range > 0, in row-major pixel order.
+    origins : (N, 3) float64
+        Position of the LiDAR when it measured each point, in the same vehicle frame (the extrinsic's
+        translation, moved by the pixel pose when there is one).
+    rows, cols : (N,) int64
+        The pixel of each point.
+    """
+    ri = np.asarray(range_image)
+    if ri.ndim == 2:
+        ri = ri[..., None]
+    if ri.ndim != 3:
+        raise _fail(
+            source, f"LiDAR {calibration.laser_name}: range image of shape {ri.shape} is not (H, W, C)"
+        )
+    H, W = ri.shape[:2]
+    incl = beam_inclinations(calibration, H, source)
+    az = column_azimuths(calibration.extrinsic, W)
+    rng = ri[..., 0]
+    rows, cols = np.nonzero(rng > 0)
+    r = rng[rows, cols].astype(np.float64)
+    cos_i = np.cos(incl)[rows]
+    sensor = np.empty((len(r), 3))
+    sensor[:, 0] = np.cos(az)[cols] * cos_i * r
+    sensor[:, 1] = np.sin(az)[cols] * cos_i * r
+    sensor[:, 2] = np.sin(incl)[rows] * r
+    E = np.asarray(calibration.extrinsic, dtype=np.float64)
+    points = sensor @ E[:3, :3].T + E[:3, 3]
+    origins = np.broadcast_to(E[:3, 3], points.shape).copy()
+    if pixel_pose is not None:
+        pp = np.asarray(pixel_pose)
+        if pp.shape[:2] != (H, W) or pp.ndim != 3 or pp.shape[2] != 6:
+            raise _fail(
+                source,
+                f"LiDAR {calibration.laser_name}: pixel pose of shape {list(pp.shape)} does not match the "
+                f"range image's [{H}, {W}, 6]",
+            )
+        if frame_pose is None:
+            raise ValueError("frame_pose is required with pixel_pose")
+        F = np.asarray(frame_pose, dtype=np.float64)
+        sel = pp[rows, cols].astype(np.float64)
+        R = rotation_from_rpy(sel[:, 0], sel[:, 1], sel[:, 2])
+        # vehicle(t_pixel) -> world -> vehicle(t_frame), composed as one relative transform per pixel:
+        # R_rel = Rf^T R, t_rel = Rf^T (t - tf). Subtracting the world translations first keeps float64
+        # precision (they are kilometres, the motion is centimetres).
+        Rf_T = F[:3, :3].T
+        R_rel = np.einsum("ij,njk->nik", Rf_T, R)
+        t_rel = (sel[:, 3:6] - F[:3, 3]) @ Rf_T.T
+        points = np.einsum("nij,nj->ni", R_rel, points) + t_rel
+        origins = np.einsum("nij,nj->ni", R_rel, origins) + t_rel
+    return points, origins, rows.astype(np.int64), cols.astype(np.int64)
+
+
+def point_camera_projection(camera_projection: np.ndarray, camera: int) -> np.ndarray:
+    """The pixel each point of a camera-projection range image falls in, in one camera.
+
+    Parameters
+    ----------
+    camera_projection : (..., 6) int or float
+        As stored (see :class:`RangeImageReturn`), for the pixels of interest.
+    camera
+        ``CameraName`` number.
+
+    Returns
+    -------
+    (..., 2) float64 (x, y): column and row of the RAW (distorted) image pixel; NaN where the point does not
+    project into ``camera``. The first projection wins when both name the camera.
+
+    Notes
+    -----
+    Waymo's projection coordinates put 0 at the left edge of the first pixel and are stored as integers (v1
+    ``MatrixInt32``; v2 keeps the same integral values as float32), i.e. ``floor`` of the continuous
+    coordinate: that integer is exactly the index of the pixel the point falls in, which in the project's
+    convention (pixel centres on integers) is also the pixel's centre. So no half-pixel shift is applied here;
+    as a continuous estimate it is off by at most 0.5 px per axis.
+    """
+    cp = np.asarray(camera_projection)
+    out = np.full(cp.shape[:-1] + (2,), np.nan)
+    second = cp[..., 3] == camera
+    out[second] = cp[second][..., 4:6]
+    first = cp[..., 0] == camera
+    out[first] = cp[first][..., 1:3]
+    return out
+
+
+@dataclass(frozen=True)
+class PointCloud:
+    """The points of one frame, all LiDARs and returns, in the vehicle frame at the frame's timestamp.
+
+    Attributes
+    ----------
+    xyz : (N, 3) float32
+        Metres.
+    origin : (N, 3) float32
+        Where the LiDAR was when it measured the point (per point: the TOP LiDAR moves during its spin).
+    intensity, elongation : (N,) float32
+        Channels 1 and 2.
+    in_no_label_zone : (N,) bool
+        Channel 3 > 0.
+    laser : (N,) uint8
+        ``LaserName`` number.
+    return_index : (N,) uint8
+        0 first return, 1 second.
+    row, col : (N,) int16
+        Range-image pixel.
+    camera_projection : (N, 6) int32 or None
+        The dataset's own camera projection of each point, when every return carried one.
+    """
+
+    xyz: np.ndarray
+    origin: np.ndarray
+    intensity: np.ndarray
+    elongation: np.ndarray
+    in_no_label_zone: np.ndarray
+    laser: np.ndarray
+    return_index: np.ndarray
+    row: np.ndarray
+    col: np.ndarray
+    camera_projection: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.xyz)
+
+
+def frame_point_cloud(
+    lasers: Mapping[int, LaserScan] | Iterable[LaserScan],
+    calibrations: Mapping[int, LaserCalibration],
+    frame_pose: np.ndarray,
+    returns: tuple[int, ...] = (0, 1),
+    source: Source | None = None,
+) -> PointCloud:
+    """Convert every LiDAR of a frame to one :class:`PointCloud`, lasers in name order, then returns.
+
+    Parameters
+    ----------
+    lasers
+        Decoded scans (see :mod:`.v1` / :mod:`.v2_parquet`).
+    calibrations
+        ``LaserName`` number -> calibration.
+    frame_pose : (4, 4)
+        Vehicle -> world at the frame's timestamp (needed for the TOP LiDAR's pixel poses).
+    returns
+        Which returns to convert (0 first, 1 second).
+
+    Raises
+    ------
+    InputError
+        A scan without calibration, or whose shape disagrees with its calibration or pixel pose.
+    """
+    scans = sorted(lasers.values() if isinstance(lasers, Mapping) else lasers, key=lambda s: s.name)
+    parts: dict[str, list[np.ndarray]] = {
+        k: [] for k in ("xyz", "origin", "ri", "laser", "ret", "row", "col", "cp")
+    }
+    have_cp = True
+    for scan in scans:
+        if scan.name not in calibrations:
+            raise _fail(source, f"LiDAR {scan.name} has data but no calibration")
+        calib = calibrations[scan.name]
+        for k in returns:
+            ret: RangeImageReturn | None = scan.returns[k]
+            if ret is None:
+                continue
+            xyz, origin, rows, cols = range_image_to_points(
+                ret.range_image,
+                calib,
+                scan.pixel_pose,
+                frame_pose if scan.pixel_pose is not None else None,
+                source,
+            )
+            parts["xyz"].append(xyz)
+            parts["origin"].append(origin)
+            vals = np.asarray(ret.range_image)[rows, cols].reshape(len(rows), -1)[:, :4]
+            # Tolerate range images without the optional channels (intensity, elongation, NLZ): zeros.
+            parts["ri"].append(np.pad(vals, ((0, 0), (0, 4 - vals.shape[1]))))
+            parts["laser"].append(np.full(len(rows), scan.name, np.uint8))
+            parts["ret"].append(np.full(len(rows), k, np.uint8))
+            parts["row"].append(rows)
+            parts["col"].append(cols)
+            if ret.camera_projection is None:
+                have_cp = False
+            else:
+                cp = np.asarray(ret.camera_projection)
+                if cp.shape[:2] != ret.range_image.shape[:2] or cp.shape[-1] != 6:
+                    raise _fail(
+                        source,
+                        f"LiDAR {calib.laser_name}: camera projection of shape {list(cp.shape)} does not "
+                        f"match the range image's {list(ret.range_image.shape[:2])}",
+                    )
+                parts["cp"].append(cp[rows, cols].astype(np.int32))
+
+    def cat(key: str, shape: tuple[int, ...], dtype) -> np.ndarray:
+        return np.concatenate(parts[key]).astype(dtype, copy=False) if parts[key] else np.zeros(shape, dtype)
+
+    ri = cat("ri", (0, 4), np.float32)
+    return PointCloud(
+        xyz=cat("xyz", (0, 3), np.float32),
+        origin=cat("origin", (0, 3), np.float32),
+        intensity=ri[:, 1].copy(),
+        elongation=ri[:, 2].copy(),
+        in_no_label_zone=ri[:, 3] > 0,
+        laser=cat("laser", (0,), np.uint8),
+        return_index=cat("ret", (0,), np.uint8),
+        row=cat("row", (0,), np.int16),
+        col=cat("col", (0,), np.int16),
+        camera_projection=cat("cp", (0, 6), np.int32) if have_cp and parts["cp"] else None,
+    )

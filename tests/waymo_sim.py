@@ -1,0 +1,745 @@
+"""Simulated Waymo frames with a known scene, written in the real formats (v1 Frame protos, v2 Parquet).
+
+No real Waymo range image is available here, so the LiDAR code is tested on frames built from a scene whose
+truth is known: a ground plane and a few boxes, in the vehicle frame at the frame's timestamp. Each LiDAR's
+beams are cast into it from where the sensor is (for the TOP LiDAR: where it is at the instant of each column,
+the vehicle moving and turning during the 0.1 s spin), the hit distances are stored as range images exactly as
+the format stores them, and the tests check that the conversion recovers the hit points.
+
+The beam directions are written here from the formulas of the official ``range_image_utils`` (azimuth of a
+column, inclination of a row, the roll-pitch-yaw pose convention) independently of
+``occdata.converters.waymo.range_image``: the rotation matrices and directions below are built from explicit
+elementary rotations, not from that module's helpers.
+
+Calibrations are those of the real FRONT camera and the 5 real LiDARs of the segment
+1024360143612057520_3580_000_3600_000 (shared/data/waymo/v1/pvps_data_one_frame.tfrecord), rounded.
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from occdata.converters.waymo import schema
+
+# ----------------------------------------------------------------------------------------------------
+# Calibrations (real values of one segment, rounded)
+
+FRONT_INTRINSIC = [2044.508, 2044.508, 949.575, 633.242, 0.0403584, -0.330017, 0.00104027, -0.0015669, 0.0]
+FRONT_EXTRINSIC = [
+    [0.9999943, -0.0027626, 0.0019330, 1.5386347],
+    [0.0027455, 0.9999576, 0.0087871, -0.0243943],
+    [-0.0019572, -0.0087818, 0.9999595, 2.1150941],
+    [0.0, 0.0, 0.0, 1.0],
+]
+FRONT_LEFT_INTRINSIC = [
+    2056.390,
+    2056.390,
+    954.420,
+    645.993,
+    0.0330869,
+    -0.330093,
+    0.00324025,
+    0.00131516,
+    0.0,
+]
+FRONT_LEFT_EXTRINSIC = [
+    [0.7163397, -0.6976509, 0.0118608, 1.4932419],
+    [0.6974830, 0.7164321, 0.0155728, 0.0913950],
+    [-0.0193618, -0.0028827, 0.9998084, 2.1147951],
+    [0.0, 0.0, 0.0, 1.0],
+]
+CAMERA_SIZE = (1920, 1280)
+
+
+def _orthonormalise(T: list[list[float]]) -> np.ndarray:
+    """Rounded rotations are not exactly orthonormal; project them back (SVD) so tests can demand 1e-4 m."""
+    T = np.asarray(T, dtype=np.float64)
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    T = T.copy()
+    T[:3, :3] = U @ Vt
+    return T
+
+
+LASER_EXTRINSICS = {
+    1: [
+        [-0.84742, -0.53091, 0.00472, 1.43],
+        [0.53092, -0.84741, 0.00443, 0.0],
+        [0.00165, 0.00626, 0.99998, 2.184],
+    ],
+    2: [
+        [0.99975, 0.00485, 0.02172, 4.07],
+        [-0.00493, 0.99998, 0.00364, 0.0],
+        [-0.02170, -0.00375, 0.99976, 0.689],
+    ],
+    3: [
+        [0.02149, -0.99975, 0.00585, 3.245],
+        [0.99951, 0.02162, 0.02286, 1.025],
+        [-0.02298, 0.00536, 0.99972, 0.979],
+    ],
+    4: [
+        [-0.03862, 0.99925, -0.00387, 3.245],
+        [-0.99897, -0.0387, -0.02389, -1.025],
+        [-0.02402, 0.00294, 0.99971, 0.979],
+    ],
+    5: [
+        [-0.99923, -0.02869, -0.0268, -1.155],
+        [0.02846, -0.99955, 0.00896, 0.0],
+        [-0.02704, 0.00819, 0.9996, 0.464],
+    ],
+}
+TOP_INCLINATION_RANGE = (-0.31179, 0.045266)
+SIDE_INCLINATION_RANGE = (-np.pi / 2, np.pi / 6)
+
+
+def top_inclinations(height: int = 64) -> np.ndarray:
+    """A non-uniform ascending list like the real TOP LiDAR's (denser near the horizon)."""
+    lo, hi = TOP_INCLINATION_RANGE
+    s = np.linspace(0.0, 1.0, height)
+    return lo + (hi - lo) * (1.0 - (1.0 - s) ** 1.6)
+
+
+# ----------------------------------------------------------------------------------------------------
+# Rotations written out from elementary matrices (independent of range_image.rotation_from_rpy)
+
+
+def _rx(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def _ry(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def _rz(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def pose_matrix(roll: float, pitch: float, yaw: float, xyz) -> np.ndarray:
+    """4x4 with rotation Rz(yaw) Ry(pitch) Rx(roll) (the range-image pose convention) and translation xyz."""
+    T = np.eye(4)
+    T[:3, :3] = _rz(yaw) @ _ry(pitch) @ _rx(roll)
+    T[:3, 3] = xyz
+    return T
+
+
+# ----------------------------------------------------------------------------------------------------
+# Scene
+
+
+@dataclass
+class SimBox:
+    """An upright box in the vehicle frame at the frame's timestamp (Waymo's label layout)."""
+
+    center: tuple[float, float, float]
+    size: tuple[float, float, float]  # length, width, height
+    heading: float
+    type: int = 1
+    id: str = ""
+    difficulty: int = 0
+    synced_offset: tuple[float, float, float] | None = None
+
+
+@dataclass
+class SimScene:
+    ground_z: float = 0.0
+    boxes: list[SimBox] = field(default_factory=list)
+
+
+def default_scene() -> SimScene:
+    """Ground at z = 0 and four boxes: ahead, ahead-left (partly out of the FRONT image), right, behind."""
+    return SimScene(
+        ground_z=0.0,
+        boxes=[
+            SimBox((15.0, 0.5, 0.9), (4.5, 2.0, 1.8), 0.3, 1, "car_ahead_000000000000", 0, (0.2, 0.0, 0.0)),
+            SimBox((12.0, 9.0, 0.9), (1.0, 0.8, 1.8), -0.5, 2, "ped_left_0000000000000", 2),
+            SimBox((5.0, -6.0, 0.8), (1.8, 0.6, 1.6), 1.2, 4, "cyc_right_000000000000", 0),
+            SimBox((-9.0, 1.0, 1.0), (5.0, 2.2, 2.0), 0.1, 1, "car_behind_00000000000", 0),
+        ],
+    )
+
+
+def cast_rays(scene: SimScene, origins: np.ndarray, dirs: np.ndarray, max_range: float):
+    """First and second hits of rays (origins (N, 3), unit dirs (N, 3)) in the scene.
+
+    Returns
+    -------
+    t1, t2 : (N,) float64, distance to the first / second surface, NaN if none within ``max_range``;
+    s1, s2 : (N,) int, surface id (0 ground, k + 1 box k), -1 if none.
+    The second return is the ground behind a box (as if the box edge let part of the beam through).
+    """
+    n = len(dirs)
+    t_ground = np.full(n, np.inf)
+    down = dirs[:, 2] < -1e-9
+    t_ground[down] = (scene.ground_z - origins[down, 2]) / dirs[down, 2]
+    t_ground[t_ground <= 0] = np.inf
+    t_box = np.full(n, np.inf)
+    s_box = np.full(n, -1)
+    for k, b in enumerate(scene.boxes):
+        R = _rz(b.heading)
+        o = (origins - np.asarray(b.center)) @ R  # box-local (rows times R = R^T applied)
+        d = dirs @ R
+        half = np.asarray(b.size) / 2
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ta = (-half - o) / d
+            tb = (half - o) / d
+        tmin = np.nanmax(np.minimum(ta, tb), axis=1)
+        tmax = np.nanmin(np.maximum(ta, tb), axis=1)
+        hit = (tmin <= tmax) & (tmin > 0)
+        closer = hit & (tmin < t_box)
+        t_box[closer] = tmin[closer]
+        s_box[closer] = k + 1
+    first_is_box = t_box < t_ground
+    t1 = np.where(first_is_box, t_box, t_ground)
+    s1 = np.where(first_is_box, s_box, 0)
+    t2 = np.where(first_is_box & np.isfinite(t_ground), t_ground, np.inf)
+    s2 = np.where(np.isfinite(t2), 0, -1)
+    for t, s in ((t1, s1), (t2, s2)):
+        far = ~(t <= max_range)
+        t[far] = np.nan
+        s[far] = -1
+    return t1, t2, s1, s2
+
+
+# ----------------------------------------------------------------------------------------------------
+# Frames
+
+
+@dataclass
+class SimLaser:
+    """Truth for one LiDAR: per pixel the hit points of both returns in the vehicle frame at frame time."""
+
+    name: int
+    range_images: list[np.ndarray]  # 2 x (H, W, 4) float32, as stored
+    points: list[np.ndarray]  # 2 x (H, W, 3) float64, NaN where no return
+    surface: list[np.ndarray]  # 2 x (H, W) int, -1 where no return
+    origins: np.ndarray  # (H, W, 3) float64 sensor position per pixel
+    pixel_pose: np.ndarray | None  # (H, W, 6) float32 as stored
+    camera_projections: list[np.ndarray]  # 2 x (H, W, 6) int32
+    inclinations: np.ndarray  # (H,) descending, row order
+    extrinsic: np.ndarray
+
+
+@dataclass
+class SimFrame:
+    frame: object  # schema.Frame
+    lasers: dict[int, SimLaser]
+    scene: SimScene
+    frame_pose: np.ndarray
+    cameras: dict[int, tuple[list[float], np.ndarray]]
+    front_jpeg: bytes
+
+
+def project_to_camera(points: np.ndarray, intrinsic, extrinsic: np.ndarray, size=CAMERA_SIZE) -> np.ndarray:
+    """Vehicle points (N, 3) -> continuous RAW-image coordinates (N, 2), Waymo's convention (0 = left edge of
+    pixel 0), with OpenCV's distortion model; NaN behind the camera or outside the image."""
+    f_u, f_v, c_u, c_v, k1, k2, p1, p2, k3 = intrinsic
+    V2C = np.linalg.inv(extrinsic)
+    pc = points @ V2C[:3, :3].T + V2C[:3, 3]
+    out = np.full((len(points), 2), np.nan)
+    front = pc[:, 0] > 0.1
+    x = -pc[front, 1] / pc[front, 0]
+    y = -pc[front, 2] / pc[front, 0]
+    r2 = x * x + y * y
+    radial = 1 + k1 * r2 + k2 * r2**2 + k3 * r2**3
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    u = f_u * xd + c_u
+    v = f_v * yd + c_v
+    ok = (np.abs(x) < 1.2) & (np.abs(y) < 1.0) & (u >= 0) & (u < size[0]) & (v >= 0) & (v < size[1])
+    idx = np.flatnonzero(front)[ok]
+    out[idx, 0] = u[ok]
+    out[idx, 1] = v[ok]
+    return out
+
+
+def _camera_projection(points: np.ndarray, cameras) -> np.ndarray:
+    """(H, W, 3) points -> (H, W, 6) int32 camera projection channels (first two cameras that see a point)."""
+    H, W = points.shape[:2]
+    flat = points.reshape(-1, 3)
+    cp = np.zeros((H * W, 6), np.int32)
+    filled = np.zeros(H * W, np.int32)
+    valid = np.isfinite(flat[:, 0])
+    for name in sorted(cameras):
+        intr, ext = cameras[name]
+        uv = np.full((H * W, 2), np.nan)
+        uv[valid] = project_to_camera(flat[valid], intr, ext)
+        seen = np.isfinite(uv[:, 0]) & (filled < 2)
+        for slot in (0, 1):
+            sel = seen & (filled == slot)
+            cp[sel, 3 * slot] = name
+            cp[sel, 3 * slot + 1 : 3 * slot + 3] = np.floor(uv[sel]).astype(np.int32)
+        filled[seen] += 1
+    return cp.reshape(H, W, 6)
+
+
+def _simulate_laser(
+    name: int,
+    scene: SimScene,
+    extrinsic: np.ndarray,
+    inclinations_row_order: np.ndarray,
+    width: int,
+    max_range: float,
+    frame_pose: np.ndarray,
+    motion: tuple[float, float, float] | None,
+    cameras,
+) -> SimLaser:
+    H, W = len(inclinations_row_order), width
+    yaw_corr = np.arctan2(extrinsic[1, 0], extrinsic[0, 0])
+    # Column azimuth in the LiDAR frame, from range_image_utils.compute_range_image_polar:
+    # ratios = (W - c - 0.5) / W; azimuth = (2 ratios - 1) pi - az_correction.
+    ratios = (W - np.arange(W) - 0.5) / W
+    az = (ratios * 2.0 - 1.0) * np.pi - yaw_corr
+    incl = inclinations_row_order
+    d_sensor = np.stack(
+        [
+            np.cos(az)[None, :] * np.cos(incl)[:, None],
+            np.sin(az)[None, :] * np.cos(incl)[:, None],
+            np.broadcast_to(np.sin(incl)[:, None], (H, W)),
+        ],
+        axis=-1,
+    )  # (H, W, 3)
+    pixel_pose = None
+    if motion is None:
+        rel = np.broadcast_to(np.eye(4), (H, W, 4, 4))
+    else:
+        # Vehicle moving at v m/s along x and turning at w rad/s, rolling at rr rad/s; column c is measured at
+        # t_c = ((c + 0.5) / W - 0.5) * 0.1 s from the frame timestamp (one 10 Hz spin centred on it).
+        v, w, rr = motion
+        t = ((np.arange(W) + 0.5) / W - 0.5) * 0.1
+        rpyxyz = np.zeros((W, 6))
+        for c in range(W):
+            M = pose_matrix(rr * t[c], 0.0, w * t[c], (v * t[c], 0.3 * v * t[c] * w, 0.0))
+            T = frame_pose @ M  # vehicle(t_c) -> world
+            R = T[:3, :3]
+            rpyxyz[c] = [
+                np.arctan2(R[2, 1], R[2, 2]),
+                np.arcsin(-R[2, 0]),
+                np.arctan2(R[1, 0], R[0, 0]),
+                *T[:3, 3],
+            ]
+        pixel_pose = np.broadcast_to(rpyxyz.astype(np.float32)[None], (H, W, 6)).copy()
+        # Cast from the pose AS STORED (float32), so the truth is what a reader of the file must recover.
+        F_inv = np.linalg.inv(frame_pose)
+        rel = np.empty((W, 4, 4))
+        for c in range(W):
+            r, p, y, *xyz = pixel_pose[0, c].astype(np.float64)
+            rel[c] = F_inv @ pose_matrix(r, p, y, xyz)
+        rel = np.broadcast_to(rel[None], (H, W, 4, 4))
+    sensor_to_frame = rel @ extrinsic  # (H, W, 4, 4)
+    origins = sensor_to_frame[..., :3, 3]
+    dirs = np.einsum("hwij,hwj->hwi", sensor_to_frame[..., :3, :3], d_sensor)
+    t1, t2, s1, s2 = cast_rays(scene, origins.reshape(-1, 3), dirs.reshape(-1, 3), max_range)
+    range_images, points, surfaces, cps = [], [], [], []
+    rows = np.arange(H)[:, None] * np.ones((1, W))
+    cols = np.ones((H, 1)) * np.arange(W)[None, :]
+    for t, s in ((t1, s1), (t2, s2)):
+        t = t.reshape(H, W).astype(np.float32)  # ranges are stored as float32: the truth uses that value
+        s = s.reshape(H, W)
+        rng = np.where(np.isfinite(t), t, np.where((rows + cols) % 2 == 0, -1.0, 0.0)).astype(np.float32)
+        ri = np.zeros((H, W, 4), np.float32)
+        ri[..., 0] = rng
+        ri[..., 1] = np.where(s >= 0, 0.1 * (s + 1), 0.0)  # intensity encodes the surface
+        ri[..., 2] = np.where(s >= 0, 0.01 * (rows % 5), 0.0)  # elongation encodes the row
+        ri[..., 3] = np.where((s >= 0) & (cols < W // 8), 1.0, 0.0)  # a no-label zone on the first columns
+        pts = origins + dirs * t.astype(np.float64)[..., None]
+        pts[~np.isfinite(t)] = np.nan
+        range_images.append(ri)
+        points.append(pts)
+        surfaces.append(s)
+        cps.append(_camera_projection(pts, cameras))
+    return SimLaser(name, range_images, points, surfaces, origins, pixel_pose, cps, incl, extrinsic)
+
+
+def _rounded_jpeg(width: int, height: int) -> bytes:
+    img = np.zeros((height, width, 3), np.uint8)
+    img[..., 0] = (np.arange(width)[None, :] * 255 // width).astype(np.uint8)
+    img[..., 1] = (np.arange(height)[:, None] * 255 // height).astype(np.uint8)
+    cv2.rectangle(img, (800, 500), (1100, 800), (255, 255, 255), -1)
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 80])
+    assert ok
+    return buf.tobytes()
+
+
+_JPEG_CACHE: dict[tuple[int, int], bytes] = {}
+
+
+def _set_transform(msg, T: np.ndarray) -> None:
+    msg.transform[:] = [float(x) for x in np.asarray(T, dtype=np.float64).ravel()]
+
+
+def _set_box(msg, center, size, heading) -> None:
+    msg.center_x, msg.center_y, msg.center_z = (float(c) for c in center)
+    msg.length, msg.width, msg.height = (float(s) for s in size)
+    msg.heading = float(heading)
+
+
+def simulate_frame(
+    scene: SimScene | None = None,
+    top_width: int = 400,
+    side_shape: tuple[int, int] = (20, 60),
+    top_uniform: bool = False,
+    motion: tuple[float, float, float] | None = (10.0, 0.3, 0.05),
+    timestamp_micros: int = 1_553_735_853_462_203,
+    segment: str = "sim_0000000000000000000_000_000_000",
+    with_front_camera: bool = True,
+    top_height: int = 64,
+) -> SimFrame:
+    """Build one v1 Frame (project schema) of ``scene`` with 5 LiDARs, 2 cameras and laser labels.
+
+    Parameters
+    ----------
+    top_width, side_shape
+        Range image sizes (real: 64 x 2650 and 200 x 600; smaller here for speed).
+    top_uniform
+        Give the TOP LiDAR uniform min/max inclinations instead of an explicit list.
+    motion
+        (speed m/s, yaw rate rad/s, roll rate rad/s) of the vehicle during the TOP spin; None: no pixel pose.
+    """
+    scene = scene or default_scene()
+    frame_pose = pose_matrix(0.01, -0.02, 0.75, (1234.5, -567.25, 12.0))
+    cameras = {
+        1: (FRONT_INTRINSIC, _orthonormalise(FRONT_EXTRINSIC)),
+        2: (FRONT_LEFT_INTRINSIC, _orthonormalise(FRONT_LEFT_EXTRINSIC)),
+    }
+    if not with_front_camera:
+        cameras.pop(1)
+    f = schema.Frame()
+    f.context.name = segment
+    f.timestamp_micros = timestamp_micros
+    _set_transform(f.pose, frame_pose)
+    for name, (intr, ext) in cameras.items():
+        c = f.context.camera_calibrations.add()
+        c.name = name
+        c.intrinsic[:] = intr
+        _set_transform(c.extrinsic, ext)
+        c.width, c.height = CAMERA_SIZE
+        c.rolling_shutter_direction = 2
+    lasers = {}
+    for name in (1, 2, 3, 4, 5):
+        ext = _orthonormalise(LASER_EXTRINSICS[name] + [[0, 0, 0, 1]])
+        c = f.context.laser_calibrations.add()
+        c.name = name
+        _set_transform(c.extrinsic, ext)
+        if name == 1:
+            H, W, max_range = top_height, top_width, 75.0
+            lo, hi = TOP_INCLINATION_RANGE
+            c.beam_inclination_min, c.beam_inclination_max = lo, hi
+            if top_uniform:
+                incl = lo + (np.arange(H) + 0.5) * (hi - lo) / H
+            else:
+                incl = top_inclinations(H)
+                c.beam_inclinations[:] = incl.tolist()
+        else:
+            (H, W), max_range = side_shape, 20.0
+            lo, hi = SIDE_INCLINATION_RANGE
+            c.beam_inclination_min, c.beam_inclination_max = lo, hi
+            incl = lo + (np.arange(H) + 0.5) * (hi - lo) / H
+        lasers[name] = _simulate_laser(
+            name,
+            scene,
+            ext,
+            incl[::-1].copy(),
+            W,
+            max_range,
+            frame_pose,
+            motion if name == 1 else None,
+            cameras,
+        )
+    for name in (1, 2, 3, 4, 5):
+        sim = lasers[name]
+        laser = f.lasers.add()
+        laser.name = name
+        for k, ri_msg in enumerate((laser.ri_return1, laser.ri_return2)):
+            ri_msg.range_image_compressed = _compressed_matrix(sim.range_images[k])
+            ri_msg.camera_projection_compressed = _compressed_matrix(sim.camera_projections[k])
+        if sim.pixel_pose is not None:
+            laser.ri_return1.range_image_pose_compressed = _compressed_matrix(sim.pixel_pose)
+    jpeg = _JPEG_CACHE.setdefault(CAMERA_SIZE, _rounded_jpeg(*CAMERA_SIZE))
+    for name in cameras:
+        im = f.images.add()
+        im.name = name
+        im.image = jpeg
+        _set_transform(im.pose, frame_pose)
+        im.pose_timestamp = timestamp_micros * 1e-6
+        im.velocity.v_x = float(motion[0]) if motion else 0.0
+    counts = _points_in_boxes(scene, lasers)
+    for k, b in enumerate(scene.boxes):
+        lab = f.laser_labels.add()
+        _set_box(lab.box, b.center, b.size, b.heading)
+        lab.type = b.type
+        lab.id = b.id or f"box{k:019d}"
+        lab.num_lidar_points_in_box = int(counts[k][0])
+        lab.num_top_lidar_points_in_box = int(counts[k][1])
+        if b.difficulty:
+            lab.detection_difficulty_level = b.difficulty
+            lab.tracking_difficulty_level = b.difficulty
+        if b.synced_offset is not None:
+            _set_box(lab.camera_synced_box, np.add(b.center, b.synced_offset), b.size, b.heading)
+            lab.most_visible_camera_name = "FRONT"
+    return SimFrame(f, lasers, scene, frame_pose, cameras, jpeg)
+
+
+def _compressed_matrix(a: np.ndarray) -> bytes:
+    """zlib(serialised MatrixFloat / MatrixInt32 with shape dims [H, W, C]), the v1 storage, built here with
+    the message classes directly (not with range_image.encode_matrix, which the tests check against this)."""
+    msg = schema.MatrixInt32() if np.issubdtype(a.dtype, np.integer) else schema.MatrixFloat()
+    msg.shape.dims[:] = list(a.shape)
+    msg.data[:] = a.ravel().tolist()
+    return zlib.compress(msg.SerializeToString())
+
+
+def _points_in_boxes(scene: SimScene, lasers: dict[int, SimLaser]) -> list[tuple[int, int]]:
+    out = []
+    for k in range(len(scene.boxes)):
+        total = sum(int(np.sum(sim.surface[0] == k + 1)) for sim in lasers.values())
+        top = int(np.sum(lasers[1].surface[0] == k + 1))
+        out.append((total, top))
+    return out
+
+
+def truth_points(sim: SimFrame, returns=(0, 1)) -> dict[tuple[int, int], tuple[np.ndarray, ...]]:
+    """(laser, return) -> (points (N, 3), origins (N, 3), surface (N,), rows, cols), row-major pixel order."""
+    out = {}
+    for name, las in sim.lasers.items():
+        for k in returns:
+            rows, cols = np.nonzero(las.surface[k] >= 0)
+            out[(name, k)] = (
+                las.points[k][rows, cols],
+                las.origins[rows, cols],
+                las.surface[k][rows, cols],
+                rows,
+                cols,
+            )
+    return out
+
+
+def distance_to_surface(scene: SimScene, points: np.ndarray, surface: np.ndarray) -> np.ndarray:
+    """Distance of each point to the surface it should lie on (ground plane or box k), metres."""
+    d = np.full(len(points), np.nan)
+    g = surface == 0
+    d[g] = np.abs(points[g, 2] - scene.ground_z)
+    for k, b in enumerate(scene.boxes):
+        sel = surface == k + 1
+        local = (points[sel] - np.asarray(b.center)) @ _rz(b.heading)
+        half = np.asarray(b.size) / 2
+        # on the boundary of the box: max over axes of (|x| - half) is 0
+        d[sel] = np.abs(np.max(np.abs(local) - half, axis=1))
+    return d
+
+
+def write_v1(path: str | Path, frames: list[SimFrame]) -> Path:
+    from occdata.converters.waymo.tfrecord import write_tfrecord
+
+    write_tfrecord(path, (s.frame.SerializeToString() for s in frames))
+    return Path(path)
+
+
+# ----------------------------------------------------------------------------------------------------
+# v2 Parquet (column names and Arrow types of the official v2 components)
+
+_KEY_FRAME = [("key.segment_context_name", pa.string()), ("key.frame_timestamp_micros", pa.int64())]
+_T16 = pa.list_(pa.float64(), 16)
+_SHAPE3 = pa.list_(pa.int32(), 3)
+
+
+def _write(root: Path, component: str, segment: str, columns: dict, types: dict) -> Path:
+    path = root / component / f"{segment}.parquet"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    schema_ = pa.schema([(k, types[k]) for k in columns])
+    pq.write_table(
+        pa.table({k: pa.array(v, type=types[k]) for k, v in columns.items()}, schema=schema_), path
+    )
+    return path
+
+
+def write_v2(root: str | Path, frames: list[SimFrame], camera_name_as_string: bool = False) -> Path:
+    """Write the components a converter reads, for the frames of one simulated segment, under ``root``.
+
+    ``camera_name_as_string`` mimics the real camera_hkp file here (its ``key.camera_name`` is the enum name).
+    """
+    root = Path(root)
+    seg = frames[0].frame.context.name
+    ctx = frames[0].frame.context
+    cam_key = pa.string() if camera_name_as_string else pa.int8()
+
+    def cam_name(n: int):
+        return schema.CAMERA_NAME_OF[n] if camera_name_as_string else n
+
+    P = "[CameraCalibrationComponent]."
+    cols = {"key.segment_context_name": [], "key.camera_name": []}
+    for k in ("f_u", "f_v", "c_u", "c_v", "k1", "k2", "p1", "p2", "k3"):
+        cols[f"{P}intrinsic.{k}"] = []
+    cols.update(
+        {
+            f"{P}extrinsic.transform": [],
+            f"{P}width": [],
+            f"{P}height": [],
+            f"{P}rolling_shutter_direction": [],
+        }
+    )
+    for c in ctx.camera_calibrations:
+        cols["key.segment_context_name"].append(seg)
+        cols["key.camera_name"].append(cam_name(c.name))
+        for k, v in zip(("f_u", "f_v", "c_u", "c_v", "k1", "k2", "p1", "p2", "k3"), c.intrinsic, strict=True):
+            cols[f"{P}intrinsic.{k}"].append(v)
+        cols[f"{P}extrinsic.transform"].append(list(c.extrinsic.transform))
+        cols[f"{P}width"].append(c.width)
+        cols[f"{P}height"].append(c.height)
+        cols[f"{P}rolling_shutter_direction"].append(c.rolling_shutter_direction)
+    types = {k: pa.float64() for k in cols}
+    types.update(
+        {
+            "key.segment_context_name": pa.string(),
+            "key.camera_name": cam_key,
+            f"{P}extrinsic.transform": _T16,
+            f"{P}width": pa.int32(),
+            f"{P}height": pa.int32(),
+            f"{P}rolling_shutter_direction": pa.int8(),
+        }
+    )
+    _write(root, "camera_calibration", seg, cols, types)
+
+    P = "[LiDARCalibrationComponent]."
+    cols = {
+        "key.segment_context_name": [],
+        "key.laser_name": [],
+        f"{P}extrinsic.transform": [],
+        f"{P}beam_inclination.min": [],
+        f"{P}beam_inclination.max": [],
+        f"{P}beam_inclination.values": [],
+    }
+    for c in ctx.laser_calibrations:
+        cols["key.segment_context_name"].append(seg)
+        cols["key.laser_name"].append(c.name)
+        cols[f"{P}extrinsic.transform"].append(list(c.extrinsic.transform))
+        cols[f"{P}beam_inclination.min"].append(c.beam_inclination_min)
+        cols[f"{P}beam_inclination.max"].append(c.beam_inclination_max)
+        cols[f"{P}beam_inclination.values"].append(list(c.beam_inclinations) or None)
+    types = {
+        "key.segment_context_name": pa.string(),
+        "key.laser_name": pa.int8(),
+        f"{P}extrinsic.transform": _T16,
+        f"{P}beam_inclination.min": pa.float64(),
+        f"{P}beam_inclination.max": pa.float64(),
+        f"{P}beam_inclination.values": pa.list_(pa.float64()),
+    }
+    _write(root, "lidar_calibration", seg, cols, types)
+
+    frame_key = {k: [] for k, _ in _KEY_FRAME}
+    laser_types = dict(_KEY_FRAME) | {"key.laser_name": pa.int8()}
+
+    def keyed(extra: dict) -> dict:
+        return {k: [] for k in frame_key} | extra
+
+    lidar = keyed({"key.laser_name": []})
+    pose = keyed({"key.laser_name": []})
+    proj = keyed({"key.laser_name": []})
+    for r in (1, 2):
+        for c in ("values", "shape"):
+            lidar[f"[LiDARComponent].range_image_return{r}.{c}"] = []
+            proj[f"[LiDARCameraProjectionComponent].range_image_return{r}.{c}"] = []
+    pose["[LiDARPoseComponent].range_image_return1.values"] = []
+    pose["[LiDARPoseComponent].range_image_return1.shape"] = []
+    vpose = keyed({"[VehiclePoseComponent].world_from_vehicle.transform": []})
+    image = keyed(
+        {
+            "key.camera_name": [],
+            "[CameraImageComponent].image": [],
+            "[CameraImageComponent].pose.transform": [],
+        }
+    )
+    box = keyed({"key.laser_object_id": []})
+    B = "[LiDARBoxComponent]."
+    for k in ("center.x", "center.y", "center.z", "size.x", "size.y", "size.z", "heading"):
+        box[f"{B}box.{k}"] = []
+    for k in ("type", "num_lidar_points_in_box", "num_top_lidar_points_in_box"):
+        box[f"{B}{k}"] = []
+    box[f"{B}difficulty_level.detection"] = []
+    box[f"{B}difficulty_level.tracking"] = []
+    for s in frames:
+        ts = s.frame.timestamp_micros
+        for name, las in s.lasers.items():
+            for tab in (lidar, proj):
+                tab["key.segment_context_name"].append(seg)
+                tab["key.frame_timestamp_micros"].append(ts)
+                tab["key.laser_name"].append(name)
+            for r in (1, 2):
+                ri = las.range_images[r - 1]
+                lidar[f"[LiDARComponent].range_image_return{r}.values"].append(ri.ravel())
+                lidar[f"[LiDARComponent].range_image_return{r}.shape"].append(list(ri.shape))
+                cp = las.camera_projections[r - 1].astype(np.float32)
+                proj[f"[LiDARCameraProjectionComponent].range_image_return{r}.values"].append(cp.ravel())
+                proj[f"[LiDARCameraProjectionComponent].range_image_return{r}.shape"].append(list(cp.shape))
+            if las.pixel_pose is not None:
+                pose["key.segment_context_name"].append(seg)
+                pose["key.frame_timestamp_micros"].append(ts)
+                pose["key.laser_name"].append(name)
+                pose["[LiDARPoseComponent].range_image_return1.values"].append(las.pixel_pose.ravel())
+                pose["[LiDARPoseComponent].range_image_return1.shape"].append(list(las.pixel_pose.shape))
+        vpose["key.segment_context_name"].append(seg)
+        vpose["key.frame_timestamp_micros"].append(ts)
+        vpose["[VehiclePoseComponent].world_from_vehicle.transform"].append(s.frame_pose.ravel().tolist())
+        for im in s.frame.images:
+            image["key.segment_context_name"].append(seg)
+            image["key.frame_timestamp_micros"].append(ts)
+            image["key.camera_name"].append(cam_name(im.name))
+            image["[CameraImageComponent].image"].append(im.image)
+            image["[CameraImageComponent].pose.transform"].append(list(im.pose.transform))
+        for lab in s.frame.laser_labels:
+            box["key.segment_context_name"].append(seg)
+            box["key.frame_timestamp_micros"].append(ts)
+            box["key.laser_object_id"].append(lab.id)
+            b = lab.box
+            for k, v in zip(
+                ("center.x", "center.y", "center.z", "size.x", "size.y", "size.z", "heading"),
+                (b.center_x, b.center_y, b.center_z, b.length, b.width, b.height, b.heading),
+                strict=True,
+            ):
+                box[f"{B}box.{k}"].append(v)
+            box[f"{B}type"].append(lab.type)
+            box[f"{B}num_lidar_points_in_box"].append(lab.num_lidar_points_in_box)
+            box[f"{B}num_top_lidar_points_in_box"].append(lab.num_top_lidar_points_in_box)
+            box[f"{B}difficulty_level.detection"].append(lab.detection_difficulty_level)
+            box[f"{B}difficulty_level.tracking"].append(lab.tracking_difficulty_level)
+    ri_types = {
+        k: (pa.list_(pa.float32()) if k.endswith("values") else _SHAPE3) for k in lidar if k.startswith("[")
+    }
+    _write(root, "lidar", seg, lidar, laser_types | ri_types)
+    pj_types = {
+        k: (pa.list_(pa.float32()) if k.endswith("values") else _SHAPE3) for k in proj if k.startswith("[")
+    }
+    _write(root, "lidar_camera_projection", seg, proj, laser_types | pj_types)
+    ps_types = {
+        k: (pa.list_(pa.float32()) if k.endswith("values") else _SHAPE3) for k in pose if k.startswith("[")
+    }
+    _write(root, "lidar_pose", seg, pose, laser_types | ps_types)
+    _write(
+        root,
+        "vehicle_pose",
+        seg,
+        vpose,
+        dict(_KEY_FRAME) | {"[VehiclePoseComponent].world_from_vehicle.transform": _T16},
+    )
+    im_types = dict(_KEY_FRAME) | {
+        "key.camera_name": cam_key,
+        "[CameraImageComponent].image": pa.binary(),
+        "[CameraImageComponent].pose.transform": _T16,
+    }
+    _write(root, "camera_image", seg, image, im_types)
+    bx_types = dict(_KEY_FRAME) | {"key.laser_object_id": pa.string()}
+    for k in box:
+        if k.startswith(B):
+            bx_types[k] = pa.int8() if k.endswith(("type", "detection", "tracking")) else pa.float64()
+    bx_types[f"{B}num_lidar_points_in_box"] = pa.int64()
+    bx_types[f"{B}num_top_lidar_points_in_box"] = pa.int64()
+    _write(root, "lidar_box", seg, box, bx_types)
+    return root
