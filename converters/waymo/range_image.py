@@ -49,6 +49,7 @@ __all__ = [
     "range_image_to_points",
     "rotation_from_rpy",
     "rpy_from_rotation",
+    "shape_values",
 ]
 
 _NO_SOURCE = Source("<range image>")
@@ -97,10 +98,23 @@ def decode_matrix(
         raise _fail(source, f"{what}: not a serialised {cls.DESCRIPTOR.name} ({e})") from None
     dims = tuple(int(d) for d in msg.shape.dims)
     data = np.asarray(msg.data, dtype=np.float32 if kind == "float" else np.int32)
-    return _shaped(data, dims, channels, source, what)
+    return shape_values(data, dims, channels, source, what)
 
 
-def _shaped(data: np.ndarray, dims: tuple[int, ...], channels: int | None, source, what: str) -> np.ndarray:
+def shape_values(
+    data: np.ndarray,
+    dims: tuple[int, ...],
+    channels: int | None = None,
+    source: Source | None = None,
+    what: str = "range image",
+) -> np.ndarray:
+    """Reshape flat values to their [H, W, C] shape (v2's ``values`` + ``shape`` layout), checking both.
+
+    Raises
+    ------
+    InputError
+        The shape is not 3 positive sizes, the values do not fill it, or C is not ``channels``.
+    """
     if len(dims) != 3 or any(d <= 0 for d in dims):
         raise _fail(source, f"{what}: shape {list(dims)} is not [H, W, C] with positive sizes")
     if data.size != int(np.prod(dims)):
