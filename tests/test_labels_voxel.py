@@ -301,15 +301,15 @@ def test_segment_in_interior_plane_frees_nothing(point, origin, occupied):
 
 
 @pytest.mark.parametrize(
-    "point, origin, free",
+    "point, origin, free, occupied",
     [
         # y = x / 2 + 1 passes through the voxel corner (2, 2); d = (5, 2.5): 1 / 5 is not a binary fraction
-        ((4.0, 3.0, 0.5), (-1.0, 0.5, 0.5), [(0, 1, 0), (1, 1, 0), (2, 2, 0), (3, 2, 0)]),
-        ((0.0, 3.0, 0.5), (5.0, 0.5, 0.5), [(3, 1, 0), (2, 1, 0), (1, 2, 0), (0, 2, 0)]),
-        ((3.0, 4.0, 0.5), (0.5, -1.0, 0.5), [(1, 0, 0), (1, 1, 0), (2, 2, 0), (2, 3, 0)]),
+        ((4.0, 3.0, 0.5), (-1.0, 0.5, 0.5), [(0, 1, 0), (1, 1, 0), (2, 2, 0), (3, 2, 0)], []),
+        ((0.0, 3.0, 0.5), (5.0, 0.5, 0.5), [(3, 1, 0), (2, 1, 0), (1, 2, 0), (0, 2, 0)], [(0, 3, 0)]),
+        ((3.0, 4.0, 0.5), (0.5, -1.0, 0.5), [(1, 0, 0), (1, 1, 0), (2, 2, 0), (2, 3, 0)], []),
     ],
 )
-def test_corner_pass_with_inexact_direction(point, origin, free):
+def test_corner_pass_with_inexact_direction(point, origin, free, occupied):
     """A segment through a voxel corner frees neither voxel that only touches the corner, whatever d is.
 
     The two crossings at the corner have equal parameters, (plane - o) / d, computed exactly rounded from
@@ -317,7 +317,7 @@ def test_corner_pass_with_inexact_direction(point, origin, free):
     voxel beside it.
     """
     got, _ = _run(point, origin)
-    assert np.array_equal(got, labels_where(G4, free, []))
+    assert np.array_equal(got, labels_where(G4, free, occupied))
     assert np.array_equal(got, reference(np.array([point]), np.array(origin), G4)[0])
 
 
