@@ -354,8 +354,6 @@ def test_imagesets_listing_an_id_without_files(kitti_root, tmp_path):
     _copy_frame(kitti_root, root, "000001")
     (root / "ImageSets").mkdir()
     (root / "ImageSets" / "val.txt").write_text("000001\n000006")
-    (root / "training" / "label_2" / "000001.txt").rename(root / "training" / "label_2" / "keep.txt")
-    (root / "training" / "label_2" / "keep.txt").rename(root / "training" / "label_2" / "000001.txt")
     with pytest.raises(InputError) as e:
         find_frames(root, "val")
     assert e.value.path == str(root / "training" / "image_2" / "000006.png")

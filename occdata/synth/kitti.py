@@ -417,22 +417,24 @@ def _cast_one(o0, o1, o2, dx, dy, dz, ground_z, walls, boxes, candidates):
 
 @numba.njit(cache=True, nogil=True)
 def _cast_rays(o, d, ground_z, walls, boxes):
-    """Nearest hits of rays from o (3,) along d (N, 3): t (N,), surface (N,) int16, normal (N, 3)."""
+    """Nearest hits of rays from o (3,) along d (N, 3).
+
+    Returns range (N,) (distance to the hit, inf for none), surface (N,) int16 and the cosine of the
+    incidence angle (N,).
+    """
     n = d.shape[0]
     everything = (1 << boxes.shape[0]) - 1
-    t = np.empty(n)
+    dist = np.empty(n)
     surface = np.empty(n, dtype=np.int16)
-    normal = np.empty((n, 3))
+    cos_inc = np.empty(n)
     for i in range(n):
-        ti, si, nx, ny, nz, _ = _cast_one(
-            o[0], o[1], o[2], d[i, 0], d[i, 1], d[i, 2], ground_z, walls, boxes, everything
-        )
-        t[i] = ti
+        dx, dy, dz = d[i, 0], d[i, 1], d[i, 2]
+        ti, si, nx, ny, nz, _ = _cast_one(o[0], o[1], o[2], dx, dy, dz, ground_z, walls, boxes, everything)
+        norm = np.sqrt(dx * dx + dy * dy + dz * dz)
+        dist[i] = ti * norm
         surface[i] = si
-        normal[i, 0] = nx
-        normal[i, 1] = ny
-        normal[i, 2] = nz
-    return t, surface, normal
+        cos_inc[i] = abs(nx * dx + ny * dy + nz * dz) / norm
+    return dist, surface, cos_inc
 
 
 @numba.njit(cache=True, nogil=True)
@@ -555,14 +557,13 @@ def generate_frame(index: int, seed: int = 0, image_size: tuple[int, int] = IMAG
     d_frame = d_velo @ L[:3, :3].T
     walls = _pack_walls(scene)
     boxes = _pack_boxes(scene)
-    t, surface, normal = _cast_rays(np.ascontiguousarray(L[:3, 3]), d_frame, scene.ground_z, walls, boxes)
-    rng_dist = t * np.linalg.norm(d_frame, axis=1)
-    keep = np.isfinite(t) & (rng_dist <= MAX_RANGE)
-    pts = d_velo[keep] * t[keep, None]
+    dist, surface, cos_inc = _cast_rays(np.ascontiguousarray(L[:3, 3]), d_frame, scene.ground_z, walls, boxes)
+    keep = dist <= MAX_RANGE  # misses have an infinite range
+    # the point is t * d_velo with t = range / |d_frame|, which is what the velodyne itself measures
+    scale = dist[keep] / np.linalg.norm(d_frame[keep], axis=1)
+    pts = d_velo[keep] * scale[:, None]
     surf = surface[keep]
-    cos_inc = np.abs(np.einsum("ij,ij->i", normal[keep], d_frame[keep])) / np.linalg.norm(
-        d_frame[keep], axis=1
-    )
+    cos_inc = cos_inc[keep]
     base = np.full(len(surf), 0.25)
     base[(surf >= WALL0) & (surf < BOX0)] = 0.4
     boxed = surf >= BOX0
@@ -655,6 +656,7 @@ def truth_arrays(frame: SynthFrame) -> dict[str, np.ndarray]:
     wall_planes : (K, 4) float64, the same for each wall (normal toward the sensor).
     wall_corners : (K, 4, 3) float64, the corners of each wall rectangle.
     point_surface : (N,) int16, what each velodyne point hit: GROUND (0), WALL0 + k (1 + k), BOX0 + m (8 + m).
+    object_id : (H, W) int16, what each image pixel's centre ray hit (the same ids, SKY (-1) for nothing).
     lidar_to_frame, cam_to_frame, rect_to_frame : (4, 4) float64, as ``kitti_frame(calib)`` gives them.
     """
     s = frame.scene
@@ -677,6 +679,7 @@ def truth_arrays(frame: SynthFrame) -> dict[str, np.ndarray]:
         "wall_planes": np.concatenate([n, -np.einsum("kj,kj->k", n, c3)[:, None]], axis=1),
         "wall_corners": corners,
         "point_surface": frame.point_surface,
+        "object_id": frame.object_id,
         "lidar_to_frame": frame.geometry.lidar_to_frame,
         "cam_to_frame": frame.geometry.cam_to_frame,
         "rect_to_frame": frame.geometry.rect_to_frame,
