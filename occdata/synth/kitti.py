@@ -203,7 +203,8 @@ class _Scene:
         return np.stack([-np.sin(self.wall_yaw), np.cos(self.wall_yaw), np.zeros_like(self.wall_yaw)], axis=1)
 
 
-def _make_walls(rng: np.random.Generator, ground_z: float):
+def _make_walls(rng: np.random.Generator):
+    """One or two walls: (centres (K, 2), yaws (K,), lengths (K,), heights (K,), colours (K, 3))."""
     side = rng.choice([-1.0, 1.0])
     centres, yaws, lengths = [], [], []
     # a side wall along the road (y = side * D), slightly skewed
@@ -237,7 +238,7 @@ def _make_scene(rng: np.random.Generator, geom: KittiFrame) -> _Scene:
     t_z = rect_to_frame[2, 3]  # frame z of rect y = 0; frame z = -y_rect + t_z exactly
     ground_y_rect = round(t_z + 1.73 + rng.normal(0, 0.03), 2)
     ground_z = -ground_y_rect + t_z
-    wall_centre, wall_yaw, wall_length, wall_height, wall_colour = _make_walls(rng, ground_z)
+    wall_centre, wall_yaw, wall_length, wall_height, wall_colour = _make_walls(rng)
     wall_n = np.stack([-np.sin(wall_yaw), np.cos(wall_yaw)], axis=1)
     # which side of each wall the sensor is on: boxes must be on that side
     sensor_side = np.sign(np.einsum("kj,kj->k", wall_n, geom.lidar_origin[None, :2] - wall_centre))
@@ -516,6 +517,9 @@ class SynthFrame:
     object_id : (H, W) int16 surface seen by each pixel (SKY, GROUND, WALL0 + k, BOX0 + m).
     labels : the label_2 rows (:class:`occdata.converters.kitti.parse.KittiObjects`).
     label_index : (M,) int64 row of each scene box in ``labels``, -1 for a box without a label line.
+    visible_fraction : (M,) float64 fraction of each box's in-image silhouette that no other surface hides.
+    truncation : (M,) float64 unrounded truncation, 1 - clipped / unclipped 2D box area.
+    scene : the scene itself (private structure; :func:`truth_arrays` gives it as plain arrays).
     """
 
     index: int
