@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import time
 
 from occdata.cli.label_options import add_label_options, label_config_from_args
@@ -41,7 +42,7 @@ def add_parser(sub) -> None:
     _add_common(k)
     k.set_defaults(run=run_kitti)
     try:
-        from occdata.cli import convert_waymo
+        convert_waymo = importlib.import_module("occdata.cli.convert_waymo")
     except ModuleNotFoundError as e:
         if e.name != "occdata.cli.convert_waymo":
             raise
