@@ -7,8 +7,9 @@ implementation.
 - Depth bins: the bin index is computed in exact arithmetic (``fractions.Fraction`` for UD and LID, 60-digit
   ``decimal`` logarithms for SID) on the exact binary values of the floats given, so it is the contract's
   ``floor(formula)`` without rounding; float code can only differ from it within a few ulps of a bin edge.
-- Depth-index map: one Python loop over the points (project with K by the homogeneous division
-  ``(u, v, 1) ~ K p``, pixel ``(floor(v + 0.5), floor(u + 0.5))``, cell ``(r // s, c // s)``, smallest bin).
+- Depth-index map: project with K by the homogeneous division ``(u, v, 1) ~ K p``, pixel
+  ``(floor(v + 0.5), floor(u + 0.5))`` inside the image, then one Python loop over those points: cell
+  ``(r // s, c // s)``, smallest valid bin.
 - Frustum occupancy: three nested loops.
 - Voxel occupancy: for every segment, the parameters t of its crossings with EVERY plane of the grid (plus
   t = 0 and t = 1) are sorted; each consecutive pair ta < tb whose midpoint lies in the open grid box and in
@@ -182,10 +183,29 @@ def ref_continuous_index(depth: float, mode: str, num_bins: int, depth_min: floa
 
 
 def ref_depth_bins(depths, mode: str, num_bins: int, depth_min: float, depth_max: float) -> np.ndarray:
-    """:func:`ref_depth_bin` of every depth, int64 with the input's shape."""
+    """:func:`ref_depth_bin` of every depth, int64 with the input's shape.
+
+    For speed the formula is first evaluated in float64 (written again from CONVENTIONS.md); every depth
+    whose float index lies within 1e-6 of an integer (a bin edge) is then recomputed exactly. Float64
+    evaluation is off by far less than 1e-6 bins, so the result is the exact one everywhere.
+    """
     d = np.asarray(depths, dtype=np.float64)
-    flat = [ref_depth_bin(v, mode, num_bins, depth_min, depth_max) for v in d.reshape(-1).tolist()]
-    return np.array(flat, dtype=np.int64).reshape(d.shape)
+    flat = d.reshape(-1)
+    n = int(num_bins)
+    lo, hi = float(depth_min), float(depth_max)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        if mode.upper() == "UD":
+            c = (flat - lo) * n / (hi - lo)
+        elif mode.upper() == "LID":
+            c = -0.5 + 0.5 * np.sqrt(1.0 + 4.0 * n * (n + 1) * (flat - lo) / (hi - lo))
+        else:
+            c = n * (np.log(1.0 + flat) - math.log(1.0 + lo)) / (math.log(1.0 + hi) - math.log(1.0 + lo))
+    k = np.floor(c)
+    out = np.where(np.isfinite(c) & (k >= 0) & (k < n), k, -1).astype(np.int64)
+    near = ~np.isfinite(c) | (np.abs(c - np.rint(c)) < 1e-6) | (np.abs(flat) > 1e12) | (np.abs(flat) < 1e-12)
+    for i in np.flatnonzero(near):
+        out[i] = ref_depth_bin(float(flat[i]), mode, n, lo, hi)
+    return out.reshape(d.shape)
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -213,28 +233,24 @@ def ref_depth_index_map(
     out = np.full((hf, wf), -1, dtype=np.int16)
     p = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
     Km = np.asarray(K, dtype=np.float64)
-    for i in range(len(p)):
-        x, y, z = (float(v) for v in p[i])
-        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)) or z <= 0:
-            continue
-        hu = Km[0, 0] * x + Km[0, 1] * y + Km[0, 2] * z
-        hv = Km[1, 0] * x + Km[1, 1] * y + Km[1, 2] * z
-        hz = Km[2, 0] * x + Km[2, 1] * y + Km[2, 2] * z
-        u, v = hu / hz, hv / hz
-        if not (math.isfinite(u) and math.isfinite(v)):
-            continue
-        r, c = math.floor(v + 0.5), math.floor(u + 0.5)
-        if not (0 <= r < h and 0 <= c < w):
-            continue
+    # projection, vectorised: (u, v, 1) ~ K p, then pixel (floor(v + 0.5), floor(u + 0.5)) inside the image
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        hom = p @ Km.T
+        u, v = hom[:, 0] / hom[:, 2], hom[:, 1] / hom[:, 2]
+        ok = np.all(np.isfinite(p), axis=1) & (p[:, 2] > 0) & np.isfinite(u) & np.isfinite(v)
+        r = np.where(ok, np.floor(v + 0.5), -1.0)
+        c = np.where(ok, np.floor(u + 0.5), -1.0)
+    ok &= (r >= 0) & (r < h) & (c >= 0) & (c < w)
+    for i in np.flatnonzero(ok):
         if bins_of_points is not None:
             k = int(bins_of_points[i])
         else:
-            k = ref_depth_bin(z, mode, num_bins, depth_min, depth_max)
+            k = ref_depth_bin(float(p[i, 2]), mode, num_bins, depth_min, depth_max)
         if k < 0:
             continue
-        cell = out[r // s, c // s]
-        if cell < 0 or k < cell:
-            out[r // s, c // s] = k
+        ri, ci = int(r[i]) // s, int(c[i]) // s
+        if out[ri, ci] < 0 or k < out[ri, ci]:
+            out[ri, ci] = k
     return out
 
 
