@@ -1,0 +1,191 @@
+"""Blosc settings for the store's arrays, measured on real KITTI frames.
+
+For each array a store holds per frame — ``voxel_occupancy`` (280 x 376 x 25 int8), ``depth_index``
+(94 x 311 int16), ``points`` (N x 4 float32, chunked in 2^16 rows), ``laser`` (N uint8) and the image pixels
+(375 x 1242 x 3 uint8, against the original PNG bytes) — this encodes every frame with Blosc zstd at clevel
+1/3/5 x shuffle none/byte/bit, and lz4, exactly as the store does (:func:`occdata.store.shards.encode_chunk`
+and the store's decoder), and prints bytes per frame and encode/decode milliseconds per frame (single-threaded
+Blosc, as in a DataLoader worker; median of repeats).
+
+Run: ``python benchmarks/store_codecs.py [--kitti PATH] [--repeat N] [--markdown]``. The data default is the
+real KITTI sample beside the checkout: ``<repo>/../shared/data/kitti/training`` (8 frames).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from occdata.geometry import kitti_frame, transform_points
+from occdata.labels import LabelConfig, make_labels
+from occdata.store.shards import _blosc_decode, encode_chunk
+from occdata.store.specs import DEFAULT_CHUNK_ROWS, Codec
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_KITTI = REPO.parent / "shared" / "data" / "kitti" / "training"
+
+SETTINGS: list[Codec | None] = [None]
+SETTINGS += [
+    Codec("zstd", level, shuffle) for level in (1, 3, 5) for shuffle in ("noshuffle", "shuffle", "bitshuffle")
+]
+SETTINGS += [Codec("lz4", 5, shuffle) for shuffle in ("noshuffle", "shuffle", "bitshuffle")]
+
+
+def _read_calib(path: Path):
+    try:
+        from occdata.converters.kitti.parse import read_calib
+
+        return read_calib(path)
+    except ImportError:  # the converter is not there yet: a few local lines
+        from occdata.geometry import KittiCalibration
+
+        rows = {}
+        for line in path.read_text().splitlines():
+            if ":" in line:
+                key, values = line.split(":", 1)
+                rows[key.strip()] = np.array(values.split(), dtype=np.float64)
+        return KittiCalibration(
+            P0=rows["P0"].reshape(3, 4),
+            P1=rows["P1"].reshape(3, 4),
+            P2=rows["P2"].reshape(3, 4),
+            P3=rows["P3"].reshape(3, 4),
+            R0_rect=rows["R0_rect"].reshape(3, 3),
+            Tr_velo_to_cam=rows["Tr_velo_to_cam"].reshape(3, 4),
+        )
+
+
+def _decode_png(data: bytes) -> np.ndarray:
+    import cv2
+
+    return cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+
+
+def load_frames(root: Path) -> list[dict]:
+    """Real arrays of every frame under ``root`` (calib, velodyne, image_2), labels by the paper's setting."""
+    config = LabelConfig.paper_default("kitti")
+    frames = []
+    for calib_path in sorted((root / "calib").glob("*.txt")):
+        fid = calib_path.stem
+        geo = kitti_frame(_read_calib(calib_path))
+        raw = np.fromfile(root / "velodyne" / f"{fid}.bin", dtype="<f4").reshape(-1, 4)
+        png = (root / "image_2" / f"{fid}.png").read_bytes()
+        image = np.ascontiguousarray(_decode_png(png)[:, :, ::-1])
+        pts = transform_points(geo.lidar_to_frame, raw[:, :3].astype(np.float64))
+        keep = np.all(np.isfinite(raw), axis=1) & (pts[:, 0] > 0)  # what the KITTI converter keeps
+        labels = make_labels(pts[keep], geo.lidar_origin, geo.K, image.shape[:2], geo.cam_to_frame, config)
+        frames.append(
+            {
+                "voxel_occupancy": labels["voxel_occupancy"],
+                "depth_index": labels["depth_index"],
+                "points": np.ascontiguousarray(raw[keep]),
+                "laser": np.zeros(int(keep.sum()), dtype=np.uint8),
+                "image": image,
+                "png": png,
+            }
+        )
+    if not frames:
+        raise SystemExit(f"no KITTI frames under {root} (expected calib/, velodyne/, image_2/)")
+    return frames
+
+
+def _chunks(a: np.ndarray, ragged: bool) -> list[np.ndarray]:
+    if not ragged:
+        return [a[None]]
+    r = DEFAULT_CHUNK_ROWS
+    out = []
+    for k in range(0, max(1, len(a)), r):
+        block = a[k : k + r]
+        if len(block) < r:
+            pad = np.zeros((r, *a.shape[1:]), dtype=a.dtype)
+            pad[: len(block)] = block
+            block = pad
+        out.append(block)
+    return out
+
+
+def _timed(fn, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def measure(frames: list[dict], name: str, codec: Codec | None, repeat: int) -> tuple[float, float, float]:
+    """(bytes per frame, encode ms per frame, decode ms per frame) of array ``name``."""
+    ragged = name in ("points", "laser")
+    sizes, enc, dec = [], [], []
+    for f in frames:
+        chunks = _chunks(f[name], ragged)
+        encoded = [encode_chunk(c, codec) for c in chunks]
+        sizes.append(sum(len(e) for e in encoded))
+        enc.append(
+            _timed(lambda chunks=chunks: [encode_chunk(c, codec) for c in chunks], max(1, repeat // 2))
+        )
+
+        def decode(encoded=encoded, chunks=chunks):
+            for e, c in zip(encoded, chunks, strict=True):
+                out = np.empty(c.shape, dtype=c.dtype)
+                if codec is None:
+                    out.reshape(-1).view(np.uint8)[:] = np.frombuffer(e, dtype=np.uint8)
+                else:
+                    _blosc_decode(e, out, Path(name))
+
+        dec.append(_timed(decode, repeat))
+    return statistics.mean(sizes), 1e3 * statistics.mean(enc), 1e3 * statistics.mean(dec)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--kitti", type=Path, default=DEFAULT_KITTI, help="a KITTI training folder")
+    ap.add_argument("--repeat", type=int, default=7, help="timing repeats per frame (median)")
+    ap.add_argument("--markdown", action="store_true", help="print Markdown tables")
+    args = ap.parse_args(argv)
+
+    from numcodecs import blosc
+
+    blosc.use_threads = False  # one thread, as in a DataLoader worker (zarr sets the same)
+    frames = load_frames(args.kitti)
+    print(
+        f"{len(frames)} KITTI frames from {args.kitti}; mean points per frame "
+        f"{statistics.mean(len(f['points']) for f in frames):.0f}"
+    )
+    for name in ("voxel_occupancy", "depth_index", "points", "laser", "image"):
+        raw = statistics.mean(f[name].nbytes for f in frames)
+        shape = frames[0][name].shape
+        print()
+        title = f"{name} {frames[0][name].dtype} {shape} (frame 0), raw {raw / 1024:.1f} KiB/frame"
+        rows = []
+        for codec in SETTINGS:
+            size, enc, dec = measure(frames, name, codec, args.repeat)
+            rows.append((str(codec) if codec else "none (raw bytes)", size, raw / size, enc, dec))
+        if name == "image":
+            png = statistics.mean(len(f["png"]) for f in frames)
+            dec = (
+                statistics.mean(_timed(lambda f=f: _decode_png(f["png"]), args.repeat) for f in frames) * 1e3
+            )
+            rows.append(("PNG file (original bytes), cv2 decode", png, raw / png, float("nan"), dec))
+        _print_table(title, rows, args.markdown)
+
+
+def _print_table(title: str, rows: list[tuple], markdown: bool) -> None:
+    if markdown:
+        print(f"**{title}**\n")
+        print("| setting | KiB/frame | ratio | encode ms | decode ms |")
+        print("|---|---:|---:|---:|---:|")
+        for setting, size, ratio, enc, dec in rows:
+            print(f"| {setting} | {size / 1024:.1f} | {ratio:.1f} | {enc:.2f} | {dec:.2f} |")
+        return
+    print(title)
+    print(f"  {'setting':40s} {'KiB/frame':>10s} {'ratio':>7s} {'enc ms':>8s} {'dec ms':>8s}")
+    for setting, size, ratio, enc, dec in rows:
+        print(f"  {setting:40s} {size / 1024:10.1f} {ratio:7.1f} {enc:8.2f} {dec:8.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,242 @@
+"""Adding a label set to a committed store: ``labels/<name>/`` in every part, then a new manifest.
+
+Label sets are a cache keyed by their configuration (:attr:`LabelConfig.key`). Adding one takes the store's
+writer lock, computes the set's arrays frame by frame, writes them per part into a staging folder published
+by an atomic rename (``zarr/labels/<name>``, with a ``label.json`` of its key and checksums), and finally
+replaces the manifest atomically. Until then nothing is visible: readers that opened the manifest before keep
+seeing the old sets, and an interrupted run resumes at the first part without the set.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import re
+from collections.abc import Callable, Iterable
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from occdata.errors import StoreError
+from occdata.labels.config import LabelConfig
+from occdata.store import manifest as mf
+from occdata.store.arrays import open_group, write_arrays
+from occdata.store.atomic import (
+    atomic_write_json,
+    file_digests,
+    publish_dir,
+    remove_leftovers,
+    remove_tree,
+    sha256_file,
+    staging_name,
+)
+from occdata.store.lock import StoreLock
+from occdata.store.schema import check_arrays
+from occdata.store.specs import ArraySpec, SpecTable
+
+if TYPE_CHECKING:
+    from occdata.store.reader import Store
+
+_NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,99}$")
+_JOB: tuple | None = None  # the job of forked workers (set before the pool forks)
+
+
+def check_label_set_name(name: str) -> str:
+    """Check a label set name (letters, digits, ``_ . -``; 1-100 characters; not starting with . or -)."""
+    if not isinstance(name, str) or not _NAME_RE.match(name):
+        raise StoreError(f"{name!r} is not a valid label set name: use 1-100 letters, digits, '_', '.', '-'")
+    return name
+
+
+def add_label_set(
+    store: Store,
+    name: str,
+    config: LabelConfig,
+    compute: Callable[[Store, int], dict[str, np.ndarray]],
+    workers: int = 1,
+    progress: Callable[[int], object] | None = None,
+    specs: Iterable[ArraySpec] = (),
+    durable: bool = True,
+) -> bool:
+    """Compute label set ``name`` for every frame of ``store`` and add it to the store.
+
+    Parameters
+    ----------
+    store : the store, opened at its current manifest.
+    name : the new set's name.
+    config : its configuration.
+    compute : ``compute(store, i)`` -> ``{"depth_index": ..., "voxel_occupancy": ...}`` (names without the
+        ``labels/<name>/`` prefix; the prefix is accepted too) for frame i; the same names for every frame.
+    workers : processes (forked: ``compute`` need not be picklable); parts are spread over them.
+    progress : called with the number of frames finished, after each part (e.g. ``tqdm(...).update``).
+    specs : array specs beyond the defaults (``labels/*/depth_index``, ``labels/*/voxel_occupancy``).
+    durable : fsync what is published.
+
+    Returns
+    -------
+    True if the set was added; False if the store has a set of that name and configuration already.
+
+    Raises
+    ------
+    StoreError
+        A set of that name with another configuration; another writer holds the lock; the store changed since
+        ``store`` was opened (refresh it); arrays that do not fit their specs.
+    """
+    check_label_set_name(name)
+    if not isinstance(config, LabelConfig):
+        raise StoreError(f"label set {name!r}: expected a LabelConfig, got {type(config).__name__}")
+    _check_conflict(store.manifest, name, config, store.root)
+    if name in store.manifest["label_sets"]:
+        return False
+    with StoreLock(store.root):
+        current = mf.read_manifest(store.root)
+        if _frames_layout(current) != _frames_layout(store.manifest):
+            raise StoreError(
+                f"{store.root} was committed again since this Store was opened; call refresh() and try again"
+            )
+        _check_conflict(current, name, config, store.root)
+        if name in current["label_sets"]:
+            store._set_labels(current)
+            return False
+        lookup = SpecTable(specs)
+        todo = []
+        for p, part in enumerate(current["parts"]):
+            if not part["n_frames"]:
+                continue
+            part_dir = store.root / part["path"]
+            remove_leftovers(part_dir)
+            final = part_dir / mf.ZARR_DIR / "labels" / name
+            if final.exists():
+                lj_path = final / mf.LABEL_JSON
+                lj = mf.read_json(lj_path, "label set description") if lj_path.is_file() else {}
+                if lj.get("key") == config.key:  # done by an interrupted earlier run
+                    if progress is not None:
+                        progress(part["n_frames"])
+                    continue
+                remove_tree(final)  # never in a manifest: left by a run with another configuration
+            todo.append(p)
+        job = (store, name, config, compute, lookup, durable)
+        if workers is None or workers <= 1 or len(todo) <= 1:
+            for p in todo:
+                _label_part(job, p)
+                if progress is not None:
+                    progress(current["parts"][p]["n_frames"])
+        else:
+            global _JOB
+            _JOB = job
+            try:
+                ctx = multiprocessing.get_context("fork")
+                with ctx.Pool(min(int(workers), len(todo))) as pool:
+                    for p in pool.imap_unordered(_label_part_forked, todo):
+                        if progress is not None:
+                            progress(current["parts"][p]["n_frames"])
+            finally:
+                _JOB = None
+        new = _with_label_set(store, current, name, config)
+        mf.write_manifest(store.root, new, durable=durable)
+    store._set_labels(new)
+    return True
+
+
+def _check_conflict(manifest: dict, name: str, config: LabelConfig, root) -> None:
+    have = manifest["label_sets"].get(name)
+    if have is not None and have["key"] != config.key:
+        raise StoreError(
+            f"{root} has a label set {name!r} with another configuration (key {have['key']}, not "
+            f"{config.key}); "
+            "choose another name for this configuration"
+        )
+
+
+def _frames_layout(manifest: dict) -> tuple:
+    return manifest["generation"], tuple((p["name"], p["n_frames"]) for p in manifest["parts"])
+
+
+def _label_part_forked(p: int) -> int:
+    assert _JOB is not None
+    _label_part(_JOB, p)
+    return p
+
+
+def _label_part(job: tuple, p: int) -> None:
+    """Compute and publish the label set of part p."""
+    store, name, config, compute, lookup, durable = job
+    part = store.manifest["parts"][p]
+    part_dir = store.root / part["path"]
+    where = f"label set {name!r}, part {part['name']!r}"
+    start, n = part["frame_start"], part["n_frames"]
+    per_frame: list[dict[str, np.ndarray]] = []
+    prefix = f"labels/{name}/"
+    for i in range(start, start + n):
+        out = compute(store, i)
+        if not isinstance(out, dict):
+            raise StoreError(f"{where}: compute() must return a dict of arrays, got {type(out).__name__}")
+        per_frame.append({k[len(prefix) :] if k.startswith(prefix) else k: v for k, v in out.items()})
+    names = sorted(per_frame[0])
+    if not names:
+        raise StoreError(f"{where}: compute() returned no arrays")
+    arrays = {}
+    for a in names:
+        spec = lookup(f"{prefix}{a}", where).renamed(a)
+        frames = []
+        for k, arrs in enumerate(per_frame):
+            if sorted(arrs) != names:
+                raise StoreError(
+                    f"{where}: frame {start + k} has arrays {sorted(arrs)}, frame {start} has {names}"
+                )
+            frames.append(spec.check(arrs[a], f"{where}, frame {start + k}"))
+        arrays[a] = (spec, frames)
+    staging = part_dir / staging_name(f"label-{name}")
+    try:
+        group = open_group(staging, mode="w")
+        group.attrs["occdata"] = {"label_set": name, "key": config.key, "config": config.to_dict()}
+        descs = write_arrays(group, arrays, where)
+        check_arrays({f"{prefix}{a}": d for a, d in descs.items()}, where)
+        info = {
+            "label_set": name,
+            "key": config.key,
+            "config": config.to_dict(),
+            "arrays": descs,
+            "files": file_digests(staging),
+        }
+        atomic_write_json(staging / mf.LABEL_JSON, info, durable=False)
+        publish_dir(staging, part_dir / mf.ZARR_DIR / "labels" / name, durable=durable)
+    except BaseException:
+        remove_tree(staging)
+        raise
+
+
+def _with_label_set(store: Store, current: dict, name: str, config: LabelConfig) -> dict:
+    """The manifest with the new set: its arrays (equal in every part) and its files' checksums."""
+    import copy
+
+    new = copy.deepcopy(current)
+    arrays = None
+    first = ""
+    for part in new["parts"]:
+        if not part["n_frames"]:
+            continue
+        label_dir = store.root / part["path"] / mf.ZARR_DIR / "labels" / name
+        lj = mf.read_json(label_dir / mf.LABEL_JSON, "label set description")
+        if lj.get("key") != config.key:
+            raise StoreError(f"{label_dir}: made with configuration {lj.get('key')}, not {config.key}")
+        comparable = {
+            a: {k: d[k] for k in ("kind", "dtype", "inner_shape", "fill_value")}
+            for a, d in lj["arrays"].items()
+        }
+        if arrays is None:
+            arrays, first = comparable, part["name"]
+        elif comparable != arrays:
+            raise StoreError(
+                f"label set {name!r} has arrays {comparable} in part {part['name']!r} but {arrays} in "
+                f"part {first!r}"
+            )
+        rel = f"{mf.ZARR_DIR}/labels/{name}/"
+        part["files"].update({rel + k: v for k, v in lj["files"].items()})
+        part["files"][rel + mf.LABEL_JSON] = {
+            "sha256": sha256_file(label_dir / mf.LABEL_JSON),
+            "bytes": (label_dir / mf.LABEL_JSON).stat().st_size,
+        }
+    new["label_sets"][name] = {"config": config.to_dict(), "key": config.key, "arrays": arrays or {}}
+    new["label_sets"] = dict(sorted(new["label_sets"].items()))
+    new["revision"] = int(current.get("revision", 0)) + 1
+    return new

@@ -1,0 +1,204 @@
+"""The manifest of a store, its schema version, and the folder layout it describes.
+
+``STORE/manifest.json`` is the only thing a reader consults: it names the generation folder, the parts, the
+table files and every checksum. It is replaced atomically on each commit, so a reader sees the old store or
+the new one. A store is refused (:class:`~occdata.errors.StoreError`) when its manifest is missing, of
+another format, of a newer or unknown schema version, or when the folders it names are not there.
+
+Layout (schemas/README.md has the full description)::
+
+    STORE/
+      .lock                       writer lock (fcntl.flock)
+      manifest.json               the committed state
+      frames.parquet  ...         symbolic links to the current tables, for people and other tools
+      gen-0001/                   a generation: one conversion (a new one per overwrite)
+        parts/<part>/             one published part
+          part.json               frame ids, counts, arrays, sha256 of every file of the part
+          frames.parquet  calibration.parquet  objects.parquet
+          zarr/                   zarr v3 group: image, points/{values,offsets}, ..., labels/<set>/...
+        tables/000003/            the tables of commit 3: frames, calibration, objects (.parquet)
+
+Version policy: ``SCHEMA_VERSION`` counts layout changes an older reader would misread (a renamed or
+re-typed column or array, another folder layout). Adding an optional column or array does not change it.
+A reader refuses a newer version (upgrade occdata) and any version it does not know; there is one version.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+from occdata.errors import StoreError
+from occdata.store.atomic import atomic_write_json
+
+SCHEMA_VERSION = 1
+SUPPORTED_VERSIONS = (1,)
+FORMAT = "occdata-store"
+MANIFEST_NAME = "manifest.json"
+PART_JSON = "part.json"
+LABEL_JSON = "label.json"
+ZARR_DIR = "zarr"
+TABLE_FILES = {"frames": "frames.parquet", "calibration": "calibration.parquet", "objects": "objects.parquet"}
+_GEN_RE = re.compile(r"^gen-(\d{4,})$")
+PART_NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,199}$")
+REQUIRED_KEYS = (
+    "dataset",
+    "generation",
+    "commit",
+    "n_frames",
+    "parts",
+    "tables",
+    "arrays",
+    "label_sets",
+    "default_label_set",
+)
+
+
+def generation_name(number: int) -> str:
+    """``gen-0001`` for 1."""
+    return f"gen-{number:04d}"
+
+
+def generation_number(name: str) -> int | None:
+    """1 for ``gen-0001``; None for other names."""
+    m = _GEN_RE.match(name)
+    return int(m.group(1)) if m else None
+
+
+def generations(root: Path) -> list[int]:
+    """Numbers of the generation folders present in a store, ascending."""
+    if not root.is_dir():
+        return []
+    return sorted(n for p in root.iterdir() if p.is_dir() and (n := generation_number(p.name)) is not None)
+
+
+def check_part_name(name: str) -> str:
+    """Check a part name (letters, digits, ``_ . -``; not starting with . or -; at most 200 characters).
+
+    Raises
+    ------
+    StoreError
+        The name cannot be a part folder's name.
+    """
+    if not isinstance(name, str) or not PART_NAME_RE.match(name):
+        raise StoreError(
+            f"{name!r} is not a valid part name: use 1-200 letters, digits, '_', '.', '-', not starting "
+            "with '.' or '-'"
+        )
+    return name
+
+
+def read_manifest(root: str | Path) -> dict:
+    """Read and check a store's manifest.
+
+    Raises
+    ------
+    StoreError
+        No such folder, no manifest (never committed, or not a store), unreadable JSON, another format, a
+        newer or unknown schema version, or missing entries — in a sentence naming the path and versions.
+    """
+    root = Path(root)
+    path = root / MANIFEST_NAME
+    if not root.exists():
+        raise StoreError(f"no store at {root}: the folder does not exist")
+    if not root.is_dir():
+        raise StoreError(f"no store at {root}: it is a file, not a store folder")
+    try:
+        text = path.read_bytes()
+    except FileNotFoundError:
+        if generations(root):
+            raise StoreError(
+                f"{root} has no {MANIFEST_NAME}: a conversion started writing it but never committed; "
+                "run the conversion again to resume it"
+            ) from None
+        raise StoreError(f"{root} is not a store: it has no {MANIFEST_NAME}") from None
+    try:
+        manifest = json.loads(text)
+    except ValueError as e:
+        raise StoreError(f"{path} is corrupt: not valid JSON ({e})") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        got = manifest.get("format") if isinstance(manifest, dict) else type(manifest).__name__
+        raise StoreError(f"{path} is not an occdata store manifest (format {got!r}, expected {FORMAT!r})")
+    check_version(manifest.get("schema_version"), path)
+    missing = [k for k in REQUIRED_KEYS if k not in manifest]
+    if missing:
+        raise StoreError(
+            f"{path} is incomplete: it lacks {', '.join(missing)} (schema version 1 requires them)"
+        )
+    return manifest
+
+
+def check_version(version, where: str | Path) -> int:
+    """Refuse any schema version but the ones this occdata reads.
+
+    Raises
+    ------
+    StoreError
+        A missing, non-integer, newer or unknown version.
+    """
+    supported = ", ".join(str(v) for v in SUPPORTED_VERSIONS)
+    if isinstance(version, bool) or not isinstance(version, int):
+        raise StoreError(
+            f"{where}: unknown store schema version {version!r}; this occdata reads schema version "
+            f"{supported}"
+        )
+    if version > SCHEMA_VERSION:
+        raise StoreError(
+            f"{where} was written with store schema version {version}, newer than this occdata reads "
+            f"(version {SCHEMA_VERSION}): upgrade occdata to read it"
+        )
+    if version not in SUPPORTED_VERSIONS:
+        raise StoreError(
+            f"{where}: store schema version {version} is not supported (this occdata reads version "
+            f"{supported}); "
+            "convert the dataset again"
+        )
+    return version
+
+
+def check_layout(root: str | Path, manifest: dict) -> None:
+    """Check that the folders and table files a manifest names exist.
+
+    Raises
+    ------
+    StoreError
+        Naming the first missing path: the store was moved in pieces, or damaged.
+    """
+    root = Path(root)
+    gen = root / manifest["generation"]
+    if not gen.is_dir():
+        raise StoreError(
+            f"{root}: wrong layout: the generation folder {gen.name} named by the manifest is missing"
+        )
+    for part in manifest["parts"]:
+        p = root / part["path"]
+        if not (p / PART_JSON).is_file() or not (p / ZARR_DIR).is_dir():
+            raise StoreError(f"{root}: wrong layout: part {part['name']!r} is missing or incomplete at {p}")
+    for name in TABLE_FILES:
+        info = manifest["tables"].get(name)
+        if info is None:
+            raise StoreError(f"{root}: wrong layout: the manifest names no {name} table")
+        if not (root / info["path"]).is_file():
+            raise StoreError(f"{root}: wrong layout: the {name} table {info['path']} is missing")
+
+
+def write_manifest(root: str | Path, manifest: dict, durable: bool = True) -> None:
+    """Replace ``STORE/manifest.json`` atomically (temporary file, fsync, ``os.replace``, fsync)."""
+    atomic_write_json(Path(root) / MANIFEST_NAME, manifest, durable=durable)
+
+
+def read_json(path: Path, what: str) -> dict:
+    """Read a JSON file of the store (part.json, label.json).
+
+    Raises
+    ------
+    StoreError
+        Missing or unreadable.
+    """
+    try:
+        return json.loads(path.read_bytes())
+    except FileNotFoundError:
+        raise StoreError(f"{path}: the {what} is missing") from None
+    except ValueError as e:
+        raise StoreError(f"{path}: the {what} is corrupt ({e})") from None

@@ -1,0 +1,339 @@
+"""Reading a store: :class:`Store`, what the PyTorch dataset, verify and every later step read through.
+
+A Store reads ``manifest.json`` once, at opening, and afterwards only what that manifest names: a store
+committed (or given a label set) meanwhile is not seen until :meth:`Store.refresh`. The three tables are
+loaded at opening (memory-mapped Parquet) and their columns turned into numpy arrays on first use, so a frame
+costs no Python objects. Arrays are read through per-process handles opened on first use and re-opened after
+``fork`` (DataLoader workers): one ``pread`` and one decode per chunk, the shard index being read once per
+process.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+
+from occdata.errors import StoreError
+from occdata.labels.config import LabelConfig
+from occdata.store import manifest as mf
+from occdata.store.arrays import FixedReader, RaggedReader, open_reader
+from occdata.store.atomic import sha256_file
+from occdata.store.schema import check_arrays, check_table
+from occdata.store.tables import numpy_column, read_table
+
+
+class Store:
+    """A committed store, read-only.
+
+    Parameters
+    ----------
+    root : the store folder.
+    manifest : a manifest to open the store at (used when unpickling); default: read ``manifest.json``.
+
+    Raises
+    ------
+    StoreError
+        No store there, a missing manifest, an unknown or newer schema version, a wrong layout, tables that do
+        not match the manifest or the schema.
+
+    Examples
+    --------
+    >>> s = Store("kitti_store")  # doctest: +SKIP
+    >>> s.read(0, "image").shape, s.matrix("lidar_to_frame", 0).shape  # doctest: +SKIP
+    ((375, 1242, 3), (4, 4))
+    """
+
+    def __init__(self, root: str | Path, manifest: dict | None = None):
+        self.root = Path(root)
+        m = mf.read_manifest(self.root) if manifest is None else manifest
+        if manifest is not None:
+            mf.check_version(m.get("schema_version"), self.root / mf.MANIFEST_NAME)
+        mf.check_layout(self.root, m)
+        self._load(m)
+
+    # ------------------------------------------------------------------ opening
+
+    def _load(self, m: dict) -> None:
+        self._manifest = m
+        self.dataset: str = m["dataset"]
+        parts = m["parts"]
+        self._part_names = [p["name"] for p in parts]
+        self._part_dirs = [self.root / p["path"] / mf.ZARR_DIR for p in parts]
+        counts = np.array([p["n_frames"] for p in parts], dtype=np.int64)
+        starts = np.array([p["frame_start"] for p in parts], dtype=np.int64)
+        n = int(m["n_frames"])
+        if counts.sum() != n or np.any(starts != np.concatenate([[0], np.cumsum(counts)[:-1]])):
+            raise StoreError(f"{self.root}: the manifest's parts do not add up to its {n} frames")
+        self._n = n
+        self._frame_part = np.repeat(np.arange(len(parts), dtype=np.int32), counts)
+        self._frame_local = (np.arange(n, dtype=np.int64) - starts[self._frame_part]).astype(np.int32)
+        self._set_labels(m)
+        check_arrays(m["arrays"], str(self.root))
+        tables = {}
+        for name in mf.TABLE_FILES:
+            info = m["tables"][name]
+            t = read_table(self.root / info["path"])
+            if t.num_rows != info["rows"]:
+                raise StoreError(
+                    f"{self.root / info['path']}: {t.num_rows} rows, the manifest says {info['rows']}"
+                )
+            check_table(t, name, self.dataset, str(self.root / info["path"]))
+            tables[name] = t
+        if tables["frames"].num_rows != n:
+            raise StoreError(
+                f"{self.root}: the frames table has {tables['frames'].num_rows} rows for {n} frames"
+            )
+        self._tables = tables
+        self._columns: dict[str, dict[str, np.ndarray]] = {name: {} for name in tables}
+        fi = self.column("frame_index", "objects")
+        if len(fi) and np.any(np.diff(fi) < 0):
+            raise StoreError(f"{self.root}: the objects table is not in frame order")
+        self._object_offsets = np.searchsorted(fi, np.arange(n + 1)).astype(np.int64)
+        self._readers: dict[tuple[int, str], FixedReader | RaggedReader] = {}
+        self._pid = os.getpid()
+
+    def _set_labels(self, m: dict) -> None:
+        self._label_sets = {name: LabelConfig.from_dict(v["config"]) for name, v in m["label_sets"].items()}
+        names = set(m["arrays"])
+        for set_name, v in m["label_sets"].items():
+            check_arrays({f"labels/{set_name}/{a}": d for a, d in v["arrays"].items()}, str(self.root))
+            names.update(f"labels/{set_name}/{a}" for a in v["arrays"])
+        self._array_names = frozenset(names)
+        self._manifest = m
+
+    def refresh(self) -> Store:
+        """Re-read the manifest: see what was committed since this Store was opened. Returns self."""
+        self._load(mf.read_manifest(self.root))
+        return self
+
+    # ------------------------------------------------------------------ description
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __repr__(self) -> str:
+        return (
+            f"Store({str(self.root)!r}: {self.dataset}, {self._n} frames, {len(self._part_names)} parts, "
+            f"label sets {sorted(self._label_sets)})"
+        )
+
+    @property
+    def manifest(self) -> dict:
+        """The manifest this Store was opened at (do not modify)."""
+        return self._manifest
+
+    @property
+    def frames(self) -> pa.Table:
+        """The frames table: one row per frame, in frame order."""
+        return self._tables["frames"]
+
+    @property
+    def calibration(self) -> pa.Table:
+        """The calibration table: one row per frame, in frame order."""
+        return self._tables["calibration"]
+
+    @property
+    def objects(self) -> pa.Table:
+        """The objects table: one row per object, grouped by frame in frame order."""
+        return self._tables["objects"]
+
+    @property
+    def label_sets(self) -> dict[str, LabelConfig]:
+        """Label set name -> its configuration."""
+        return dict(self._label_sets)
+
+    @property
+    def default_label_set(self) -> str:
+        """The label set used unless another is asked for."""
+        return self._manifest["default_label_set"]
+
+    @property
+    def arrays(self) -> list[str]:
+        """Names of the arrays :meth:`read` serves, label arrays as ``labels/<set>/<name>``."""
+        return sorted(self._array_names)
+
+    @property
+    def parts(self) -> list[str]:
+        """Part names, in frame order."""
+        return list(self._part_names)
+
+    @property
+    def skipped(self) -> list[dict]:
+        """Frames the conversion left out, with reasons."""
+        return list(self._manifest.get("skipped", []))
+
+    def frame_indices(self, split: str | Iterable[str] | None = None) -> np.ndarray:
+        """Frame indices (int64, ascending) of a split, of several splits, or of all frames (None).
+
+        Raises
+        ------
+        KeyError
+            A split the store does not hold.
+        """
+        if split is None:
+            return np.arange(self._n, dtype=np.int64)
+        wanted = [split] if isinstance(split, str) else list(split)
+        have = self._manifest.get("splits", {})
+        unknown = [s for s in wanted if s not in have]
+        if unknown:
+            raise KeyError(
+                f"{self.root} has no split {', '.join(map(repr, unknown))} (splits: "
+                f"{', '.join(f'{k} ({v})' for k, v in have.items()) or 'none'})"
+            )
+        return np.flatnonzero(np.isin(self.column("split"), wanted)).astype(np.int64)
+
+    # ------------------------------------------------------------------ tables as numpy
+
+    def column(self, name: str, table: str = "frames") -> np.ndarray:
+        """A whole table column as numpy (matrices as (rows, *shape), strings as numpy unicode); cached.
+
+        Raises
+        ------
+        KeyError
+            No such table or column.
+        """
+        cache = self._columns[table]
+        col = cache.get(name)
+        if col is None:
+            col = cache[name] = numpy_column(self._tables[table], name)
+        return col
+
+    def matrix(self, column: str, i: int | None = None, table: str = "frames") -> np.ndarray:
+        """A matrix column (stored flattened) with its shape back: (4, 4) for frame i, or (F, 4, 4) for all.
+
+        Examples
+        --------
+        >>> s.matrix("lidar_to_frame", 3)      # (4, 4) float64  # doctest: +SKIP
+        >>> s.matrix("K")                      # (F, 3, 3)       # doctest: +SKIP
+        >>> s.matrix("P2", 3, "calibration")   # (3, 4)          # doctest: +SKIP
+        """
+        col = self.column(column, table)
+        if col.ndim < 2 and col.dtype != object:
+            raise KeyError(f"column {table}.{column} is not a matrix column (type {col.dtype})")
+        return col if i is None else col[self._index(i)]
+
+    def frame(self, i: int) -> dict[str, np.ndarray]:
+        """The frames-table row of frame i, as numpy values (scalars, matrices with their shape)."""
+        i = self._index(i)
+        return {name: self.column(name)[i] for name in self.frames.column_names}
+
+    def calibration_of(self, i: int) -> dict[str, np.ndarray]:
+        """The calibration row of frame i, as numpy values."""
+        i = self._index(i)
+        return {name: self.column(name, "calibration")[i] for name in self.calibration.column_names}
+
+    def objects_of(self, i: int) -> dict[str, np.ndarray]:
+        """The objects of frame i: column -> numpy array of its M rows (views; M may be 0)."""
+        i = self._index(i)
+        a, b = self._object_offsets[i], self._object_offsets[i + 1]
+        cols = self._columns["objects"]
+        if len(cols) < self.objects.num_columns:
+            for name in self.objects.column_names:
+                self.column(name, "objects")
+        return {name: col[a:b] for name, col in cols.items()}
+
+    # ------------------------------------------------------------------ arrays
+
+    def _index(self, i) -> int:
+        j = int(i)
+        if not 0 <= j < self._n:
+            raise IndexError(f"frame index {i} out of range for a store of {self._n} frames")
+        return j
+
+    def _reader(self, part: int, name: str) -> FixedReader | RaggedReader:
+        if name not in self._array_names:
+            raise KeyError(
+                f"{self.root} has no array {name!r} (arrays: {', '.join(sorted(self._array_names))})"
+            )
+        r = open_reader(self._part_dirs[part].joinpath(*name.split("/")))
+        self._readers[(part, name)] = r
+        return r
+
+    def read(self, i: int, name: str, crop: bool = True) -> np.ndarray:
+        """One frame's array.
+
+        Parameters
+        ----------
+        i : frame index.
+        name : "image", "points", "laser", "image_bytes", "labels/<set>/depth_index", ... (:attr:`arrays`).
+        crop : fixed arrays are stored padded to their part's largest frame; crop (default) returns the
+            frame's true shape, ``crop=False`` the padded array.
+
+        Returns
+        -------
+        A new, writable numpy array (fixed: the frame's array; ragged: its rows).
+        """
+        if os.getpid() != self._pid:  # forked (DataLoader worker): handles of the parent are not ours
+            self._readers = {}
+            self._pid = os.getpid()
+        j = self._index(i)
+        part = int(self._frame_part[j])
+        r = self._readers.get((part, name))
+        if r is None:
+            r = self._reader(part, name)
+        return r.read(int(self._frame_local[j]), crop)
+
+    def shape(self, i: int, name: str) -> tuple[int, ...]:
+        """The true shape of a frame's array (what :meth:`read` returns), without reading it."""
+        if os.getpid() != self._pid:
+            self._readers = {}
+            self._pid = os.getpid()
+        j = self._index(i)
+        part = int(self._frame_part[j])
+        r = self._readers.get((part, name)) or self._reader(part, name)
+        return r.shape(int(self._frame_local[j]))
+
+    def label(self, i: int, name: str, label_set: str | None = None) -> np.ndarray:
+        """A label array of frame i, e.g. ``label(i, "voxel_occupancy")``, of the default set unless named."""
+        return self.read(i, f"labels/{label_set or self.default_label_set}/{name}")
+
+    # ------------------------------------------------------------------ maintenance
+
+    def verify_files(self) -> list[str]:
+        """Check the sha256 of every file the manifest names; return the problems (empty: all good)."""
+        problems = []
+        for part in self._manifest["parts"]:
+            base = self.root / part["path"]
+            for rel, d in part["files"].items():
+                p = base / rel
+                if not p.is_file():
+                    problems.append(f"{p}: missing")
+                elif sha256_file(p) != d["sha256"]:
+                    problems.append(f"{p}: sha256 differs from the manifest's")
+        for info in self._manifest["tables"].values():
+            p = self.root / info["path"]
+            if not p.is_file():
+                problems.append(f"{p}: missing")
+            elif sha256_file(p) != info["sha256"]:
+                problems.append(f"{p}: sha256 differs from the manifest's")
+        return problems
+
+    def add_label_set(
+        self,
+        name: str,
+        config: LabelConfig,
+        compute: Callable[[Store, int], dict[str, np.ndarray]],
+        workers: int = 1,
+        progress: Callable[[int], object] | None = None,
+    ) -> bool:
+        """Compute a new label set for every frame and add it to the store (see :mod:`.labelsets`).
+
+        Returns
+        -------
+        True if the set was added, False if a set of that name and configuration was there already.
+        """
+        from occdata.store.labelsets import add_label_set
+
+        return add_label_set(self, name, config, compute, workers=workers, progress=progress)
+
+    # ------------------------------------------------------------------ pickling (spawned workers)
+
+    def __getstate__(self) -> dict:
+        return {"root": str(self.root), "manifest": self._manifest}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["root"], manifest=state["manifest"])

@@ -1,0 +1,347 @@
+"""Zarr v3 sharded arrays chunked along their first axis: a streaming writer and a fast reader.
+
+Every array of a store is a zarr v3 array whose chunks split the first axis only (one frame per chunk for
+fixed arrays, ``chunk_rows`` rows for ragged values) and whose single shard holds all of them, so a part has
+one data file per array. The metadata (``zarr.json``) is written by zarr itself; the shard file is written
+here, chunk by chunk, in the layout of zarr's ``sharding_indexed`` codec (chunks, then the index: one
+little-endian (offset, nbytes) uint64 pair per chunk, then its crc32c) — zarr reads it as its own (the tests
+check), and writing it frame by frame keeps memory at one frame instead of a whole part, without zarr's
+read-modify-write of a shard on every partial write.
+
+Reading goes through :class:`ShardedArray`, which parses the shard index once per process and then reads one
+chunk with one ``pread`` and one Blosc decode: about 40x less overhead than zarr's asynchronous path for a
+small chunk (~40 us instead of ~1.8 ms here), which matters when a DataLoader reads thousands of frames a
+second. Arrays whose metadata is not of this form (written by something else) are read through zarr
+(:class:`ZarrArray`), with the same methods.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from occdata.errors import StoreError
+from occdata.store.specs import Codec
+
+EMPTY = np.uint64(2**64 - 1)
+_INDEX_ENTRY = 16  # two uint64
+_CRC_BYTES = 4
+
+
+def _crc32c(data: bytes) -> int:
+    import google_crc32c
+
+    return int(google_crc32c.value(data))
+
+
+def encode_chunk(chunk: np.ndarray, codec: Codec | None) -> bytes:
+    """Encode one chunk as zarr's ``bytes`` (little endian) + ``blosc`` codecs do."""
+    data = np.ascontiguousarray(chunk.astype(chunk.dtype.newbyteorder("<"), copy=False))
+    if codec is None:
+        return data.tobytes()
+    return bytes(codec.numcodecs(data.dtype.itemsize).encode(data))
+
+
+def create_array(
+    group,
+    name: str,
+    shape: tuple[int, ...],
+    dtype: np.dtype,
+    chunk_rows: int,
+    shard_rows: int,
+    codec: Codec | None,
+    fill_value,
+    attributes: dict | None = None,
+):
+    """Create the metadata of a sharded array in a zarr group (no data is written).
+
+    Parameters
+    ----------
+    group : a zarr v3 ``Group`` opened for writing.
+    name : the array's path in the group.
+    shape : full shape; chunks are (chunk_rows, *shape[1:]), the shard is (shard_rows, *shape[1:]).
+    dtype, codec, fill_value, attributes : as for ``zarr.create_array``.
+
+    Returns
+    -------
+    The zarr ``Array``.
+    """
+    dtype = np.dtype(dtype)
+    inner = tuple(max(1, int(s)) for s in shape[1:])
+    compressors = None if codec is None else [codec.zarr(dtype.itemsize)]
+    return group.create_array(
+        name,
+        shape=tuple(int(s) for s in shape),
+        dtype=dtype,
+        chunks=(int(chunk_rows), *inner),
+        shards=(int(shard_rows), *inner),
+        compressors=compressors,
+        fill_value=fill_value,
+        attributes=attributes or {},
+    )
+
+
+class ShardWriter:
+    """Write the single shard file of an array created by :func:`create_array`, one chunk at a time.
+
+    Parameters
+    ----------
+    array_dir : the array's folder (holding its ``zarr.json``).
+    n_chunks : chunks in the shard (shard_rows / chunk_rows).
+    rank : the array's rank (the shard's key is ``c/0/.../0``).
+    codec : the array's codec.
+    """
+
+    def __init__(self, array_dir: str | Path, n_chunks: int, rank: int, codec: Codec | None):
+        self.path = Path(array_dir, "c", *(["0"] * rank))
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.codec = codec
+        self.index = np.full((n_chunks, 2), EMPTY, dtype="<u8")
+        self._next = 0
+        self._pos = 0
+        self._f = open(self.path, "wb")
+
+    def add(self, chunk: np.ndarray) -> int:
+        """Encode and append the next chunk (full chunk shape, C order); return its encoded size."""
+        if self._next >= len(self.index):
+            raise StoreError(f"{self.path}: more chunks than the shard holds ({len(self.index)})")
+        data = encode_chunk(chunk, self.codec)
+        self._f.write(data)
+        self.index[self._next] = (self._pos, len(data))
+        self._pos += len(data)
+        self._next += 1
+        return len(data)
+
+    def close(self) -> None:
+        """Write the index and its checksum, and close the file."""
+        if self._f.closed:
+            return
+        index_bytes = self.index.tobytes()
+        self._f.write(index_bytes)
+        self._f.write(np.uint32(_crc32c(index_bytes)).astype("<u4").tobytes())
+        self._f.close()
+
+    def abort(self) -> None:
+        self._f.close()
+
+
+def write_sharded(
+    group,
+    name: str,
+    data: np.ndarray,
+    chunk_rows: int,
+    codec: Codec | None,
+    fill_value,
+    attributes: dict | None = None,
+) -> None:
+    """Create and write a small sharded array from one in-memory array (offsets and the like)."""
+    n = data.shape[0]
+    n_chunks = max(1, -(-n // chunk_rows))
+    arr = create_array(
+        group, name, data.shape, data.dtype, chunk_rows, n_chunks * chunk_rows, codec, fill_value, attributes
+    )
+    if n == 0:
+        return
+    w = ShardWriter(array_dir_of(arr), n_chunks, data.ndim, codec)
+    try:
+        for k in range(n_chunks):
+            block = data[k * chunk_rows : (k + 1) * chunk_rows]
+            if len(block) < chunk_rows:
+                pad = np.full((chunk_rows, *data.shape[1:]), fill_value, dtype=data.dtype)
+                pad[: len(block)] = block
+                block = pad
+            w.add(block)
+    finally:
+        w.close()
+
+
+def array_dir_of(arr) -> Path:
+    """The folder of a zarr array in a ``LocalStore``."""
+    return Path(arr.store.root, arr.path)
+
+
+class ShardedArray:
+    """Fast reader of a sharded array chunked along axis 0 (see the module docstring).
+
+    Holds no open file (one ``open``/``pread``/``close`` per read), so it survives ``fork``; the shard index
+    is read once and kept.
+
+    Raises
+    ------
+    NotImplementedError
+        The array's metadata is not of the supported form (use :class:`ZarrArray`).
+    """
+
+    def __init__(self, array_dir: str | Path, meta: dict | None = None):
+        self.dir = Path(array_dir)
+        if meta is None:
+            meta = _read_meta(self.dir)
+        self.meta = meta
+        self.attrs: dict = meta.get("attributes", {}) or {}
+        self.shape = tuple(int(s) for s in meta["shape"])
+        shard_shape = tuple(int(s) for s in meta["chunk_grid"]["configuration"]["chunk_shape"])
+        codecs = meta.get("codecs", [])
+        if (
+            meta.get("zarr_format") != 3
+            or meta.get("node_type") != "array"
+            or meta["chunk_grid"].get("name") != "regular"
+            or meta.get("chunk_key_encoding", {}).get("name") != "default"
+            or meta.get("chunk_key_encoding", {}).get("configuration", {}).get("separator", "/") != "/"
+            or len(codecs) != 1
+            or codecs[0].get("name") != "sharding_indexed"
+            or meta.get("storage_transformers")
+        ):
+            raise NotImplementedError("not a single-codec sharded array")
+        cfg = codecs[0]["configuration"]
+        chunk_shape = tuple(int(s) for s in cfg["chunk_shape"])
+        if (
+            cfg.get("index_location", "end") != "end"
+            or [c.get("name") for c in cfg.get("index_codecs", [])] != ["bytes", "crc32c"]
+            or cfg["index_codecs"][0].get("configuration", {}).get("endian", "little") != "little"
+            or chunk_shape[1:] != shard_shape[1:]
+            or tuple(max(1, s) for s in self.shape[1:]) != shard_shape[1:]
+            or len(self.shape) < 1
+            or self.shape[0] > shard_shape[0]
+        ):
+            raise NotImplementedError("unsupported sharding layout")
+        inner = [c.get("name") for c in cfg["codecs"]]
+        if inner not in (["bytes"], ["bytes", "blosc"]):
+            raise NotImplementedError(f"unsupported codecs {inner}")
+        if cfg["codecs"][0].get("configuration", {}).get("endian", "little") != "little":
+            raise NotImplementedError("big-endian data")
+        self.compressed = len(inner) == 2
+        self.dtype = np.dtype(meta["data_type"]).newbyteorder("<")
+        self.chunk_shape = chunk_shape
+        self.chunk_rows = chunk_shape[0]
+        self.fill_value = _fill(meta.get("fill_value"), self.dtype)
+        self.n_chunks = shard_shape[0] // self.chunk_rows
+        self.path = self.dir.joinpath("c", *(["0"] * len(self.shape)))
+        self._index: np.ndarray | None = None
+
+    def _load_index(self, fd: int) -> np.ndarray:
+        size = self.n_chunks * _INDEX_ENTRY + _CRC_BYTES
+        end = os.fstat(fd).st_size
+        raw = os.pread(fd, size, end - size)
+        if len(raw) != size or end < size:
+            raise StoreError(f"{self.path}: shard file too short for its index ({end} bytes)")
+        body, crc = raw[:-_CRC_BYTES], int(np.frombuffer(raw[-_CRC_BYTES:], dtype="<u4")[0])
+        if _crc32c(body) != crc:
+            raise StoreError(f"{self.path}: the shard index fails its crc32c check (corrupt file)")
+        index = np.frombuffer(body, dtype="<u8").reshape(self.n_chunks, 2).copy()
+        self._index = index
+        return index
+
+    def chunks(self, first: int, last: int) -> list[np.ndarray]:
+        """Decoded chunks ``first .. last`` (inclusive), each of the full chunk shape, writable."""
+        out = []
+        try:
+            fd = os.open(self.path, os.O_RDONLY)
+        except FileNotFoundError:
+            return [
+                np.full(self.chunk_shape, self.fill_value, dtype=self.dtype) for _ in range(first, last + 1)
+            ]
+        try:
+            index = self._index if self._index is not None else self._load_index(fd)
+            for k in range(first, last + 1):
+                offset, nbytes = index[k]
+                if offset == EMPTY:
+                    out.append(np.full(self.chunk_shape, self.fill_value, dtype=self.dtype))
+                    continue
+                buf = np.empty(self.chunk_shape, dtype=self.dtype)
+                if self.compressed:
+                    raw = os.pread(fd, int(nbytes), int(offset))
+                    _blosc_decode(raw, buf, self.path)
+                else:
+                    view = memoryview(buf.reshape(-1).view(np.uint8))
+                    if os.preadv(fd, [view], int(offset)) != buf.nbytes:
+                        raise StoreError(f"{self.path}: truncated chunk {k}")
+                out.append(buf)
+        finally:
+            os.close(fd)
+        return out
+
+    def chunk(self, k: int) -> np.ndarray:
+        """Decoded chunk ``k`` along axis 0 (full chunk shape)."""
+        return self.chunks(k, k)[0]
+
+    def rows(self, start: int, stop: int) -> np.ndarray:
+        """``array[start:stop]`` (rows along axis 0), a new writable array."""
+        if not (0 <= start <= stop <= self.shape[0]):
+            raise IndexError(f"rows {start}:{stop} out of range for {self.dir} of {self.shape[0]} rows")
+        if start == stop:
+            return np.empty((0, *self.shape[1:]), dtype=self.dtype)
+        r = self.chunk_rows
+        first, last = start // r, (stop - 1) // r
+        blocks = self.chunks(first, last)
+        if first == last:
+            out = blocks[0][start - first * r : stop - first * r]
+            return out if len(out) == r else out.copy()
+        out = np.empty((stop - start, *self.shape[1:]), dtype=self.dtype)
+        pos = 0
+        for k, block in zip(range(first, last + 1), blocks, strict=True):
+            a = max(start, k * r) - k * r
+            b = min(stop, (k + 1) * r) - k * r
+            out[pos : pos + b - a] = block[a:b]
+            pos += b - a
+        return out
+
+
+class ZarrArray:
+    """The same reading interface through zarr itself (any layout zarr reads; slower per call)."""
+
+    def __init__(self, array_dir: str | Path, meta: dict | None = None):
+        import zarr
+
+        self.dir = Path(array_dir)
+        self.meta = meta if meta is not None else _read_meta(self.dir)
+        self.attrs = self.meta.get("attributes", {}) or {}
+        self._array = zarr.open_array(zarr.storage.LocalStore(self.dir, read_only=True), mode="r")
+        self.shape = tuple(self._array.shape)
+        self.dtype = np.dtype(self._array.dtype)
+
+    def rows(self, start: int, stop: int) -> np.ndarray:
+        if not (0 <= start <= stop <= self.shape[0]):
+            raise IndexError(f"rows {start}:{stop} out of range for {self.dir} of {self.shape[0]} rows")
+        return np.asarray(self._array[start:stop])
+
+
+def open_array(array_dir: str | Path, fast: bool = True) -> ShardedArray | ZarrArray:
+    """A reader for the array in ``array_dir``: the fast one when its layout allows, else zarr's."""
+    meta = _read_meta(Path(array_dir))
+    if fast:
+        try:
+            return ShardedArray(array_dir, meta)
+        except (NotImplementedError, KeyError, TypeError, ValueError):
+            pass
+    return ZarrArray(array_dir, meta)
+
+
+def _read_meta(array_dir: Path) -> dict:
+    path = array_dir / "zarr.json"
+    try:
+        with open(path, "rb") as f:
+            return json.load(f)
+    except FileNotFoundError:
+        raise StoreError(f"{array_dir}: not a zarr array (no zarr.json); the store is incomplete") from None
+    except ValueError as e:
+        raise StoreError(f"{path}: unreadable zarr metadata ({e})") from None
+
+
+def _fill(value, dtype: np.dtype):
+    if value is None:
+        return 0
+    if isinstance(value, str):  # "NaN", "Infinity", ... in zarr v3 JSON
+        return np.array(float(value.replace("Infinity", "inf")), dtype=dtype)[()]
+    return np.array(value).astype(dtype)[()]
+
+
+def _blosc_decode(raw: bytes, out: np.ndarray, where: Path) -> None:
+    from numcodecs import blosc
+
+    try:
+        blosc.decompress(raw, out)
+    except Exception as e:  # numcodecs raises RuntimeError / ValueError on corrupt input
+        raise StoreError(f"{where}: cannot decode a chunk ({e}); the file is corrupt") from None

@@ -1,0 +1,253 @@
+"""What an array of a store is: :class:`ArraySpec` (kind, dtype, per-frame shape, fill, codec, chunking).
+
+Two kinds of per-frame arrays:
+
+* ``"fixed"`` — one n-d array per frame, e.g. ``image`` (H, W, 3) uint8, stored as (F, *max_shape) with one
+  frame per chunk. Sizes may vary between frames (KITTI images do): a part stores every frame padded with
+  ``fill_value`` to the part's largest shape, records each frame's true shape, and :meth:`Store.read` crops it
+  back. ``None`` in ``inner_shape`` marks a dimension that may vary.
+* ``"ragged"`` — a variable number of rows per frame, e.g. ``points`` (N, C) float32: all frames' rows are
+  concatenated into ``values`` (P_total, *inner_shape), chunked along rows, with ``offsets`` (F + 1,) int64.
+  ``None`` in ``inner_shape`` marks a dimension that is free but the same for every frame of a part.
+
+The writer finds the spec of an array by name among the specs given to it, then :data:`DEFAULT_SPECS`; a
+label array ``labels/<set>/<name>`` matches a spec named ``labels/*/<name>``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from occdata.errors import StoreError
+
+KINDS = ("fixed", "ragged")
+SHUFFLES = ("noshuffle", "shuffle", "bitshuffle")
+_SHUFFLE_CODE = {"noshuffle": 0, "shuffle": 1, "bitshuffle": 2}
+
+
+@dataclass(frozen=True)
+class Codec:
+    """A Blosc compression setting (the zarr v3 ``blosc`` codec).
+
+    Parameters
+    ----------
+    cname : Blosc's inner compressor: "zstd" (default), "lz4", "lz4hc", "blosclz", "zlib".
+    clevel : compression level 0..9.
+    shuffle : "noshuffle", "shuffle" (byte shuffle) or "bitshuffle".
+    """
+
+    cname: str = "zstd"
+    clevel: int = 3
+    shuffle: str = "bitshuffle"
+
+    def __post_init__(self):
+        if self.shuffle not in SHUFFLES:
+            raise ValueError(f"shuffle must be one of {', '.join(SHUFFLES)}, got {self.shuffle!r}")
+        if not (0 <= int(self.clevel) <= 9):
+            raise ValueError(f"clevel must be in 0..9, got {self.clevel!r}")
+        object.__setattr__(self, "clevel", int(self.clevel))
+
+    def to_dict(self) -> dict:
+        return {"cname": self.cname, "clevel": self.clevel, "shuffle": self.shuffle}
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> Codec | None:
+        return None if d is None else cls(**d)
+
+    def numcodecs(self, itemsize: int):
+        """The numcodecs Blosc codec zarr uses for this setting (same bytes as zarr's own encoder)."""
+        from numcodecs.blosc import Blosc
+
+        return Blosc(
+            cname=self.cname, clevel=self.clevel, shuffle=_SHUFFLE_CODE[self.shuffle], typesize=itemsize
+        )
+
+    def zarr(self, itemsize: int):
+        """The zarr v3 ``BloscCodec`` for this setting."""
+        import zarr
+
+        return zarr.codecs.BloscCodec(
+            cname=self.cname, clevel=self.clevel, shuffle=self.shuffle, typesize=itemsize, blocksize=0
+        )
+
+    def __str__(self) -> str:
+        return f"blosc-{self.cname}-{self.clevel}-{self.shuffle}"
+
+
+# The settings chosen with benchmarks/store_codecs.py on real KITTI frames (figures in schemas/README.md):
+# the smallest output among settings of comparable (single-threaded) decode time.
+CODEC_INTEGERS = Codec("zstd", 5, "bitshuffle")  # voxel_occupancy, depth_index, laser
+CODEC_FLOATS = Codec("zstd", 5, "noshuffle")  # points
+CODEC_PIXELS = Codec("zstd", 5, "bitshuffle")  # image
+
+DEFAULT_CHUNK_ROWS = 1 << 16
+
+_AUTO = "auto"
+
+
+@dataclass(frozen=True)
+class ArraySpec:
+    """One per-frame array of a store.
+
+    Parameters
+    ----------
+    name : the array's name, e.g. "image", "points", "labels/default/depth_index" (or "labels/*/depth_index"
+        for every label set).
+    kind : "fixed" or "ragged" (module docstring).
+    dtype : numpy dtype; a frame's array must have exactly this dtype (no silent casts).
+    inner_shape : fixed: the per-frame shape; ragged: the shape of one row (``()`` for scalars). ``None``
+        entries are free dimensions (fixed: may vary per frame; ragged: constant within a part).
+    fill_value : padding of fixed arrays (and of the last, partial row chunk of ragged ones), e.g. -1 for
+        "unknown" voxels and invalid depth bins.
+    codec : a :class:`Codec`, ``None`` for no compression (already-compressed bytes such as PNG), or
+        "auto" for the default of this dtype and kind.
+    chunk_rows : ragged arrays: rows per chunk (a power of two; 2^16 by default).
+    """
+
+    name: str
+    kind: str
+    dtype: np.dtype
+    inner_shape: tuple = ()
+    fill_value: int | float = 0
+    codec: Codec | str | None = field(default=_AUTO)
+    chunk_rows: int = DEFAULT_CHUNK_ROWS
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name or self.name.startswith("/") or "//" in self.name:
+            raise ValueError(f"an array name must be a non-empty relative path, got {self.name!r}")
+        if self.kind not in KINDS:
+            raise ValueError(f"kind must be 'fixed' or 'ragged', got {self.kind!r} (array {self.name!r})")
+        dtype = np.dtype(self.dtype)
+        if dtype.kind not in "biuf":
+            raise ValueError(f"array {self.name!r}: dtype must be numeric or bool, got {dtype}")
+        object.__setattr__(self, "dtype", dtype)
+        shape = tuple(None if d is None else int(d) for d in self.inner_shape)
+        object.__setattr__(self, "inner_shape", shape)
+        if self.codec == _AUTO:
+            object.__setattr__(self, "codec", default_codec(self.kind, dtype, shape))
+        elif self.codec is not None and not isinstance(self.codec, Codec):
+            raise ValueError(
+                f"array {self.name!r}: codec must be a Codec, None or 'auto', got {self.codec!r}"
+            )
+        rows = int(self.chunk_rows)
+        if rows < 1 or rows & (rows - 1):
+            raise ValueError(f"array {self.name!r}: chunk_rows must be a power of two, got {self.chunk_rows}")
+        object.__setattr__(self, "chunk_rows", rows)
+
+    @property
+    def rank(self) -> int:
+        """ndim of one frame's array (fixed) or of the stored values (ragged: 1 + row rank)."""
+        return len(self.inner_shape) + (1 if self.kind == "ragged" else 0)
+
+    def renamed(self, name: str) -> ArraySpec:
+        """The same spec under another name (a wildcard label spec made concrete)."""
+        return ArraySpec(
+            name, self.kind, self.dtype, self.inner_shape, self.fill_value, self.codec, self.chunk_rows
+        )
+
+    def check(self, a: np.ndarray, where: str) -> np.ndarray:
+        """Check one frame's array against the spec; return it C-contiguous.
+
+        Raises
+        ------
+        StoreError
+            Wrong type, dtype, rank or size, in a sentence naming the array and ``where``.
+        """
+        if not isinstance(a, np.ndarray):
+            raise StoreError(f"{where}: array {self.name!r} must be a numpy array, got {type(a).__name__}")
+        if a.dtype != self.dtype:
+            raise StoreError(f"{where}: array {self.name!r} has dtype {a.dtype}, its spec says {self.dtype}")
+        expect = self.inner_shape if self.kind == "fixed" else (None, *self.inner_shape)
+        if a.ndim != len(expect) or any(
+            e is not None and e != s for e, s in zip(expect, a.shape, strict=True)
+        ):
+            shown = tuple("*" if e is None else e for e in expect)
+            raise StoreError(f"{where}: array {self.name!r} has shape {a.shape}, its spec says {shown}")
+        return np.ascontiguousarray(a)
+
+    def to_dict(self) -> dict:
+        return {
+            "kind": self.kind,
+            "dtype": self.dtype.str.lstrip("<>|=") if self.dtype.kind != "b" else "bool",
+            "inner_shape": list(self.inner_shape),
+            "fill_value": self.fill_value,
+            "codec": None if self.codec is None else self.codec.to_dict(),
+            "chunk_rows": self.chunk_rows,
+        }
+
+    @classmethod
+    def from_dict(cls, name: str, d: dict) -> ArraySpec:
+        return cls(
+            name,
+            d["kind"],
+            np.dtype(d["dtype"]),
+            tuple(d["inner_shape"]),
+            d.get("fill_value", 0),
+            Codec.from_dict(d.get("codec")),
+            d.get("chunk_rows", DEFAULT_CHUNK_ROWS),
+        )
+
+
+def default_codec(kind: str, dtype: np.dtype, inner_shape: tuple) -> Codec:
+    """The benchmark's choice for an array of this kind and dtype (schemas/README.md, 'Codecs')."""
+    dtype = np.dtype(dtype)
+    if dtype.kind == "f":
+        return CODEC_FLOATS
+    if kind == "fixed" and dtype == np.uint8 and len(inner_shape) == 3 and inner_shape[-1] in (3, 4):
+        return CODEC_PIXELS
+    return CODEC_INTEGERS
+
+
+DEFAULT_SPECS: tuple[ArraySpec, ...] = (
+    ArraySpec("image", "fixed", np.uint8, (None, None, 3), fill_value=0),
+    ArraySpec("image_bytes", "ragged", np.uint8, (), codec=None, chunk_rows=1 << 18),
+    ArraySpec("points", "ragged", np.float32, (None,)),
+    ArraySpec("laser", "ragged", np.uint8, ()),
+    ArraySpec("labels/*/depth_index", "fixed", np.int16, (None, None), fill_value=-1),
+    ArraySpec("labels/*/voxel_occupancy", "fixed", np.int8, (None, None, None), fill_value=-1),
+)
+
+
+def label_array_name(name: str) -> tuple[str, str] | None:
+    """``("default", "depth_index")`` for ``"labels/default/depth_index"``; None for a non-label array."""
+    parts = name.split("/")
+    if len(parts) == 3 and parts[0] == "labels" and parts[1] and parts[2]:
+        return parts[1], parts[2]
+    return None
+
+
+class SpecTable:
+    """Looks up the spec of an array name: given specs first, then :data:`DEFAULT_SPECS`."""
+
+    def __init__(self, specs: Iterable[ArraySpec] = ()):
+        self._specs: dict[str, ArraySpec] = {s.name: s for s in DEFAULT_SPECS}
+        for s in specs:
+            if not isinstance(s, ArraySpec):
+                raise TypeError(f"specs must be ArraySpec objects, got {type(s).__name__}")
+            self._specs[s.name] = s
+
+    def __call__(self, name: str, where: str = "") -> ArraySpec:
+        """The spec of ``name``.
+
+        Raises
+        ------
+        StoreError
+            No spec covers the name.
+        """
+        spec = self._specs.get(name)
+        if spec is not None:
+            return spec
+        label = label_array_name(name)
+        if label is not None:
+            spec = self._specs.get(f"labels/*/{label[1]}")
+            if spec is not None:
+                return spec.renamed(name)
+        known = ", ".join(sorted(self._specs))
+        raise StoreError(
+            f"{where + ': ' if where else ''}no ArraySpec for array {name!r}; give one to "
+            "StoreWriter(specs=...) "
+            f"or write_part(specs=...) (known: {known})"
+        )
