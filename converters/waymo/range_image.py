@@ -232,6 +232,23 @@ def pixel_pose_transforms(pixel_pose: np.ndarray) -> np.ndarray:
     return T
 
 
+def _sensor_to_frame_time(E: np.ndarray, poses: np.ndarray, frame_pose: np.ndarray) -> np.ndarray:
+    """(K, 3, 4) LiDAR -> vehicle (frame time) transforms from K pixel poses (K, 6) (roll, pitch, yaw, xyz).
+
+    vehicle(t_pixel) -> world -> vehicle(t_frame) composed with the extrinsic E (3, 4). The world translation
+    is subtracted first (Rf^T (R x + t - tf)) so that float64 keeps its precision: poses are kilometres
+    from the world origin, the motion within a spin centimetres.
+    """
+    F = np.asarray(frame_pose, dtype=np.float64)
+    Rf_T = F[:3, :3].T
+    R_rel = Rf_T @ rotation_from_rpy(poses[:, 0], poses[:, 1], poses[:, 2])  # (K, 3, 3)
+    t_rel = (poses[:, 3:6] - F[:3, 3]) @ Rf_T.T  # (K, 3)
+    A = np.empty((len(poses), 3, 4))
+    A[:, :, :3] = R_rel @ E[:, :3]
+    A[:, :, 3] = R_rel @ E[:, 3] + t_rel
+    return A
+
+
 def range_image_to_points(
     range_image: np.ndarray,
     calibration: LaserCalibration,
@@ -276,15 +293,13 @@ def range_image_to_points(
     rng = ri[..., 0]
     rows, cols = np.nonzero(rng > 0)
     r = rng[rows, cols].astype(np.float64)
-    cos_i = np.cos(incl)[rows]
-    sensor = np.empty((len(r), 3))
-    sensor[:, 0] = np.cos(az)[cols] * cos_i * r
-    sensor[:, 1] = np.sin(az)[cols] * cos_i * r
-    sensor[:, 2] = np.sin(incl)[rows] * r
-    E = np.asarray(calibration.extrinsic, dtype=np.float64)
-    points = sensor @ E[:3, :3].T + E[:3, 3]
-    origins = np.broadcast_to(E[:3, 3], points.shape).copy()
-    if pixel_pose is not None:
+    E = np.asarray(calibration.extrinsic, dtype=np.float64)[:3, :4]
+    # A = [M | o]: LiDAR -> vehicle (at the frame's timestamp) of each column, or of each point when the
+    # pixel poses vary within columns.
+    per_point = False
+    if pixel_pose is None:
+        A = np.broadcast_to(E, (W, 3, 4))
+    else:
         pp = np.asarray(pixel_pose)
         if pp.shape[:2] != (H, W) or pp.ndim != 3 or pp.shape[2] != 6:
             raise _fail(
@@ -294,17 +309,27 @@ def range_image_to_points(
             )
         if frame_pose is None:
             raise ValueError("frame_pose is required with pixel_pose")
-        F = np.asarray(frame_pose, dtype=np.float64)
-        sel = pp[rows, cols].astype(np.float64)
-        R = rotation_from_rpy(sel[:, 0], sel[:, 1], sel[:, 2])
-        # vehicle(t_pixel) -> world -> vehicle(t_frame), composed as one relative transform per pixel:
-        # R_rel = Rf^T R, t_rel = Rf^T (t - tf). Subtracting the world translations first keeps float64
-        # precision (they are kilometres, the motion is centimetres).
-        Rf_T = F[:3, :3].T
-        R_rel = np.einsum("ij,njk->nik", Rf_T, R)
-        t_rel = (sel[:, 3:6] - F[:3, 3]) @ Rf_T.T
-        points = np.einsum("nij,nj->ni", R_rel, points) + t_rel
-        origins = np.einsum("nij,nj->ni", R_rel, origins) + t_rel
+        if np.array_equal(pp, np.broadcast_to(pp[:1], pp.shape)):
+            # The usual case: all beams of a column are measured at one instant, hence share one pose.
+            A = _sensor_to_frame_time(E, pp[0].astype(np.float64), frame_pose)
+        else:
+            A = _sensor_to_frame_time(E, pp[rows, cols].astype(np.float64), frame_pose)
+            per_point = True
+    # With d = (cos az cos incl, sin az cos incl, sin incl) the beam direction,
+    # p = r (cos incl (M[:, 0] cos az + M[:, 1] sin az) + sin incl M[:, 2]) + o: the bracketed terms depend on
+    # the column only, so they are tabulated per column and gathered; per point a few products remain
+    # (several times faster than a (3, 3) product per point).
+    cos_az, sin_az = np.cos(az), np.sin(az)
+    if per_point:
+        a = A[:, :, 0] * cos_az[cols, None] + A[:, :, 1] * sin_az[cols, None]
+        b, o = A[:, :, 2], A[:, :, 3]
+    else:
+        a = (A[:, :, 0] * cos_az[:, None] + A[:, :, 1] * sin_az[:, None])[cols]
+        b, o = A[:, :, 2][cols], A[:, :, 3][cols]
+    ci = (np.cos(incl)[rows] * r)[:, None]
+    si = (np.sin(incl)[rows] * r)[:, None]
+    points = ci * a + si * b + o
+    origins = np.ascontiguousarray(o)
     return points, origins, rows.astype(np.int64), cols.astype(np.int64)
 
 
@@ -426,7 +451,9 @@ def frame_point_cloud(
             )
             parts["xyz"].append(xyz)
             parts["origin"].append(origin)
-            vals = np.asarray(ret.range_image)[rows, cols].reshape(len(rows), -1)[:, :4]
+            ri = np.asarray(ret.range_image)
+            flat = rows * ri.shape[1] + cols  # row gathers of a flat view beat 2-D fancy indexing
+            vals = ri.reshape(ri.shape[0] * ri.shape[1], -1)[flat, :4]
             # Tolerate range images without the optional channels (intensity, elongation, NLZ): zeros.
             parts["ri"].append(np.pad(vals, ((0, 0), (0, 4 - vals.shape[1]))))
             parts["laser"].append(np.full(len(rows), scan.name, np.uint8))
@@ -443,7 +470,7 @@ def frame_point_cloud(
                         f"LiDAR {calib.laser_name}: camera projection of shape {list(cp.shape)} does not "
                         f"match the range image's {list(ret.range_image.shape[:2])}",
                     )
-                parts["cp"].append(cp[rows, cols].astype(np.int32))
+                parts["cp"].append(cp.reshape(-1, 6)[flat].astype(np.int32, copy=False))
 
     def cat(key: str, shape: tuple[int, ...], dtype) -> np.ndarray:
         return np.concatenate(parts[key]).astype(dtype, copy=False) if parts[key] else np.zeros(shape, dtype)
