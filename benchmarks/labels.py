@@ -62,12 +62,17 @@ def median_time(fn: Callable[[], object], repeat: int) -> tuple[float, object]:
     return statistics.median(times), result
 
 
-def warm_up() -> float:
-    """Compile (or load from numba's cache) the voxel kernel; returns the seconds it took."""
+def warm_up() -> tuple[float, str]:
+    """Compile (or load from numba's cache) the voxel kernel: seconds it took, and which of the two it was."""
     grid = VoxelGrid((0.0, 0.0, 0.0), (2.0, 2.0, 2.0), 1.0)
     t = time.perf_counter()
     voxel_occupancy_with_stats(np.array([[1.5, 1.5, 1.5]]), np.zeros(3), grid)
-    return time.perf_counter() - t
+    elapsed = time.perf_counter() - t
+    kernel = getattr(sys.modules.get("occdata.labels.voxel_occupancy"), "_occupancy_kernel", None)
+    stats = getattr(kernel, "stats", None)
+    if stats is None:
+        return elapsed, "compile or cache load"
+    return elapsed, "loaded from numba's on-disk cache" if sum(stats.cache_hits.values()) else "compiled"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -94,7 +99,8 @@ def main(argv: list[str] | None = None) -> int:
         f"depth-index map: {BINS.mode}, {BINS.num_bins} bins over [{BINS.depth_min}, {BINS.depth_max}) m, "
         f"stride {STRIDE}"
     )
-    print(f"numba warm-up (compile or cache load, excluded below): {warm_up():.2f} s")
+    seconds, how = warm_up()
+    print(f"numba warm-up, excluded from the times below: {seconds:.2f} s ({how})")
     print()
     head = (
         f"{'frame':>6} {'points':>7} {'x>0':>6} {'in grid':>7} {'steps':>8} | {'occ ms':>7} {'ns/step':>7} "
