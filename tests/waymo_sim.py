@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+
 from occdata.converters.waymo import schema
 
 # ----------------------------------------------------------------------------------------------------

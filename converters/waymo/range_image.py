@@ -40,6 +40,7 @@ from .model import LaserCalibration, LaserScan, RangeImageReturn, Source
 __all__ = [
     "PointCloud",
     "beam_inclinations",
+    "check_scans",
     "column_azimuths",
     "decode_matrix",
     "encode_matrix",
@@ -363,6 +364,43 @@ def point_camera_projection(camera_projection: np.ndarray, camera: int) -> np.nd
     first = cp[..., 0] == camera
     out[first] = cp[first][..., 1:3]
     return out
+
+
+def check_scans(
+    scans: Mapping[int, LaserScan], calibrations: Mapping[int, LaserCalibration], source: Source | None = None
+) -> None:
+    """Check decoded scans against their calibrations, cheaply, before any conversion.
+
+    Raises
+    ------
+    InputError
+        A scan without calibration; returns of different sizes; explicit beam inclinations whose count is not
+        the range image's height; a pixel pose or camera projection whose size is not the range image's.
+    """
+    for name, scan in scans.items():
+        calib = calibrations.get(name)
+        label = f"LiDAR {scan.name}"
+        if calib is None:
+            raise _fail(source, f"{label} has range images but no calibration")
+        label = f"LiDAR {calib.laser_name}"
+        shapes = {ret.range_image.shape[:2] for ret in scan.returns if ret is not None}
+        if len(shapes) > 1:
+            raise _fail(source, f"{label}: its two returns have different sizes {sorted(shapes)}")
+        for H, W in shapes:
+            beam_inclinations(calib, H, source)
+            if scan.pixel_pose is not None and scan.pixel_pose.shape != (H, W, 6):
+                raise _fail(
+                    source,
+                    f"{label}: pixel pose of shape {list(scan.pixel_pose.shape)}, expected [{H}, {W}, 6]",
+                )
+            for k, ret in enumerate(scan.returns):
+                cp = None if ret is None else ret.camera_projection
+                if cp is not None and cp.shape != (H, W, 6):
+                    raise _fail(
+                        source,
+                        f"{label} return {k + 1}: camera projection of shape {list(cp.shape)}, expected "
+                        f"[{H}, {W}, 6]",
+                    )
 
 
 @dataclass(frozen=True)

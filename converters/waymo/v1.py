@@ -26,7 +26,7 @@ from .model import (
     Source,
     WaymoFrame,
 )
-from .range_image import decode_matrix
+from .range_image import check_scans, decode_matrix
 from .tfrecord import iter_records_with_spans
 
 __all__ = ["boxes3d_from_labels", "frame_from_proto", "parse_frame", "read_v1_frames", "transform_4x4"]
@@ -217,6 +217,7 @@ def frame_from_proto(frame, source: Source, decode_lidar: bool = True) -> WaymoF
                     what=f"{what} pixel pose",
                 )
             scans[int(laser.name)] = LaserScan(name=int(laser.name), returns=(r1, r2), pixel_pose=pose)
+    check_scans(scans, lasers_cal, source)
     stats = {}
     if ctx.HasField("stats"):
         for key in ("time_of_day", "location", "weather"):

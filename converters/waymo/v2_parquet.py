@@ -45,7 +45,7 @@ from .model import (
     camera_number,
     laser_number,
 )
-from .range_image import shape_values
+from .range_image import check_scans, shape_values
 
 __all__ = [
     "COLUMNS",
@@ -600,6 +600,8 @@ class V2Segment:
             ts = int(ts)
             source = Source(str(self.split_dir / "*" / f"{self.segment}.parquet"), k + 1)
             rows = {comp: s.take(ts) for comp, s in streams.items()}
+            scans = _scans(rows, streams) if decode_lidar else {}
+            check_scans(scans, self.laser_calibrations, Source(str(self.path("lidar")), k + 1))
             yield WaymoFrame(
                 source=source,
                 segment=self.segment,
@@ -608,7 +610,7 @@ class V2Segment:
                 camera_calibrations=MappingProxyType(self.camera_calibrations),
                 laser_calibrations=MappingProxyType(self.laser_calibrations),
                 images=MappingProxyType(_images(rows.get("camera_image", []))),
-                lasers=MappingProxyType(_scans(rows, streams) if decode_lidar else {}),
+                lasers=MappingProxyType(scans),
                 laser_labels=boxes.get(ts, Boxes3D()),
                 projected_lidar_labels=MappingProxyType(projected.get(ts, {})),
                 camera_labels=MappingProxyType(cam_boxes.get(ts, {})),
