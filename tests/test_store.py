@@ -693,3 +693,34 @@ def test_schema_json_in_sync():
         "regenerate: python -m occdata.store.schema > schemas/store.schema.json"
     )
     assert json.loads(path.read_text())["schema_version"] == SCHEMA_VERSION
+
+
+def test_one_chunk_read_does_not_read_the_shard(tmp_path, monkeypatch):
+    root = tmp_path / "s"
+    with StoreWriter(root, "kitti", durable=False) as w:
+        w.write_part("p", [record(k) for k in range(40)])
+        w.commit({"default": CFG}, "default")
+    s = Store(root)
+    shard = root / s.manifest["parts"][0]["path"] / "zarr" / "image" / "c" / "0" / "0" / "0" / "0"
+    size = shard.stat().st_size
+    read = []
+    real_pread, real_preadv = os.pread, os.preadv
+    monkeypatch.setattr(os, "pread", lambda fd, n, off: read.append(n) or real_pread(fd, n, off))
+    monkeypatch.setattr(
+        os,
+        "preadv",
+        lambda fd, bufs, off: read.append(sum(len(b) for b in bufs)) or real_preadv(fd, bufs, off),
+    )
+    np.testing.assert_array_equal(s.read(17, "image"), record(17)["arrays"]["image"])
+    assert sum(read) < size / 20  # the shard index and one chunk, not the shard
+    read.clear()
+    s.read(18, "image")
+    assert sum(read) < size / 30  # the index is read once per process
+
+
+def test_dataset_conveniences(store_root):
+    s = Store(store_root)
+    assert s.frame_id(6) == "000006" and s.image_size(6) == tuple(record(6)["arrays"]["image"].shape[:2])
+    np.testing.assert_array_equal(s.image(2), record(2)["arrays"]["image"])
+    np.testing.assert_array_equal(s.point_origins(3), [0.0, 0.0, 4.73])
+    assert "train-0000" in repr(s) or "8 frames" in repr(s)

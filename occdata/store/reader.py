@@ -291,6 +291,61 @@ class Store:
         """A label array of frame i, e.g. ``label(i, "voxel_occupancy")``, of the default set unless named."""
         return self.read(i, f"labels/{label_set or self.default_label_set}/{name}")
 
+    # ------------------------------------------------------------------ conveniences for the dataset
+
+    def frame_id(self, i: int) -> str:
+        """The source's id of frame i (unique within a split, not across splits: KITTI has two 000000)."""
+        return str(self.column("frame_id")[self._index(i)])
+
+    def image_size(self, i: int) -> tuple[int, int]:
+        """(H, W) of frame i's image, pixels (the true size; stored arrays may be padded)."""
+        j = self._index(i)
+        return int(self.column("image_height")[j]), int(self.column("image_width")[j])
+
+    def image(self, i: int) -> np.ndarray:
+        """Frame i's image, (H, W, 3) uint8 RGB: the ``image`` array, or ``image_bytes`` decoded.
+
+        Raises
+        ------
+        KeyError
+            The store holds neither array.
+        """
+        if "image" in self._array_names:
+            return self.read(i, "image")
+        if "image_bytes" in self._array_names:
+            import cv2
+
+            data = self.read(i, "image_bytes")
+            bgr = cv2.imdecode(data, cv2.IMREAD_COLOR)
+            if bgr is None:
+                raise StoreError(f"{self.root}: frame {i}'s image_bytes do not decode as an image")
+            return np.ascontiguousarray(bgr[:, :, ::-1])
+        raise KeyError(f"{self.root} holds no image (neither 'image' nor 'image_bytes')")
+
+    def point_origins(self, i: int, points: np.ndarray | None = None) -> np.ndarray:
+        """The sample-frame origin of the LiDAR that measured each point of frame i.
+
+        Parameters
+        ----------
+        i : frame index.
+        points : the frame's ``points`` if read already (only their count is used).
+
+        Returns
+        -------
+        (3,) when the frame has one LiDAR (KITTI); (N, 3) from the ``laser`` array otherwise.
+        """
+        origins = np.asarray(self.matrix("lidar_origins", i), dtype=np.float64).reshape(-1, 3)
+        if len(origins) == 1:
+            return origins[0].copy()
+        if "laser" not in self._array_names:
+            raise KeyError(
+                f"{self.root}: frame {i} has {len(origins)} LiDARs but the store has no 'laser' array"
+            )
+        laser = self.read(i, "laser")
+        if points is not None and len(points) != len(laser):
+            raise ValueError(f"frame {i}: {len(points)} points but {len(laser)} laser indices")
+        return origins[laser.astype(np.intp)]
+
     # ------------------------------------------------------------------ maintenance
 
     def verify_files(self) -> list[str]:

@@ -78,9 +78,9 @@ class Codec:
 
 
 # The settings chosen with benchmarks/store_codecs.py on real KITTI frames (figures in schemas/README.md):
-# the smallest output among settings of comparable (single-threaded) decode time.
-CODEC_INTEGERS = Codec("zstd", 5, "bitshuffle")  # voxel_occupancy, depth_index, laser
-CODEC_FLOATS = Codec("zstd", 5, "noshuffle")  # points
+# among the Blosc zstd settings whose single-threaded decode is within 1.2x of the fastest, the smallest.
+CODEC_INTEGERS = Codec("zstd", 5, "noshuffle")  # voxel_occupancy, depth_index, laser, offsets
+CODEC_FLOATS = Codec("zstd", 5, "shuffle")  # points
 CODEC_PIXELS = Codec("zstd", 5, "bitshuffle")  # image
 
 DEFAULT_CHUNK_ROWS = 1 << 16

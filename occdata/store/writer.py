@@ -620,8 +620,9 @@ class StoreWriter:
 
 
 def _looks_like_store(root: Path) -> bool:
+    """Empty, holding only hidden entries (a lock, leftovers), a manifest, or a generation folder."""
     entries = [p.name for p in root.iterdir()]
-    if not entries:
+    if all(n.startswith(".") for n in entries):
         return True
     return mf.MANIFEST_NAME in entries or any(mf.generation_number(n) is not None for n in entries)
 
