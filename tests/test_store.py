@@ -724,3 +724,13 @@ def test_dataset_conveniences(store_root):
     np.testing.assert_array_equal(s.image(2), record(2)["arrays"]["image"])
     np.testing.assert_array_equal(s.point_origins(3), [0.0, 0.0, 4.73])
     assert "train-0000" in repr(s) or "8 frames" in repr(s)
+
+
+def test_store_without_any_object(tmp_path):
+    root = tmp_path / "s"
+    with StoreWriter(root, "kitti", durable=False) as w:
+        w.write_part("test-0000", [{**record(k, "test"), "objects": None} for k in range(3)])
+        w.commit({"default": CFG}, "default")
+    s = Store(root)
+    assert s.objects.num_rows == 0 and s.objects.schema.field("box_3d").type == pa.list_(pa.float64(), 7)
+    assert s.objects_of(1)["box_3d"].shape == (0, 7)

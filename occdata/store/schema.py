@@ -318,6 +318,11 @@ def conform_table(table: pa.Table, table_name: str, dataset: str, where: str) ->
         A cast that would lose information (an int64 value beyond int32, a float to an int, ...).
     """
     cols = columns_of(table_name, dataset)
+    if table.num_rows == 0:  # an empty table (no objects at all) still gets the required columns
+        for name, spec in cols.items():
+            if spec.get("required") and name not in table.column_names:
+                target, meta = _empty_type(spec["type"])
+                table = table.append_column(pa.field(name, target, metadata=meta), pa.array([], type=target))
     for i, field in enumerate(table.schema):
         spec = cols.get(field.name)
         if spec is None or _type_ok(field, spec["type"]):
@@ -325,8 +330,7 @@ def conform_table(table: pa.Table, table_name: str, dataset: str, where: str) ->
         prim, shape = parse_type(spec["type"])
         t = field.type
         if table.num_rows == 0:  # no values: the type of an empty column means nothing (np.array([]))
-            target = arrow_type(spec["type"], None if shape is None or shape[0] != -1 else None)
-            meta = {SHAPE_KEY: json.dumps(list(shape)).encode()} if shape is not None else None
+            target, meta = _empty_type(spec["type"])
             table = table.set_column(
                 i, pa.field(field.name, target, metadata=meta), pa.array([], type=target)
             )
@@ -371,6 +375,13 @@ def conform_table(table: pa.Table, table_name: str, dataset: str, where: str) ->
             meta[SHAPE_KEY] = json.dumps(list(full)).encode()
         table = table.set_column(i, pa.field(field.name, target, metadata=meta or None), column)
     return table
+
+
+def _empty_type(spelling: str) -> tuple[pa.DataType, dict | None]:
+    """The Arrow type (leading ``*`` as a variable list) and field metadata of a spelled type."""
+    _, shape = parse_type(spelling)
+    meta = {SHAPE_KEY: json.dumps(list(shape)).encode()} if shape is not None else None
+    return arrow_type(spelling), meta
 
 
 def _list_size_ok(t: pa.DataType, target: pa.DataType) -> bool:

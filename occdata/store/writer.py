@@ -154,8 +154,7 @@ class StoreWriter:
         if self.previous is not None and not self.overwrite and self.previous["dataset"] != self.dataset:
             raise StoreError(
                 f"{self.root} holds dataset {self.previous['dataset']!r}, not {self.dataset!r}; use "
-                "overwrite=True "
-                "to replace it"
+                "overwrite=True to replace it"
             )
         if self.previous is not None and not self.overwrite:
             number = prev_gen  # continue the committed store
