@@ -255,7 +255,9 @@ def project_to_camera(points: np.ndarray, intrinsic, extrinsic: np.ndarray, size
     yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
     u = f_u * xd + c_u
     v = f_v * yd + c_v
-    ok = (np.abs(x) < 1.2) & (np.abs(y) < 1.0) & (u >= 0) & (u < size[0]) & (v >= 0) & (v < size[1])
+    # The polynomial model folds back beyond the image (k2 < 0): only rays within the radius of the image
+    # corners (r ~ 0.57 here) are projected, as a real camera's field of view limits them.
+    ok = (r2 < 0.5) & (u >= 0) & (u < size[0]) & (v >= 0) & (v < size[1])
     idx = np.flatnonzero(front)[ok]
     out[idx, 0] = u[ok]
     out[idx, 1] = v[ok]
@@ -743,4 +745,30 @@ def write_v2(root: str | Path, frames: list[SimFrame], camera_name_as_string: bo
     bx_types[f"{B}num_lidar_points_in_box"] = pa.int64()
     bx_types[f"{B}num_top_lidar_points_in_box"] = pa.int64()
     _write(root, "lidar_box", seg, box, bx_types)
+
+    S = "[LiDARCameraSyncedBoxComponent]."
+    synced = keyed({"key.laser_object_id": [], f"{S}most_visible_camera_name": []})
+    for k in ("center.x", "center.y", "center.z", "size.x", "size.y", "size.z", "heading"):
+        synced[f"{S}camera_synced_box.{k}"] = []
+    for s in frames:
+        for lab in s.frame.laser_labels:
+            if not lab.HasField("camera_synced_box"):
+                continue
+            synced["key.segment_context_name"].append(seg)
+            synced["key.frame_timestamp_micros"].append(s.frame.timestamp_micros)
+            synced["key.laser_object_id"].append(lab.id)
+            synced[f"{S}most_visible_camera_name"].append(schema.CameraName[lab.most_visible_camera_name])
+            b = lab.camera_synced_box
+            for k, v in zip(
+                ("center.x", "center.y", "center.z", "size.x", "size.y", "size.z", "heading"),
+                (b.center_x, b.center_y, b.center_z, b.length, b.width, b.height, b.heading),
+                strict=True,
+            ):
+                synced[f"{S}camera_synced_box.{k}"].append(v)
+    sy_types = dict(_KEY_FRAME) | {
+        "key.laser_object_id": pa.string(),
+        f"{S}most_visible_camera_name": pa.int8(),
+    }
+    sy_types |= {k: pa.float64() for k in synced if k.startswith(f"{S}camera_synced_box")}
+    _write(root, "lidar_camera_synced_box", seg, synced, sy_types)
     return root

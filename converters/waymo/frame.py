@@ -337,9 +337,9 @@ def boxes_2d_from_corners(
     a, b = c[:, _EDGES[:, 0]], c[:, _EDGES[:, 1]]  # (M, 12, 3)
     za, zb = a[..., 2], b[..., 2]
     keep = (za >= z_near) | (zb >= z_near)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = (z_near - za) / (zb - za)
     cut = ((za - z_near) * (zb - z_near)) < 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(cut, (z_near - za) / (zb - za), 0.0)  # only edges crossing the plane are cut
     hit = a + t[..., None] * (b - a)
     a2 = np.where((cut & (za < z_near))[..., None], hit, a)
     b2 = np.where((cut & (zb < z_near))[..., None], hit, b)
