@@ -1,0 +1,287 @@
+"""``OccDataset``: a PyTorch dataset over a store, with exact augmentations.
+
+Training code touches only this module: ``OccDataset(root, split="train", transforms=...)``. Each sample is
+assembled from the store's tables and arrays as numpy (the transforms work on numpy, see
+:mod:`occdata.transforms`), then turned into torch tensors at the very end.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterator, Sequence
+
+import numpy as np
+import torch
+
+from occdata.geometry.rigid import transform_points
+from occdata.labels import LabelConfig, frustum_occupancy
+from occdata.store import Store
+from occdata.transforms import OBJECT_KEYS
+
+DEFAULT_CLASSES = ("Car", "Pedestrian", "Cyclist")
+
+SPLIT_UNIONS = {"trainval": ("train", "val", "trainval")}
+"""Splits made of others: KITTI's trainval is every training frame, stored once under train or val."""
+
+ALL_FIELDS = (
+    "image",
+    "objects",
+    "depth_index",
+    "frustum_occupancy",
+    "voxel_occupancy",
+    "points",
+)
+"""What a sample can hold. ``objects`` covers boxes_3d, boxes_2d, labels, difficulty and the ignore regions;
+``points`` adds the LiDAR points (sample frame) and their origins. Calibration is always there."""
+
+DEFAULT_FIELDS = ("image", "objects", "depth_index", "frustum_occupancy", "voxel_occupancy")
+
+# Per-object columns of a sample (numpy name -> store column)
+_OBJECT_COLUMNS = {
+    "boxes_3d": "box_3d",
+    "boxes_2d": "box_2d",
+    "difficulty": "difficulty",
+    "truncation": "truncation",
+    "occlusion": "occlusion",
+    "alpha": "alpha",
+    "rotation_y": "rotation_y",
+    "num_points": "num_lidar_points",
+}
+
+
+class OccDataset(torch.utils.data.Dataset):
+    """Samples of one split of a store.
+
+    Parameters
+    ----------
+    root : path of a store written by ``occdata convert``.
+    split : "train", "val", "trainval" (KITTI: every training frame), "test", or any split the store holds.
+    transforms : a callable ``(sample, rng) -> sample`` on numpy samples, e.g. ``occdata.transforms.Compose``.
+    classes : class names kept as objects; ``labels`` index into this tuple. DontCare regions are returned
+        apart (``ignore_boxes_2d``); objects of other classes are left out.
+    label_set : which label set of the store (default: the store's default).
+    fields : what to load (see ``ALL_FIELDS``); a loader that does not ask for frustum occupancy does not pay
+        for it.
+    seed : augmentation seed. Sample i of epoch e draws its parameters from ``default_rng([seed, e, i])``, so
+        the same seed gives the same samples in any worker layout; ``set_epoch`` or an index ``(e, i)``
+        (see :class:`EpochSampler`, for persistent workers) changes e.
+
+    A sample (``dataset[i]``) is a dict of torch tensors: ``image`` uint8 (3, H, W) RGB, ``K`` float32 (3, 3),
+    ``lidar_to_frame`` and ``cam_to_frame`` float32 (4, 4), ``boxes_3d`` float32 (M, 7) sample frame
+    (x, y, z, l, w, h, yaw), ``boxes_2d`` float32 (M, 4), ``labels`` int64 (M,), ``difficulty`` int8 (M,)
+    (KITTI 0/1/2 easy/moderate/hard, -1 none; Waymo 1/2 LEVEL_1/LEVEL_2), ``ignore_boxes_2d`` float32 (G, 4),
+    ``depth_index`` int16 (Hf, Wf), ``frustum_occupancy`` int8 (D, Hf, Wf), ``voxel_occupancy`` int8
+    (X, Y, Z), and ``frame_id`` (str, the dataset's own id), ``index`` (int, row in the store).
+    """
+
+    def __init__(
+        self,
+        root: str | os.PathLike,
+        split: str = "train",
+        transforms: Callable | None = None,
+        classes: Sequence[str] = DEFAULT_CLASSES,
+        label_set: str | None = None,
+        fields: Sequence[str] = DEFAULT_FIELDS,
+        seed: int = 0,
+    ):
+        self.root = os.fspath(root)
+        unknown = set(fields) - set(ALL_FIELDS)
+        if unknown:
+            raise ValueError(f"unknown fields {sorted(unknown)}; choose from {', '.join(ALL_FIELDS)}")
+        self.fields = tuple(fields)
+        self.transforms = transforms
+        self.classes = tuple(classes)
+        self.seed = int(seed)
+        self.epoch = 0
+        store = Store(self.root)
+        self.split = split
+        have = set(np.unique(store.column("split")).tolist()) if len(store) else set()
+        wanted = [s for s in SPLIT_UNIONS.get(split, (split,)) if s in have]
+        if not wanted:
+            raise ValueError(f"{self.root}: the store has no split {split!r} (it has: {', '.join(sorted(have))})")
+        self._indices = np.asarray(store.frame_indices(wanted), dtype=np.int64)
+        if len(self._indices) == 0:
+            raise ValueError(f"{self.root}: the store holds no frame of split {split!r}")
+        self.label_set = label_set or store.default_label_set
+        if self.label_set not in store.label_sets:
+            raise ValueError(
+                f"{self.root}: no label set {self.label_set!r}; the store has {sorted(store.label_sets)}"
+            )
+        self.label_config: LabelConfig = store.label_sets[self.label_set]
+        self._store: Store | None = store
+        self._pid = os.getpid()
+
+    # --- store access, reopened lazily after a fork (DataLoader workers) ---------------------------------
+
+    @property
+    def store(self) -> Store:
+        if self._store is None or self._pid != os.getpid():
+            self._store = Store(self.root)
+            self._pid = os.getpid()
+        return self._store
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_store"] = None  # workers open their own handles
+        return state
+
+    def __len__(self) -> int:
+        return len(self._indices)
+
+    def set_epoch(self, epoch: int) -> None:
+        """Draw other augmentations: sample i of epoch e uses ``default_rng([seed, e, i])``."""
+        self.epoch = int(epoch)
+
+    # --- assembling a sample --------------------------------------------------------------------------
+
+    def load_numpy(self, i: int, epoch: int | None = None) -> dict:
+        """Sample i as numpy arrays, after the transforms (what ``__getitem__`` converts to tensors)."""
+        epoch = self.epoch if epoch is None else epoch
+        store = self.store
+        idx = int(self._indices[i])
+        geometric = self.transforms is not None
+        sample: dict = {
+            "index": idx,
+            "frame_id": store.frame_id(idx),
+            "K": store.matrix("K", idx),
+            "cam_to_frame": store.matrix("cam_to_frame", idx),
+            "lidar_to_frame": store.matrix("lidar_to_frame", idx),
+            "image_size": store.image_size(idx),
+            "label_config": self.label_config,
+        }
+        if "image" in self.fields:
+            sample["image"] = store.image(idx)
+        if "objects" in self.fields:
+            sample.update(self._objects(store, idx))
+        wants_image_labels = "depth_index" in self.fields or "frustum_occupancy" in self.fields
+        if "points" in self.fields or (geometric and (wants_image_labels or "voxel_occupancy" in self.fields)):
+            raw = store.read(idx, "points")
+            sample["points"] = transform_points(sample["lidar_to_frame"], raw[:, :3])
+            sample["point_origins"] = store.point_origins(idx, raw)
+        if wants_image_labels:
+            sample["depth_index"] = store.read(idx, f"labels/{self.label_set}/depth_index")
+        if "voxel_occupancy" in self.fields:
+            sample["voxel_occupancy"] = store.read(idx, f"labels/{self.label_set}/voxel_occupancy")
+        if geometric:
+            rng = np.random.default_rng([self.seed, epoch, idx])
+            sample = self.transforms(sample, rng)
+        if "frustum_occupancy" in self.fields:
+            sample["frustum_occupancy"] = frustum_occupancy(sample["depth_index"], self.label_config.bins.num_bins)
+        if "depth_index" not in self.fields:
+            sample.pop("depth_index", None)
+        if "points" not in self.fields:
+            sample.pop("points", None)
+            sample.pop("point_origins", None)
+        return sample
+
+    def _objects(self, store: Store, idx: int) -> dict:
+        cols = store.objects_of(idx)
+        names = np.asarray(cols["class_name"]).astype(str)
+        ignore = np.asarray(cols["ignore"], dtype=bool)
+        class_index = {c: k for k, c in enumerate(self.classes)}
+        labels = np.array([class_index.get(n, -1) for n in names], dtype=np.int64)
+        keep = (labels >= 0) & ~ignore
+        out = {name: np.asarray(cols[col])[keep] for name, col in _OBJECT_COLUMNS.items() if col in cols}
+        out["labels"] = labels[keep]
+        out["ignore_boxes_2d"] = np.asarray(cols["box_2d"], dtype=np.float64)[ignore].reshape(-1, 4)
+        return out
+
+    def __getitem__(self, item) -> dict:
+        epoch, i = item if isinstance(item, tuple) else (None, item)
+        return to_tensors(self.load_numpy(int(i), epoch))
+
+    @staticmethod
+    def collate(samples: list[dict]) -> dict:
+        """Batch samples with different object counts: per-object fields are padded and counted.
+
+        Per-object tensors (boxes_3d, boxes_2d, labels, difficulty, ...) become (B, M_max, ...) padded with 0
+        (labels with -1), with ``num_objects`` (B,) int64 and ``object_mask`` (B, M_max) bool;
+        ``ignore_boxes_2d`` likewise with ``num_ignore``. Images must share a size (use Resize or
+        RandomCropScale, which warp to ``out_size``). ``frame_id`` and ``index`` become lists.
+        """
+        return collate(samples)
+
+
+PER_OBJECT = OBJECT_KEYS
+_FLOAT32 = ("K", "cam_to_frame", "lidar_to_frame", "boxes_3d", "boxes_2d", "ignore_boxes_2d", "alpha",
+            "rotation_y", "truncation", "visible_fraction", "points", "point_origins")
+
+
+def to_tensors(sample: dict) -> dict:
+    """numpy sample -> dict of tensors (image to (3, H, W)); non-array leaves pass through."""
+    out: dict = {}
+    for key, value in sample.items():
+        if key in ("label_config",):
+            continue
+        if key == "image":
+            out[key] = torch.from_numpy(np.ascontiguousarray(value.transpose(2, 0, 1)))
+        elif key == "image_size":
+            out[key] = torch.tensor(tuple(value), dtype=torch.int64)
+        elif isinstance(value, np.ndarray):
+            arr = value.astype(np.float32) if key in _FLOAT32 else value
+            out[key] = torch.from_numpy(np.ascontiguousarray(arr))
+        else:
+            out[key] = value
+    return out
+
+
+def collate(samples: list[dict]) -> dict:
+    """See :meth:`OccDataset.collate`."""
+    if not samples:
+        raise ValueError("cannot collate an empty batch")
+    batch: dict = {}
+    keys = samples[0].keys()
+    for key in keys:
+        values = [s[key] for s in samples]
+        if key in PER_OBJECT or key == "ignore_boxes_2d":
+            counts = [len(v) for v in values]
+            m = max(counts) if counts else 0
+            fill = -1 if key == "labels" else 0
+            padded = values[0].new_full((len(values), m) + tuple(values[0].shape[1:]), fill)
+            for b, v in enumerate(values):
+                padded[b, : len(v)] = v
+            batch[key] = padded
+            count_key = "num_ignore" if key == "ignore_boxes_2d" else "num_objects"
+            if count_key not in batch:
+                batch[count_key] = torch.tensor(counts, dtype=torch.int64)
+        elif key in ("points", "point_origins"):
+            batch[key] = values  # ragged: a list of tensors
+        elif isinstance(values[0], torch.Tensor):
+            shapes = {tuple(v.shape) for v in values}
+            if len(shapes) > 1:
+                raise ValueError(
+                    f"cannot batch {key!r} of different shapes {sorted(shapes)}: add a Resize or "
+                    "RandomCropScale transform so that every image has the same size"
+                )
+            batch[key] = torch.stack(values)
+        else:
+            batch[key] = values
+    if "num_objects" in batch:
+        m = batch["labels"].shape[1] if "labels" in batch else 0
+        batch["object_mask"] = torch.arange(m)[None, :] < batch["num_objects"][:, None]
+    return batch
+
+
+class EpochSampler(torch.utils.data.Sampler):
+    """Yields ``(epoch, index)`` so that persistent workers draw new augmentations each epoch.
+
+    Call ``set_epoch(e)`` before each epoch (as with DistributedSampler); with ``shuffle`` the order is a
+    permutation drawn from ``default_rng([seed, e])``.
+    """
+
+    def __init__(self, dataset: OccDataset, shuffle: bool = True, seed: int = 0):
+        self.n = len(dataset)
+        self.shuffle = shuffle
+        self.seed = seed
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __iter__(self) -> Iterator[tuple[int, int]]:
+        order = np.random.default_rng([self.seed, self.epoch]).permutation(self.n) if self.shuffle else range(self.n)
+        for i in order:
+            yield (self.epoch, int(i))
