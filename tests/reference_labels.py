@@ -165,8 +165,10 @@ def ref_depth_bin(depth: float, mode: str, num_bins: int, depth_min: float, dept
 
 
 def ref_continuous_index(depth: float, mode: str, num_bins: int, depth_min: float, depth_max: float) -> float:
-    """The contract's real-valued bin coordinate (before floor), in 60-digit decimal arithmetic."""
+    """The contract's real-valued bin coordinate (before floor), in 60-digit decimal arithmetic (NaN: NaN)."""
     n = int(num_bins)
+    if math.isnan(depth):
+        return math.nan
     with localcontext() as ctx:
         ctx.prec = 60
         d, lo, hi = Decimal(float(depth)), Decimal(float(depth_min)), Decimal(float(depth_max))
@@ -202,7 +204,10 @@ def ref_depth_bins(depths, mode: str, num_bins: int, depth_min: float, depth_max
             c = n * (np.log(1.0 + flat) - math.log(1.0 + lo)) / (math.log(1.0 + hi) - math.log(1.0 + lo))
     k = np.floor(c)
     out = np.where(np.isfinite(c) & (k >= 0) & (k < n), k, -1).astype(np.int64)
-    near = ~np.isfinite(c) | (np.abs(c - np.rint(c)) < 1e-6) | (np.abs(flat) > 1e12) | (np.abs(flat) < 1e-12)
+    with np.errstate(invalid="ignore"):
+        near = (
+            ~np.isfinite(c) | (np.abs(c - np.rint(c)) < 1e-6) | (np.abs(flat) > 1e12) | (np.abs(flat) < 1e-12)
+        )
     for i in np.flatnonzero(near):
         out[i] = ref_depth_bin(float(flat[i]), mode, n, lo, hi)
     return out.reshape(d.shape)
