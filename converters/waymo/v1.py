@@ -124,7 +124,7 @@ def _boxes2d(camera_labels, strip_camera_suffix: bool) -> dict[int, Boxes2D]:
     return out
 
 
-def _decode_return(ri, source: Source, what: str) -> RangeImageReturn | None:
+def _decode_return(ri, source: Source, what: str, camera_projections: bool = True) -> RangeImageReturn | None:
     if ri.range_image_compressed:
         image = decode_matrix(ri.range_image_compressed, "float", channels=4, source=source, what=what)
     elif ri.HasField("range_image") and len(ri.range_image.data):  # deprecated uncompressed form
@@ -132,7 +132,7 @@ def _decode_return(ri, source: Source, what: str) -> RangeImageReturn | None:
     else:
         return None
     cp = None
-    if ri.camera_projection_compressed:
+    if camera_projections and ri.camera_projection_compressed:
         cp = decode_matrix(
             ri.camera_projection_compressed,
             "int32",
@@ -148,7 +148,9 @@ def _decode_return(ri, source: Source, what: str) -> RangeImageReturn | None:
     return RangeImageReturn(range_image=image, camera_projection=cp)
 
 
-def frame_from_proto(frame, source: Source, decode_lidar: bool = True) -> WaymoFrame:
+def frame_from_proto(
+    frame, source: Source, decode_lidar: bool = True, camera_projections: bool = True
+) -> WaymoFrame:
     """Normalise a parsed v1 ``Frame`` into a :class:`WaymoFrame`.
 
     Parameters
@@ -159,6 +161,8 @@ def frame_from_proto(frame, source: Source, decode_lidar: bool = True) -> WaymoF
         File and record, for error messages.
     decode_lidar
         Decompress the range images (the costly part); False leaves ``lasers`` empty.
+    camera_projections
+        Also decompress the LiDAR -> camera projections (about a third of the decoding time).
     """
     ctx = frame.context
     cams = {}
@@ -203,8 +207,8 @@ def frame_from_proto(frame, source: Source, decode_lidar: bool = True) -> WaymoF
     if decode_lidar:
         for laser in frame.lasers:
             what = f"LiDAR {schema.LASER_NAME_OF.get(laser.name, laser.name)}"
-            r1 = _decode_return(laser.ri_return1, source, f"{what} return 1")
-            r2 = _decode_return(laser.ri_return2, source, f"{what} return 2")
+            r1 = _decode_return(laser.ri_return1, source, f"{what} return 1", camera_projections)
+            r2 = _decode_return(laser.ri_return2, source, f"{what} return 2", camera_projections)
             if r1 is None and r2 is None:
                 continue  # e.g. the real sample frames: Laser entries whose range images were stripped
             pose = None
@@ -239,7 +243,9 @@ def frame_from_proto(frame, source: Source, decode_lidar: bool = True) -> WaymoF
     )
 
 
-def read_v1_frames(path: str | os.PathLike, decode_lidar: bool = True) -> Iterator[WaymoFrame]:
+def read_v1_frames(
+    path: str | os.PathLike, decode_lidar: bool = True, camera_projections: bool = True
+) -> Iterator[WaymoFrame]:
     """Iterate over the frames of one v1 TFRecord file, lazily (one record in memory at a time).
 
     Raises
@@ -251,4 +257,4 @@ def read_v1_frames(path: str | os.PathLike, decode_lidar: bool = True) -> Iterat
     p = Path(path)
     for span, data in iter_records_with_spans(p):
         source = Source(str(p), span.number)
-        yield frame_from_proto(parse_frame(data, source), source, decode_lidar=decode_lidar)
+        yield frame_from_proto(parse_frame(data, source), source, decode_lidar, camera_projections)

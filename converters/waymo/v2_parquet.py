@@ -575,13 +575,17 @@ class V2Segment:
             }
         return rows
 
-    def frames(self, decode_lidar: bool = True, batch_rows: int = 5) -> Iterator[WaymoFrame]:
+    def frames(
+        self, decode_lidar: bool = True, batch_rows: int = 5, camera_projections: bool = True
+    ) -> Iterator[WaymoFrame]:
         """Iterate over the frames, in timestamp order (those of ``vehicle_pose``).
 
         Parameters
         ----------
         decode_lidar
             Read the LiDAR components (the bulk of a segment); False leaves ``lasers`` empty.
+        camera_projections
+            Also read ``lidar_camera_projection``.
         batch_rows
             Rows per Parquet batch of the large components (5 = one frame of LiDAR).
         """
@@ -591,7 +595,9 @@ class V2Segment:
         stats = self._stats()
         streams: dict[str, _Stream] = {}
         wanted = ("camera_image",) + (
-            ("lidar", "lidar_pose", "lidar_camera_projection") if decode_lidar else ()
+            (("lidar", "lidar_pose") + (("lidar_camera_projection",) if camera_projections else ()))
+            if decode_lidar
+            else ()
         )
         for comp in wanted:
             if self.has(comp):
