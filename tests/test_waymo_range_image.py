@@ -12,6 +12,7 @@ from occdata.converters.waymo import range_image as ri
 from occdata.converters.waymo import schema
 from occdata.converters.waymo.frame import lidar_points
 from occdata.converters.waymo.model import LaserCalibration, Source
+from occdata.converters.waymo.tfrecord import write_tfrecord
 from occdata.converters.waymo.v1 import frame_from_proto, parse_frame, read_v1_frames
 from occdata.errors import InputError
 
@@ -203,9 +204,6 @@ def _write_bad(tmp_path, sim: ws.SimFrame, mutate) -> str:
     bad = schema.Frame.FromString(good)
     mutate(bad)
     path = tmp_path / "bad.tfrecord"
-    ws.write_v1(path, [sim])
-    from occdata.converters.waymo.tfrecord import write_tfrecord
-
     write_tfrecord(path, [good, bad.SerializeToString()])
     return str(path)
 
