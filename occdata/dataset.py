@@ -13,8 +13,8 @@ from collections.abc import Callable, Iterator, Sequence
 import numpy as np
 import torch
 
-from occdata.geometry.rigid import transform_points
 from occdata.labels import LabelConfig, frustum_occupancy
+from occdata.relabel import frame_points
 from occdata.store import Store
 from occdata.transforms import OBJECT_KEYS
 
@@ -155,9 +155,7 @@ class OccDataset(torch.utils.data.Dataset):
             sample.update(self._objects(store, idx))
         wants_image_labels = "depth_index" in self.fields or "frustum_occupancy" in self.fields
         if "points" in self.fields or (geometric and (wants_image_labels or "voxel_occupancy" in self.fields)):
-            raw = store.read(idx, "points")
-            sample["points"] = transform_points(sample["lidar_to_frame"], raw[:, :3])
-            sample["point_origins"] = store.point_origins(idx, raw)
+            sample["points"], sample["point_origins"] = frame_points(store, idx)
         if wants_image_labels:
             sample["depth_index"] = store.read(idx, f"labels/{self.label_set}/depth_index")
         if "voxel_occupancy" in self.fields:
