@@ -64,7 +64,9 @@ def project(points_cam: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarr
     with np.errstate(divide="ignore", invalid="ignore"):
         x = p[:, 0] / depth
         y = p[:, 1] / depth
-    u = K[0, 0] * x + K[0, 1] * y + K[0, 2]
+    u = K[0, 0] * x + K[0, 2]
+    if K[0, 1] != 0:  # skew; skipped when zero so that 0 * inf does not turn a finite u into NaN
+        u = u + K[0, 1] * y
     v = K[1, 1] * y + K[1, 2]
     return np.stack([u, v], axis=1), depth
 

@@ -57,21 +57,45 @@ class DepthBins:
             return n * (np.log1p(d) - math.log1p(lo)) / (math.log1p(hi) - math.log1p(lo))
 
     def index(self, depth: np.ndarray) -> np.ndarray:
-        """Bin index of each depth, int64 with the input's shape; -1 where outside [0, D) or non-finite."""
-        c = np.floor(self.continuous_index(depth))
-        valid = np.isfinite(c) & (c >= 0) & (c < self.num_bins)
-        return np.where(valid, c, -1).astype(np.int64)
+        """Bin index of each depth, int64 with the input's shape; -1 outside [depth_min, depth_max) or
+        non-finite."""
+        d = np.asarray(depth, dtype=np.float64)
+        c = np.floor(self.continuous_index(d))
+        # The range test is explicit, so that [depth_min, depth_max) holds to the last ulp; the clip only
+        # absorbs the formula's rounding at the two ends (it never moves an interior depth).
+        with np.errstate(invalid="ignore"):
+            valid = np.isfinite(d) & (d >= self.depth_min) & (d < self.depth_max)
+        return np.where(valid, np.clip(np.nan_to_num(c), 0, self.num_bins - 1), -1).astype(np.int64)
 
     def edges(self) -> np.ndarray:
         """(D + 1,) bin edges in metres: bin k covers [edges[k], edges[k+1])."""
         k = np.arange(self.num_bins + 1, dtype=np.float64)
         lo, hi, n = self.depth_min, self.depth_max, self.num_bins
         if self.mode == "UD":
-            return lo + k * (hi - lo) / n
-        if self.mode == "LID":
+            e = lo + k * (hi - lo) / n
+        elif self.mode == "LID":
             bin_size = 2.0 * (hi - lo) / (n * (1 + n))
-            return lo + bin_size * k * (k + 1) / 2
-        return np.expm1(math.log1p(lo) + k * (math.log1p(hi) - math.log1p(lo)) / n)
+            e = lo + bin_size * k * (k + 1) / 2
+        else:
+            e = np.expm1(math.log1p(lo) + k * (math.log1p(hi) - math.log1p(lo)) / n)
+        e[0], e[-1] = lo, hi  # exact ends, whatever the rounding of the formula
+        # The bins are defined by index(), not by this formula: move each interior edge by ulps until it is
+        # the smallest depth whose index is k, so that index(edges()[k]) == k exactly.
+        inner = e[1:-1]
+        k = np.arange(1, n, dtype=np.int64)
+        for _ in range(64):
+            low = np.floor(self.continuous_index(inner)) < k
+            if not low.any():
+                break
+            inner = np.where(low, np.nextafter(inner, np.inf), inner)
+        for _ in range(64):
+            prev = np.nextafter(inner, -np.inf)
+            high = np.floor(self.continuous_index(prev)) >= k
+            if not high.any():
+                break
+            inner = np.where(high, prev, inner)
+        e[1:-1] = inner
+        return e
 
     def centers(self) -> np.ndarray:
         """(D,) bin centres in metres (midpoints of the edges)."""

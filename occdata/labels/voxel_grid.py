@@ -51,6 +51,8 @@ class VoxelGrid:
             if b <= a:
                 raise ValueError(f"range_max must exceed range_min, got {a} .. {b} on the {axis} axis")
             n = (b - a) / s
+            if round(n) < 1:
+                raise ValueError(f"the {axis} range {a} .. {b} is smaller than one {s} m voxel")
             if abs(n - round(n)) > _WHOLE_TOLERANCE * max(1.0, n):
                 raise ValueError(
                     f"the {axis} range {a} .. {b} is not a whole number of {s} m voxels ({n:.6g} voxels)"

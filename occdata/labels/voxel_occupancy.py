@@ -50,10 +50,13 @@ def _axis_setup(o, d, t0, lo, vs, n):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _clip(o, d, lo, hi, t0, t1):  # pragma: no cover - compiled
-    """Clip the parameter interval (t0, t1) of o + t d to the slab lo < x < hi (t0 >= t1: empty)."""
+def _clip(o, d, lo, hi, vs, t0, t1):  # pragma: no cover - compiled
+    """Clip the parameter interval (t0, t1) of o + t d to the slab lo < x < hi (t0 >= t1: empty).
+
+    A segment parallel to the slab that lies in one of its grid planes passes through no voxel's interior.
+    """
     if d == 0.0:
-        if lo < o < hi:
+        if lo < o < hi and lo + np.round((o - lo) / vs) * vs != o:
             return t0, t1
         return 1.0, 0.0
     ta = (lo - o) / d
@@ -88,9 +91,9 @@ def _occupancy_kernel(points, origins, lo, hi, vs, shape, out):  # pragma: no co
             continue
         dx, dy, dz = px - ox, py - oy, pz - oz
         # Clip the open segment o + t d, t in (0, 1), to the grid box (slab method).
-        t0, t1 = _clip(ox, dx, lox, hi[0], 0.0, 1.0)
-        t0, t1 = _clip(oy, dy, loy, hi[1], t0, t1)
-        t0, t1 = _clip(oz, dz, loz, hi[2], t0, t1)
+        t0, t1 = _clip(ox, dx, lox, hi[0], vsx, 0.0, 1.0)
+        t0, t1 = _clip(oy, dy, loy, hi[1], vsy, t0, t1)
+        t0, t1 = _clip(oz, dz, loz, hi[2], vsz, t0, t1)
         if t0 >= t1:
             continue
         rays += 1
@@ -99,10 +102,6 @@ def _occupancy_kernel(points, origins, lo, hi, vs, shape, out):  # pragma: no co
         iz, stz, tnz = _axis_setup(oz, dz, t0, loz, vsz, nz)
         f = ix * sx + iy * sy + iz
         t = t0
-        # reciprocals: a multiply per step instead of a division (used only on axes with d != 0)
-        rdx = 1.0 / dx if dx != 0.0 else 0.0
-        rdy = 1.0 / dy if dy != 0.0 else 0.0
-        rdz = 1.0 / dz if dz != 0.0 else 0.0
         # Crossing parameters are recomputed from the plane positions (not accumulated) so that rounding
         # does not drift along long rays; a voxel is marked only if the segment spends t > 0 inside it.
         while True:
@@ -118,7 +117,7 @@ def _occupancy_kernel(points, origins, lo, hi, vs, shape, out):  # pragma: no co
                 if ix < 0 or ix >= nx:
                     break
                 f += stx * sx
-                tnx = (lox + (ix + (stx > 0)) * vsx - ox) * rdx
+                tnx = (lox + (ix + (stx > 0)) * vsx - ox) / dx
             elif tny <= tnz:
                 te = tny if tny < t1 else t1
                 if te > t:
@@ -131,7 +130,7 @@ def _occupancy_kernel(points, origins, lo, hi, vs, shape, out):  # pragma: no co
                 if iy < 0 or iy >= ny:
                     break
                 f += sty * sy
-                tny = (loy + (iy + (sty > 0)) * vsy - oy) * rdy
+                tny = (loy + (iy + (sty > 0)) * vsy - oy) / dy
             else:
                 te = tnz if tnz < t1 else t1
                 if te > t:
@@ -144,11 +143,15 @@ def _occupancy_kernel(points, origins, lo, hi, vs, shape, out):  # pragma: no co
                 if iz < 0 or iz >= nz:
                     break
                 f += stz
-                tnz = (loz + (iz + (stz > 0)) * vsz - oz) * rdz
-    # Occupied last, so that it wins over free.
+                tnz = (loz + (iz + (stz > 0)) * vsz - oz) / dz
+    # Occupied last, so that it wins over free. A point whose origin is not finite is dropped entirely.
     for k in range(n):
+        j = k if per_point_origin else 0
         px, py, pz = points[k, 0], points[k, 1], points[k, 2]
-        if not (np.isfinite(px) and np.isfinite(py) and np.isfinite(pz)):
+        if not (
+            np.isfinite(px) and np.isfinite(py) and np.isfinite(pz)
+            and np.isfinite(origins[j, 0]) and np.isfinite(origins[j, 1]) and np.isfinite(origins[j, 2])
+        ):
             continue
         fx = np.floor((px - lox) / vsx)
         fy = np.floor((py - loy) / vsy)
