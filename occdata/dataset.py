@@ -13,7 +13,7 @@ from collections.abc import Callable, Iterator, Sequence
 import numpy as np
 import torch
 
-from occdata.labels import LabelConfig, frustum_occupancy
+from occdata.labels import LabelConfig, frustum_occupancy, make_image_labels
 from occdata.relabel import frame_points
 from occdata.store import Store
 from occdata.transforms import OBJECT_KEYS
@@ -62,9 +62,10 @@ class OccDataset(torch.utils.data.Dataset):
     label_set : which label set of the store (default: the store's default).
     fields : what to load (see ``ALL_FIELDS``); a loader that does not ask for frustum occupancy does not pay
         for it.
-    seed : augmentation seed. Sample i of epoch e draws its parameters from ``default_rng([seed, e, i])``, so
-        the same seed gives the same samples in any worker layout; ``set_epoch`` or an index ``(e, i)``
-        (see :class:`EpochSampler`, for persistent workers) changes e.
+    seed : augmentation seed. Sample i of epoch e draws its parameters from ``default_rng([seed, e, idx])``,
+        idx being the frame's row in the store (``sample["index"]``, not i), so the same seed gives the same
+        samples in any worker layout, and a frame the same augmentation in every split that holds it;
+        ``set_epoch`` or an index ``(e, i)`` (see :class:`EpochSampler`, for persistent workers) changes e.
 
     A sample (``dataset[i]``) is a dict of torch tensors: ``image`` uint8 (3, H, W) RGB, ``K`` float32 (3, 3),
     ``lidar_to_frame`` and ``cam_to_frame`` float32 (4, 4), ``boxes_3d`` float32 (M, 7) sample frame
@@ -129,7 +130,7 @@ class OccDataset(torch.utils.data.Dataset):
         return len(self._indices)
 
     def set_epoch(self, epoch: int) -> None:
-        """Draw other augmentations: sample i of epoch e uses ``default_rng([seed, e, i])``."""
+        """Draw other augmentations: sample i of epoch e uses ``default_rng([seed, e, idx])``, idx its row."""
         self.epoch = int(epoch)
 
     # --- assembling a sample --------------------------------------------------------------------------
@@ -156,13 +157,19 @@ class OccDataset(torch.utils.data.Dataset):
         wants_image_labels = "depth_index" in self.fields or "frustum_occupancy" in self.fields
         if "points" in self.fields or (geometric and (wants_image_labels or "voxel_occupancy" in self.fields)):
             sample["points"], sample["point_origins"] = frame_points(store, idx)
-        if wants_image_labels:
+        if wants_image_labels and not geometric:
             sample["depth_index"] = store.read(idx, f"labels/{self.label_set}/depth_index")
         if "voxel_occupancy" in self.fields:
             sample["voxel_occupancy"] = store.read(idx, f"labels/{self.label_set}/voxel_occupancy")
         if geometric:
             rng = np.random.default_rng([self.seed, epoch, idx])
             sample = self.transforms(sample, rng)
+        if wants_image_labels and "depth_index" not in sample:
+            # after the transforms, made once from the points with the final camera and image size (a
+            # transform recomputes a depth index it is given; not giving it one saves one per transform)
+            sample["depth_index"] = make_image_labels(
+                sample["points"], sample["K"], _image_size(sample), sample["cam_to_frame"], self.label_config
+            )
         if "frustum_occupancy" in self.fields:
             sample["frustum_occupancy"] = frustum_occupancy(sample["depth_index"], self.label_config.bins.num_bins)
         if "depth_index" not in self.fields:
@@ -198,6 +205,12 @@ class OccDataset(torch.utils.data.Dataset):
         RandomCropScale, which warp to ``out_size``). ``frame_id`` and ``index`` become lists.
         """
         return collate(samples)
+
+
+def _image_size(sample: dict) -> tuple[int, int]:
+    if "image" in sample:
+        return tuple(sample["image"].shape[:2])
+    return tuple(sample["image_size"])
 
 
 PER_OBJECT = OBJECT_KEYS

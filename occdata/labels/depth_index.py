@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
-from occdata.geometry.camera import check_image_size, feature_shape, pixel_of, project
+from occdata.geometry.camera import check_image_size, feature_shape, project
 from occdata.labels.depth_bins import DepthBins
 
 NO_POINT = -1
@@ -38,17 +39,42 @@ def depth_index_map(
     h, w = check_image_size(image_size)
     hf, wf = feature_shape((h, w), stride)
     uv, depth = project(points_cam, K)
-    with np.errstate(invalid="ignore"):
-        in_front = np.isfinite(depth) & (depth > 0)
-    row, col = pixel_of(uv)
-    keep = in_front & (row >= 0) & (row < h) & (col >= 0) & (col < w)
-    index = bins.index(depth[keep])
-    valid = index >= 0
-    cell = (row[keep][valid] // stride) * wf + col[keep][valid] // stride
-    flat = np.full(hf * wf, np.iinfo(np.int16).max, dtype=np.int16)
-    np.minimum.at(flat, cell, index[valid].astype(np.int16))
-    flat[flat == np.iinfo(np.int16).max] = NO_POINT
+    cell = np.empty(len(depth), dtype=np.int64)
+    _cells(uv, depth, h, w, int(stride), wf, cell)
+    seen = cell >= 0
+    index = bins.index(depth[seen])
+    flat = np.full(hf * wf, NO_POINT, dtype=np.int16)
+    _min_reduce(cell[seen], index, flat)
     return flat.reshape(hf, wf)
+
+
+@numba.njit(cache=True, nogil=True)
+def _cells(uv, depth, h, w, s, wf, out):  # pragma: no cover - compiled
+    """Feature cell (r // s) * Wf + c // s of each point in front of the camera and inside the image, else -1.
+
+    Pixel (r, c) = (floor(v + 0.5), floor(u + 0.5)) as in :func:`occdata.geometry.camera.pixel_of`.
+    """
+    for k in range(depth.shape[0]):
+        z = depth[k]
+        u = uv[k, 0]
+        v = uv[k, 1]
+        out[k] = -1
+        if z > 0 and np.isfinite(z) and np.isfinite(u) and np.isfinite(v):
+            c = np.floor(u + 0.5)
+            r = np.floor(v + 0.5)
+            if 0 <= r < h and 0 <= c < w:
+                out[k] = (int(r) // s) * wf + int(c) // s
+
+
+@numba.njit(cache=True, nogil=True)
+def _min_reduce(cell, index, flat):  # pragma: no cover - compiled
+    """flat[cell] = the smallest valid (>= 0) index among the points of the cell; -1 stays where none."""
+    for k in range(cell.shape[0]):
+        b = index[k]
+        if b >= 0:
+            f = cell[k]
+            if flat[f] < 0 or b < flat[f]:
+                flat[f] = b
 
 
 def frustum_occupancy(depth_index: np.ndarray, num_bins: int) -> np.ndarray:
@@ -74,9 +100,16 @@ def frustum_occupancy(depth_index: np.ndarray, num_bins: int) -> np.ndarray:
         raise ValueError(f"num_bins must be a positive integer, got {num_bins!r}")
     if di.size and (di.max() >= num_bins or di.min() < NO_POINT):
         raise ValueError(f"depth_index values must lie in [-1, {num_bins}), got {di.min()} .. {di.max()}")
-    d = np.arange(int(num_bins), dtype=np.int32)[:, None, None]
-    di32 = di.astype(np.int32)[None]
-    out = np.full((int(num_bins),) + di.shape, -1, dtype=np.int8)
-    out[d < di32] = 0
-    out[d == di32] = 1
+    out = np.empty((int(num_bins),) + di.shape, dtype=np.int8)
+    _frustum_kernel(np.ascontiguousarray(di, dtype=np.int32), out)
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _frustum_kernel(di, out):  # pragma: no cover - compiled
+    for d in range(out.shape[0]):
+        for i in range(di.shape[0]):
+            for j in range(di.shape[1]):
+                b = di[i, j]
+                out[d, i, j] = 1 if d == b else (0 if d < b else -1)
+
