@@ -99,7 +99,9 @@ class OccDataset(torch.utils.data.Dataset):
         have = set(np.unique(store.column("split")).tolist()) if len(store) else set()
         wanted = [s for s in SPLIT_UNIONS.get(split, (split,)) if s in have]
         if not wanted:
-            raise ValueError(f"{self.root}: the store has no split {split!r} (it has: {', '.join(sorted(have))})")
+            raise ValueError(
+                f"{self.root}: the store has no split {split!r} (it has: {', '.join(sorted(have))})"
+            )
         self._indices = np.asarray(store.frame_indices(wanted), dtype=np.int64)
         if len(self._indices) == 0:
             raise ValueError(f"{self.root}: the store holds no frame of split {split!r}")
@@ -155,7 +157,9 @@ class OccDataset(torch.utils.data.Dataset):
         if "objects" in self.fields:
             sample.update(self._objects(store, idx))
         wants_image_labels = "depth_index" in self.fields or "frustum_occupancy" in self.fields
-        if "points" in self.fields or (geometric and (wants_image_labels or "voxel_occupancy" in self.fields)):
+        if "points" in self.fields or (
+            geometric and (wants_image_labels or "voxel_occupancy" in self.fields)
+        ):
             sample["points"], sample["point_origins"] = frame_points(store, idx)
         if wants_image_labels and not geometric:
             sample["depth_index"] = store.read(idx, f"labels/{self.label_set}/depth_index")
@@ -171,7 +175,9 @@ class OccDataset(torch.utils.data.Dataset):
                 sample["points"], sample["K"], _image_size(sample), sample["cam_to_frame"], self.label_config
             )
         if "frustum_occupancy" in self.fields:
-            sample["frustum_occupancy"] = frustum_occupancy(sample["depth_index"], self.label_config.bins.num_bins)
+            sample["frustum_occupancy"] = frustum_occupancy(
+                sample["depth_index"], self.label_config.bins.num_bins
+            )
         if "depth_index" not in self.fields:
             sample.pop("depth_index", None)
         if "points" not in self.fields:
@@ -214,8 +220,20 @@ def _image_size(sample: dict) -> tuple[int, int]:
 
 
 PER_OBJECT = OBJECT_KEYS
-_FLOAT32 = ("K", "cam_to_frame", "lidar_to_frame", "boxes_3d", "boxes_2d", "ignore_boxes_2d", "alpha",
-            "rotation_y", "truncation", "visible_fraction", "points", "point_origins")
+_FLOAT32 = (
+    "K",
+    "cam_to_frame",
+    "lidar_to_frame",
+    "boxes_3d",
+    "boxes_2d",
+    "ignore_boxes_2d",
+    "alpha",
+    "rotation_y",
+    "truncation",
+    "visible_fraction",
+    "points",
+    "point_origins",
+)
 
 
 def to_tensors(sample: dict) -> dict:
@@ -293,6 +311,10 @@ class EpochSampler(torch.utils.data.Sampler):
         return self.n
 
     def __iter__(self) -> Iterator[tuple[int, int]]:
-        order = np.random.default_rng([self.seed, self.epoch]).permutation(self.n) if self.shuffle else range(self.n)
+        order = (
+            np.random.default_rng([self.seed, self.epoch]).permutation(self.n)
+            if self.shuffle
+            else range(self.n)
+        )
         for i in order:
             yield (self.epoch, int(i))

@@ -12,8 +12,15 @@ from tqdm import tqdm
 @contextlib.contextmanager
 def progress_bar(total: int, unit: str, desc: str, enabled: bool = True) -> Iterator[tqdm]:
     """A tqdm bar showing items/s and the ETA; a silent one when ``enabled`` is False."""
-    bar = tqdm(total=total, unit=unit, desc=desc, disable=not enabled, file=sys.stderr, dynamic_ncols=True,
-               smoothing=0.1)
+    bar = tqdm(
+        total=total,
+        unit=unit,
+        desc=desc,
+        disable=not enabled,
+        file=sys.stderr,
+        dynamic_ncols=True,
+        smoothing=0.1,
+    )
     try:
         yield bar
     finally:

@@ -10,11 +10,19 @@ from occdata.cli.label_options import add_label_options, label_config_from_args
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--workers", type=int, default=1, metavar="N", help="processes converting in parallel (default 1)")
-    p.add_argument("--overwrite", action="store_true",
-                   help="replace an existing store (the old one stays readable until the new one is committed)")
-    p.add_argument("--skip-bad", action="store_true",
-                   help="convert the rest when a frame is unreadable; the manifest records what was skipped and why")
+    p.add_argument(
+        "--workers", type=int, default=1, metavar="N", help="processes converting in parallel (default 1)"
+    )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing store (the old one stays readable until the new one is committed)",
+    )
+    p.add_argument(
+        "--skip-bad",
+        action="store_true",
+        help="convert the rest when a frame is unreadable; the manifest records what was skipped and why",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_label_options(p)
 
@@ -35,10 +43,19 @@ def add_parser(sub) -> None:
     )
     k.add_argument("source", metavar="KITTI_ROOT")
     k.add_argument("store", metavar="STORE")
-    k.add_argument("--splits", nargs="+", choices=("train", "val", "trainval", "test"), default=None,
-                   help="splits to convert (default: every split found)")
-    k.add_argument("--image-format", choices=("raw", "png"), default="raw",
-                   help="store decoded pixels, compressed (fast to load; default) or the original PNG bytes")
+    k.add_argument(
+        "--splits",
+        nargs="+",
+        choices=("train", "val", "trainval", "test"),
+        default=None,
+        help="splits to convert (default: every split found)",
+    )
+    k.add_argument(
+        "--image-format",
+        choices=("raw", "png"),
+        default="raw",
+        help="store decoded pixels, compressed (fast to load; default) or the original PNG bytes",
+    )
     _add_common(k)
     k.set_defaults(run=run_kitti)
     try:
@@ -68,8 +85,10 @@ def run_kitti(args: argparse.Namespace) -> int:
     )
     dt = time.perf_counter() - t0
     rate = report.frames_written / dt if dt > 0 else 0.0
-    print(f"{args.store}: {report.frames_written} frames written in {report.parts_written} parts "
-          f"({rate:.1f} frames/s), {report.parts_reused} parts already done, {len(report.skipped)} skipped")
+    print(
+        f"{args.store}: {report.frames_written} frames written in {report.parts_written} parts "
+        f"({rate:.1f} frames/s), {report.parts_reused} parts already done, {len(report.skipped)} skipped"
+    )
     for s in report.skipped:
         print(f"  skipped {s['split']}/{s['frame_id']}: {s['reason']}")
     return 0

@@ -26,7 +26,9 @@ def add_parser(sub) -> None:
         "as stored and augmented), and print the loader's throughput.",
     )
     p.add_argument("out", metavar="OUT", help="folder for the store and the pictures")
-    p.add_argument("--workers", type=int, default=0, metavar="N", help="DataLoader workers for the throughput run")
+    p.add_argument(
+        "--workers", type=int, default=0, metavar="N", help="DataLoader workers for the throughput run"
+    )
     p.add_argument("--epochs", type=int, default=3, metavar="E", help="epochs of the throughput run")
     p.add_argument("--seed", type=int, default=0)
 
@@ -38,8 +40,10 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     report = convert_kitti(demo_kitti_root(), store, workers=1, progress=False)
     t_convert = time.perf_counter() - t0
-    print(f"converted {report.frames_written} frames into {store} in {t_convert:.1f} s "
-          f"({report.parts_reused} parts were there already)")
+    print(
+        f"converted {report.frames_written} frames into {store} in {t_convert:.1f} s "
+        f"({report.parts_reused} parts were there already)"
+    )
 
     augment = Compose([RandomFlip(p=0.5), RandomCropScale(p=0.5, out_size=(384, 1280))])
     plain = OccDataset(store, split="trainval")
@@ -55,7 +59,11 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {len(written)} pictures into {out} (e.g. {written[0].name}, {written[1].name})")
 
     loader = torch.utils.data.DataLoader(
-        train, batch_size=2, shuffle=True, num_workers=args.workers, collate_fn=OccDataset.collate,
+        train,
+        batch_size=2,
+        shuffle=True,
+        num_workers=args.workers,
+        collate_fn=OccDataset.collate,
         persistent_workers=args.workers > 0,
     )
     n = 0
@@ -66,11 +74,24 @@ def run(args: argparse.Namespace) -> int:
             n += len(batch["frame_id"])
     dt = time.perf_counter() - t0
     shapes = {k: tuple(v.shape) for k, v in batch.items() if isinstance(v, torch.Tensor)}
-    print(f"loader: {n} augmented samples in {dt:.2f} s = {n / dt:.1f} samples/s "
-          f"(num_workers={args.workers}, batch 2)")
-    print("batch:", ", ".join(f"{k} {'x'.join(map(str, s))}" for k, s in shapes.items()
-                               if k in ("image", "boxes_3d", "depth_index", "frustum_occupancy", "voxel_occupancy")))
+    print(
+        f"loader: {n} augmented samples in {dt:.2f} s = {n / dt:.1f} samples/s "
+        f"(num_workers={args.workers}, batch 2)"
+    )
+    print(
+        "batch:",
+        ", ".join(
+            f"{k} {'x'.join(map(str, s))}"
+            for k, s in shapes.items()
+            if k in ("image", "boxes_3d", "depth_index", "frustum_occupancy", "voxel_occupancy")
+        ),
+    )
     occ = batch["voxel_occupancy"].numpy()
-    print("voxel states in the last batch: " + ", ".join(
-        f"{name} {np.mean(occ == v) * 100:.1f}%" for name, v in (("occupied", 1), ("free", 0), ("unknown", -1))))
+    print(
+        "voxel states in the last batch: "
+        + ", ".join(
+            f"{name} {np.mean(occ == v) * 100:.1f}%"
+            for name, v in (("occupied", 1), ("free", 0), ("unknown", -1))
+        )
+    )
     return 0

@@ -12,9 +12,12 @@ from occdata.store import Store
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("info", help="print what a store holds",
-                       description="Print a store's dataset, splits, frames, objects per class, label sets, "
-                       "arrays and size on disk.")
+    p = sub.add_parser(
+        "info",
+        help="print what a store holds",
+        description="Print a store's dataset, splits, frames, objects per class, label sets, "
+        "arrays and size on disk.",
+    )
     p.add_argument("store", metavar="STORE")
 
 
@@ -57,7 +60,9 @@ def describe(store: Store) -> str:
     lines.append(f"size       {size / 1e6:.1f} MB ({size / max(1, len(store)) / 1e3:.0f} kB per frame)")
     if store.skipped:
         lines.append(f"skipped    {len(store.skipped)} frames:")
-        lines.extend(f"  {s.get('split', '')}/{s.get('frame_id', '')}: {s.get('reason', '')}" for s in store.skipped)
+        lines.extend(
+            f"  {s.get('split', '')}/{s.get('frame_id', '')}: {s.get('reason', '')}" for s in store.skipped
+        )
     return "\n".join(lines)
 
 

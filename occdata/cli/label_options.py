@@ -15,21 +15,43 @@ def add_label_options(parser: argparse.ArgumentParser) -> None:
         "[2, 46.8] x [-30.08, 30.08] x [-3, 1]; Waymo [2, 59.6] x [-25.6, 25.6] x [-2, 2]), LID 80 bins from "
         "2 m to the grid's depth, stride 4, rays from the LiDAR.",
     )
-    g.add_argument("--label-set", default=None, metavar="NAME",
-                   help="name of the label set (default: 'default' on convert, the config's key on labels)")
-    g.add_argument("--voxel-size", type=float, default=None, metavar="M",
-                   help="voxel edge in metres; with the default grid, its extent is rounded up to whole voxels "
-                        "(y kept symmetric)")
-    g.add_argument("--grid", type=float, nargs=6, default=None,
-                   metavar=("XMIN", "XMAX", "YMIN", "YMAX", "ZMIN", "ZMAX"),
-                   help="grid range in the sample frame, metres (must be whole voxels)")
+    g.add_argument(
+        "--label-set",
+        default=None,
+        metavar="NAME",
+        help="name of the label set (default: 'default' on convert, the config's key on labels)",
+    )
+    g.add_argument(
+        "--voxel-size",
+        type=float,
+        default=None,
+        metavar="M",
+        help="voxel edge in metres; with the default grid, its extent is rounded up to whole voxels "
+        "(y kept symmetric)",
+    )
+    g.add_argument(
+        "--grid",
+        type=float,
+        nargs=6,
+        default=None,
+        metavar=("XMIN", "XMAX", "YMIN", "YMAX", "ZMIN", "ZMAX"),
+        help="grid range in the sample frame, metres (must be whole voxels)",
+    )
     g.add_argument("--depth-mode", choices=("UD", "LID", "SID"), default=None, help="depth discretisation")
     g.add_argument("--num-bins", type=int, default=None, metavar="D", help="number of depth bins")
     g.add_argument("--depth-min", type=float, default=None, metavar="M", help="nearest depth of the bins")
-    g.add_argument("--depth-max", type=float, default=None, metavar="M", help="far end of the bins (exclusive)")
-    g.add_argument("--stride", type=int, default=None, metavar="S", help="feature stride of the depth-index map")
-    g.add_argument("--ray-origin", choices=("lidar", "camera"), default=None,
-                   help="where free-space rays start: each point's LiDAR (default) or the camera centre")
+    g.add_argument(
+        "--depth-max", type=float, default=None, metavar="M", help="far end of the bins (exclusive)"
+    )
+    g.add_argument(
+        "--stride", type=int, default=None, metavar="S", help="feature stride of the depth-index map"
+    )
+    g.add_argument(
+        "--ray-origin",
+        choices=("lidar", "camera"),
+        default=None,
+        help="where free-space rays start: each point's LiDAR (default) or the camera centre",
+    )
 
 
 def _snap_range(lo: float, hi: float, size: float, symmetric: bool) -> tuple[float, float]:

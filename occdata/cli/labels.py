@@ -30,12 +30,16 @@ def run(args: argparse.Namespace) -> int:
     config = label_config_from_args(args, store.dataset)
     name = args.label_set or f"set-{config.key}"
     compute = functools.partial(_compute, config=config)
-    with progress_bar(total=len(store), unit="frame", desc=f"labels {name}", enabled=not args.no_progress) as bar:
+    with progress_bar(
+        total=len(store), unit="frame", desc=f"labels {name}", enabled=not args.no_progress
+    ) as bar:
         added = store.add_label_set(name, config, compute, workers=args.workers, progress=bar.update)
     shape = "x".join(str(n) for n in config.grid.shape)
     verb = "added" if added else "already there:"
-    print(f"{args.store}: label set {name!r} {verb} (grid {shape} at {config.grid.voxel_size[0]} m, "
-          f"{config.bins.mode} {config.bins.num_bins} bins, stride {config.stride}, rays from {config.ray_origin})")
+    print(
+        f"{args.store}: label set {name!r} {verb} (grid {shape} at {config.grid.voxel_size[0]} m, "
+        f"{config.bins.mode} {config.bins.num_bins} bins, stride {config.stride}, rays from {config.ray_origin})"
+    )
     return 0
 
 

@@ -56,7 +56,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"occdata {args.command}: error: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print(f"occdata {args.command}: interrupted; finished work is kept, re-run to resume", file=sys.stderr)
+        print(
+            f"occdata {args.command}: interrupted; finished work is kept, re-run to resume", file=sys.stderr
+        )
         return 130
 
 

@@ -21,8 +21,12 @@ def add_parser(sub) -> None:
         "grid with occupied, free and unknown in three colours.",
     )
     p.add_argument("store", metavar="STORE")
-    p.add_argument("frame", metavar="FRAME", help="the dataset's frame id (KITTI: 000123; Waymo: "
-                   "<segment>/<timestamp>) or #N for the store's N-th frame")
+    p.add_argument(
+        "frame",
+        metavar="FRAME",
+        help="the dataset's frame id (KITTI: 000123; Waymo: "
+        "<segment>/<timestamp>) or #N for the store's N-th frame",
+    )
     p.add_argument("out", metavar="OUT.png")
     p.add_argument("--split", default=None, help="the split, where a frame id is in several (KITTI 000000)")
     p.add_argument("--label-set", default=None, help="label set to draw (default: the store's default)")

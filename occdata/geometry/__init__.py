@@ -21,7 +21,13 @@ from occdata.geometry.camera import (
     pixel_of,
     project,
 )
-from occdata.geometry.frame import KittiCalibration, KittiFrame, cam_to_frame_from_up, frame_to_cam, kitti_frame
+from occdata.geometry.frame import (
+    KittiCalibration,
+    KittiFrame,
+    cam_to_frame_from_up,
+    frame_to_cam,
+    kitti_frame,
+)
 from occdata.geometry.rigid import MIRROR_Y, homogeneous, invert, transform_points
 
 __all__ = [

@@ -38,7 +38,9 @@ class DepthBins:
         if not (math.isfinite(lo) and math.isfinite(hi)):
             raise ValueError(f"depth_min and depth_max must be finite, got {lo}, {hi}")
         if lo >= hi:
-            raise ValueError(f"depth_min must be smaller than depth_max, got depth_min={lo} >= depth_max={hi}")
+            raise ValueError(
+                f"depth_min must be smaller than depth_max, got depth_min={lo} >= depth_max={hi}"
+            )
         if lo < 0:
             raise ValueError(f"depth_min must not be negative, got {lo}")
         object.__setattr__(self, "depth_min", lo)
@@ -103,4 +105,9 @@ class DepthBins:
         return (e[:-1] + e[1:]) / 2
 
     def to_dict(self) -> dict:
-        return {"mode": self.mode, "num_bins": self.num_bins, "depth_min": self.depth_min, "depth_max": self.depth_max}
+        return {
+            "mode": self.mode,
+            "num_bins": self.num_bins,
+            "depth_min": self.depth_min,
+            "depth_max": self.depth_max,
+        }

@@ -112,4 +112,3 @@ def _frustum_kernel(di, out):  # pragma: no cover - compiled
             for j in range(di.shape[1]):
                 b = di[i, j]
                 out[d, i, j] = 1 if d == b else (0 if d < b else -1)
-

@@ -45,7 +45,7 @@ class VoxelGrid:
         object.__setattr__(self, "range_min", lo)
         object.__setattr__(self, "range_max", hi)
         object.__setattr__(self, "voxel_size", vs)
-        for axis, a, b, s in zip("xyz", lo, hi, vs):
+        for axis, a, b, s in zip("xyz", lo, hi, vs, strict=True):
             if s <= 0:
                 raise ValueError(f"voxel_size must be positive, got {s} on the {axis} axis")
             if b <= a:
@@ -61,7 +61,9 @@ class VoxelGrid:
     @property
     def shape(self) -> tuple[int, int, int]:
         """(X, Y, Z) voxel counts."""
-        return tuple(int(round((b - a) / s)) for a, b, s in zip(self.range_min, self.range_max, self.voxel_size))
+        return tuple(
+            int(round((b - a) / s)) for a, b, s in zip(self.range_min, self.range_max, self.voxel_size)
+        )
 
     @property
     def origin(self) -> np.ndarray:

@@ -84,8 +84,12 @@ def _occupancy_kernel(points, origins, lo, hi, vs, shape, out):  # pragma: no co
         ox, oy, oz = origins[j, 0], origins[j, 1], origins[j, 2]
         px, py, pz = points[k, 0], points[k, 1], points[k, 2]
         if not (
-            np.isfinite(px) and np.isfinite(py) and np.isfinite(pz)
-            and np.isfinite(ox) and np.isfinite(oy) and np.isfinite(oz)
+            np.isfinite(px)
+            and np.isfinite(py)
+            and np.isfinite(pz)
+            and np.isfinite(ox)
+            and np.isfinite(oy)
+            and np.isfinite(oz)
         ):
             dropped += 1
             continue
@@ -149,8 +153,12 @@ def _occupancy_kernel(points, origins, lo, hi, vs, shape, out):  # pragma: no co
         j = k if per_point_origin else 0
         px, py, pz = points[k, 0], points[k, 1], points[k, 2]
         if not (
-            np.isfinite(px) and np.isfinite(py) and np.isfinite(pz)
-            and np.isfinite(origins[j, 0]) and np.isfinite(origins[j, 1]) and np.isfinite(origins[j, 2])
+            np.isfinite(px)
+            and np.isfinite(py)
+            and np.isfinite(pz)
+            and np.isfinite(origins[j, 0])
+            and np.isfinite(origins[j, 1])
+            and np.isfinite(origins[j, 2])
         ):
             continue
         fx = np.floor((px - lox) / vsx)

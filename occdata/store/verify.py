@@ -48,12 +48,16 @@ def verify_store(
     problems = list(store.verify_files())
     m = store.manifest
     if len(store) != m.get("n_frames", len(store)):
-        problems.append(f"{store.root}: the frames table has {len(store)} rows, the manifest says {m['n_frames']}")
+        problems.append(
+            f"{store.root}: the frames table has {len(store)} rows, the manifest says {m['n_frames']}"
+        )
     if "num_objects" in store.frames.column_names:
         expected = int(np.sum(store.column("num_objects")))
         if expected != store.objects.num_rows:
-            problems.append(f"{store.root}: the objects table has {store.objects.num_rows} rows, the frames "
-                            f"table counts {expected}")
+            problems.append(
+                f"{store.root}: the objects table has {store.objects.num_rows} rows, the frames "
+                f"table counts {expected}"
+            )
     if problems or not deep:
         return problems
     dtypes = {name: np.dtype(spec["dtype"]) for name, spec in m["arrays"].items()}

@@ -91,8 +91,11 @@ def depth_overlay(image: np.ndarray, depth_index: np.ndarray, stride: int, num_b
 
 
 def bev_occupancy(
-    voxel_occupancy: np.ndarray, grid: VoxelGrid, boxes_3d: np.ndarray | None = None,
-    labels: np.ndarray | None = None, pixels_per_voxel: int = 2,
+    voxel_occupancy: np.ndarray,
+    grid: VoxelGrid,
+    boxes_3d: np.ndarray | None = None,
+    labels: np.ndarray | None = None,
+    pixels_per_voxel: int = 2,
 ) -> np.ndarray:
     """Bird's-eye view of a voxel grid: forward (+x) up, left (+y) left.
 
@@ -140,25 +143,43 @@ def sample_figure(sample: dict, grid: VoxelGrid, stride: int, num_bins: int, cla
     image = sample["image"]
     labels = sample.get("labels")
     name = str(sample.get("frame_id", ""))
-    counts = ", ".join(f"{(labels == k).sum()} {c}" for k, c in enumerate(classes)) if labels is not None else ""
+    counts = (
+        ", ".join(f"{(labels == k).sum()} {c}" for k, c in enumerate(classes)) if labels is not None else ""
+    )
     panels = [
         caption(
-            draw_boxes(image, sample["K"], sample["cam_to_frame"], sample.get("boxes_3d", np.zeros((0, 7))),
-                       sample.get("boxes_2d"), labels, sample.get("ignore_boxes_2d")),
+            draw_boxes(
+                image,
+                sample["K"],
+                sample["cam_to_frame"],
+                sample.get("boxes_3d", np.zeros((0, 7))),
+                sample.get("boxes_2d"),
+                labels,
+                sample.get("ignore_boxes_2d"),
+            ),
             f"{name}: 3D boxes (thick) and 2D boxes (thin); {counts}",
         )
     ]
     if "depth_index" in sample:
         di = sample["depth_index"]
-        panels.append(caption(depth_overlay(image, di, stride, num_bins),
-                              f"depth-index map, stride {stride}: {(di >= 0).sum()} of {di.size} cells hold a bin "
-                              "(near: red, far: blue)"))
+        panels.append(
+            caption(
+                depth_overlay(image, di, stride, num_bins),
+                f"depth-index map, stride {stride}: {(di >= 0).sum()} of {di.size} cells hold a bin "
+                "(near: red, far: blue)",
+            )
+        )
     if "voxel_occupancy" in sample:
         vo = sample["voxel_occupancy"]
         bev = bev_occupancy(vo, grid, sample.get("boxes_3d"), labels)
         frac = [(vo == v).mean() * 100 for v in (1, 0, -1)]
-        panels.append(caption(bev, f"voxel grid {vo.shape}, bird's-eye: occupied {frac[0]:.1f}% (white), "
-                                   f"free {frac[1]:.1f}% (green), unknown {frac[2]:.1f}% (dark)"))
+        panels.append(
+            caption(
+                bev,
+                f"voxel grid {vo.shape}, bird's-eye: occupied {frac[0]:.1f}% (white), "
+                f"free {frac[1]:.1f}% (green), unknown {frac[2]:.1f}% (dark)",
+            )
+        )
     return stack_vertical(panels)
 
 

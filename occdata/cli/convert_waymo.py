@@ -1,0 +1,159 @@
+"""``occdata convert waymo WAYMO_ROOT STORE``: the Waymo subcommand of ``occdata convert``.
+
+:mod:`occdata.cli.convert` imports this module when it exists and calls :func:`add_parser` with its
+``convert`` subparsers and the options every converter shares (``--workers``, ``--overwrite``, ``--skip-bad``,
+``--no-progress``, the label-set options).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable
+
+from occdata.cli.label_options import label_config_from_args
+
+DESCRIPTION = """\
+Convert a Waymo Open Dataset root into STORE, for the FRONT camera: v1 (training/, validation/, testing/ of
+segment-*.tfrecord files) or v2 ({split}/{component}/{segment}.parquet), detected from the files. One part
+per segment, so an interrupted run resumes at the next unfinished segment. Per frame: the undistorted FRONT
+image (scaled by --image-scale, K scaled exactly), the points of the five LiDARs (vehicle frame, the TOP
+LiDAR's pixel poses applied) in front of the sample frame's origin, the label set, and the laser boxes of
+Vehicle, Pedestrian, Cyclist and Sign that reach into the image (difficulty = Waymo LEVEL 1 / 2).
+
+  occdata convert waymo WAYMO_ROOT STORE --one-third             the paper's training set + full validation
+  occdata convert waymo WAYMO_ROOT STORE --one-third --workers 2
+  occdata convert waymo WAYMO_ROOT STORE --dask local --workers 8
+  occdata convert waymo WAYMO_ROOT STORE --dask tcp://scheduler:8786   (workers must see STORE's folder)
+
+Read it with OccDataset(STORE, split="train", classes=("Vehicle", "Pedestrian", "Cyclist")).
+"""
+
+
+def _positive_int(text: str) -> int:
+    n = int(text)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return n
+
+
+def _scale(text: str) -> float:
+    s = float(text)
+    if not (0.0 < s <= 1.0):
+        raise argparse.ArgumentTypeError(f"must be in (0, 1], got {text}")
+    return s
+
+
+def add_parser(which, add_common: Callable[[argparse.ArgumentParser], None]) -> None:
+    """Add ``waymo`` to the ``convert`` subparsers ``which``; ``add_common`` adds the shared options."""
+    w = which.add_parser(
+        "waymo",
+        help="the Waymo Open Dataset (v1 TFRecords or v2 Parquet), FRONT camera",
+        description=DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    w.add_argument("source", metavar="WAYMO_ROOT")
+    w.add_argument("store", metavar="STORE")
+    w.add_argument(
+        "--splits",
+        nargs="+",
+        choices=("train", "val", "test"),
+        default=None,
+        help="splits to convert (training -> train, validation -> val, testing -> test; default: "
+        "every split found)",
+    )
+    g = w.add_argument_group("frames")
+    g.add_argument(
+        "--one-third",
+        action="store_true",
+        help="keep every third frame of each training segment (frame index %% 3 == 0): the paper's "
+        "training set; same as --sample-interval 3",
+    )
+    g.add_argument(
+        "--sample-interval",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="keep every N-th frame of each training segment (default 1)",
+    )
+    g.add_argument(
+        "--val-sample-interval",
+        type=_positive_int,
+        default=1,
+        metavar="N",
+        help="keep every N-th frame of each validation/testing segment (default 1: all)",
+    )
+    g = w.add_argument_group("image and points")
+    g.add_argument(
+        "--image-scale",
+        type=_scale,
+        default=0.5,
+        metavar="S",
+        help="stored image size / raw size (default 0.5: 960 x 640, the paper's input; 1 keeps "
+        "1920 x 1280); K is scaled exactly (u' = S (u + 0.5) - 0.5)",
+    )
+    g.add_argument(
+        "--image-format",
+        choices=("jpeg", "raw"),
+        default="jpeg",
+        help="store the undistorted image re-encoded as JPEG (default; ~5x smaller than raw at "
+        "equal load time) or as decoded pixels",
+    )
+    g.add_argument("--jpeg-quality", type=int, default=95, metavar="Q", help="JPEG quality (default 95)")
+    g.add_argument("--second-return", action="store_true", help="store the second LiDAR return too")
+    g.add_argument(
+        "--no-synced-boxes",
+        action="store_true",
+        help="use the laser boxes as labelled, not camera_synced_box",
+    )
+    g = w.add_argument_group("scale-out")
+    g.add_argument(
+        "--dask",
+        default=None,
+        metavar="ADDRESS",
+        help="run each segment as a task on a dask.distributed scheduler at ADDRESS, or 'local' for "
+        "a LocalCluster of --workers workers; the workers must see STORE at the same path",
+    )
+    add_common(w)
+    w.set_defaults(run=run_waymo)
+
+
+def run_waymo(args: argparse.Namespace) -> int:
+    """Run the conversion; print what was done."""
+    from occdata.converters.waymo.convert import convert_waymo
+    from occdata.converters.waymo.records import RecordOptions
+
+    options = RecordOptions(
+        image_scale=args.image_scale,
+        image_format=args.image_format,
+        jpeg_quality=args.jpeg_quality,
+        returns=(0, 1) if args.second_return else (0,),
+        use_synced=not args.no_synced_boxes,
+    )
+    t0 = time.perf_counter()
+    report = convert_waymo(
+        args.source,
+        args.store,
+        splits=args.splits,
+        one_third=args.one_third,
+        sample_interval=args.sample_interval,
+        val_sample_interval=args.val_sample_interval,
+        label_config=label_config_from_args(args, "waymo"),
+        label_set=args.label_set or "default",
+        options=options,
+        workers=args.workers,
+        dask=args.dask,
+        overwrite=args.overwrite,
+        skip_bad=args.skip_bad,
+        progress=not args.no_progress,
+    )
+    dt = time.perf_counter() - t0
+    rate = report.frames_written / dt if dt > 0 else 0.0
+    print(
+        f"{args.store}: {report.frames_written} frames written in {report.parts_written} parts "
+        f"({rate:.1f} frames/s), {report.parts_reused} parts already done, {len(report.skipped)} skipped"
+    )
+    for s in report.skipped:
+        what = s.get("frame_id") or (f"frame index {s['frame_index']}" if "frame_index" in s else "segment")
+        print(f"  skipped {s['split']}/{s['segment']} {what}: {s['reason']}")
+    return 0
