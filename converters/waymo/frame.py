@@ -55,6 +55,7 @@ __all__ = [
     "front_labels",
     "lidar_points",
     "project_points",
+    "projected_extent",
     "raw_intrinsics",
     "undistort_image",
     "undistort_points",
@@ -90,9 +91,7 @@ def undistorted_intrinsics(calib: CameraCalibration, mode: str = "keep") -> np.n
         return K
     if mode == "alpha0":
         size = (int(calib.width), int(calib.height))
-        K_new, _ = cv2.getOptimalNewCameraMatrix(
-            K, calib.distortion, size, 0.0, size, centerPrincipalPoint=False
-        )
+        K_new, _ = cv2.getOptimalNewCameraMatrix(K, calib.distortion, size, 0.0, size, centerPrincipalPoint=False)
         return np.asarray(K_new, dtype=np.float64)
     raise ValueError(f"mode must be 'keep' or 'alpha0', got {mode!r}")
 
@@ -153,9 +152,7 @@ class FrontCamera:
         Depends only on the calibration: compute once per segment and camera. ``cv2.CV_16SC2`` gives
         fixed-point maps (1/32 px), faster to apply.
         """
-        return cv2.initUndistortRectifyMap(
-            self.K_raw, self.distortion, None, self.K, (self.width, self.height), m1type
-        )
+        return cv2.initUndistortRectifyMap(self.K_raw, self.distortion, None, self.K, (self.width, self.height), m1type)
 
 
 def front_camera(frame: WaymoFrame, camera: int | str = "FRONT", mode: str = "keep") -> FrontCamera:
@@ -306,6 +303,51 @@ def _ray_hits_box(corners_cam: np.ndarray, ray: np.ndarray) -> np.ndarray:
     return (tmin <= tmax) & (tmax * ray[2] > Z_NEAR)
 
 
+def _clipped_projected_edges(c: np.ndarray, K: np.ndarray, z_near: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The 12 edges of each box (corners (M, 8, 3), OpenCV camera) clipped to z >= z_near and projected.
+
+    Returns ``ua, ub`` (M, 12, 2) the projected end points (NaN for an edge wholly behind the plane) and
+    ``keep`` (M, 12) whether the edge has a part in front of it.
+    """
+    a, b = c[:, _EDGES[:, 0]], c[:, _EDGES[:, 1]]  # (M, 12, 3)
+    za, zb = a[..., 2], b[..., 2]
+    keep = (za >= z_near) | (zb >= z_near)
+    cut = ((za - z_near) * (zb - z_near)) < 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(cut, (z_near - za) / (zb - za), 0.0)  # only edges crossing the plane are cut
+    hit = a + t[..., None] * (b - a)
+    a2 = np.where((cut & (za < z_near))[..., None], hit, a)
+    b2 = np.where((cut & (zb < z_near))[..., None], hit, b)
+    a2[~keep] = np.nan
+    b2[~keep] = np.nan
+
+    def proj(p):
+        uvw = p @ np.asarray(K, dtype=np.float64).T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return uvw[..., :2] / uvw[..., 2:3]
+
+    return proj(a2), proj(b2), keep
+
+
+def projected_extent(corners_cam: np.ndarray, K: np.ndarray, z_near: float = Z_NEAR) -> np.ndarray:
+    """The bounding rectangle (x1, y1, x2, y2) of the clipped, projected edges of each box, not clamped.
+
+    Same clipping as :func:`boxes_2d_from_corners` (whose boxes are these, clamped); NaN for a box entirely
+    behind ``z_near``. The ratio of the clamped to this box's area is the visible fraction of a box.
+    """
+    c = np.asarray(corners_cam, dtype=np.float64).reshape(-1, 8, 3)
+    ua, ub, keep = _clipped_projected_edges(c, K, z_near)
+    pts = np.concatenate([ua, ub], axis=1)  # (M, 24, 2)
+    boxes = np.full((len(c), 4), np.nan)
+    any_kept = keep.any(axis=1)
+    if np.any(any_kept):
+        with np.errstate(invalid="ignore"):
+            lo = np.nanmin(pts[any_kept], axis=1)
+            hi = np.nanmax(pts[any_kept], axis=1)
+        boxes[any_kept] = np.concatenate([lo, hi], axis=1)
+    return boxes
+
+
 def boxes_2d_from_corners(
     corners_cam: np.ndarray, K: np.ndarray, width: int, height: int, z_near: float = Z_NEAR
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -334,33 +376,10 @@ def boxes_2d_from_corners(
     """
     c = np.asarray(corners_cam, dtype=np.float64).reshape(-1, 8, 3)
     M = len(c)
-    a, b = c[:, _EDGES[:, 0]], c[:, _EDGES[:, 1]]  # (M, 12, 3)
-    za, zb = a[..., 2], b[..., 2]
-    keep = (za >= z_near) | (zb >= z_near)
-    cut = ((za - z_near) * (zb - z_near)) < 0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(cut, (z_near - za) / (zb - za), 0.0)  # only edges crossing the plane are cut
-    hit = a + t[..., None] * (b - a)
-    a2 = np.where((cut & (za < z_near))[..., None], hit, a)
-    b2 = np.where((cut & (zb < z_near))[..., None], hit, b)
-    a2[~keep] = np.nan
-    b2[~keep] = np.nan
-
-    def proj(p):
-        uvw = p @ np.asarray(K, dtype=np.float64).T
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return uvw[..., :2] / uvw[..., 2:3]
-
-    ua, ub = proj(a2), proj(b2)
-    rect = (-0.5, -0.5, width - 0.5, height - 0.5)
-    pts = np.concatenate([ua, ub], axis=1)  # (M, 24, 2)
-    boxes = np.full((M, 4), np.nan)
+    ua, ub, keep = _clipped_projected_edges(c, K, z_near)
     any_kept = keep.any(axis=1)
-    if np.any(any_kept):
-        with np.errstate(invalid="ignore"):
-            lo = np.nanmin(pts[any_kept], axis=1)
-            hi = np.nanmax(pts[any_kept], axis=1)
-        boxes[any_kept] = np.concatenate([lo, hi], axis=1)
+    rect = (-0.5, -0.5, width - 0.5, height - 0.5)
+    boxes = projected_extent(c, K, z_near)
     boxes[:, [0, 2]] = np.clip(boxes[:, [0, 2]], rect[0], rect[2])
     boxes[:, [1, 3]] = np.clip(boxes[:, [1, 3]], rect[1], rect[3])
     crosses = _segments_hit_rect(ua, ub, rect).any(axis=1)
@@ -462,9 +481,7 @@ def front_labels(labels: Boxes3D, cam: FrontCamera, use_synced: bool = True) -> 
     boxes = np.asarray(labels.boxes, dtype=np.float64).reshape(-1, 7)
     synced = labels.has_synced if use_synced else np.zeros(len(boxes), dtype=bool)
     boxes = np.where(synced[:, None], labels.synced_boxes, boxes)
-    corners = box_corners(
-        boxes
-    )  # same layout in the vehicle frame: centre + Rz(heading) (+-l/2, +-w/2, +-h/2)
+    corners = box_corners(boxes)  # same layout in the vehicle frame: centre + Rz(heading) (+-l/2, +-w/2, +-h/2)
     corners_cam = transform_points(cam.vehicle_to_cam, corners.reshape(-1, 3)).reshape(-1, 8, 3)
     b2d, in_fov = boxes_2d_from_corners(corners_cam, cam.K, cam.width, cam.height)
     n = np.asarray(labels.num_lidar_points, dtype=np.int64)

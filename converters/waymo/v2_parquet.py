@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import os
 from collections import defaultdict
-from collections.abc import Iterator
+from collections.abc import Callable, Container, Iterator
 from pathlib import Path
 from types import MappingProxyType
 
@@ -126,18 +126,14 @@ COLUMNS = MappingProxyType(
             "camera_readout_done_time": _c("camera_image", "rolling_shutter_params.camera_readout_done_time"),
         },
         "lidar": {
-            f"return{r}.{p}": _c("lidar", f"range_image_return{r}.{p}")
-            for r in (1, 2)
-            for p in ("values", "shape")
+            f"return{r}.{p}": _c("lidar", f"range_image_return{r}.{p}") for r in (1, 2) for p in ("values", "shape")
         },
         "lidar_camera_projection": {
             f"return{r}.{p}": _c("lidar_camera_projection", f"range_image_return{r}.{p}")
             for r in (1, 2)
             for p in ("values", "shape")
         },
-        "lidar_pose": {
-            f"return1.{p}": _c("lidar_pose", f"range_image_return1.{p}") for p in ("values", "shape")
-        },
+        "lidar_pose": {f"return1.{p}": _c("lidar_pose", f"range_image_return1.{p}") for p in ("values", "shape")},
         "lidar_box": {
             **{f"box.{k}": _c("lidar_box", f"box.{k}") for k in _BOX3D},
             "type": _c("lidar_box", "type"),
@@ -153,16 +149,11 @@ COLUMNS = MappingProxyType(
             **{f"box.{k}": _c("lidar_camera_synced_box", f"camera_synced_box.{k}") for k in _BOX3D},
         },
         "projected_lidar_box": {
-            **{
-                f"box.{k}": _c("projected_lidar_box", f"box.{k}")
-                for k in ("center.x", "center.y", "size.x", "size.y")
-            },
+            **{f"box.{k}": _c("projected_lidar_box", f"box.{k}") for k in ("center.x", "center.y", "size.x", "size.y")},
             "type": _c("projected_lidar_box", "type"),
         },
         "camera_box": {
-            **{
-                f"box.{k}": _c("camera_box", f"box.{k}") for k in ("center.x", "center.y", "size.x", "size.y")
-            },
+            **{f"box.{k}": _c("camera_box", f"box.{k}") for k in ("center.x", "center.y", "size.x", "size.y")},
             "type": _c("camera_box", "type"),
         },
         "stats": {k: _c("stats", k) for k in ("time_of_day", "location", "weather")},
@@ -410,11 +401,7 @@ class _Stream:
         cols = {}
         for name in names:
             col = batch.column(names.index(name))
-            if (
-                pa.types.is_list(col.type)
-                or pa.types.is_fixed_size_list(col.type)
-                or pa.types.is_large_list(col.type)
-            ):
+            if pa.types.is_list(col.type) or pa.types.is_fixed_size_list(col.type) or pa.types.is_large_list(col.type):
                 cols[name] = _rows_of_list(col)
             elif name in (KEY_CAMERA, KEY_LASER):
                 cols[name] = _sensor_numbers(col, "camera" if name == KEY_CAMERA else "laser")
@@ -570,9 +557,7 @@ class V2Segment:
         t = read_component(self.split_dir, "stats", self.segment)
         rows = {}
         for i, ts in enumerate(_scalars(t[KEY_TIMESTAMP], np.int64)):
-            rows[int(ts)] = {
-                k: t[c][i].as_py() for k, c in COLUMNS["stats"].items() if t[c][i].as_py() is not None
-            }
+            rows[int(ts)] = {k: t[c][i].as_py() for k, c in COLUMNS["stats"].items() if t[c][i].as_py() is not None}
         return rows
 
     def frames(
@@ -589,6 +574,29 @@ class V2Segment:
         batch_rows
             Rows per Parquet batch of the large components (5 = one frame of LiDAR).
         """
+        for _k, _ts, build in self.frame_builders(decode_lidar, batch_rows, camera_projections):
+            yield build()
+
+    def frame_builders(
+        self,
+        decode_lidar: bool = True,
+        batch_rows: int = 5,
+        camera_projections: bool = True,
+        indices: Container[int] | None = None,
+    ) -> Iterator[tuple[int, int, Callable[[], WaymoFrame]]]:
+        """Like :meth:`frames`, but yield ``(index, timestamp, build)``: ``build()`` decodes the frame.
+
+        A converter uses this to skip frames cheaply (``indices``: the 0-based frame indices wanted; the rows
+        of the others are read and dropped, never decoded) and to catch a bad frame's ``InputError`` from
+        ``build()`` without losing the rest of the segment. ``build`` must be called before the next item
+        is drawn (it holds the frame's rows only until then).
+
+        Raises
+        ------
+        InputError
+            While iterating: an unreadable component file or missing columns (the whole segment is bad).
+            From ``build()``: range images inconsistent with their calibration (that frame is bad).
+        """
         boxes = self._boxes3d()
         projected = self._boxes2d("projected_lidar_box", KEY_LASER_OBJECT)
         cam_boxes = self._boxes2d("camera_box", KEY_CAMERA_OBJECT)
@@ -604,24 +612,30 @@ class V2Segment:
                 streams[comp] = _Stream(self.path(comp), comp, list(COLUMNS[comp].values()), batch_rows)
         for k, (ts, pose) in enumerate(zip(self.timestamps, self.poses, strict=True)):
             ts = int(ts)
-            source = Source(str(self.split_dir / "*" / f"{self.segment}.parquet"), k + 1)
             rows = {comp: s.take(ts) for comp, s in streams.items()}
-            scans = _scans(rows, streams) if decode_lidar else {}
-            check_scans(scans, self.laser_calibrations, Source(str(self.path("lidar")), k + 1))
-            yield WaymoFrame(
-                source=source,
-                segment=self.segment,
-                timestamp_micros=ts,
-                pose=pose,
-                camera_calibrations=MappingProxyType(self.camera_calibrations),
-                laser_calibrations=MappingProxyType(self.laser_calibrations),
-                images=MappingProxyType(_images(rows.get("camera_image", []))),
-                lasers=MappingProxyType(scans),
-                laser_labels=boxes.get(ts, Boxes3D()),
-                projected_lidar_labels=MappingProxyType(projected.get(ts, {})),
-                camera_labels=MappingProxyType(cam_boxes.get(ts, {})),
-                stats=MappingProxyType(stats.get(ts, {})),
-            )
+            if indices is not None and k not in indices:
+                continue
+
+            def build(k=k, ts=ts, pose=pose, rows=rows) -> WaymoFrame:
+                source = Source(str(self.split_dir / "*" / f"{self.segment}.parquet"), k + 1)
+                scans = _scans(rows, streams) if decode_lidar else {}
+                check_scans(scans, self.laser_calibrations, Source(str(self.path("lidar")), k + 1))
+                return WaymoFrame(
+                    source=source,
+                    segment=self.segment,
+                    timestamp_micros=ts,
+                    pose=pose,
+                    camera_calibrations=MappingProxyType(self.camera_calibrations),
+                    laser_calibrations=MappingProxyType(self.laser_calibrations),
+                    images=MappingProxyType(_images(rows.get("camera_image", []))),
+                    lasers=MappingProxyType(scans),
+                    laser_labels=boxes.get(ts, Boxes3D()),
+                    projected_lidar_labels=MappingProxyType(projected.get(ts, {})),
+                    camera_labels=MappingProxyType(cam_boxes.get(ts, {})),
+                    stats=MappingProxyType(stats.get(ts, {})),
+                )
+
+            yield k, ts, build
 
 
 def _images(rows: list[dict]) -> dict[int, CameraImage]:
@@ -672,9 +686,7 @@ def _scans(rows: dict[str, list[dict]], streams) -> dict[int, LaserScan]:
             if "lidar_camera_projection" in comps:
                 cp = _matrix(comps["lidar_camera_projection"], "lidar_camera_projection", ret, 6, streams)
             if ri is not None and cp is not None and cp.shape[:2] != ri.shape[:2]:
-                src = Source(
-                    str(streams["lidar_camera_projection"].path), comps["lidar_camera_projection"]["_row"]
-                )
+                src = Source(str(streams["lidar_camera_projection"].path), comps["lidar_camera_projection"]["_row"])
                 raise src.error(f"laser {name}: camera projection shape {list(cp.shape)} != range image's")
             returns.append(None if ri is None else RangeImageReturn(ri, cp))
         pose = _matrix(comps["lidar_pose"], "lidar_pose", 1, 6, streams) if "lidar_pose" in comps else None

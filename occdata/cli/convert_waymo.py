@@ -59,8 +59,7 @@ def add_parser(which, add_common: Callable[[argparse.ArgumentParser], None]) -> 
         nargs="+",
         choices=("train", "val", "test"),
         default=None,
-        help="splits to convert (training -> train, validation -> val, testing -> test; default: "
-        "every split found)",
+        help="splits to convert (training -> train, validation -> val, testing -> test; default: every split found)",
     )
     g = w.add_argument_group("frames")
     g.add_argument(
@@ -102,6 +101,14 @@ def add_parser(which, add_common: Callable[[argparse.ArgumentParser], None]) -> 
     g.add_argument("--jpeg-quality", type=int, default=95, metavar="Q", help="JPEG quality (default 95)")
     g.add_argument("--second-return", action="store_true", help="store the second LiDAR return too")
     g.add_argument(
+        "--point-quantum",
+        type=float,
+        default=0.0,
+        metavar="M",
+        help="round point coordinates to multiples of the largest power of two <= M metres (e.g. 0.001 -> "
+        "1/1024 m): ~3-4x smaller points; default 0, exact float32",
+    )
+    g.add_argument(
         "--no-synced-boxes",
         action="store_true",
         help="use the laser boxes as labelled, not camera_synced_box",
@@ -129,6 +136,7 @@ def run_waymo(args: argparse.Namespace) -> int:
         jpeg_quality=args.jpeg_quality,
         returns=(0, 1) if args.second_return else (0,),
         use_synced=not args.no_synced_boxes,
+        point_quantum=args.point_quantum,
     )
     t0 = time.perf_counter()
     report = convert_waymo(

@@ -1,0 +1,641 @@
+"""``occdata convert waymo``: a Waymo Open Dataset root (v1 TFRecords or v2 Parquet) -> a store.
+
+Segments are independent: ONE PART PER SEGMENT, named ``<split>-<segment>`` (e.g.
+``train-10023947602400723454_1120_000_1140_000``). A segment is converted by :func:`convert_segment`, which can
+run in this process, in a worker process (``workers``) or as a dask.distributed task (``dask``): it reads the
+segment, makes its records and writes its part into a private scratch store ``STORE/.staging-waymo-*`` with
+the ordinary :meth:`StoreWriter.write_part` (so the part is checked against the schema where it is made), and
+returns a small summary. The process holding the store's :class:`StoreWriter` then publishes the part with
+one atomic rename into its generation (the scratch folder is on the store's file system, so a task on another
+machine that shares it writes its bytes there directly: no frame travels back through dask), and one final
+:meth:`StoreWriter.commit` writes the tables and the manifest. A part published is never redone: an
+interrupted conversion resumes at the first unpublished segment. Scratch folders of crashed runs are removed
+by the next writer (they are staging leftovers).
+
+Frames kept: every ``sample_interval``-th frame of a training segment (frame index % N == 0; ``one_third``
+is N = 3; the index is the record order of a v1 file, the timestamp order of v2), every
+``val_sample_interval``-th of validation and testing. Frames not kept are not decoded (v1: not even read).
+
+Bad input: a segment whose file cannot be framed (truncated TFRecord, length CRC mismatch, unreadable
+Parquet) is bad as a whole; a record with a data CRC mismatch, a record that is not a Frame, a frame without
+the FRONT camera, range images whose shape disagrees with the calibration, an undecodable image are bad
+frames. Without ``skip_bad`` the first one stops the conversion with an :class:`InputError` naming the file,
+the segment and the record, before anything of that segment is published (parts of segments finished before
+stay published, for a resumed run; nothing is committed). With ``skip_bad`` a bad frame is left out of its
+part and a bad segment has no part; both are recorded in the manifest's ``skipped`` list (a bad segment is
+retried by the next run).
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import os
+import queue as queue_module
+import re
+import time
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import pyarrow.parquet as pq
+
+from occdata.errors import InputError, OccDataError, StoreError
+from occdata.labels import LabelConfig
+from occdata.progress import progress_bar
+from occdata.store import StoreWriter
+from occdata.store.atomic import STAGING_PREFIX, fsync_dir, publish_dir, remove_tree, staging_name
+
+from .model import Source, WaymoFrame
+from .records import STORE_SPECS, RecordOptions, SegmentContext, conversion_key, frame_id_of, frame_record
+from .tfrecord import read_record, scan_records
+from .v1 import frame_from_proto, parse_frame
+from .v2_parquet import V2Segment, component_path, detect_format, list_segments, split_dirs, v1_files
+
+__all__ = [
+    "SPLIT_FOLDERS",
+    "ConvertReport",
+    "SegmentTask",
+    "convert_segment",
+    "convert_waymo",
+    "plan_segments",
+    "segment_name",
+]
+
+SPLIT_FOLDERS = {"training": "train", "validation": "val", "testing": "test"}
+"""Waymo's split folders -> the store's split names."""
+
+SCRATCH_PREFIX = "waymo-"
+"""Scratch stores are ``STORE/.staging-waymo-<part>-<pid>-<random>``."""
+
+
+@dataclass(frozen=True)
+class SegmentTask:
+    """One segment to convert into one part.
+
+    Attributes
+    ----------
+    split : the store's split ("train", "val", "test").
+    fmt : "v1" or "v2".
+    path : v1: the TFRecord file; v2: the split folder holding the component folders.
+    segment : the segment's name (v1: from the file name; v2: the Parquet files' stem).
+    part : the store part, ``<split>-<segment>``.
+    interval : keep frames whose index % interval == 0.
+    n_frames : frames in the segment, from the file's index (None if it could not be read: the task will
+        report why).
+    """
+
+    split: str
+    fmt: str
+    path: str
+    segment: str
+    part: str
+    interval: int
+    n_frames: int | None
+
+    @property
+    def n_kept(self) -> int:
+        """Frames this task converts (0 if unknown)."""
+        return 0 if self.n_frames is None else math.ceil(self.n_frames / self.interval)
+
+
+@dataclass
+class ConvertReport:
+    """What a conversion did."""
+
+    frames_written: int = 0
+    parts_written: int = 0
+    parts_reused: int = 0
+    skipped: list[dict] = field(default_factory=list)
+    segments_skipped: int = 0
+    seconds: float = 0.0
+
+
+def segment_name(path: str | os.PathLike) -> str:
+    """The segment name of a v1 file: ``segment-<name>_with_camera_labels.tfrecord`` -> ``<name>``."""
+    stem = Path(path).name
+    stem = stem[: -len(".tfrecord")] if stem.endswith(".tfrecord") else stem
+    stem = stem[len("segment-") :] if stem.startswith("segment-") else stem
+    return stem[: -len("_with_camera_labels")] if stem.endswith("_with_camera_labels") else stem
+
+
+def part_name(split: str, segment: str) -> str:
+    """``<split>-<segment>``, with any character a part name cannot hold replaced by '_'."""
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", f"{split}-{segment}")[:200]
+
+
+def _count_frames(fmt: str, path: Path, segment: str) -> int | None:
+    try:
+        if fmt == "v1":
+            return len(scan_records(path))
+        return pq.ParquetFile(component_path(path, "vehicle_pose", segment)).metadata.num_rows
+    except (InputError, OSError, ValueError):
+        return None  # the task will report the file's problem
+
+
+def plan_segments(
+    waymo_root: str | os.PathLike,
+    splits: Iterable[str] | None = None,
+    sample_interval: int = 1,
+    val_sample_interval: int = 1,
+) -> list[SegmentTask]:
+    """Every segment to convert, in store order (split, then segment name).
+
+    Parameters
+    ----------
+    waymo_root : a folder holding ``training/``, ``validation/`` (and ``testing/``): v1 ``*.tfrecord`` files,
+        or v2 ``{component}/{segment}.parquet`` folders.
+    splits : store splits to convert ("train", "val", "test"); default every one found.
+    sample_interval : keep every N-th frame of training segments.
+    val_sample_interval : keep every N-th frame of validation and testing segments.
+
+    Raises
+    ------
+    InputError
+        The root is neither version, or holds no split folder of a known name, or a split asked for is
+        missing.
+    """
+    root = Path(waymo_root)
+    fmt = detect_format(root)
+    folders: dict[str, Path] = {}
+    for d in sorted(p for p in root.iterdir() if p.is_dir()) if root.is_dir() else []:
+        split = SPLIT_FOLDERS.get(d.name)
+        if split is None:
+            continue
+        if (fmt == "v1" and any(d.glob("*.tfrecord"))) or (fmt == "v2" and d in split_dirs(root)):
+            folders[split] = d
+    if not folders:
+        raise InputError(
+            root,
+            f"holds Waymo {fmt} data but no split folder: expected {', '.join(f'{k}/' for k in SPLIT_FOLDERS)} "
+            f"holding {'segment-*.tfrecord files' if fmt == 'v1' else '{component}/{segment}.parquet files'}",
+        )
+    wanted = list(folders) if splits is None else list(splits)
+    for s in wanted:
+        if s not in SPLIT_FOLDERS.values():
+            raise OccDataError(f"unknown Waymo split {s!r}; known: {', '.join(SPLIT_FOLDERS.values())}")
+        if s not in folders:
+            folder = next(k for k, v in SPLIT_FOLDERS.items() if v == s)
+            raise InputError(root / folder, f"split {s!r} was asked for, but this folder is missing or empty")
+    for n, what in ((sample_interval, "sample_interval"), (val_sample_interval, "val_sample_interval")):
+        if isinstance(n, bool) or int(n) != n or n < 1:
+            raise OccDataError(f"{what} must be a positive integer, got {n!r}")
+    tasks: list[SegmentTask] = []
+    for split in ("train", "val", "test"):
+        if split not in wanted:
+            continue
+        d = folders[split]
+        interval = int(sample_interval if split == "train" else val_sample_interval)
+        if fmt == "v1":
+            items = [(segment_name(p), p) for p in v1_files(d)]
+        else:
+            items = [(seg, d) for seg in list_segments(d)]
+        for seg, path in sorted(items):
+            tasks.append(
+                SegmentTask(
+                    split,
+                    fmt,
+                    os.fspath(path),
+                    seg,
+                    part_name(split, seg),
+                    interval,
+                    _count_frames(fmt, Path(path), seg),
+                )
+            )
+    names = [t.part for t in tasks]
+    if len(set(names)) != len(names):
+        dup = sorted({n for n in names if names.count(n) > 1})
+        raise InputError(root, f"two segments map to the same part name(s) {dup[:3]}")
+    return tasks
+
+
+# ----------------------------------------------------------------------------------------------------------
+# One segment
+
+
+def _segment_frames(
+    task: SegmentTask,
+) -> Iterator[tuple[int, Callable[[], WaymoFrame]]]:
+    """(frame index, build) for the kept frames of a segment; ``build()`` reads and decodes one frame.
+
+    Raises InputError while iterating if the segment's files cannot be indexed (the whole segment is bad);
+    ``build()`` raises InputError for a bad frame.
+    """
+    if task.fmt == "v1":
+        path = Path(task.path)
+        spans = scan_records(path)  # framing and length CRCs of the whole file, before any frame
+        for k, span in enumerate(spans):
+            if k % task.interval:
+                continue
+
+            def build(span=span) -> WaymoFrame:
+                source = Source(str(path), span.number)
+                data = read_record(path, span)  # data CRC
+                return frame_from_proto(parse_frame(data, source), source, camera_projections=False)
+
+            yield k, build
+        return
+    seg = V2Segment(task.path, task.segment)
+    keep = range(0, len(seg.timestamps), task.interval)
+    for k, _ts, build in seg.frame_builders(camera_projections=False, indices=keep):
+        yield k, build
+
+
+def _error_summary(task: SegmentTask, e: InputError, frame_index: int | None) -> dict:
+    what = "record" if task.fmt == "v1" else "frame"
+    where = f"segment {task.segment} ({task.split})"
+    if e.line is not None:
+        where += f", {what} {e.line}"
+    elif frame_index is not None:
+        where += f", frame index {frame_index}"
+    return {"path": e.path, "line": e.line, "reason": f"{where}: {e.reason}"}
+
+
+def convert_segment(
+    task: SegmentTask,
+    options: RecordOptions,
+    label_sets: dict[str, LabelConfig],
+    scratch_parent: str | os.PathLike,
+    skip_bad: bool = False,
+    conversion: str = "",
+    progress: Callable[[int], None] | None = None,
+    durable: bool = True,
+    single_thread: bool = False,
+) -> dict:
+    """Convert one segment and write its part into a new scratch store under ``scratch_parent``.
+
+    Runs anywhere that sees ``scratch_parent`` (worker process, dask task on another machine). Nothing is
+    raised for bad input (an InputError does not survive pickling): the summary says what went wrong.
+
+    Parameters
+    ----------
+    task : the segment.
+    options, label_sets : what the records hold (:func:`.records.frame_record`).
+    scratch_parent : the store folder: the scratch store is made inside it, on the same file system.
+    skip_bad : leave bad frames out (else the first bad frame fails the segment).
+    conversion : the conversion key recorded in the frames table.
+    progress : called with 1 after each kept frame (converted or skipped).
+    durable : fsync the part (the publishing rename is fsynced by the caller).
+    single_thread : OpenCV on one thread (worker processes: one segment per core).
+
+    Returns
+    -------
+    dict with ``part``, ``split``, ``segment``, ``part_dir`` (the written part, to publish; None when the
+    segment failed), ``scratch`` (the scratch store, to remove), ``n_frames`` (frames written), ``n_seen``
+    (kept frames looked at), ``skipped`` (bad frames left out), ``error`` (None, or ``{"path", "line",
+    "reason"}`` for a failed segment), ``segment_error`` (True when the segment as a whole was bad).
+    """
+    if single_thread:
+        cv2.setNumThreads(1)
+    out = {
+        "part": task.part,
+        "split": task.split,
+        "segment": task.segment,
+        "part_dir": None,
+        "scratch": None,
+        "n_frames": 0,
+        "n_seen": 0,
+        "skipped": [],
+        "error": None,
+        "segment_error": False,
+        "seconds": 0.0,
+    }
+    t0 = time.perf_counter()
+    context = SegmentContext(options)
+    records: list[dict] = []
+    source_file = Path(task.path).name if task.fmt == "v1" else task.segment
+    index = None
+    try:
+        frames = _segment_frames(task)
+        while True:
+            try:
+                item = next(frames)
+            except StopIteration:
+                break
+            index, build = item
+            frame_id = ""
+            try:
+                frame = build()
+                frame_id = frame_id_of(frame)
+                records.append(frame_record(frame, task.split, index, label_sets, context, source_file, conversion))
+            except InputError as e:
+                err = _error_summary(task, e, index)
+                if not skip_bad:
+                    out["error"] = err
+                    return out
+                out["skipped"].append(
+                    {
+                        "split": task.split,
+                        "segment": task.segment,
+                        "frame_index": int(index),
+                        "frame_id": frame_id,
+                        "reason": str(InputError(err["path"], err["reason"], err["line"])),
+                    }
+                )
+            finally:
+                out["n_seen"] += 1
+                if progress is not None:
+                    progress(1)
+    except InputError as e:  # the segment's files cannot be read at all
+        out["error"] = _error_summary(task, e, None)
+        out["segment_error"] = True
+        return out
+    scratch = Path(scratch_parent) / staging_name(f"{SCRATCH_PREFIX}{task.part}")
+    out["scratch"] = os.fspath(scratch)
+    try:
+        with StoreWriter(scratch, dataset="waymo", durable=durable, specs=STORE_SPECS) as w:
+            w.write_part(task.part, records, skipped=out["skipped"])
+            out["part_dir"] = os.fspath(w.parts_dir / task.part)
+    except BaseException:
+        remove_tree(scratch)
+        raise
+    out["n_frames"] = len(records)
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Running segments: here, in worker processes, on dask.distributed
+
+_WORKER_QUEUE = None
+
+
+def _init_worker(q) -> None:
+    global _WORKER_QUEUE
+    _WORKER_QUEUE = q
+    cv2.setNumThreads(1)
+
+
+def _queue_progress(n: int) -> None:
+    if _WORKER_QUEUE is not None:
+        _WORKER_QUEUE.put(n)
+
+
+def _pool_task(args: tuple) -> dict:
+    return convert_segment(*args, progress=_queue_progress, single_thread=True)
+
+
+def _run_serial(jobs: list[tuple], bar) -> Iterator[dict]:
+    for job in jobs:
+        yield convert_segment(*job, progress=bar.update)
+
+
+def _run_processes(jobs: list[tuple], workers: int, bar) -> Iterator[dict]:
+    ctx = multiprocessing.get_context(
+        "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+    )
+    q = ctx.Queue()
+
+    def drain() -> None:
+        while True:
+            try:
+                bar.update(q.get_nowait())
+            except queue_module.Empty:
+                return
+
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(q,)) as pool:
+        pending = {pool.submit(_pool_task, job) for job in jobs}
+        try:
+            while pending:
+                done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                drain()
+                for fut in done:
+                    yield fut.result()
+            drain()
+        finally:
+            for fut in pending:
+                fut.cancel()
+
+
+def _run_dask(jobs: list[tuple], address: str, workers: int, bar, processes: bool) -> Iterator[dict]:
+    try:
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError as e:  # pragma: no cover - the 'dask' extra is optional
+        raise OccDataError(f"--dask needs the 'dask' extra (dask and distributed): {e}") from None
+    cluster = None
+    if address == "local":
+        cluster = LocalCluster(
+            n_workers=max(1, workers), threads_per_worker=1, processes=processes, dashboard_address=None
+        )
+        client = Client(cluster)
+    else:
+        client = Client(address)
+    futures = []
+    try:
+        for job in jobs:
+            futures.append(
+                client.submit(
+                    convert_segment,
+                    *job,
+                    single_thread=True,
+                    key=f"occdata-waymo-{job[0].part}-{os.getpid()}-{time.monotonic_ns()}",
+                    pure=False,
+                    retries=0,
+                )
+            )
+        for fut in as_completed(futures):
+            result = fut.result()
+            bar.update(result["n_seen"])
+            yield result
+    finally:
+        client.cancel(futures)
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+# ----------------------------------------------------------------------------------------------------------
+# The conversion
+
+
+def _committed(writer: StoreWriter) -> dict | None:
+    prev = writer.previous
+    return prev if prev is not None and prev["generation"] == writer.generation else None
+
+
+def _check_committed(writer: StoreWriter, label_set: str, config: LabelConfig, options: RecordOptions) -> None:
+    """Refuse, before anything is written, to continue a committed store with other options."""
+    prev = _committed(writer)
+    if prev is None:
+        return
+    where = writer.root / "manifest.json"
+    known = prev.get("label_sets", {}).get(label_set)
+    if known is not None and known.get("key") != config.key:
+        raise OccDataError(
+            f"{where}: label set {label_set!r} was made with configuration {known.get('key')}, not "
+            f"{config.key} as asked now; use --overwrite to replace the store, or 'occdata labels' to add "
+            "a label set of another configuration"
+        )
+    held = prev.get("extra", {}).get("options")
+    if held is not None and held != options.to_dict():
+        raise OccDataError(
+            f"{where}: the store was converted with {held}, not {options.to_dict()} as asked now; use "
+            "--overwrite to replace it"
+        )
+
+
+def _check_reused_part(writer: StoreWriter, task: SegmentTask, key: str) -> None:
+    """Refuse to reuse a published part written with other options, label sets or frame sampling."""
+    info = writer.part_info(task.part)
+    if not info.get("n_frames"):
+        return
+    path = writer.parts_dir / task.part / "frames.parquet"
+    held = set(pq.read_table(path, columns=["conversion"]).column(0).to_pylist())
+    if held != {key}:
+        raise OccDataError(
+            f"{path}: the published part {task.part!r} was converted with other options, label sets or "
+            "frame sampling than this run asks; use --overwrite to start again"
+        )
+
+
+def _publish(writer: StoreWriter, result: dict) -> None:
+    """Move a finished part from its scratch store into the writer's generation (one atomic rename)."""
+    src = Path(result["part_dir"])
+    dst = writer.parts_dir / result["part"]
+    if not src.is_dir():
+        raise StoreError(
+            f"the part {result['part']!r} written at {src} is gone (is the store's folder shared by every worker?)"
+        )
+    publish_dir(src, dst, durable=False)
+    if writer.durable:
+        fsync_dir(dst.parent)
+
+
+def _remove_scratch(store_root: Path) -> None:
+    for p in store_root.glob(f"{STAGING_PREFIX}{SCRATCH_PREFIX}*"):
+        remove_tree(p)
+
+
+def convert_waymo(
+    waymo_root: str | os.PathLike,
+    store_root: str | os.PathLike,
+    *,
+    splits: Iterable[str] | None = None,
+    one_third: bool = False,
+    sample_interval: int | None = None,
+    val_sample_interval: int = 1,
+    label_config: LabelConfig | None = None,
+    label_set: str = "default",
+    options: RecordOptions | None = None,
+    workers: int = 1,
+    dask: str | None = None,
+    dask_processes: bool = True,
+    overwrite: bool = False,
+    skip_bad: bool = False,
+    progress: bool = True,
+) -> ConvertReport:
+    """Convert a Waymo root into a store (see the module docstring).
+
+    Parameters
+    ----------
+    waymo_root : ``training/``, ``validation/`` (``testing/``) of v1 TFRecords or v2 Parquet components.
+    store_root : the store folder.
+    splits : store splits to convert ("train", "val", "test"; default: every one found).
+    one_third : keep every third training frame (the paper's training set); same as ``sample_interval=3``.
+    sample_interval : keep every N-th training frame (default 1, or 3 with ``one_third``).
+    val_sample_interval : keep every N-th validation (and testing) frame.
+    label_config : the label set to make (default: the paper's Waymo setting).
+    label_set : its name.
+    options : image scale and format, LiDAR returns, synced boxes (:class:`RecordOptions`).
+    workers : processes converting segments (with ``dask="local"``: the local cluster's workers).
+    dask : a dask.distributed scheduler address, or "local" for a LocalCluster of ``workers`` workers: each
+        segment is one task. The workers must see ``store_root`` at the same path.
+    dask_processes : the local cluster's workers are processes (else threads of this process).
+    overwrite : replace an existing store (readable until the new one commits).
+    skip_bad : convert the rest when a segment or frame is bad; the manifest lists what was skipped.
+    progress : a progress bar over frames on stderr (per frame; per segment with dask).
+
+    Raises
+    ------
+    InputError
+        Bad input without ``skip_bad`` (naming the file, segment and record), or no segment at all.
+    OccDataError
+        Options that contradict each other or the store being continued.
+    """
+    t0 = time.perf_counter()
+    if sample_interval is None:
+        sample_interval = 3 if one_third else 1
+    elif one_third and sample_interval != 3:
+        raise OccDataError(f"one_third is sample_interval 3; got sample_interval {sample_interval} as well")
+    config = label_config or LabelConfig.paper_default("waymo")
+    label_sets = {label_set: config}
+    options = options or RecordOptions()
+    tasks = plan_segments(waymo_root, splits, sample_interval, val_sample_interval)
+    if not tasks:
+        raise InputError(waymo_root, "no Waymo segment found")
+    keys = {t.split: conversion_key(options, label_sets, t.interval) for t in tasks}
+    store_root = Path(store_root)
+    report = ConvertReport()
+    workers = max(1, int(workers or 1))
+    with StoreWriter(store_root, dataset="waymo", overwrite=overwrite) as writer:
+        _check_committed(writer, label_set, config, options)
+        todo = []
+        for t in tasks:
+            if writer.has_part(t.part):
+                _check_reused_part(writer, t, keys[t.split])
+                report.parts_reused += 1
+            else:
+                todo.append(t)
+        prev = _committed(writer)
+        if not todo and prev is not None and sorted(p["name"] for p in prev["parts"]) == writer.parts():
+            report.seconds = time.perf_counter() - t0
+            return report  # a finished store: nothing to write, nothing to commit
+        jobs = [(t, options, label_sets, os.fspath(store_root), skip_bad, keys[t.split]) for t in todo]
+        segment_skips: list[dict] = []
+        total = sum(t.n_kept for t in todo)
+        try:
+            with progress_bar(total=total, unit="frame", desc="convert waymo", enabled=progress) as bar:
+                if dask:
+                    results = _run_dask(jobs, dask, workers, bar, dask_processes)
+                elif workers > 1 and len(jobs) > 1:
+                    results = _run_processes(jobs, workers, bar)
+                else:
+                    results = _run_serial(jobs, bar)
+                for result in results:
+                    if result["error"] is not None:
+                        err = result["error"]
+                        if not skip_bad:
+                            raise InputError(err["path"], err["reason"], err["line"])
+                        segment_skips.append(
+                            {
+                                "split": result["split"],
+                                "segment": result["segment"],
+                                "frame_id": "",
+                                "reason": str(InputError(err["path"], err["reason"], err["line"])),
+                            }
+                        )
+                        report.segments_skipped += 1
+                        continue
+                    _publish(writer, result)
+                    remove_tree(result["scratch"])
+                    report.parts_written += 1
+                    report.frames_written += result["n_frames"]
+                    report.skipped += result["skipped"]
+        finally:
+            _remove_scratch(store_root)
+        report.skipped += segment_skips
+        if not writer.parts():
+            raise InputError(
+                waymo_root, "no segment could be converted: " + "; ".join(s["reason"] for s in segment_skips[:3])
+            )
+        writer.commit(
+            label_sets=label_sets,
+            default_label_set=label_set,
+            skipped=segment_skips,
+            extra={
+                "source": os.fspath(Path(waymo_root).resolve()),
+                "format": tasks[0].fmt,
+                "options": options.to_dict(),
+                "sample_interval": {
+                    "train": int(sample_interval),
+                    "val": int(val_sample_interval),
+                    "test": int(val_sample_interval),
+                },
+                "camera": "FRONT",
+                "image_format": options.image_format,
+            },
+        )
+    report.seconds = time.perf_counter() - t0
+    return report

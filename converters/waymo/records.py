@@ -1,0 +1,402 @@
+"""One Waymo frame -> one store record: the pure part of the Waymo converter (reading is in :mod:`.convert`).
+
+The record is built for the FRONT camera (CONVENTIONS.md, converters/waymo/README.md):
+
+- ``image`` (decoded, undistorted pixels) or ``image_bytes`` (the undistorted image re-encoded as JPEG), at
+  ``image_scale`` of the raw size. Undistortion and scaling are ONE remap whose target camera is
+  ``K' = A K`` with ``A = crop_resize_affine(0, 0, s)`` (u' = s (u + 0.5) - 0.5), so ``K'`` is exact by
+  construction; below s = 0.5 the raw image is first halved by 2 x 2 averaging (exact for even sizes; the
+  distortion model is unchanged by it, only ``K_raw`` is scaled) so that the bilinear remap never skips
+  source pixels.
+- ``points`` (N, 4) float32 x, y, z, intensity in the VEHICLE frame at the frame's timestamp (the dataset's
+  own intensity values, not normalised), every laser, the first return (and the second on request), the TOP
+  LiDAR's per-pixel poses applied; ``laser`` (N,) uint8, the row of ``lidar_origins`` (LaserName - 1 order:
+  TOP, FRONT, SIDE_LEFT, SIDE_RIGHT, REAR) of each point. Kept: the points whose segment from their laser's
+  origin reaches x > 0 of the sample frame (KITTI keeps the same half-space).
+- the label sets, from :func:`occdata.labels.make_labels` on the kept points mapped by ``lidar_to_frame``,
+  each ray starting at ``lidar_origins[laser]``: exactly what the store holds, so that a label set made
+  again from the store (``occdata labels``, augmentations) equals the converted one.
+- objects: the laser labels of vehicles, pedestrians, cyclists and signs that reach into the stored image.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from occdata.geometry import box_corners, boxes_to_kitti, points_in_boxes, transform_points, wrap_angle
+from occdata.geometry.camera import affine_intrinsics, crop_resize_affine
+from occdata.labels import LabelConfig, make_labels
+from occdata.store import ArraySpec, Codec
+
+from .frame import (
+    FrontCamera,
+    FrontLabels,
+    decode_jpeg,
+    front_camera,
+    front_labels,
+    lidar_points,
+    projected_extent,
+    undistort_image,
+)
+from .model import WaymoFrame
+from .schema import LASER_NAME_OF
+
+__all__ = [
+    "CLASS_OF_TYPE",
+    "IMAGE_FORMATS",
+    "STORE_SPECS",
+    "RecordOptions",
+    "SegmentContext",
+    "frame_id_of",
+    "frame_record",
+    "keep_points",
+    "objects_columns",
+    "scaled_camera",
+]
+
+CLASS_OF_TYPE = {1: "Vehicle", 2: "Pedestrian", 3: "Sign", 4: "Cyclist"}
+"""``Label.Type`` number -> the class name stored (Waymo's own names; type 0, unknown, is not stored)."""
+
+IMAGE_FORMATS = ("jpeg", "raw")
+
+STORE_SPECS = (
+    ArraySpec("points", "ragged", np.float32, (None,), codec=Codec("zstd", 3, "bitshuffle")),
+    ArraySpec(
+        "labels/*/voxel_occupancy",
+        "fixed",
+        np.int8,
+        (None, None, None),
+        fill_value=-1,
+        codec=Codec("zstd", 3, "noshuffle"),
+    ),
+)
+"""The array specs of a Waymo store where they differ from the store's defaults (codecs only; kind, dtype and
+shape are the defaults'). Measured on a real-size simulated frame (benchmarks/convert_waymo.py): points
+(380k x 4 float32) zstd-3 bitshuffle 11.0 B/point in 27 ms against the default zstd-5 byte shuffle 11.2
+B/point in 95 ms (and 2.7 against 3.9 B/point with ``point_quantum`` 1 mm); the voxel grid zstd-3 in 3 ms
+against zstd-5 in 15 ms, 3 % larger."""
+UNKNOWN_OCCLUSION = -1
+"""Waymo labels carry no occlusion level: the ``occlusion`` column is -1 for every object."""
+
+
+@dataclass(frozen=True)
+class RecordOptions:
+    """How a frame is turned into a record.
+
+    Parameters
+    ----------
+    image_scale : the stored image's size relative to the raw FRONT image, in (0, 1] (0.5: 960 x 640).
+    image_format : "jpeg" (the undistorted image re-encoded, ``image_bytes``) or "raw" (decoded pixels,
+        ``image``, compressed by the store).
+    jpeg_quality : JPEG quality of "jpeg" (OpenCV's 4:2:0 encoder).
+    returns : the LiDAR returns stored: (0,) first only, (0, 1) both.
+    use_synced : use ``camera_synced_box`` where present (Waymo's box for camera-only detection).
+    point_quantum : 0 (default): points stored exactly as converted (float32). Else the x, y, z are rounded to
+        multiples of the largest power of two <= this many metres (0.001 -> 1/1024 m, error <= 0.49 mm), which
+        zeroes low mantissa bits and lets the store compress points ~3-4x better; the labels are made from the
+        rounded points, so they stay exactly reproducible from the store.
+    """
+
+    image_scale: float = 0.5
+    image_format: str = "jpeg"
+    jpeg_quality: int = 95
+    returns: tuple[int, ...] = (0,)
+    use_synced: bool = True
+    point_quantum: float = 0.0
+
+    def __post_init__(self):
+        s = float(self.image_scale)
+        if not (0.0 < s <= 1.0):
+            raise ValueError(f"image_scale must be in (0, 1], got {self.image_scale!r}")
+        object.__setattr__(self, "image_scale", s)
+        if self.image_format not in IMAGE_FORMATS:
+            raise ValueError(f"image_format must be one of {', '.join(IMAGE_FORMATS)}, got {self.image_format!r}")
+        q = int(self.jpeg_quality)
+        if not (1 <= q <= 100):
+            raise ValueError(f"jpeg_quality must be in 1..100, got {self.jpeg_quality!r}")
+        object.__setattr__(self, "jpeg_quality", q)
+        rets = tuple(sorted({int(r) for r in self.returns}))
+        if not rets or any(r not in (0, 1) for r in rets):
+            raise ValueError(f"returns must be a non-empty subset of (0, 1), got {self.returns!r}")
+        object.__setattr__(self, "returns", rets)
+        q = float(self.point_quantum)
+        if not (q >= 0.0 and math.isfinite(q)):
+            raise ValueError(f"point_quantum must be >= 0 metres, got {self.point_quantum!r}")
+        object.__setattr__(self, "point_quantum", 2.0 ** math.floor(math.log2(q)) if q > 0 else 0.0)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self) | {"returns": list(self.returns)}
+
+
+def conversion_key(options: RecordOptions, label_sets: dict[str, LabelConfig], sample_interval: int) -> str:
+    """A short hash of everything that decides a part's content besides its input (options, label sets,
+    frame sampling): a reused part must have been written with the same key."""
+    blob = json.dumps(
+        {
+            "options": options.to_dict(),
+            "label_sets": {k: v.key for k, v in sorted(label_sets.items())},
+            "sample_interval": int(sample_interval),
+        },
+        sort_keys=True,
+    ).encode()
+    return hashlib.sha256(blob).hexdigest()[:12]
+
+
+def frame_id_of(frame: WaymoFrame) -> str:
+    """The dataset's own id of a frame: ``<segment>/<timestamp_micros>``."""
+    return f"{frame.segment}/{int(frame.timestamp_micros)}"
+
+
+def scaled_camera(cam: FrontCamera, scale: float) -> tuple[FrontCamera, int]:
+    """The FRONT camera of the stored image: ``K' = A K``, size ``round(s W) x round(s H)``.
+
+    Returns
+    -------
+    camera : a :class:`FrontCamera` whose ``K``, ``width``, ``height`` are those of the stored image and whose
+        ``K_raw`` is that of the raw image after ``halvings`` 2 x 2 reductions; its
+        :meth:`~FrontCamera.undistortion_maps` undistort and scale in one remap.
+    halvings : how many times the raw image is halved (2 x 2 mean) before the remap (0 for s >= 0.5).
+    """
+    A = crop_resize_affine(0.0, 0.0, scale)
+    K = affine_intrinsics(cam.K, A)
+    width, height = int(round(cam.width * scale)), int(round(cam.height * scale))
+    pre, halvings, w, h = 1.0, 0, cam.width, cam.height
+    while pre > 2.0 * scale and w % 2 == 0 and h % 2 == 0:
+        pre, halvings, w, h = pre / 2.0, halvings + 1, w // 2, h // 2
+    K_raw = affine_intrinsics(cam.K_raw, crop_resize_affine(0.0, 0.0, pre)) if halvings else cam.K_raw
+    return dataclasses.replace(cam, K=K, width=width, height=height, K_raw=K_raw), halvings
+
+
+class SegmentContext:
+    """What the frames of one segment share: the undistortion maps of the FRONT camera, by calibration.
+
+    The maps cost 7-14 ms at full size; a segment has one calibration, so they are made once.
+    """
+
+    def __init__(self, options: RecordOptions):
+        self.options = options
+        self._maps: dict[bytes, tuple[tuple[np.ndarray, np.ndarray], int]] = {}
+
+    def camera(self, cam: FrontCamera) -> tuple[FrontCamera, tuple[np.ndarray, np.ndarray], int]:
+        """The stored image's camera, its undistortion maps (fixed point, ``cv2.CV_16SC2``) and halvings."""
+        scaled, halvings = scaled_camera(cam, self.options.image_scale)
+        key = b"".join(
+            np.ascontiguousarray(a, dtype=np.float64).tobytes()
+            for a in (scaled.K_raw, scaled.distortion, scaled.K, np.array([scaled.width, scaled.height]))
+        )
+        hit = self._maps.get(key)
+        if hit is None:
+            hit = (scaled.undistortion_maps(cv2.CV_16SC2), halvings)
+            self._maps[key] = hit
+        return scaled, hit[0], hit[1]
+
+    def image(self, frame: WaymoFrame, cam: FrontCamera) -> tuple[np.ndarray, FrontCamera]:
+        """The stored (undistorted, scaled) RGB image of the frame and its camera."""
+        scaled, maps, halvings = self.camera(cam)
+        img = decode_jpeg(cam.jpeg, frame.source)
+        if img.shape[:2] != (cam.height, cam.width):
+            raise frame.source.error(
+                f"the FRONT image is {img.shape[1]} x {img.shape[0]} pixels but its calibration says "
+                f"{cam.width} x {cam.height}"
+            )
+        for _ in range(halvings):
+            img = cv2.resize(img, (img.shape[1] // 2, img.shape[0] // 2), interpolation=cv2.INTER_AREA)
+        return undistort_image(img, maps), scaled
+
+
+def keep_points(points_frame: np.ndarray, origins_frame: np.ndarray) -> np.ndarray:
+    """Mask of the points stored: finite, and whose segment from its origin reaches x > 0.
+
+    Parameters
+    ----------
+    points_frame : (N, 3) sample frame.
+    origins_frame : (N, 3) each point's ray origin, sample frame.
+    """
+    finite = np.all(np.isfinite(points_frame), axis=1)
+    return finite & ((points_frame[:, 0] > 0) | (origins_frame[:, 0] > 0))
+
+
+def lidar_origins(frame: WaymoFrame, lidar_to_frame: np.ndarray) -> tuple[np.ndarray, dict[int, int]]:
+    """The calibrated LiDARs' positions in the sample frame, (L, 3), and LaserName -> row."""
+    names = sorted(frame.laser_calibrations)
+    if not names:
+        raise frame.source.error("the frame has no LiDAR calibration")
+    pos = np.stack([frame.laser_calibrations[n].extrinsic[:3, 3] for n in names])
+    return transform_points(lidar_to_frame, pos), {n: k for k, n in enumerate(names)}
+
+
+def objects_columns(
+    labels: FrontLabels, cam: FrontCamera, points_frame: np.ndarray, frame_id: str, frame: WaymoFrame
+) -> dict[str, np.ndarray]:
+    """The objects-table columns of one frame: the stored classes that reach into the stored image.
+
+    ``difficulty`` is Waymo's LEVEL (1 / 2); ``num_lidar_points`` the dataset's own count (all lasers and
+    returns, what the LEVEL uses), ``num_stored_points`` the stored points inside the sample-frame box;
+    ``no_points`` flags boxes without any LiDAR point (Waymo's evaluation ignores them; ``ignore`` stays False
+    so that the dataset returns them); ``truncation`` is 1 - the visible fraction of the projected box's area;
+    ``alpha`` and ``rotation_y`` are KITTI's angles in the OpenCV camera of the image.
+    """
+    keep = labels.in_fov & np.isin(labels.types, list(CLASS_OF_TYPE))
+    sel = labels.select(keep)
+    n = len(sel)
+    idx = np.flatnonzero(keep)
+    boxes = sel.boxes_3d
+    corners_cam = transform_points(cam.vehicle_to_cam, box_corners(sel.boxes_vehicle).reshape(-1, 3))
+    full = projected_extent(corners_cam.reshape(-1, 8, 3), cam.K)
+    b2d = sel.boxes_2d
+    with np.errstate(invalid="ignore", divide="ignore"):
+        area = (b2d[:, 2] - b2d[:, 0]) * (b2d[:, 3] - b2d[:, 1])
+        full_area = (full[:, 2] - full[:, 0]) * (full[:, 3] - full[:, 1])
+        visible = np.where(full_area > 0, area / full_area, 0.0)
+    truncation = np.clip(1.0 - visible, 0.0, 1.0)
+    location, _, rotation_y = boxes_to_kitti(boxes, cam.cam_to_frame) if n else (np.zeros((0, 3)),) * 2 + (np.zeros(0),)
+    alpha = wrap_angle(rotation_y - np.arctan2(location[:, 0], location[:, 2])) if n else np.zeros(0)
+    stored = points_in_boxes(points_frame, boxes).astype(np.int32) if n else np.zeros(0, np.int32)
+    ll = frame.laser_labels
+    return {
+        "frame_id": np.full(n, frame_id, dtype=object),
+        "class_name": np.asarray([CLASS_OF_TYPE[int(t)] for t in sel.types], dtype=object),
+        "box_3d": boxes,
+        "box_2d": b2d,
+        "ignore": np.zeros(n, dtype=bool),
+        "difficulty": sel.level.astype(np.int8),
+        "num_lidar_points": sel.num_lidar_points.astype(np.int32),
+        "no_points": sel.zero_points.astype(bool),
+        "num_stored_points": stored,
+        "num_top_lidar_points": np.asarray(ll.num_top_lidar_points, dtype=np.int32)[idx],
+        "detection_difficulty": np.asarray(ll.detection_difficulty, dtype=np.int8)[idx],
+        "truncation": truncation.astype(np.float32),
+        "occlusion": np.full(n, UNKNOWN_OCCLUSION, dtype=np.int8),
+        "alpha": np.asarray(alpha, dtype=np.float64),
+        "rotation_y": wrap_angle(np.asarray(rotation_y, dtype=np.float64)),
+        "object_id": np.asarray(sel.ids, dtype=object),
+        "waymo_type": sel.types.astype(np.int8),
+        "camera_synced": sel.synced.astype(bool),
+        "box_3d_vehicle": sel.boxes_vehicle,
+        "speed": np.asarray(ll.speed, dtype=np.float64).reshape(-1, 3)[idx],
+        "accel": np.asarray(ll.accel, dtype=np.float64).reshape(-1, 3)[idx],
+    }
+
+
+def _encode_jpeg(image_rgb: np.ndarray, quality: int, frame: WaymoFrame) -> np.ndarray:
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(image_rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:  # pragma: no cover - OpenCV encodes any uint8 RGB image
+        raise frame.source.error("the undistorted FRONT image could not be encoded as JPEG")
+    return np.asarray(buf, dtype=np.uint8).reshape(-1)
+
+
+def frame_record(
+    frame: WaymoFrame,
+    split: str,
+    index_in_segment: int,
+    label_sets: dict[str, LabelConfig],
+    context: SegmentContext,
+    source_file: str = "",
+    conversion: str = "",
+) -> dict:
+    """Convert one decoded frame (LiDAR decoded, camera projections not needed) into a store FrameRecord.
+
+    Parameters
+    ----------
+    frame : the frame (:func:`.read_v1_frames`, :meth:`.V2Segment.frames`).
+    split : "train", "val" or "test".
+    index_in_segment : the frame's 0-based index in its segment (record order for v1, timestamp order for v2).
+    label_sets : name -> configuration of every label set to make.
+    context : the segment's shared state (undistortion maps) and the :class:`RecordOptions`.
+    source_file : the file name recorded in the frames table.
+    conversion : the :func:`conversion_key`, recorded so that a resumed run can check a reused part.
+
+    Returns
+    -------
+    {"frame": row, "calibration": row, "objects": columns, "arrays": name -> array}.
+
+    Raises
+    ------
+    InputError
+        Naming the frame's file and record: no FRONT camera or calibration, an undecodable image or one of
+        another size than its calibration, range images inconsistent with their calibration.
+    """
+    options = context.options
+    cam = front_camera(frame)
+    image, scaled = context.image(frame, cam)
+    height, width = image.shape[:2]
+    origins, row_of = lidar_origins(frame, cam.lidar_to_frame)
+
+    pc = lidar_points(frame, returns=options.returns)
+    lut = np.zeros(256, dtype=np.uint8)  # LaserName -> row of lidar_origins (every scan is calibrated)
+    for name, k in row_of.items():
+        lut[name] = k
+    laser = lut[pc.laser]
+    points_frame = transform_points(cam.lidar_to_frame, pc.xyz.astype(np.float64))
+    point_origins = origins[laser]
+    keep = keep_points(points_frame, point_origins)
+    point_origins, laser = point_origins[keep], laser[keep]
+    points = np.empty((int(keep.sum()), 4), dtype=np.float32)
+    points[:, :3] = pc.xyz[keep]
+    points[:, 3] = pc.intensity[keep]
+    if options.point_quantum > 0:
+        q = np.float32(options.point_quantum)
+        points[:, :3] = np.round(points[:, :3] / q) * q  # a power of two: exact in float32
+    # the labels see exactly the stored coordinates (what `occdata labels` and the dataset will read back)
+    points_frame = transform_points(cam.lidar_to_frame, points[:, :3])
+
+    arrays: dict[str, np.ndarray] = {"points": points, "laser": np.ascontiguousarray(laser)}
+    if options.image_format == "jpeg":
+        arrays["image_bytes"] = _encode_jpeg(image, options.jpeg_quality, frame)
+    else:
+        arrays["image"] = np.ascontiguousarray(image)
+    for name, config in label_sets.items():
+        labels = make_labels(points_frame, point_origins, scaled.K, (height, width), scaled.cam_to_frame, config)
+        for key, value in labels.items():
+            arrays[f"labels/{name}/{key}"] = value
+
+    fid = frame_id_of(frame)
+    fl = front_labels(frame.laser_labels, scaled, use_synced=options.use_synced)
+    objects = objects_columns(fl, scaled, points_frame, fid, frame)
+    stats = frame.stats
+    names = sorted(frame.laser_calibrations)
+    row = {
+        "frame_id": fid,
+        "split": split,
+        "sequence": frame.segment,
+        "timestamp": np.int64(frame.timestamp_micros),
+        "image_height": np.int32(height),
+        "image_width": np.int32(width),
+        "K": scaled.K,
+        "lidar_to_frame": cam.lidar_to_frame,
+        "cam_to_frame": cam.cam_to_frame,
+        "lidar_origins": origins,
+        "num_points": np.int64(len(points)),
+        "num_points_raw": np.int64(len(pc)),
+        "num_objects": np.int32(len(objects["class_name"])),
+        "frame_in_segment": np.int32(index_in_segment),
+        "source_file": source_file,
+        "source_record": np.int32(frame.source.record or 0),
+        "pose": np.asarray(frame.pose, dtype=np.float64),
+        "vehicle_to_image_time": cam.vehicle_to_image_time,
+        "image_scale": np.float64(options.image_scale),
+        "point_quantum": np.float64(options.point_quantum),
+        "lidar_names": ",".join(LASER_NAME_OF.get(n, str(n)) for n in names),
+        "time_of_day": str(stats.get("time_of_day", "")),
+        "location": str(stats.get("location", "")),
+        "weather": str(stats.get("weather", "")),
+        "conversion": conversion,
+    }
+    calibration = {
+        "frame_id": fid,
+        "camera_intrinsic": cam.intrinsic,
+        "camera_extrinsic": cam.extrinsic,
+        "camera_width": np.int32(cam.width),
+        "camera_height": np.int32(cam.height),
+        "K_raw": cam.K_raw,
+        "vehicle_to_cam": cam.vehicle_to_cam,
+        "lidar_extrinsics": np.stack([frame.laser_calibrations[n].extrinsic for n in names]),
+    }
+    return {"frame": row, "calibration": calibration, "objects": objects, "arrays": arrays}
