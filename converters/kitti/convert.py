@@ -72,19 +72,21 @@ def plan_parts(entries: list[KittiEntry], frames_per_part: int) -> list[tuple[st
     return parts
 
 
-def _convert_one(args: tuple[KittiEntry, dict[str, LabelConfig], str, bool]) -> tuple[KittiEntry, dict | None, str]:
+def _convert_one(
+    args: tuple[KittiEntry, dict[str, LabelConfig], str, bool],
+) -> tuple[KittiEntry, dict | None, tuple[str, str, int | None] | None]:
     entry, label_sets, image_format, skip_bad = args
     try:
-        return entry, frame_record(entry, label_sets, image_format), ""
+        return entry, frame_record(entry, label_sets, image_format), None
     except InputError as e:
-        if not skip_bad:
-            raise
-        return entry, None, str(e)
+        # returned, not raised: an InputError does not survive pickling back from a worker process
+        # (its __init__ takes (path, message, line)), which broke the pool instead of reporting the file
+        return entry, None, (e.path, e.reason, e.line)
 
 
 def _records(
     jobs: list[tuple[KittiEntry, dict, str, bool]], workers: int
-) -> Iterator[tuple[KittiEntry, dict | None, str]]:
+) -> Iterator[tuple[KittiEntry, dict | None, tuple[str, str, int | None] | None]]:
     if workers <= 1:
         yield from map(_convert_one, jobs)
         return
@@ -127,30 +129,40 @@ def convert_kitti(
     label_sets = {label_set: config}
     entries = plan_frames(kitti_root, splits)
     if not entries:
-        raise InputError(kitti_root, "no KITTI frames found (expected training/ or testing/ with image_2, velodyne, calib)")
+        raise InputError(
+            kitti_root, "no KITTI frames found (expected training/ or testing/ with image_2, velodyne, calib)"
+        )
     parts = plan_parts(entries, frames_per_part)
     report = ConvertReport()
     workers = max(1, int(workers or 1))
     with StoreWriter(store_root, dataset="kitti", overwrite=overwrite) as writer:
+        _check_committed(writer, label_set, config, image_format)
         todo = []
         for name, items in parts:
             if writer.has_part(name):
+                _check_reused_part(writer, name, items, label_set, config, image_format)
                 report.parts_reused += 1
             else:
                 todo.append((name, items))
+        if not todo and _is_committed(writer):
+            return report  # a finished store: nothing to write, nothing to commit
         skipped_before = writer.skipped() if hasattr(writer, "skipped") else []
         total = sum(len(items) for _, items in todo)
         with progress_bar(total=total, unit="frame", desc="convert kitti", enabled=progress) as bar:
             for name, items in todo:
                 jobs = [(e, label_sets, image_format, skip_bad) for e in items]
-                records = []
-                for entry, record, reason in _records(jobs, workers):
+                records, part_skipped = [], []
+                for entry, record, error in _records(jobs, workers):
                     bar.update(1)
-                    if record is None:
-                        report.skipped.append({"split": entry.split, "frame_id": entry.frame_id, "reason": reason})
+                    if error is not None:
+                        if not skip_bad:
+                            raise InputError(*error)
+                        reason = str(InputError(*error))
+                        part_skipped.append({"split": entry.split, "frame_id": entry.frame_id, "reason": reason})
                         continue
                     records.append(record)
-                writer.write_part(name, records, skipped=[s for s in report.skipped if s["split"] == items[0].split])
+                writer.write_part(name, records, skipped=part_skipped)
+                report.skipped += part_skipped
                 report.parts_written += 1
                 report.frames_written += len(records)
         writer.commit(
@@ -160,3 +172,77 @@ def convert_kitti(
             extra={"source": os.fspath(Path(kitti_root).resolve()), "image_format": image_format},
         )
     return report
+
+
+def _is_committed(writer: StoreWriter) -> bool:
+    """Whether the writer's generation is committed with exactly the parts it holds now."""
+    prev = writer.previous
+    if prev is None or prev["generation"] != writer.generation:
+        return False
+    return sorted(p["name"] for p in prev["parts"]) == writer.parts()
+
+
+def _check_committed(writer: StoreWriter, label_set: str, config: LabelConfig, image_format: str) -> None:
+    """Refuse, before any part is written, to continue a committed store with other options.
+
+    Without this the new parts were published before commit() refused the configuration, and a later run
+    with the original options reused them: one label set made with two configurations.
+    """
+    prev = writer.previous
+    if prev is None or prev["generation"] != writer.generation:
+        return  # nothing committed, or overwrite: a new generation
+    where = writer.root / "manifest.json"
+    known = prev.get("label_sets", {}).get(label_set)
+    if known is not None and known.get("key") != config.key:
+        raise OccDataError(
+            f"{where}: label set {label_set!r} was made with configuration {known.get('key')}, not "
+            f"{config.key} as asked now; use --overwrite to replace the store, or 'occdata labels' to add "
+            "a label set of another configuration"
+        )
+    fmt = prev.get("extra", {}).get("image_format")
+    if fmt is not None and fmt != image_format:
+        raise OccDataError(
+            f"{where}: the store holds images as {fmt!r}, not {image_format!r} as asked now; use --overwrite "
+            "to replace it"
+        )
+
+
+def _check_reused_part(
+    writer: StoreWriter,
+    name: str,
+    items: list[KittiEntry],
+    label_set: str,
+    config: LabelConfig,
+    image_format: str,
+) -> None:
+    """Refuse to reuse a published part that does not hold what this run would write into it.
+
+    A part is reused by name; its frames must be the planned ones (another frames_per_part or another
+    ImageSets list would otherwise drop or duplicate frames) and, as far as part.json tells, its arrays
+    must be those of the asked image format and label grid.
+    """
+    info = writer.part_info(name)
+    where = writer.parts_dir / name / "part.json"
+    held = set(info.get("frame_ids", []))
+    skipped = {s.get("frame_id") for s in info.get("skipped", []) if s.get("split") == items[0].split}
+    want = {e.frame_id for e in items}
+    if not held <= want or not want <= held | skipped:
+        show = sorted(held)[:4]
+        raise OccDataError(
+            f"{where}: the published part {name!r} holds frames {show}{' ...' if len(held) > 4 else ''}, "
+            f"this run plans {sorted(want)[:4]}{' ...' if len(want) > 4 else ''} for it (other split lists "
+            "or frames per part than the interrupted run); use --overwrite to start again"
+        )
+    arrays = info.get("arrays", {})
+    if not info.get("n_frames"):
+        return
+    image = "image" if image_format == "raw" else "image_bytes"
+    voxels = arrays.get(f"labels/{label_set}/voxel_occupancy")
+    grid = tuple(config.grid.shape)
+    if image not in arrays or voxels is None or tuple(voxels.get("max_shape", ())) != grid:
+        raise OccDataError(
+            f"{where}: the published part {name!r} was written with other options (arrays "
+            f"{sorted(arrays)}) than this run asks (image format {image_format!r}, label set "
+            f"{label_set!r} on a {'x'.join(map(str, grid))} grid); use --overwrite to start again ('occdata "
+            "labels' adds a label set to a committed store)"
+        )
