@@ -1,0 +1,375 @@
+"""Benchmark of the training loader: OccDataset samples per second against what a user has without occdata,
+and against the cost of decoding the image alone.
+
+Run from anywhere::
+
+    python benchmarks/loader.py                          # 80 real frames, workers 0 and 2, batch 2
+    python benchmarks/loader.py --frames 48 --workers 0 1 2 --batch-size 1 --repeat 5
+    python benchmarks/loader.py --kitti-root occdata/demo_data/kitti
+
+Data: the real KITTI training frames of ``../shared/data/kitti`` beside the checkout (8 frames, found from this
+file's location; else the 4 of ``occdata/demo_data/kitti``), repeated to ``--frames`` frames by a KITTI root of
+symbolic links in a temporary folder, converted once with ``occdata convert kitti`` (default label set: the
+paper's KITTI grid, LID 80 bins, stride 4; conversion time not counted). Every pipeline reads the same frames
+in the same order, one epoch (the ``trainval`` split: all of them), through a ``torch.utils.data.DataLoader``
+with ``--batch-size`` and each ``--workers`` count, in the same run:
+
+* **ours**: ``OccDataset(store, "trainval", transforms=Compose([RandomFlip(0.5), RandomCropScale(p=0.5,
+  out_size=(384, 1280))]))`` with its default fields (image, objects, depth_index, frustum_occupancy,
+  voxel_occupancy), ``collate_fn=OccDataset.collate``;
+* **raw folder**: what a user has without this project: each sample reads KITTI's files (``cv2.imread`` of the
+  PNG, ``np.fromfile`` of the velodyne scan, the calib and label_2 text), makes the voxel occupancy from the
+  points on the fly (``occdata.labels.voxel_occupancy``), applies the same augmentation with the same random
+  parameters (which makes the depth-index map of the augmented image, as ours does), then the frustum
+  occupancy and tensors exactly as ours. It uses occdata's own (numba) label kernels and skips the
+  pre-augmentation depth-index map that the augmentation would throw away, so it is an optimistic
+  stand-in: a hand-written pipeline is slower. Its samples are checked equal to ours (printed);
+* **decode floor**: ``cv2.imread`` of the PNG and BGR -> RGB, nothing else (batches are lists).
+
+Samples per second are steady-state: from the first batch's arrival to the last (worker start-up and the
+first batch excluded; the rate including them is printed too), best of ``--repeat`` runs (the machine is
+shared). Ratios: ours / raw folder (goal >= 10x) and ours / decode floor (goal >= 0.7x).
+
+Last, the time of each stage of one OccDataset sample, following ``OccDataset.load_numpy`` (median over the
+frames, one process, flip and crop both forced so that every stage runs): tables, read image, read points,
+read the voxel labels, flip (image, voxels, points), crop (warp), the depth index made once after the
+transforms, frustum occupancy, to_tensors, collate; and ``ours[i]`` itself as drawn.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import default_kitti_root, repeated_root, source_ids, table  # noqa: E402
+
+from occdata.converters.kitti.parse import read_calib, read_labels  # noqa: E402
+from occdata.converters.kitti.records import keep_points, objects_columns  # noqa: E402
+from occdata.dataset import OccDataset, to_tensors  # noqa: E402
+from occdata.geometry import kitti_frame, transform_points  # noqa: E402
+from occdata.labels import frustum_occupancy, voxel_occupancy  # noqa: E402
+from occdata.labels.config import make_image_labels, ray_origins  # noqa: E402
+from occdata.relabel import frame_points  # noqa: E402
+from occdata.transforms import Compose, RandomCropScale, RandomFlip  # noqa: E402
+from occdata.transforms.functional import affine_sample_leaves, flip_sample_leaves  # noqa: E402
+
+OUT_SIZE = (384, 1280)
+
+
+def augmentation() -> Compose:
+    """The default training augmentation."""
+    return Compose([RandomFlip(0.5), RandomCropScale(p=0.5, out_size=OUT_SIZE)])
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the two other pipelines
+
+
+class RawFolderDataset(torch.utils.data.Dataset):
+    """The same samples as OccDataset, made from KITTI's files on every call (see the module docstring)."""
+
+    def __init__(self, kitti_root: Path, ours: OccDataset, transforms):
+        store = ours.store
+        self.items = []  # (store frame index: the augmentation's seed, image, velodyne, calib, label)
+        for idx in ours._indices:
+            fid = store.frame_id(int(idx))
+            base = Path(kitti_root) / "training"
+            self.items.append(
+                (int(idx), base / "image_2" / f"{fid}.png", base / "velodyne" / f"{fid}.bin",
+                 base / "calib" / f"{fid}.txt", base / "label_2" / f"{fid}.txt")
+            )  # fmt: skip
+        self.transforms = transforms
+        self.classes = ours.classes
+        self.config = ours.label_config
+        self.seed, self.epoch = ours.seed, 0
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def load_numpy(self, i: int) -> dict:
+        idx, image_path, velo_path, calib_path, label_path = self.items[i]
+        bgr = cv2.imread(str(image_path), cv2.IMREAD_COLOR)
+        image = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        raw = np.fromfile(velo_path, dtype="<f4").reshape(-1, 4)
+        g = kitti_frame(read_calib(calib_path))
+        points = transform_points(g.lidar_to_frame, raw[:, :3])
+        points = points[keep_points(points, g.lidar_origin)]
+        sample = {
+            "index": idx,
+            "frame_id": image_path.stem,
+            "K": g.K,
+            "cam_to_frame": g.cam_to_frame,
+            "lidar_to_frame": g.lidar_to_frame,
+            "image_size": image.shape[:2],
+            "label_config": self.config,
+            "image": image,
+            "points": points,
+            "point_origins": g.lidar_origin.copy(),
+        }
+        cols = objects_columns(read_labels(label_path), g.rect_to_frame, points, image_path.stem)
+        names = np.asarray(cols["class_name"]).astype(str)
+        labels = np.array([self.classes.index(n) if n in self.classes else -1 for n in names], dtype=np.int64)
+        keep = (labels >= 0) & ~cols["ignore"]
+        for key, col in (("boxes_3d", "box_3d"), ("boxes_2d", "box_2d"), ("difficulty", "difficulty"),
+                         ("truncation", "truncation"), ("occlusion", "occlusion"), ("alpha", "alpha"),
+                         ("rotation_y", "rotation_y"), ("num_points", "num_lidar_points")):  # fmt: skip
+            sample[key] = np.asarray(cols[col])[keep]
+        sample["labels"] = labels[keep]
+        sample["ignore_boxes_2d"] = np.asarray(cols["box_2d"], dtype=np.float64)[cols["ignore"]].reshape(-1, 4)
+        sample["voxel_occupancy"] = voxel_occupancy(points, ray_origins(self.config, g.lidar_origin, g.cam_to_frame),
+                                                    self.config.grid)  # fmt: skip
+        sample = self.transforms(sample, np.random.default_rng([self.seed, self.epoch, idx]))
+        # made once, from the points with the final camera and image size (as OccDataset does)
+        sample["depth_index"] = make_image_labels(
+            sample["points"], sample["K"], sample["image"].shape[:2], sample["cam_to_frame"], self.config
+        )
+        sample["frustum_occupancy"] = frustum_occupancy(sample["depth_index"], self.config.bins.num_bins)
+        sample.pop("points")
+        sample.pop("point_origins")
+        return sample
+
+    def __getitem__(self, i: int) -> dict:
+        return to_tensors(self.load_numpy(int(i)))
+
+
+class DecodeFloor(torch.utils.data.Dataset):
+    """cv2.imread of the PNG + BGR -> RGB: the least any image loader does."""
+
+    def __init__(self, raw: RawFolderDataset):
+        self.paths = [str(item[1]) for item in raw.items]
+
+    def __len__(self) -> int:
+        return len(self.paths)
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        return cv2.cvtColor(cv2.imread(self.paths[i], cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+
+def as_list(batch: list) -> list:
+    return batch
+
+
+# ---------------------------------------------------------------------------------------------------------
+# measuring
+
+
+def measure(dataset, collate, workers: int, batch_size: int) -> tuple[float, float]:
+    """(steady-state samples/s from the first batch to the last, samples/s including start-up) of one epoch."""
+    loader = torch.utils.data.DataLoader(
+        dataset, batch_size=batch_size, shuffle=False, num_workers=workers, collate_fn=collate
+    )
+    n = len(dataset)
+    t0 = time.perf_counter()
+    it = iter(loader)
+    first = next(it)
+    t1 = time.perf_counter()
+    first_n = len(first["index"]) if isinstance(first, dict) else len(first)
+    for _ in it:
+        pass
+    t2 = time.perf_counter()
+    steady = (n - first_n) / (t2 - t1) if n > first_n else float("nan")
+    return steady, n / (t2 - t0)
+
+
+def check_same(ours: OccDataset, raw: RawFolderDataset, count: int) -> list[str]:
+    """Differences between our samples and the raw-folder pipeline's, for the first ``count`` samples."""
+    problems = []
+    for i in range(min(count, len(ours))):
+        a, b = ours.load_numpy(i), raw.load_numpy(i)
+        for key in ("image", "K", "depth_index", "frustum_occupancy", "voxel_occupancy", "labels"):
+            if not np.array_equal(a[key], b[key]):
+                problems.append(f"sample {i}: {key} differs")
+        for key in ("boxes_3d", "boxes_2d"):
+            if a[key].shape != b[key].shape or not np.allclose(a[key], b[key], rtol=0, atol=1e-9):
+                problems.append(f"sample {i}: {key} differs")
+    return problems
+
+
+def _metadata(ours: OccDataset, store, idx: int) -> dict:
+    return {
+        "index": idx,
+        "frame_id": store.frame_id(idx),
+        "K": store.matrix("K", idx),
+        "cam_to_frame": store.matrix("cam_to_frame", idx),
+        "lidar_to_frame": store.matrix("lidar_to_frame", idx),
+        "image_size": store.image_size(idx),
+        "label_config": ours.label_config,
+        **ours._objects(store, idx),
+    }
+
+
+def _flip_image(image: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(image[:, ::-1])  # what flip_sample_leaves does
+
+
+def _flip_voxels(vox: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(vox[:, ::-1, :])
+
+
+def _warp(image: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    return cv2.warpAffine(image, matrix[:2], (OUT_SIZE[1], OUT_SIZE[0]), flags=cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)  # fmt: skip
+
+
+def stage_times(ours: OccDataset, batch_size: int) -> list[tuple[str, float]]:
+    """Median ms of each stage of one OccDataset sample (flip and crop forced), in one process.
+
+    Top-level stages are what ``load_numpy`` + ``to_tensors`` do, in order; their per-sample sum is the
+    "one sample" row. Indented rows ("of which") are parts of a stage, timed again on their own.
+    """
+    store = ours.store
+    label_set = ours.label_set
+    bins = ours.label_config.bins.num_bins
+    crop = RandomCropScale(p=1.0, out_size=OUT_SIZE)
+    steps: dict[str, list[float]] = {}
+    total_key = "= one sample (sum of the stages above, not of the parts)"
+
+    def timed(name, fn, *a, top=True):
+        t = time.perf_counter()
+        r = fn(*a)
+        ms = (time.perf_counter() - t) * 1e3
+        steps.setdefault(name, []).append(ms)
+        if top:
+            steps.setdefault(total_key, [0.0] * len(steps[name]))
+            if len(steps[total_key]) < len(steps[name]):
+                steps[total_key].append(0.0)
+            steps[total_key][-1] += ms
+        return r
+
+    for i in range(len(ours)):
+        idx = int(ours._indices[i])
+        rng = np.random.default_rng([0, 0, idx])
+        sample = timed("tables: ids, matrices, objects", _metadata, ours, store, idx)
+        sample["image"] = timed("read image (zstd, 1.4 MB)", store.image, idx)
+        sample["points"], sample["point_origins"] = timed("read points, to the sample frame", frame_points, store, idx)
+        timed("  of which read points", store.read, idx, "points", top=False)
+        sample["voxel_occupancy"] = timed(
+            "read voxel_occupancy", store.read, idx, f"labels/{label_set}/voxel_occupancy"
+        )
+        flipped = timed("RandomFlip (fired)", flip_sample_leaves, sample)
+        timed("  of which image flip (negative-stride copy)", _flip_image, sample["image"], top=False)
+        timed("    (cv2.flip(image, 1), the same pixels, for comparison)", cv2.flip, sample["image"], 1, top=False)
+        timed("  of which voxel flip", _flip_voxels, sample["voxel_occupancy"], top=False)
+        params = crop.sample_params(flipped, rng)
+        out = timed("RandomCropScale", affine_sample_leaves, flipped, params["matrix"], params["out_size"],
+                    crop.min_visible)  # fmt: skip
+        timed("  of which warpAffine of the image", _warp, flipped["image"], params["matrix"], top=False)
+        out["depth_index"] = timed(
+            "depth index, once after the transforms", make_image_labels, out["points"], out["K"],
+            out["image"].shape[:2], out["cam_to_frame"], ours.label_config,
+        )  # fmt: skip
+        out["frustum_occupancy"] = timed("frustum occupancy (80 x 96 x 320 int8)", frustum_occupancy,
+                                         out["depth_index"], bins)  # fmt: skip
+        out.pop("points")
+        out.pop("point_origins")
+        tensors = timed("to_tensors", to_tensors, out)
+        collate_key = f"collate (batch of {batch_size}), per sample, {torch.get_num_threads()} torch threads"
+        timed(collate_key, OccDataset.collate, [tensors] * batch_size, top=False)
+        steps[collate_key][-1] /= batch_size
+        threads = torch.get_num_threads()
+        if threads > 1:
+            torch.set_num_threads(1)  # as in a DataLoader worker
+            one = f"collate (batch of {batch_size}), per sample, 1 torch thread"
+            timed(one, OccDataset.collate, [tensors] * batch_size, top=False)
+            steps[one][-1] /= batch_size
+            torch.set_num_threads(threads)
+    order = [k for k in steps if k not in (total_key,)]
+    order.insert(order.index("to_tensors") + 1, total_key)
+    return [(k, statistics.median(steps[k])) for k in order]
+
+
+def getitem_time(ours: OccDataset) -> float:
+    """Median ms of ``ours[i]`` itself (the default augmentation, as drawn), in this process."""
+    times = []
+    for i in range(len(ours)):
+        t = time.perf_counter()
+        ours[i]
+        times.append((time.perf_counter() - t) * 1e3)
+    return statistics.median(times)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    ap.add_argument("--kitti-root", type=Path, default=None, help="real KITTI root (default: ../shared/data/kitti)")
+    ap.add_argument("--frames", type=int, default=80, help="frames, repeating the real ones (default 80)")
+    ap.add_argument("--workers", type=int, nargs="+", default=[0, 2], help="DataLoader workers (default 0 2)")
+    ap.add_argument("--batch-size", type=int, default=2, help="batch size (default 2)")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per measurement, the best kept (default 3)")
+    ap.add_argument("--tmp", type=Path, default=None, help="scratch folder (default: a temporary one)")
+    ap.add_argument("--keep", action="store_true", help="keep the scratch folder")
+    args = ap.parse_args(argv)
+    src = args.kitti_root or default_kitti_root()
+    scratch = Path(tempfile.mkdtemp(prefix="occdata-bench-loader-", dir=args.tmp))
+    try:
+        from occdata.converters.kitti.convert import convert_kitti
+
+        root = scratch / "kitti"
+        repeated_root(src, root, args.frames, 0)
+        t = time.perf_counter()
+        convert_kitti(root, scratch / "store", workers=2, progress=False)
+        print(f"{args.frames} frames (repeating the {len(source_ids(src, 'training'))} real training frames of "
+              f"{src}) converted in {time.perf_counter() - t:.1f} s; torch {torch.__version__}, "
+              f"{torch.get_num_threads()} torch threads, {cv2.getNumThreads()} OpenCV threads")  # fmt: skip
+
+        print(f"load average before: {' '.join(f'{v:.2f}' for v in os.getloadavg())} ({os.cpu_count()} cores)")
+        ours = OccDataset(scratch / "store", split="trainval", transforms=augmentation())
+        raw = RawFolderDataset(root, ours, augmentation())
+        floor = DecodeFloor(raw)
+        problems = check_same(ours, raw, 8)
+        print(f"raw-folder samples equal ours on the first 8 samples: {'yes' if not problems else problems}")
+
+        pipelines = (("ours (OccDataset)", ours, OccDataset.collate), ("raw folder", raw, OccDataset.collate),
+                     ("decode floor (imread + RGB)", floor, as_list))  # fmt: skip
+        rates: dict[tuple[str, int], tuple[float, float]] = {}
+        for w in args.workers:
+            for name, ds, collate in pipelines:
+                runs = [measure(ds, collate, w, args.batch_size) for _ in range(args.repeat)]
+                rates[(name, w)] = max(runs)
+        rows = []
+        for w in args.workers:
+            for name, _, _ in pipelines:
+                steady, total = rates[(name, w)]
+                rows.append([w, name, f"{steady:.1f}", f"{total:.1f}", f"{1e3 / steady:.1f}"])
+        print()
+        print(table(["workers", "pipeline", "samples/s", "samples/s incl. start-up", "ms/sample"], rows,
+                    f"Samples per second, batch {args.batch_size}, {len(ours)} samples an epoch, best of "
+                    f"{args.repeat}"))  # fmt: skip
+        ratio_rows = []
+        for w in args.workers:
+            o = rates[(pipelines[0][0], w)][0]
+            r = rates[(pipelines[1][0], w)][0]
+            f = rates[(pipelines[2][0], w)][0]
+            ratio_rows.append([w, f"{o / r:.2f}x", "yes" if o / r >= 10 else "no", f"{o / f:.2f}x",
+                               "yes" if o / f >= 0.7 else "no"])  # fmt: skip
+        print()
+        print(table(["workers", "ours / raw folder", ">= 10x", "ours / decode floor", ">= 0.7x"], ratio_rows,
+                    "Ratios (steady state)"))  # fmt: skip
+        print()
+        stages = stage_times(ours, args.batch_size)
+        stages.append(("ours[i] as drawn (flip and crop each p = 0.5), median", getitem_time(ours)))
+        print(table(["stage", "ms"], [[k, f"{v:.2f}"] for k, v in stages],
+                    f"One OccDataset sample, stage by stage (median over {len(ours)} samples, one process, flip and "
+                    "crop forced)"))  # fmt: skip
+        print(f"\nload average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    finally:
+        if args.keep:
+            print(f"kept {scratch}")
+        else:
+            shutil.rmtree(scratch, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
