@@ -33,6 +33,10 @@ class InputError(OccDataError):
         where = f"{self.path}, line {line}" if line is not None else self.path
         super().__init__(f"{where}: {message}")
 
+    def __reduce__(self):
+        # so that the error crosses process boundaries (worker pools, dask) intact
+        return (type(self), (self.path, self.reason, self.line))
+
 
 class StoreError(OccDataError):
     """A store that is missing, of an unknown version, corrupt, or locked by another writer."""

@@ -424,11 +424,6 @@ def test_other_label_config_on_a_partly_committed_store_publishes_nothing(tmp_pa
     assert sorted(p.name for p in (root / "gen-0001" / "parts").iterdir()) == ["val-0000"]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG (store): part.json records label set names, not their configuration, so resuming an "
-    "uncommitted conversion with other depth bins (same grid) mixes two configurations in one label set",
-)
 def test_resume_with_other_label_config_is_refused(tmp_path, kitti_root):
     root = tmp_path / "store"
     calls = []
@@ -592,11 +587,6 @@ def test_listed_id_with_a_missing_file(kitti_root, tmp_path, capsys, base_store)
     assert (old / "manifest.json").read_bytes() == manifest and len(Store(old)) == 5
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG (layout.py): a listed id whose file is missing fails the whole plan (find_frames raises), "
-    "so --skip-bad cannot skip that frame",
-)
 def test_skip_bad_skips_a_listed_id_with_a_missing_file(kitti_root, tmp_path, capsys):
     root = tmp_path / "kitti"
     shutil.copytree(kitti_root, root)
@@ -606,11 +596,6 @@ def test_skip_bad_skips_a_listed_id_with_a_missing_file(kitti_root, tmp_path, ca
     assert [(s["split"], s["frame_id"]) for s in Store(tmp_path / "skip").skipped] == [("val", "000006")]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG (errors.py): InputError(path, message, line) does not unpickle (args holds the formatted "
-    "message only); convert.py now returns worker errors as data, but any other process boundary breaks",
-)
 def test_input_error_survives_pickling():
     e = pickle.loads(pickle.dumps(InputError("/x/calib.txt", "P2 must have 12 values", line=3)))
     assert (e.path, e.reason, e.line) == ("/x/calib.txt", "P2 must have 12 values", 3)

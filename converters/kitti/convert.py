@@ -33,8 +33,10 @@ class ConvertReport:
     skipped: list[dict] = field(default_factory=list)
 
 
-def plan_frames(kitti_root: str | Path, splits: Iterable[str] | None = None) -> list[KittiEntry]:
-    """Every frame to convert, each once.
+def plan_frames(
+    kitti_root: str | Path, splits: Iterable[str] | None = None, check_files: bool = True
+) -> list[KittiEntry]:
+    """Every frame to convert, each once (``check_files``: see :func:`find_frames`).
 
     A training frame listed in train (or val) is stored under that split; trainval is their union, so a frame
     that only trainval lists is stored as "trainval". The test split comes from testing/.
@@ -47,7 +49,7 @@ def plan_frames(kitti_root: str | Path, splits: Iterable[str] | None = None) -> 
         if s not in have:
             folder = "testing" if s == "test" else "training"
             raise InputError(Path(kitti_root) / folder, f"split {s!r} was asked for, but this folder is missing")
-    found = find_frames(kitti_root, wanted)
+    found = find_frames(kitti_root, wanted, check_files)
     entries: list[KittiEntry] = []
     seen: set[tuple[str, str]] = set()
     order = [s for s in ("train", "val", "trainval", "test") if s in found]
@@ -127,7 +129,7 @@ def convert_kitti(
     """
     config = label_config or LabelConfig.paper_default("kitti")
     label_sets = {label_set: config}
-    entries = plan_frames(kitti_root, splits)
+    entries = plan_frames(kitti_root, splits, check_files=not skip_bad)
     if not entries:
         raise InputError(
             kitti_root, "no KITTI frames found (expected training/ or testing/ with image_2, velodyne, calib)"
@@ -161,7 +163,7 @@ def convert_kitti(
                         part_skipped.append({"split": entry.split, "frame_id": entry.frame_id, "reason": reason})
                         continue
                     records.append(record)
-                writer.write_part(name, records, skipped=part_skipped)
+                writer.write_part(name, records, skipped=part_skipped, label_sets=label_sets)
                 report.skipped += part_skipped
                 report.parts_written += 1
                 report.frames_written += len(records)
@@ -236,6 +238,13 @@ def _check_reused_part(
     arrays = info.get("arrays", {})
     if not info.get("n_frames"):
         return
+    key = info.get("label_set_keys", {}).get(label_set)
+    if key is not None and key != config.key:
+        raise OccDataError(
+            f"{where}: the published part {name!r} holds label set {label_set!r} made with configuration "
+            f"{key}, not {config.key} as asked now; re-run with the interrupted run's label options, or use "
+            "--overwrite to start again"
+        )
     image = "image" if image_format == "raw" else "image_bytes"
     voxels = arrays.get(f"labels/{label_set}/voxel_occupancy")
     grid = tuple(config.grid.shape)

@@ -119,8 +119,11 @@ class KittiLayout:
             raise InputError(own, f"cannot be read as a list of frame ids: {e}") from None
         return _parse_ids(text, own)
 
-    def frames(self, split: str) -> list[KittiEntry]:
+    def frames(self, split: str, check_files: bool = True) -> list[KittiEntry]:
         """The entries of one split, in list order, after checking that every listed file exists.
+
+        With ``check_files=False`` a missing file is not checked here but met when the frame is read (so
+        that a conversion with --skip-bad skips that frame alone).
 
         Raises
         ------
@@ -139,14 +142,14 @@ class KittiLayout:
         kinds = _FILES if with_labels else _FILES[:3]
         # one listing per folder instead of a stat per file: 7481 frames x 4 files
         present = {}
-        for sub, _ in kinds:
+        for sub, _ in kinds if check_files else ():
             d = folder / sub
             present[sub] = {p.name for p in d.iterdir()} if d.is_dir() else set()
         out = []
         for frame_id in ids:
             for sub, suffix in kinds:
                 name = frame_id + suffix
-                if name not in present[sub]:
+                if check_files and name not in present[sub]:
                     raise InputError(
                         folder / sub / name,
                         f"is missing: frame {frame_id} is listed in the {split} split by "
@@ -171,7 +174,7 @@ def available_splits(root: str | Path) -> tuple[str, ...]:
 
 
 def find_frames(
-    root: str | Path, splits: str | list[str] | tuple[str, ...] | None = None
+    root: str | Path, splits: str | list[str] | tuple[str, ...] | None = None, check_files: bool = True
 ) -> dict[str, list[KittiEntry]]:
     """List the frames of the requested splits of a KITTI root.
 
@@ -181,6 +184,8 @@ def find_frames(
         The KITTI root.
     splits
         A split name or names among :data:`SPLITS`; None means every available split.
+    check_files
+        Check that every listed frame has all its files (default); see :meth:`KittiLayout.frames`.
 
     Returns
     -------
@@ -200,7 +205,7 @@ def find_frames(
         wanted = (splits,)
     else:
         wanted = tuple(splits)
-    return {s: layout.frames(s) for s in wanted}
+    return {s: layout.frames(s, check_files) for s in wanted}
 
 
 def _check_split(split: str) -> None:

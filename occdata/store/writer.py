@@ -213,6 +213,7 @@ class StoreWriter:
         frames: Sequence[FrameRecord],
         specs: Iterable[ArraySpec] = (),
         skipped: Iterable[Mapping] = (),
+        label_sets: Mapping[str, LabelConfig] | None = None,
     ) -> dict:
         """Write one part (staging folder, then atomic publish).
 
@@ -229,6 +230,8 @@ class StoreWriter:
         specs : specs for this part only, over the writer's.
         skipped : frames left out of the part, e.g. ``{"frame_id", "split", "reason"}``; recorded in part.json
             and gathered into the manifest at commit.
+        label_sets : the configuration of each label set the frames hold; part.json records their keys
+            (``label_set_keys``) so that a resumed run can refuse parts made with another configuration.
 
         Returns
         -------
@@ -250,7 +253,8 @@ class StoreWriter:
         staging = self.parts_dir / staging_name(part_name)
         staging.mkdir()
         try:
-            info = self._write_part_files(staging, part_name, list(frames), lookup, list(skipped))
+            keys = {name: config.key for name, config in (label_sets or {}).items()}
+            info = self._write_part_files(staging, part_name, list(frames), lookup, list(skipped), keys)
             publish_dir(staging, final, durable=self.durable)
         except BaseException:
             remove_tree(staging)
@@ -258,7 +262,13 @@ class StoreWriter:
         return info
 
     def _write_part_files(
-        self, staging: Path, part_name: str, frames: list, lookup: SpecTable, skipped: list
+        self,
+        staging: Path,
+        part_name: str,
+        frames: list,
+        lookup: SpecTable,
+        skipped: list,
+        label_set_keys: dict[str, str] | None = None,
     ) -> dict:
         where = f"part {part_name!r}"
         for k, rec in enumerate(frames):
@@ -339,6 +349,7 @@ class StoreWriter:
             "counts": counts,
             "arrays": descs,
             "label_sets": sorted({lab[0] for a in descs if (lab := label_array_name(a))}),
+            "label_set_keys": dict(label_set_keys or {}),
             "skipped": _dedupe([dict(s) for s in skipped]),
             "created": creation_info(),
         }
