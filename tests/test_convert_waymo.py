@@ -552,6 +552,37 @@ def test_bad_input(tmp_path, capsys, case):
     assert len(by_seg) == 1 + (case != "truncated")
 
 
+def test_bad_input_with_workers(tmp_path, capsys):
+    root, bad_seg, record = _bad_root(tmp_path, "crc")
+    store = tmp_path / "store"
+    assert main(["convert", "waymo", str(root), str(store), "--no-progress", "--workers", "2"]) == 1
+    err = capsys.readouterr().err
+    assert "CRC mismatch" in err and bad_seg in err and f"record {record}" in err, err
+    assert not list(store.glob(f"gen-*/parts/train-{bad_seg}")) and not list(store.glob(".staging-*"))
+    assert not (store / "manifest.json").exists()
+
+
+def test_testing_split_without_labels(tmp_path):
+    root = tmp_path / "root"
+    for folder, seg in (
+        ("training", "6000000000000000001_000_000_020_000"),
+        ("testing", "7000000000000000001_000_000_020_000"),
+    ):
+        frames = [_sim(seg, k, motion=None) for k in range(2)]
+        if folder == "testing":
+            for f in frames:
+                del f.frame.laser_labels[:]
+        ws.write_v1(_v1_file(root / folder, seg), frames)
+    store = tmp_path / "s"
+    assert main(["convert", "waymo", str(root), str(store), "--no-progress"]) == 0
+    s = Store(store)
+    assert s.manifest["splits"] == {"test": 2, "train": 2}
+    ds = OccDataset(store, split="test", classes=CLASSES)
+    sample = ds[1]
+    assert sample["boxes_3d"].shape == (0, 7) and sample["labels"].shape == (0,)
+    assert tuple(sample["image"].shape) == (3, 640, 960) and (sample["voxel_occupancy"] == 1).any()
+
+
 def test_no_split_folder(tmp_path, sims):
     seg = SEGMENTS["validation"][0][0]
     (tmp_path / "flat").mkdir()

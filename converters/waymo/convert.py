@@ -111,6 +111,9 @@ class ConvertReport:
     skipped: list[dict] = field(default_factory=list)
     segments_skipped: int = 0
     seconds: float = 0.0
+    segments: list[dict] = field(default_factory=list)
+    """Per segment converted now: ``part``, ``n_frames`` and ``seconds`` (the task's own time, excluding
+    waiting for a worker), for throughput figures."""
 
 
 def segment_name(path: str | os.PathLike) -> str:
@@ -157,7 +160,7 @@ def plan_segments(
         The root is neither version, or holds no split folder of a known name, or a split asked for is
         missing.
     """
-    root = Path(waymo_root)
+    root = Path(os.path.abspath(waymo_root))  # tasks may run elsewhere (dask): absolute paths
     fmt = detect_format(root)
     folders: dict[str, Path] = {}
     for d in sorted(p for p in root.iterdir() if p.is_dir()) if root.is_dir() else []:
@@ -566,7 +569,7 @@ def convert_waymo(
     if not tasks:
         raise InputError(waymo_root, "no Waymo segment found")
     keys = {t.split: conversion_key(options, label_sets, t.interval) for t in tasks}
-    store_root = Path(store_root)
+    store_root = Path(os.path.abspath(store_root))
     report = ConvertReport()
     workers = max(1, int(workers or 1))
     with StoreWriter(store_root, dataset="waymo", overwrite=overwrite) as writer:
@@ -585,6 +588,7 @@ def convert_waymo(
         jobs = [(t, options, label_sets, os.fspath(store_root), skip_bad, keys[t.split]) for t in todo]
         segment_skips: list[dict] = []
         total = sum(t.n_kept for t in todo)
+        results = None
         try:
             with progress_bar(total=total, unit="frame", desc="convert waymo", enabled=progress) as bar:
                 if dask:
@@ -612,8 +616,16 @@ def convert_waymo(
                     remove_tree(result["scratch"])
                     report.parts_written += 1
                     report.frames_written += result["n_frames"]
+                    report.segments.append(
+                        {"part": result["part"], "n_frames": result["n_frames"], "seconds": result["seconds"]}
+                    )
                     report.skipped += result["skipped"]
         finally:
+            if results is not None:
+                # stop the runner first: cancel what has not started, wait for the worker processes' running
+                # segments (dask cannot interrupt a running task: its scratch store is left for the next
+                # writer to remove), then remove every scratch store of this run
+                results.close()
             _remove_scratch(store_root)
         report.skipped += segment_skips
         if not writer.parts():

@@ -129,15 +129,19 @@ def run_waymo(args: argparse.Namespace) -> int:
     """Run the conversion; print what was done."""
     from occdata.converters.waymo.convert import convert_waymo
     from occdata.converters.waymo.records import RecordOptions
+    from occdata.errors import OccDataError
 
-    options = RecordOptions(
-        image_scale=args.image_scale,
-        image_format=args.image_format,
-        jpeg_quality=args.jpeg_quality,
-        returns=(0, 1) if args.second_return else (0,),
-        use_synced=not args.no_synced_boxes,
-        point_quantum=args.point_quantum,
-    )
+    try:
+        options = RecordOptions(
+            image_scale=args.image_scale,
+            image_format=args.image_format,
+            jpeg_quality=args.jpeg_quality,
+            returns=(0, 1) if args.second_return else (0,),
+            use_synced=not args.no_synced_boxes,
+            point_quantum=args.point_quantum,
+        )
+    except ValueError as e:  # e.g. --jpeg-quality 0
+        raise OccDataError(str(e)) from None
     t0 = time.perf_counter()
     report = convert_waymo(
         args.source,

@@ -1,0 +1,291 @@
+"""Benchmark of ``occdata convert waymo``: frames per second per worker, bytes per frame of each array, and the
+projection to the paper's Waymo set (one third of training, ~53,000 frames, + all of validation, ~40,000).
+
+Run from anywhere (a few minutes; most of it is simulating the frames)::
+
+    python benchmarks/convert_waymo.py
+    python benchmarks/convert_waymo.py --segments 4 --frames 9 --workers 1 2 --v2
+    python benchmarks/convert_waymo.py --point-quantum 0.001 --keep --tmp /some/scratch
+
+Data: one frame simulated at REAL sizes by ``tests/waymo_sim.py`` (TOP LiDAR 64 x 2650 with pixel poses and
+an explicit inclination list, four 200 x 600 side LiDARs, two returns, camera projections, five laser
+labels), with the REAL FRONT JPEG of ``../shared/data/waymo/v1/pvps_data_one_frame.tfrecord`` (1920 x 1280,
+446 KB; the simulation's own image is a gradient that compresses unrealistically well) as every camera's
+image. It is repeated with new timestamps into ``--segments`` training segments of ``--frames`` frames and
+one validation segment of ``--val-frames`` frames, written as v1 TFRecords (and v2 Parquet with ``--v2``).
+
+Caveat: the simulated scene (a ground plane and four boxes) returns on ~70 % of the pixels, 463k first-return
+points a frame; how many points real range images give cannot be measured here (the real frames carry no
+range images). Every point-bound cost (range-image conversion, labels, point bytes) is printed per point too,
+to be rescaled.
+
+Printed:
+
+* where one frame's conversion goes (single process, best of ``--repeat``): reading the record, decoding the
+  range images, range image -> points, image decode + undistort/scale, JPEG encode, depth index, voxel
+  occupancy, the whole record, and writing it into a part (compression, checksums, fsync);
+* end to end (``convert_waymo --one-third``, wall clock, numba's kernel loaded first) per worker count:
+  frames/s and frames/s per worker;
+* stored bytes per frame of each array (part.json) and of the tables;
+* the projection to 53,000 + 40,000 frames on this machine per worker count, against the goal of 3 hours,
+  and the bytes per frame beside the image against the goal of 150 KB.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))
+import waymo_sim as ws  # noqa: E402
+
+from occdata.converters.waymo import frame as F  # noqa: E402
+from occdata.converters.waymo import records as R  # noqa: E402
+from occdata.converters.waymo.convert import convert_waymo  # noqa: E402
+from occdata.converters.waymo.model import Source  # noqa: E402
+from occdata.converters.waymo.tfrecord import read_record, scan_records, write_tfrecord  # noqa: E402
+from occdata.converters.waymo.v1 import frame_from_proto, parse_frame, read_v1_frames  # noqa: E402
+from occdata.geometry import transform_points  # noqa: E402
+from occdata.labels import LabelConfig, voxel_occupancy  # noqa: E402
+from occdata.labels.config import make_image_labels  # noqa: E402
+from occdata.store import StoreWriter  # noqa: E402
+
+REAL_V1 = REPO.parent / "shared" / "data" / "waymo" / "v1" / "pvps_data_one_frame.tfrecord"
+PAPER_FRAMES = {"train (one third)": 53_000, "val (all)": 40_000}
+GOAL_HOURS = 3.0
+GOAL_BESIDE_IMAGE = 150 * 1024
+T0 = 1_553_735_853_462_203
+
+
+def best_ms(fn, repeat: int):
+    """(min wall time in ms over ``repeat`` calls, last result)."""
+    times, out = [], None
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t)
+    return 1e3 * min(times), out
+
+
+def make_frame() -> tuple[bytes, object]:
+    """One real-size simulated frame (serialised) and its proto, with the real FRONT JPEG as every image."""
+    t = time.perf_counter()
+    sim = ws.simulate_frame(top_width=2650, side_shape=(200, 600))
+    (real,) = list(read_v1_frames(REAL_V1, decode_lidar=False))
+    jpeg = real.images[1].jpeg
+    for im in sim.frame.images:
+        im.image = jpeg
+    print(f"simulated one real-size frame in {time.perf_counter() - t:.1f} s")
+    return sim
+
+
+def write_root(root: Path, sim, segments: int, frames: int, val_frames: int, v2: bool) -> dict[str, int]:
+    """v1 (and v2) roots of repeated frames; returns frames per split."""
+    proto = sim.frame
+    out = {"train": 0, "val": 0}
+    plan = [("training", f"40000000000000000{s:02d}_000_000_020_000", frames) for s in range(segments)]
+    plan.append(("validation", "5000000000000000001_000_000_020_000", val_frames))
+    for folder, seg, n in plan:
+        copies = []
+        for k in range(n):
+            f = type(proto)()
+            f.CopyFrom(proto)
+            f.context.name = seg
+            f.timestamp_micros = T0 + 100_000 * k
+            copies.append(f)
+        d = root / "v1" / folder
+        d.mkdir(parents=True, exist_ok=True)
+        write_tfrecord(d / f"segment-{seg}_with_camera_labels.tfrecord", (c.SerializeToString() for c in copies))
+        if v2:
+            sims = []
+            for c in copies:
+                s = ws.SimFrame(c, sim.lasers, sim.scene, sim.frame_pose, sim.cameras, sim.front_jpeg)
+                sims.append(s)
+            ws.write_v2(root / "v2" / folder, sims)
+        out["train" if folder == "training" else "val"] += n
+    return out
+
+
+def stages(sim, repeat: int) -> dict[str, float]:
+    """Per-stage times (ms) of one frame, single process."""
+    path = Path(tempfile.mkdtemp()) / "one.tfrecord"
+    write_tfrecord(path, [sim.frame.SerializeToString()])
+    (span,) = scan_records(path)
+    src = Source(str(path), 1)
+    out: dict[str, float] = {}
+    out["read record (CRC)"], data = best_ms(lambda: read_record(path, span), repeat)
+    out["parse + decode range images"], frame = best_ms(
+        lambda: frame_from_proto(parse_frame(data, src), src, camera_projections=False), repeat
+    )
+    out["range images -> points (1st return)"], pc = best_ms(lambda: F.lidar_points(frame, returns=(0,)), repeat)
+    cam = F.front_camera(frame)
+    ctx = R.SegmentContext(R.RecordOptions())
+    ctx.camera(cam)  # undistortion maps: once per segment
+    out["image decode + undistort/scale"], (img, scaled) = best_ms(lambda: ctx.image(frame, cam), repeat)
+    out["JPEG encode (q95)"], _ = best_ms(lambda: R._encode_jpeg(img, 95, frame), repeat)
+    config = LabelConfig.paper_default("waymo")
+    origins, row = R.lidar_origins(frame, cam.lidar_to_frame)
+    lut = np.zeros(256, np.uint8)
+    for n, k in row.items():
+        lut[n] = k
+    pf = transform_points(cam.lidar_to_frame, pc.xyz)
+    o = origins[lut[pc.laser]]
+    keep = R.keep_points(pf, o)
+    pf, o = pf[keep], o[keep]
+    voxel_occupancy(pf[:10], o[:10], config.grid)  # numba: load the kernel before timing
+    out["depth index"], _ = best_ms(
+        lambda: make_image_labels(pf, scaled.K, (scaled.height, scaled.width), scaled.cam_to_frame, config), repeat
+    )
+    out["voxel occupancy"], _ = best_ms(lambda: voxel_occupancy(pf, o, config.grid), repeat)
+    labels = {"default": config}
+    out["whole record (frame_record)"], rec = best_ms(lambda: R.frame_record(frame, "train", 0, labels, ctx), repeat)
+    n = 4
+    tmp = Path(tempfile.mkdtemp())
+
+    def write():
+        d = tmp / f"s{time.monotonic_ns()}"
+        with StoreWriter(d, "waymo", specs=R.STORE_SPECS) as w:
+            w.write_part("p", [rec] * n)
+        shutil.rmtree(d)
+
+    write()  # the first write of a process pays zarr's and the thread pool's start-up: not per frame
+    t, _ = best_ms(write, max(1, repeat // 2))
+    out["write into a part (per frame)"] = t / n
+    shutil.rmtree(tmp, ignore_errors=True)
+    shutil.rmtree(path.parent, ignore_errors=True)
+    out["_record_bytes"] = sum(a.nbytes for a in rec["arrays"].values())
+    out["_points_raw"] = len(pc)
+    out["_points_kept"] = int(keep.sum())
+    return out
+
+
+def array_bytes(store: Path) -> tuple[dict[str, float], float, int]:
+    """Stored bytes per frame of each array and of the tables (from part.json), and the frame count."""
+    manifest = json.loads((store / "manifest.json").read_text())
+    totals: dict[str, int] = {}
+    tables = 0
+    frames = 0
+    for part in manifest["parts"]:
+        info = json.loads((store / part["path"] / "part.json").read_text())
+        frames += info["n_frames"]
+        for name, a in info["arrays"].items():
+            totals[name] = totals.get(name, 0) + int(a["stored_bytes"])
+        tables += sum(d["bytes"] for rel, d in info["files"].items() if rel.endswith(".parquet"))
+    return {k: v / frames for k, v in sorted(totals.items())}, tables / frames, frames
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--segments", type=int, default=2, help="training segments (default 2)")
+    ap.add_argument("--frames", type=int, default=30, help="frames per training segment (default 30; 10 kept)")
+    ap.add_argument("--val-frames", type=int, default=8, help="frames of the validation segment (default 8)")
+    ap.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="worker counts (default 1 2)")
+    ap.add_argument("--repeat", type=int, default=3, help="repeats of each stage measurement (best taken)")
+    ap.add_argument("--point-quantum", type=float, default=0.0, help="RecordOptions.point_quantum (metres)")
+    ap.add_argument("--v2", action="store_true", help="also convert the same frames written as v2 Parquet")
+    ap.add_argument("--tmp", default=None, help="scratch folder (default: a temporary one)")
+    ap.add_argument("--keep", action="store_true", help="keep the roots and stores")
+    args = ap.parse_args(argv)
+
+    tmp = Path(args.tmp or tempfile.mkdtemp(prefix="occdata-waymo-bench-"))
+    tmp.mkdir(parents=True, exist_ok=True)
+    sim = make_frame()
+    print(f"record: {len(sim.frame.SerializeToString()) / 1e6:.2f} MB (the real FRONT JPEG as both images)")
+
+    print(f"\n== one frame, single process (best of {args.repeat}) ==")
+    st = stages(sim, args.repeat)
+    n_raw, n_kept = st.pop("_points_raw"), st.pop("_points_kept")
+    rec_mb = st.pop("_record_bytes") / 1e6
+    print(
+        f"record in memory: {rec_mb:.1f} MB a frame (a part is written from all its frames at once: "
+        f"{rec_mb * 67 / 1e3:.2f} GB for a one-third training segment, {rec_mb * 199 / 1e3:.2f} GB for a "
+        "validation segment of 199 frames)"
+    )
+    print(f"points: {n_raw} first-return, {n_kept} kept (segment reaches x > 0 of the sample frame)")
+    for k, v in st.items():
+        per = ""
+        if k in ("range images -> points (1st return)",):
+            per = f"  ({1e6 * v / n_raw:.0f} ns/point)"
+        elif k in ("depth index", "voxel occupancy"):
+            per = f"  ({1e6 * v / n_kept:.0f} ns/point)"
+        print(f"  {k:<38} {v:8.1f} ms{per}")
+    per_frame = st["read record (CRC)"] + st["whole record (frame_record)"] + st["write into a part (per frame)"]
+    print(f"  {'sum: read + record + write':<38} {per_frame:8.1f} ms")
+
+    counts = write_root(tmp / "roots", sim, args.segments, args.frames, args.val_frames, args.v2)
+    kept = args.segments * len(range(0, args.frames, 3)) + args.val_frames
+    print(
+        f"\n== end to end: {counts['train']} training frames in {args.segments} segments (--one-third keeps "
+        f"{kept - args.val_frames}) + {args.val_frames} validation =="
+    )
+    options = R.RecordOptions(point_quantum=args.point_quantum)
+    rates = {}
+    runs = [("v1", w) for w in args.workers] + ([("v2", 1)] if args.v2 else [])
+    store = None
+    for fmt, workers in runs:
+        store = tmp / f"store-{fmt}-{workers}"
+        shutil.rmtree(store, ignore_errors=True)
+        t = time.perf_counter()
+        report = convert_waymo(
+            tmp / "roots" / fmt, store, one_third=True, options=options, workers=workers, progress=False
+        )
+        dt = time.perf_counter() - t
+        assert report.frames_written == kept, report
+        busy = sum(s["seconds"] for s in report.segments)
+        per_worker = report.frames_written / busy  # steady state: the tasks' own time, start-up excluded
+        rates[(fmt, workers)] = per_worker * min(workers, len(report.segments))
+        print(
+            f"  {fmt} workers {workers}: {report.frames_written} frames in {dt:6.1f} s wall = "
+            f"{report.frames_written / dt:5.2f} frames/s (start-up included); in the tasks: "
+            f"{per_worker:5.2f} frames/s per worker ({1e3 / per_worker:.0f} ms a frame)"
+        )
+
+    per_array, tables, frames = array_bytes(tmp / f"store-v1-{args.workers[0]}")
+    print(f"\n== stored bytes per frame ({frames} frames) ==")
+    beside = 0.0
+    for name, b in per_array.items():
+        print(f"  {name:<34} {b / 1024:9.1f} KiB" + (f"  ({b / n_kept:.2f} B/point)" if name == "points" else ""))
+        if name not in ("image", "image_bytes"):
+            beside += b
+    beside += tables
+    print(f"  {'tables (parts, Parquet)':<34} {tables / 1024:9.1f} KiB")
+    image = per_array.get("image_bytes", per_array.get("image", 0.0))
+    print(
+        f"  {'total':<34} {(beside + image) / 1024:9.1f} KiB; beside the image {beside / 1024:.1f} KiB "
+        f"(goal < {GOAL_BESIDE_IMAGE / 1024:.0f} KiB: {'met' if beside < GOAL_BESIDE_IMAGE else 'NOT met'})"
+    )
+    no_points = beside - per_array.get("points", 0.0)
+    print(f"  beside the image and the points: {no_points / 1024:.1f} KiB")
+
+    total = sum(PAPER_FRAMES.values())
+    print(
+        f"\n== projection to {' + '.join(f'{v:,} {k}' for k, v in PAPER_FRAMES.items())} = {total:,} frames "
+        "(per-worker rate in the tasks x workers) =="
+    )
+    for (fmt, workers), rate in rates.items():
+        hours = total / rate / 3600
+        print(
+            f"  {fmt} workers {workers}: {hours:5.2f} h (goal {GOAL_HOURS:.0f} h: "
+            f"{'met' if hours <= GOAL_HOURS else 'NOT met'})"
+        )
+    print(
+        f"  store: {total * (beside + image) / 1e9:.0f} GB ({total * image / 1e9:.0f} GB images, "
+        f"{total * per_array.get('points', 0) / 1e9:.0f} GB points)"
+    )
+    if not args.keep:
+        shutil.rmtree(tmp, ignore_errors=True)
+    else:
+        print(f"\nkept in {tmp}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
