@@ -18,7 +18,8 @@ from occdata.relabel import frame_points
 from occdata.store import Store
 from occdata.transforms import OBJECT_KEYS
 
-DEFAULT_CLASSES = ("Car", "Pedestrian", "Cyclist")
+DEFAULT_CLASSES = {"kitti": ("Car", "Pedestrian", "Cyclist"), "waymo": ("Vehicle", "Pedestrian", "Cyclist")}
+"""The classes a detector of the field trains on, per dataset (each dataset's own class names)."""
 
 SPLIT_UNIONS = {"trainval": ("train", "val", "trainval")}
 """Splits made of others: KITTI's trainval is every training frame, stored once under train or val."""
@@ -57,7 +58,8 @@ class OccDataset(torch.utils.data.Dataset):
     root : path of a store written by ``occdata convert``.
     split : "train", "val", "trainval" (KITTI: every training frame), "test", or any split the store holds.
     transforms : a callable ``(sample, rng) -> sample`` on numpy samples, e.g. ``occdata.transforms.Compose``.
-    classes : class names kept as objects; ``labels`` index into this tuple. DontCare regions are returned
+    classes : class names kept as objects; ``labels`` index into this tuple. Default: the dataset's three
+        (KITTI Car, Pedestrian, Cyclist; Waymo Vehicle, Pedestrian, Cyclist). DontCare regions are returned
         apart (``ignore_boxes_2d``); objects of other classes are left out.
     label_set : which label set of the store (default: the store's default).
     fields : what to load (see ``ALL_FIELDS``); a loader that does not ask for frustum occupancy does not pay
@@ -80,7 +82,7 @@ class OccDataset(torch.utils.data.Dataset):
         root: str | os.PathLike,
         split: str = "train",
         transforms: Callable | None = None,
-        classes: Sequence[str] = DEFAULT_CLASSES,
+        classes: Sequence[str] | None = None,
         label_set: str | None = None,
         fields: Sequence[str] = DEFAULT_FIELDS,
         seed: int = 0,
@@ -91,10 +93,12 @@ class OccDataset(torch.utils.data.Dataset):
             raise ValueError(f"unknown fields {sorted(unknown)}; choose from {', '.join(ALL_FIELDS)}")
         self.fields = tuple(fields)
         self.transforms = transforms
-        self.classes = tuple(classes)
         self.seed = int(seed)
         self.epoch = 0
         store = Store(self.root)
+        if classes is None:
+            classes = DEFAULT_CLASSES.get(store.dataset, DEFAULT_CLASSES["kitti"])
+        self.classes = tuple(classes)
         self.split = split
         have = set(np.unique(store.column("split")).tolist()) if len(store) else set()
         wanted = [s for s in SPLIT_UNIONS.get(split, (split,)) if s in have]
