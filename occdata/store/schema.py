@@ -129,7 +129,7 @@ SCHEMA: dict = {
                 ),
                 "box_2d": _col("float64[4]", "x1, y1, x2, y2 in image coordinates", False, "px"),
                 "ignore": _col("bool", "true for regions to ignore (KITTI DontCare)", True),
-                "difficulty": _col("int8", "0 easy, 1 moderate, 2 hard, -1 none (KITTI rules)"),
+                "difficulty": _col("int8", "KITTI: 0 easy, 1 moderate, 2 hard, -1 none; Waymo: 1 LEVEL_1, 2 LEVEL_2"),
                 "num_lidar_points": _col("int32", "stored LiDAR points inside the 3D box"),
             },
         },
@@ -175,6 +175,59 @@ SCHEMA: dict = {
                 },
             },
         },
+        "waymo": {
+            "doc": "Waymo Open Dataset, FRONT camera (v1 TFRecords or v2 Parquet)",
+            "tables": {
+                "frames": {
+                    "columns": {
+                        "num_points_raw": _col("int64", "points of the five LiDARs before keeping x > 0"),
+                        "frame_in_segment": _col("int32", "the frame's index in its segment (before sampling)"),
+                        "source_file": _col("string", "TFRecord or Parquet file name"),
+                        "source_record": _col("int32", "record (v1) or row (v2) of the frame in its file"),
+                        "pose": _col("float64[4,4]", "vehicle -> world at the frame time", False, "m"),
+                        "vehicle_to_image_time": _col(
+                            "float64[4,4]", "vehicle at LiDAR time -> vehicle at the FRONT exposure", False, "m"
+                        ),
+                        "image_scale": _col("float64", "scale of the stored image against the camera's"),
+                        "point_quantum": _col("float64", "rounding step of stored points, 0 = none", False, "m"),
+                        "lidar_names": _col("string", "comma-separated LiDAR names, in lidar_origins order"),
+                        "time_of_day": _col("string", "context stats: Day, Night, Dawn/Dusk"),
+                        "location": _col("string", "context stats: location"),
+                        "weather": _col("string", "context stats: weather"),
+                        "conversion": _col("string", "converter options, JSON"),
+                    }
+                },
+                "calibration": {
+                    "columns": {
+                        "camera_intrinsic": _col("float64[9]", "f_u, f_v, c_u, c_v, k1, k2, p1, p2, k3 as given"),
+                        "camera_extrinsic": _col("float64[4,4]", "FRONT camera -> vehicle as given", False, "m"),
+                        "camera_width": _col("int32", "width of the camera's raw image", False, "px"),
+                        "camera_height": _col("int32", "height of the camera's raw image", False, "px"),
+                        "K_raw": _col("float64[3,3]", "raw intrinsics, pixel centres on integers", False, "px"),
+                        "vehicle_to_cam": _col("float64[4,4]", "vehicle -> OpenCV FRONT camera", False, "m"),
+                        "lidar_extrinsics": _col("float64[*,4,4]", "each LiDAR -> vehicle as given", False, "m"),
+                    }
+                },
+                "objects": {
+                    "columns": {
+                        "no_points": _col("bool", "the box holds no LiDAR point (kept, flagged)"),
+                        "num_stored_points": _col("int32", "stored points inside the box"),
+                        "num_top_lidar_points": _col("int32", "the label's num_top_lidar_points_in_box"),
+                        "detection_difficulty": _col("int8", "the label's detection_difficulty_level"),
+                        "truncation": _col("float32", "1 - clipped / unclipped 2D box area"),
+                        "occlusion": _col("int8", "unknown (3): Waymo labels carry no occlusion"),
+                        "alpha": _col("float64", "KITTI-style observation angle", False, "rad"),
+                        "rotation_y": _col("float64", "KITTI-style yaw about the camera y axis", False, "rad"),
+                        "object_id": _col("string", "the label's tracking id"),
+                        "waymo_type": _col("int8", "label type: 1 vehicle, 2 pedestrian, 3 sign, 4 cyclist"),
+                        "camera_synced": _col("bool", "box_3d is the camera-synced box"),
+                        "box_3d_vehicle": _col("float64[7]", "the label's box in the vehicle frame", False, "m, rad"),
+                        "speed": _col("float64[3]", "the label's velocity", False, "m/s"),
+                        "accel": _col("float64[3]", "the label's acceleration", False, "m/s^2"),
+                    }
+                },
+            },
+        },
     },
     "arrays": {
         "image": {
@@ -190,7 +243,7 @@ SCHEMA: dict = {
             "dtype": "uint8",
             "rank": 1,
             "frame": "image",
-            "doc": "the original encoded image file (PNG/JPEG bytes), uncompressed by the store",
+            "doc": "encoded image bytes (KITTI: the original PNG; Waymo: the undistorted FRONT image as JPEG)",
         },
         "points": {
             "kind": "ragged",
