@@ -125,9 +125,21 @@ def bev_occupancy(
 
 
 def caption(image: np.ndarray, text: str) -> np.ndarray:
-    """The image with a caption bar on top."""
-    bar = np.full((22, image.shape[1], 3), 20, np.uint8)
-    cv2.putText(bar, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (230, 230, 230), 1, cv2.LINE_AA)
+    """The image with a caption bar on top; the text wraps onto as many lines as the width needs."""
+    font, scale = cv2.FONT_HERSHEY_SIMPLEX, 0.5
+    width = image.shape[1] - 12
+    lines, line = [], ""
+    for word in text.split(" "):
+        trial = f"{line} {word}".strip()
+        if line and cv2.getTextSize(trial, font, scale, 1)[0][0] > width:
+            lines.append(line)
+            line = word
+        else:
+            line = trial
+    lines.append(line)
+    bar = np.full((8 + 18 * len(lines), image.shape[1], 3), 20, np.uint8)
+    for k, text_line in enumerate(lines):
+        cv2.putText(bar, text_line, (6, 18 + 18 * k), font, scale, (230, 230, 230), 1, cv2.LINE_AA)
     return np.concatenate([bar, image], axis=0)
 
 
