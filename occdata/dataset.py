@@ -135,6 +135,11 @@ class OccDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self._indices)
 
+    @property
+    def indices(self) -> np.ndarray:
+        """(len,) int64: the store row of each sample (``dataset[i]`` is store frame ``indices[i]``)."""
+        return self._indices.copy()
+
     def set_epoch(self, epoch: int) -> None:
         """Draw other augmentations: sample i of epoch e uses ``default_rng([seed, e, idx])``, idx its row."""
         self.epoch = int(epoch)

@@ -51,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     c = plain.label_config
     written = []
     for i in range(len(plain)):
-        fid = plain.store.frame_id(int(plain._indices[i]))
+        fid = plain.store.frame_id(int(plain.indices[i]))
         for name, ds in (("stored", plain), ("augmented", train)):
             path = out / f"{fid}_{name}.png"
             write_png(path, sample_figure(ds.load_numpy(i), c.grid, c.stride, c.bins.num_bins, plain.classes))

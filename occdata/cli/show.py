@@ -56,7 +56,7 @@ def figure_of(store_root: str, index: int, label_set: str | None = None) -> np.n
     classes = sorted({str(c) for c in store.column("class_name", table="objects")} - {"DontCare"})
     fields = [f for f in ALL_FIELDS if f != "points"]
     ds = OccDataset(store_root, split=split, classes=classes, label_set=label_set, fields=fields)
-    position = int(np.flatnonzero(ds._indices == index)[0])
+    position = int(np.flatnonzero(ds.indices == index)[0])
     sample = ds.load_numpy(position)
     c = ds.label_config
     return sample_figure(sample, c.grid, c.stride, c.bins.num_bins, classes)
