@@ -530,13 +530,6 @@ def test_fuzz_counts():
 # Known: an empty file; images declaring huge sizes
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=cv2.error,
-    reason="BUG: converters/kitti/parse.py read_image passes an empty file (a PNG truncated to 0 bytes: an "
-    "interrupted copy, a full disk) to cv2.imdecode, which raises cv2.error (!buf.empty() in imdecode_), "
-    "not InputError: `occdata convert kitti --skip-bad` cannot skip such a frame.",
-)
 def test_read_image_refuses_an_empty_file():
     path = _TMP / "empty.png"
     path.write_bytes(b"")
@@ -573,14 +566,6 @@ HUGE_HEADERS = {
 }
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=cv2.error,
-    reason="BUG: converters/kitti/parse.py read_image lets cv2.error escape (not InputError) for an image whose "
-    "header declares more than OpenCV's CV_IO_MAX_IMAGE_PIXELS (2^30) pixels, and first asks for a buffer of "
-    "the declared size (a 150-byte PNG declaring 30000 x 30000 makes OpenCV allocate 2.7 GB before it finds "
-    "the data missing): there is no bound on the decoded size, checked from the header against the file.",
-)
 @pytest.mark.parametrize("what", sorted(HUGE_HEADERS))
 def test_read_image_refuses_a_huge_declared_size_within_bounded_memory(what):
     COUNTS["huge headers"] += 1

@@ -446,6 +446,11 @@ def count_nonfinite(points: np.ndarray) -> int:
 # image_2
 
 
+MAX_IMAGE_PIXELS = 1 << 26
+"""Largest image accepted (67 M pixels, 27x a Waymo camera image): a header declaring more is refused before
+OpenCV allocates the declared buffer."""
+
+
 def read_image(path: str | Path) -> np.ndarray:
     """Read an image_2 file as RGB.
 
@@ -465,9 +470,21 @@ def read_image(path: str | Path) -> np.ndarray:
     """
     path = Path(path)
     data = _read_bytes(path)
-    if data.startswith(_PNG_SIGNATURE):
-        _check_png(path, data)
-    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    if not data:
+        raise InputError(path, "is empty (0 bytes): an interrupted copy, or a full disk?")
+    if not data.startswith(_PNG_SIGNATURE):
+        # KITTI's image_2 is PNG; other formats would reach OpenCV's decoders with sizes no one checked
+        raise InputError(path, "is not a PNG file (KITTI's image_2 files are PNG)")
+    _check_png(path, data)
+    width, height = struct.unpack(">II", data[16:24])
+    if width * height > MAX_IMAGE_PIXELS:
+        raise InputError(
+            path, f"declares a {width} x {height} image, more than the {MAX_IMAGE_PIXELS} pixels accepted"
+        )
+    try:
+        image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    except cv2.error as e:
+        raise InputError(path, f"cannot be decoded as an image: {str(e).strip().splitlines()[-1]}") from None
     if image is None or image.ndim != 3 or image.shape[2] != 3 or image.size == 0:
         raise InputError(path, "cannot be decoded as an image: corrupt, or not an image file")
     return np.ascontiguousarray(image[:, :, ::-1])
