@@ -7,13 +7,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
-
-from occdata.converters.kitti.convert import convert_kitti
-from occdata.dataset import OccDataset
-from occdata.demo import demo_kitti_root
-from occdata.transforms import Compose, RandomCropScale, RandomFlip
-from occdata.viz.draw import sample_figure, write_png
 
 
 def add_parser(sub) -> None:
@@ -34,6 +27,15 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # imported here: every `occdata` command builds this parser, and torch costs ~2 s and 185 MB to import
+    import torch
+
+    from occdata.converters.kitti.convert import convert_kitti
+    from occdata.dataset import OccDataset
+    from occdata.demo import demo_kitti_root
+    from occdata.transforms import Compose, RandomCropScale, RandomFlip
+    from occdata.viz.draw import sample_figure, write_png
+
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     store = out / "store"

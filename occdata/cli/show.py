@@ -6,10 +6,8 @@ import argparse
 
 import numpy as np
 
-from occdata.dataset import ALL_FIELDS, OccDataset
 from occdata.errors import OccDataError
 from occdata.store import Store
-from occdata.viz.draw import sample_figure, write_png
 
 
 def add_parser(sub) -> None:
@@ -51,6 +49,9 @@ def find_frame(store: Store, frame: str, split: str | None) -> int:
 
 def figure_of(store_root: str, index: int, label_set: str | None = None) -> np.ndarray:
     """The picture of store frame ``index`` (no augmentation), RGB uint8."""
+    from occdata.dataset import ALL_FIELDS, OccDataset  # torch: imported only when a picture is drawn
+    from occdata.viz.draw import sample_figure
+
     store = Store(store_root)
     split = str(store.column("split")[index])
     classes = sorted({str(c) for c in store.column("class_name", table="objects")} - {"DontCare"})
@@ -64,6 +65,8 @@ def figure_of(store_root: str, index: int, label_set: str | None = None) -> np.n
 
 def run(args: argparse.Namespace) -> int:
     store = Store(args.store)
+    from occdata.viz.draw import write_png
+
     index = find_frame(store, args.frame, args.split)
     write_png(args.out, figure_of(args.store, index, args.label_set))
     print(f"{args.out}: frame {store.frame_id(index)} ({store.column('split')[index]})")
