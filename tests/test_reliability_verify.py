@@ -217,13 +217,6 @@ CRASHING_FLIPS = {
 }
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=(KeyError, TypeError, ValueError),
-    reason="BUG: Store() / verify_store assume a well-formed manifest: after a single-bit flip in a key or a "
-    "dtype, `occdata verify` dies with an uncaught KeyError / TypeError / ValueError (a traceback naming no "
-    "file) instead of reporting manifest.json (about 5 % of sampled single-bit flips: 94 of 1740).",
-)
 @pytest.mark.parametrize("what", sorted(CRASHING_FLIPS))
 def test_verify_reports_a_malformed_manifest_instead_of_crashing(store, what):
     needle, k, _exc = CRASHING_FLIPS[what]

@@ -41,11 +41,18 @@ def verify_store(
         reads the whole store); checksums alone already find any changed byte.
     progress : called with 1 after each frame (deep check only).
     """
+    manifest = Path(root) / "manifest.json"
     try:
         store = Store(root)
     except StoreError as e:
         return [str(e)]
-    problems = list(store.verify_files())
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as e:
+        # a manifest that parses as JSON but is not what the store wrote (a flipped bit in a key, a dtype)
+        return [f"{manifest}: malformed, the store cannot be opened from it ({type(e).__name__}: {e})"]
+    try:
+        problems = list(store.verify_files())
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
+        return [f"{manifest}: malformed, its file list cannot be checked ({type(e).__name__}: {e})"]
     m = store.manifest
     if len(store) != m.get("n_frames", len(store)):
         problems.append(
