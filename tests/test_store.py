@@ -6,6 +6,7 @@ import json
 import multiprocessing
 import os
 import pickle
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +20,7 @@ from occdata.labels.depth_bins import DepthBins
 from occdata.store import SCHEMA_VERSION, ArraySpec, Codec, Store, StoreWriter
 from occdata.store import manifest as mf
 from occdata.store.schema import schema_json
+from occdata.store.scratch import ScratchPart, write_scratch_part
 from occdata.store.shards import ShardedArray, ZarrArray
 
 REPO = Path(__file__).resolve().parents[1]
@@ -480,6 +482,167 @@ def test_second_writer_refused(tmp_path):
     p.start()
     assert q.get(timeout=60) == "ok"  # released on close
     p.join(60)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# parts written elsewhere, then adopted
+
+
+def _part_files(root: Path, part: str) -> dict[str, str]:
+    """sha256 of every file of a published part but part.json (it records the creation time)."""
+    info = json.loads((root / "gen-0001" / "parts" / part / "part.json").read_text())
+    return {rel: d["sha256"] for rel, d in info["files"].items()}
+
+
+def _scratch_in_process(root: str, part: str, frames: list[int], queue) -> None:
+    try:
+        sp = write_scratch_part(root, part, [record(k) for k in frames], dataset="kitti", durable=False)
+        queue.put(pickle.dumps(sp))
+    except Exception as e:  # pragma: no cover - reported to the test
+        queue.put(repr(e))
+
+
+def test_scratch_part_adopted_equals_write_part(tmp_path):
+    ref = tmp_path / "ref"
+    build(ref, {"train-0000": [0, 1, 2], "val-0000": [3, 4]})
+    root = tmp_path / "s"
+    skipped = [{"split": "val", "frame_id": "000009", "reason": "bad png"}]
+    with StoreWriter(root, "kitti", durable=False) as w:
+        # written in another (spawned) process while this one holds the lock: the lock is not taken
+        ctx = multiprocessing.get_context("spawn")
+        q = ctx.Queue()
+        proc = ctx.Process(target=_scratch_in_process, args=(str(root), "train-0000", [0, 1, 2], q))
+        proc.start()
+        got = q.get(timeout=120)
+        proc.join(60)
+        sp = pickle.loads(got) if isinstance(got, bytes) else pytest.fail(got)
+        assert isinstance(sp, ScratchPart) and (sp.part, sp.n_frames, sp.dataset) == ("train-0000", 3, "kitti")
+        scratch = Path(sp.path)
+        assert scratch.parent == root and scratch.name.startswith(".staging-scratch-train-0000-")
+        assert not w.has_part("train-0000")  # not visible before it is adopted
+        info = w.adopt_part(sp)
+        assert info["part"] == "train-0000" and info["n_frames"] == 3
+        assert w.has_part("train-0000") and not scratch.exists()
+        assert (w.part_path("train-0000") / "part.json").is_file()
+        sp2 = write_scratch_part(
+            root, "val-0000", [record(3, "val"), record(4, "val")], dataset="kitti", skipped=skipped,
+            label_sets={"default": CFG},
+        )  # fmt: skip
+        assert sp2.skipped == tuple(skipped)
+        info = w.adopt_part(sp2, verify_checksums=True)
+        assert info["label_set_keys"] == {"default": CFG.key}
+        assert w.skipped() == skipped
+        w.commit({"default": CFG}, "default")
+    assert not list(root.glob(".staging-*"))
+    for part in ("train-0000", "val-0000"):
+        assert _part_files(root, part) == _part_files(ref, part)  # the bytes of write_part
+    s, r = Store(root), Store(ref)
+    assert len(s) == 5 and s.parts == ["train-0000", "val-0000"] and s.skipped == skipped
+    for i in range(5):
+        for name in s.arrays:
+            np.testing.assert_array_equal(s.read(i, name), r.read(i, name))
+    assert s.verify_files() == []
+
+
+def _corrupt(case: str, sp: ScratchPart) -> None:
+    folder = Path(sp.path)
+    info = json.loads((folder / "part.json").read_text())
+    if case == "no part.json":
+        (folder / "part.json").unlink()
+    elif case == "file missing":
+        (folder / "objects.parquet").unlink()
+    elif case == "file not listed":
+        (folder / "zarr" / "extra.bin").write_bytes(b"x")
+    elif case == "size differs":
+        with open(folder / "frames.parquet", "ab") as f:
+            f.write(b"x")
+    elif case in ("dataset", "schema_version", "part"):
+        info[case] = {"dataset": "waymo", "schema_version": 99, "part": "train-0009"}[case]
+        (folder / "part.json").write_text(json.dumps(info))
+
+
+@pytest.mark.parametrize(
+    "case", ["no part.json", "file missing", "file not listed", "size differs", "dataset", "schema_version", "part"]
+)
+def test_adopt_refuses_a_bad_scratch_part_and_removes_it(tmp_path, case):
+    root = tmp_path / "s"
+    with StoreWriter(root, "kitti", durable=False) as w:
+        sp = write_scratch_part(root, "train-0000", [record(0), record(1)], dataset="kitti", durable=False)
+        _corrupt(case, sp)
+        words = {"no part.json": "no part.json", "dataset": "dataset", "schema_version": "schema_version",
+                 "part": "says part"}.get(case, "listed in part.json|bytes")  # fmt: skip
+        with pytest.raises(StoreError, match=words):
+            w.adopt_part(sp)
+        assert not w.has_part("train-0000") and not Path(sp.path).exists()
+        assert w.parts() == [] and not list(root.glob(".staging-*"))
+
+
+def test_adopt_checks_checksums_when_asked(tmp_path):
+    root = tmp_path / "s"
+    with StoreWriter(root, "kitti", durable=False) as w:
+        sp = write_scratch_part(root, "train-0000", [record(0)], dataset="kitti")
+        shard = next(p for p in (Path(sp.path) / "zarr" / "image").rglob("*") if p.is_file() and p.stat().st_size > 64)
+        data = bytearray(shard.read_bytes())
+        data[-5] ^= 0xFF  # same size: only the checksum tells
+        shard.write_bytes(bytes(data))
+        with pytest.raises(StoreError, match="sha256"):
+            w.adopt_part(sp, verify_checksums=True)
+        assert not w.has_part("train-0000")
+
+
+def test_adopt_refuses_published_parts_foreign_folders_and_other_objects(tmp_path):
+    root, other = tmp_path / "s", tmp_path / "other"
+    with StoreWriter(root, "kitti", durable=False) as w:
+        w.write_part("train-0000", [record(0)])
+        sp = write_scratch_part(root, "train-0000", [record(1)], dataset="kitti", durable=False)
+        with pytest.raises(StoreError, match="published already"):
+            w.adopt_part(sp)
+        assert not Path(sp.path).exists()
+        assert w.part_info("train-0000")["frame_ids"] == ["000000"]  # the published part is untouched
+        with StoreWriter(other, "kitti", durable=False):
+            foreign = write_scratch_part(other, "train-0001", [record(1)], dataset="kitti", durable=False)
+        with pytest.raises(StoreError, match="not a scratch folder of"):
+            w.adopt_part(foreign)
+        assert Path(foreign.path).is_dir()  # another store's folder is left alone
+        with pytest.raises(StoreError, match="takes a ScratchPart"):
+            w.adopt_part({"part": "train-0001", "path": foreign.path})
+        gone = write_scratch_part(root, "train-0002", [record(2)], dataset="kitti", durable=False)
+        shutil.rmtree(gone.path)
+        with pytest.raises(StoreError, match="is gone"):
+            w.adopt_part(gone)
+    with pytest.raises(StoreError, match="closed"):
+        w.adopt_part(sp)
+
+
+def test_write_scratch_part_failure_and_leftovers(tmp_path):
+    root = tmp_path / "s"
+    (tmp_path / "x").mkdir()
+    (tmp_path / "x" / "notes.txt").write_text("not a store")
+    with pytest.raises(StoreError, match="not a store's folder"):
+        write_scratch_part(tmp_path / "x", "train-0000", [record(0)], dataset="kitti")
+    with pytest.raises(StoreError, match="not a store's folder"):
+        write_scratch_part(tmp_path / "missing", "train-0000", [record(0)], dataset="kitti")
+    assert os.listdir(tmp_path / "x") == ["notes.txt"]
+    bad = record(1)
+    bad["arrays"]["points"] = bad["arrays"]["points"].astype(np.float64)
+    with StoreWriter(root, "kitti", durable=False) as w:
+        with pytest.raises(StoreError, match="dtype float64, its spec says float32"):
+            write_scratch_part(root, "train-0000", [record(0), bad], dataset="kitti")
+        assert not list(root.glob(".staging-*"))  # nothing half-written left
+        with pytest.raises(StoreError, match="not a valid part name"):
+            write_scratch_part(root, "../x", [record(0)], dataset="kitti")
+        kept = write_scratch_part(root, "train-0001", [record(0)], dataset="kitti", durable=False)
+        dropped = write_scratch_part(root, "train-0002", [record(1)], dataset="kitti", durable=False)
+        w.adopt_part(kept)
+        assert w.remove_scratch() == [Path(dropped.path).name]  # what nobody adopted
+        assert not list(root.glob(".staging-*"))
+        crashed = write_scratch_part(root, "train-0003", [record(2)], dataset="kitti", durable=False)
+    # a run that crashed before adopting: its scratch part goes when the next writer opens
+    half = root / ".staging-scratch-train-0004-999-dead"
+    (half / "zarr").mkdir(parents=True)
+    with StoreWriter(root, "kitti", durable=False) as w:
+        assert not Path(crashed.path).exists() and not half.exists()
+        assert w.parts() == ["train-0001"]
 
 
 # ---------------------------------------------------------------------------------------------------------

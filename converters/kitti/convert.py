@@ -1,26 +1,43 @@
 """``occdata convert kitti``: a KITTI 3D object root -> a store.
 
-Frames are independent: worker processes turn frames into records (:mod:`.records`), the main process
-writes them into the store part by part (each part published atomically), so an interrupted conversion
-resumes at the first unpublished part and a finished one is not redone.
+The frames are planned into parts (:func:`plan_parts`: ``<split>-NNNN``, ``frames_per_part`` frames each).
+A part is one task (:func:`convert_part`), run in this process or in a worker process
+(:func:`occdata.converters.parallel.run_tasks`): it turns its frames into records (:mod:`.records`) and
+writes the part, checked against the schema, into a scratch folder of the store
+(:func:`occdata.store.scratch.write_scratch_part`); only a small summary comes back (the scratch part, the
+frames written, the frames skipped, or the bad file as data: path, reason, line). The process holding the
+store's :class:`~occdata.store.StoreWriter` adopts the parts in plan order as they finish (one atomic rename
+each, :meth:`~occdata.store.StoreWriter.adopt_part`), the progress bar moving per frame, and commits once
+at the end. So the work that used to be serial in the main process (encoding and writing the arrays) runs
+in the workers too, and a crash costs at most the parts in flight.
+
+A published part is never redone: an interrupted conversion resumes at the parts not yet published (each
+checked against the plan: same frames, same label configuration and image format), and a finished store is
+left as it is. Without ``skip_bad`` the first bad file (in plan order) stops the conversion with an
+:class:`InputError` naming the file and line, nothing of its part is published, and nothing is committed;
+with it, bad frames are left out and recorded in the manifest's ``skipped`` list. Scratch parts nobody
+adopted are removed at the end of the run, or by the next writer after a crash.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Iterator
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from occdata.converters.kitti.layout import SPLITS, KittiEntry, available_splits, find_frames
 from occdata.converters.kitti.records import frame_record
+from occdata.converters.parallel import run_tasks
 from occdata.errors import InputError, OccDataError
 from occdata.labels import LabelConfig
 from occdata.progress import progress_bar
 from occdata.store import StoreWriter
+from occdata.store.scratch import write_scratch_part
 
-DEFAULT_FRAMES_PER_PART = 128
+DEFAULT_FRAMES_PER_PART = 64
+"""Frames per part: a crash or a bad file costs at most this many frames per worker; about 64 x 3.5 MB of
+records are held by a worker while it writes its part."""
 
 
 @dataclass
@@ -74,27 +91,54 @@ def plan_parts(entries: list[KittiEntry], frames_per_part: int) -> list[tuple[st
     return parts
 
 
-def _convert_one(
-    args: tuple[KittiEntry, dict[str, LabelConfig], str, bool],
-) -> tuple[KittiEntry, dict | None, tuple[str, str, int | None] | None]:
-    entry, label_sets, image_format, skip_bad = args
-    try:
-        return entry, frame_record(entry, label_sets, image_format), None
-    except InputError as e:
-        # returned, not raised: an InputError does not survive pickling back from a worker process
-        # (its __init__ takes (path, message, line)), which broke the pool instead of reporting the file
-        return entry, None, (e.path, e.reason, e.line)
+def convert_part(
+    name: str,
+    entries: list[KittiEntry],
+    label_sets: dict[str, LabelConfig],
+    image_format: str,
+    skip_bad: bool,
+    store_root: str,
+    progress: Callable[[int], object] | None = None,
+) -> dict:
+    """Convert the frames of one part and write the part into a scratch folder of the store.
 
+    Runs in the process holding the store's writer or in a worker process (anything that sees
+    ``store_root``). Bad input is returned, not raised, so that it reaches the main process intact.
 
-def _records(
-    jobs: list[tuple[KittiEntry, dict, str, bool]], workers: int
-) -> Iterator[tuple[KittiEntry, dict | None, tuple[str, str, int | None] | None]]:
-    if workers <= 1:
-        yield from map(_convert_one, jobs)
-        return
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        # bounded look-ahead: results are big (images, grids), keep only a few per worker in flight
-        yield from pool.map(_convert_one, jobs, chunksize=1)
+    Parameters
+    ----------
+    name, entries : the part and its frames (from :func:`plan_parts`).
+    label_sets, image_format : what the records hold (:func:`.records.frame_record`).
+    skip_bad : leave bad frames out (else the first bad frame fails the part, and nothing is written).
+    store_root : the store's folder (absolute path).
+    progress : called with 1 after each frame (converted or not).
+
+    Returns
+    -------
+    dict with ``part``, ``scratch`` (the :class:`~occdata.store.scratch.ScratchPart` to adopt; None if the
+    part failed), ``n_frames`` (frames written), ``skipped`` (frames left out, with reasons) and ``error``
+    (None, or the bad file as ``(path, reason, line)``).
+    """
+    out = {"part": name, "scratch": None, "n_frames": 0, "skipped": [], "error": None}
+    records = []
+    for entry in entries:
+        try:
+            records.append(frame_record(entry, label_sets, image_format))
+        except InputError as e:
+            # data, not a raised InputError: the summary crosses the process boundary as plain values
+            if not skip_bad:
+                out["error"] = (e.path, e.reason, e.line)
+                return out
+            reason = str(InputError(e.path, e.reason, e.line))
+            out["skipped"].append({"split": entry.split, "frame_id": entry.frame_id, "reason": reason})
+        finally:
+            if progress is not None:
+                progress(1)
+    out["scratch"] = write_scratch_part(
+        store_root, name, records, dataset="kitti", skipped=out["skipped"], label_sets=label_sets
+    )
+    out["n_frames"] = len(records)
+    return out
 
 
 def convert_kitti(
@@ -120,11 +164,11 @@ def convert_kitti(
     splits : which splits (default: every split whose folder exists).
     label_config : the label set to make (default: the paper's KITTI setting).
     label_set : its name in the store.
-    workers : processes converting frames.
+    workers : processes converting parts (1: this process; each worker converts and writes whole parts).
     overwrite : replace an existing store (the old one stays readable until the new one commits).
     skip_bad : convert the rest when a frame's files are bad, and record the skipped frames in the manifest.
     image_format : "raw" (decoded pixels, compressed) or "png" (the original bytes).
-    frames_per_part : frames per atomically published part.
+    frames_per_part : frames per atomically published part (a task of one worker).
     progress : show a progress bar on stderr.
     """
     config = label_config or LabelConfig.paper_default("kitti")
@@ -149,24 +193,24 @@ def convert_kitti(
         if not todo and _is_committed(writer):
             return report  # a finished store: nothing to write, nothing to commit
         skipped_before = writer.skipped() if hasattr(writer, "skipped") else []
+        store = os.path.abspath(writer.root)  # tasks may run in other processes
+        jobs = [(name, items, label_sets, image_format, skip_bad, store) for name, items in todo]
         total = sum(len(items) for _, items in todo)
-        with progress_bar(total=total, unit="frame", desc="convert kitti", enabled=progress) as bar:
-            for name, items in todo:
-                jobs = [(e, label_sets, image_format, skip_bad) for e in items]
-                records, part_skipped = [], []
-                for entry, record, error in _records(jobs, workers):
-                    bar.update(1)
-                    if error is not None:
-                        if not skip_bad:
-                            raise InputError(*error)
-                        reason = str(InputError(*error))
-                        part_skipped.append({"split": entry.split, "frame_id": entry.frame_id, "reason": reason})
-                        continue
-                    records.append(record)
-                writer.write_part(name, records, skipped=part_skipped, label_sets=label_sets)
-                report.skipped += part_skipped
-                report.parts_written += 1
-                report.frames_written += len(records)
+        results = None
+        try:
+            with progress_bar(total=total, unit="frame", desc="convert kitti", enabled=progress) as bar:
+                results = run_tasks(convert_part, jobs, workers=workers, bar=bar, ordered=True)
+                for _, result in results:
+                    if result["error"] is not None:
+                        raise InputError(*result["error"])
+                    writer.adopt_part(result["scratch"])
+                    report.skipped += result["skipped"]
+                    report.parts_written += 1
+                    report.frames_written += result["n_frames"]
+        finally:
+            if results is not None:
+                results.close()  # cancel the parts not started, wait for the running ones
+            writer.remove_scratch()  # the parts converted but not adopted (after an error)
         writer.commit(
             label_sets=label_sets,
             default_label_set=label_set,
@@ -224,7 +268,7 @@ def _check_reused_part(
     must be those of the asked image format and label grid.
     """
     info = writer.part_info(name)
-    where = writer.parts_dir / name / "part.json"
+    where = writer.part_path(name) / "part.json"
     held = set(info.get("frame_ids", []))
     skipped = {s.get("frame_id") for s in info.get("skipped", []) if s.get("split") == items[0].split}
     want = {e.frame_id for e in items}

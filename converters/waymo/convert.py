@@ -2,15 +2,16 @@
 
 Segments are independent: ONE PART PER SEGMENT, named ``<split>-<segment>`` (e.g.
 ``train-10023947602400723454_1120_000_1140_000``). A segment is converted by :func:`convert_segment`, which can
-run in this process, in a worker process (``workers``) or as a dask.distributed task (``dask``): it reads the
-segment, makes its records and writes its part into a private scratch store ``STORE/.staging-waymo-*`` with
-the ordinary :meth:`StoreWriter.write_part` (so the part is checked against the schema where it is made), and
-returns a small summary. The process holding the store's :class:`StoreWriter` then publishes the part with
-one atomic rename into its generation (the scratch folder is on the store's file system, so a task on another
-machine that shares it writes its bytes there directly: no frame travels back through dask), and one final
+run in this process, in a worker process (``workers``) or as a dask.distributed task (``dask``), all through
+:func:`occdata.converters.parallel.run_tasks`: it reads the segment, makes its records and writes its part
+into a private scratch folder of the store with :func:`occdata.store.scratch.write_scratch_part` (so the part
+is checked against the schema where it is made), and returns a small summary. The process holding the store's
+:class:`StoreWriter` then adopts the part (:meth:`StoreWriter.adopt_part`: checked, then one atomic rename
+into its generation; the scratch folder is on the store's file system, so a task on another machine that
+shares it writes its bytes there directly: no frame travels back through dask), and one final
 :meth:`StoreWriter.commit` writes the tables and the manifest. A part published is never redone: an
-interrupted conversion resumes at the first unpublished segment. Scratch folders of crashed runs are removed
-by the next writer (they are staging leftovers).
+interrupted conversion resumes at the first unpublished segment. Scratch parts nobody adopted are removed at
+the end of the run, or by the next writer after a crash (they are staging leftovers).
 
 Frames kept: every ``sample_interval``-th frame of a training segment (frame index % N == 0; ``one_third``
 is N = 3; the index is the record order of a v1 file, the timestamp order of v2), every
@@ -29,24 +30,22 @@ retried by the next run).
 from __future__ import annotations
 
 import math
-import multiprocessing
 import os
-import queue as queue_module
 import re
 import time
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import pyarrow.parquet as pq
 
-from occdata.errors import InputError, OccDataError, StoreError
+from occdata.converters.parallel import run_tasks
+from occdata.errors import InputError, OccDataError
 from occdata.labels import LabelConfig
 from occdata.progress import progress_bar
 from occdata.store import StoreWriter
-from occdata.store.atomic import STAGING_PREFIX, fsync_dir, publish_dir, remove_tree, staging_name
+from occdata.store.scratch import write_scratch_part
 
 from .model import Source, WaymoFrame
 from .records import STORE_SPECS, RecordOptions, SegmentContext, conversion_key, frame_id_of, frame_record
@@ -66,9 +65,6 @@ __all__ = [
 
 SPLIT_FOLDERS = {"training": "train", "validation": "val", "testing": "test"}
 """Waymo's split folders -> the store's split names."""
-
-SCRATCH_PREFIX = "waymo-"
-"""Scratch stores are ``STORE/.staging-waymo-<part>-<pid>-<random>``."""
 
 
 @dataclass(frozen=True)
@@ -260,33 +256,34 @@ def convert_segment(
     task: SegmentTask,
     options: RecordOptions,
     label_sets: dict[str, LabelConfig],
-    scratch_parent: str | os.PathLike,
+    store_root: str | os.PathLike,
     skip_bad: bool = False,
     conversion: str = "",
     progress: Callable[[int], None] | None = None,
     durable: bool = True,
     single_thread: bool = False,
 ) -> dict:
-    """Convert one segment and write its part into a new scratch store under ``scratch_parent``.
+    """Convert one segment and write its part into a scratch folder of the store at ``store_root``.
 
-    Runs anywhere that sees ``scratch_parent`` (worker process, dask task on another machine). Nothing is
-    raised for bad input (an InputError does not survive pickling): the summary says what went wrong.
+    Runs anywhere that sees ``store_root`` at the same path (worker process, dask task on another machine).
+    Nothing is raised for bad input: the summary says what went wrong, as plain values.
 
     Parameters
     ----------
     task : the segment.
     options, label_sets : what the records hold (:func:`.records.frame_record`).
-    scratch_parent : the store folder: the scratch store is made inside it, on the same file system.
+    store_root : the store folder: the scratch part is written inside it, on the same file system
+        (:func:`occdata.store.scratch.write_scratch_part`).
     skip_bad : leave bad frames out (else the first bad frame fails the segment).
     conversion : the conversion key recorded in the frames table.
     progress : called with 1 after each kept frame (converted or skipped).
-    durable : fsync the part (the publishing rename is fsynced by the caller).
+    durable : fsync the part (the adopting rename is fsynced by the writer).
     single_thread : OpenCV on one thread (worker processes: one segment per core).
 
     Returns
     -------
-    dict with ``part``, ``split``, ``segment``, ``part_dir`` (the written part, to publish; None when the
-    segment failed), ``scratch`` (the scratch store, to remove), ``n_frames`` (frames written), ``n_seen``
+    dict with ``part``, ``split``, ``segment``, ``scratch`` (the :class:`~occdata.store.scratch.ScratchPart`
+    to adopt; None when the segment failed), ``n_frames`` (frames written), ``n_seen``
     (kept frames looked at), ``skipped`` (bad frames left out), ``error`` (None, or ``{"path", "line",
     "reason"}`` for a failed segment), ``segment_error`` (True when the segment as a whole was bad).
     """
@@ -296,7 +293,6 @@ def convert_segment(
         "part": task.part,
         "split": task.split,
         "segment": task.segment,
-        "part_dir": None,
         "scratch": None,
         "n_frames": 0,
         "n_seen": 0,
@@ -345,108 +341,19 @@ def convert_segment(
         out["error"] = _error_summary(task, e, None)
         out["segment_error"] = True
         return out
-    scratch = Path(scratch_parent) / staging_name(f"{SCRATCH_PREFIX}{task.part}")
-    out["scratch"] = os.fspath(scratch)
-    try:
-        with StoreWriter(scratch, dataset="waymo", durable=durable, specs=STORE_SPECS) as w:
-            w.write_part(task.part, records, skipped=out["skipped"])
-            out["part_dir"] = os.fspath(w.parts_dir / task.part)
-    except BaseException:
-        remove_tree(scratch)
-        raise
+    out["scratch"] = write_scratch_part(
+        store_root,
+        task.part,
+        records,
+        dataset="waymo",
+        specs=STORE_SPECS,
+        skipped=out["skipped"],
+        label_sets=label_sets,
+        durable=durable,
+    )
     out["n_frames"] = len(records)
     out["seconds"] = time.perf_counter() - t0
     return out
-
-
-# ----------------------------------------------------------------------------------------------------------
-# Running segments: here, in worker processes, on dask.distributed
-
-_WORKER_QUEUE = None
-
-
-def _init_worker(q) -> None:
-    global _WORKER_QUEUE
-    _WORKER_QUEUE = q
-    cv2.setNumThreads(1)
-
-
-def _queue_progress(n: int) -> None:
-    if _WORKER_QUEUE is not None:
-        _WORKER_QUEUE.put(n)
-
-
-def _pool_task(args: tuple) -> dict:
-    return convert_segment(*args, progress=_queue_progress, single_thread=True)
-
-
-def _run_serial(jobs: list[tuple], bar) -> Iterator[dict]:
-    for job in jobs:
-        yield convert_segment(*job, progress=bar.update)
-
-
-def _run_processes(jobs: list[tuple], workers: int, bar) -> Iterator[dict]:
-    ctx = multiprocessing.get_context(
-        "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
-    )
-    q = ctx.Queue()
-
-    def drain() -> None:
-        while True:
-            try:
-                bar.update(q.get_nowait())
-            except queue_module.Empty:
-                return
-
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(q,)) as pool:
-        pending = {pool.submit(_pool_task, job) for job in jobs}
-        try:
-            while pending:
-                done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-                drain()
-                for fut in done:
-                    yield fut.result()
-            drain()
-        finally:
-            for fut in pending:
-                fut.cancel()
-
-
-def _run_dask(jobs: list[tuple], address: str, workers: int, bar, processes: bool) -> Iterator[dict]:
-    try:
-        from distributed import Client, LocalCluster, as_completed
-    except ImportError as e:  # pragma: no cover - the 'dask' extra is optional
-        raise OccDataError(f"--dask needs the 'dask' extra (dask and distributed): {e}") from None
-    cluster = None
-    if address == "local":
-        cluster = LocalCluster(
-            n_workers=max(1, workers), threads_per_worker=1, processes=processes, dashboard_address=None
-        )
-        client = Client(cluster)
-    else:
-        client = Client(address)
-    futures = []
-    try:
-        for job in jobs:
-            futures.append(
-                client.submit(
-                    convert_segment,
-                    *job,
-                    single_thread=True,
-                    key=f"occdata-waymo-{job[0].part}-{os.getpid()}-{time.monotonic_ns()}",
-                    pure=False,
-                    retries=0,
-                )
-            )
-        for fut in as_completed(futures):
-            result = fut.result()
-            bar.update(result["n_seen"])
-            yield result
-    finally:
-        client.cancel(futures)
-        client.close()
-        if cluster is not None:
-            cluster.close()
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -484,31 +391,13 @@ def _check_reused_part(writer: StoreWriter, task: SegmentTask, key: str) -> None
     info = writer.part_info(task.part)
     if not info.get("n_frames"):
         return
-    path = writer.parts_dir / task.part / "frames.parquet"
+    path = writer.part_path(task.part) / "frames.parquet"
     held = set(pq.read_table(path, columns=["conversion"]).column(0).to_pylist())
     if held != {key}:
         raise OccDataError(
             f"{path}: the published part {task.part!r} was converted with other options, label sets or "
             "frame sampling than this run asks; use --overwrite to start again"
         )
-
-
-def _publish(writer: StoreWriter, result: dict) -> None:
-    """Move a finished part from its scratch store into the writer's generation (one atomic rename)."""
-    src = Path(result["part_dir"])
-    dst = writer.parts_dir / result["part"]
-    if not src.is_dir():
-        raise StoreError(
-            f"the part {result['part']!r} written at {src} is gone (is the store's folder shared by every worker?)"
-        )
-    publish_dir(src, dst, durable=False)
-    if writer.durable:
-        fsync_dir(dst.parent)
-
-
-def _remove_scratch(store_root: Path) -> None:
-    for p in store_root.glob(f"{STAGING_PREFIX}{SCRATCH_PREFIX}*"):
-        remove_tree(p)
 
 
 def convert_waymo(
@@ -591,13 +480,17 @@ def convert_waymo(
         results = None
         try:
             with progress_bar(total=total, unit="frame", desc="convert waymo", enabled=progress) as bar:
-                if dask:
-                    results = _run_dask(jobs, dask, workers, bar, dask_processes)
-                elif workers > 1 and len(jobs) > 1:
-                    results = _run_processes(jobs, workers, bar)
-                else:
-                    results = _run_serial(jobs, bar)
-                for result in results:
+                results = run_tasks(
+                    convert_segment,
+                    jobs,
+                    workers=workers,
+                    bar=bar,
+                    dask=dask,
+                    dask_processes=dask_processes,
+                    count=lambda result: result["n_seen"],
+                    name=lambda job: f"waymo-{job[0].part}",
+                )
+                for _, result in results:
                     if result["error"] is not None:
                         err = result["error"]
                         if not skip_bad:
@@ -612,8 +505,7 @@ def convert_waymo(
                         )
                         report.segments_skipped += 1
                         continue
-                    _publish(writer, result)
-                    remove_tree(result["scratch"])
+                    writer.adopt_part(result["scratch"])
                     report.parts_written += 1
                     report.frames_written += result["n_frames"]
                     report.segments.append(
@@ -623,10 +515,10 @@ def convert_waymo(
         finally:
             if results is not None:
                 # stop the runner first: cancel what has not started, wait for the worker processes' running
-                # segments (dask cannot interrupt a running task: its scratch store is left for the next
-                # writer to remove), then remove every scratch store of this run
+                # segments (dask cannot interrupt a running task: its scratch part is left for the next
+                # writer to remove), then remove every scratch part of this run nobody adopted
                 results.close()
-            _remove_scratch(store_root)
+            writer.remove_scratch()
         report.skipped += segment_skips
         if not writer.parts():
             raise InputError(

@@ -9,6 +9,8 @@ one of two primitives:
   (refused if that name exists), then fsync the parent.
 
 Both rely on POSIX rename being atomic within one file system: staging folders always live inside the store.
+Scratch parts (:mod:`occdata.store.scratch`) are staging folders too (``.staging-scratch-*`` in the store's
+folder), published by the same rename.
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ from occdata.errors import StoreError
 STAGING_PREFIX = ".staging-"
 TRASH_PREFIX = ".trash-"
 TEMP_PREFIX = ".tmp-"
+SCRATCH_PREFIX = STAGING_PREFIX + "scratch-"
+"""Scratch parts: ``STORE/.staging-scratch-<part>-<pid>-<random>`` (:mod:`occdata.store.scratch`)."""
 
 
 def staging_name(what: str) -> str:

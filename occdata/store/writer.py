@@ -10,6 +10,14 @@ replaces ``manifest.json`` atomically: readers see the old store or the new one,
 ``overwrite=True`` builds the new store in a new generation folder beside the old one; the old store stays
 readable until the new one commits, and its folder is removed right after. ``overwrite=False`` continues the
 store as it is: a committed store gets more parts (and a new commit), an uncommitted one is resumed.
+
+Parts written elsewhere, then adopted (:mod:`occdata.store.scratch`): a worker process or a dask task that
+sees the store's file system writes a complete part with :func:`~occdata.store.scratch.write_scratch_part`
+into a private scratch folder inside the store (``STORE/.staging-scratch-*``), without the lock, and hands
+back a small :class:`~occdata.store.scratch.ScratchPart`; the lock holder's :meth:`StoreWriter.adopt_part`
+checks it and publishes it with one atomic rename into the current generation. Scratch folders nobody
+adopted (a crashed or interrupted run) are staging leftovers: the next writer removes them when it opens,
+and :meth:`StoreWriter.remove_scratch` removes them at the end of a run.
 """
 
 from __future__ import annotations
@@ -22,6 +30,7 @@ import sys
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow as pa
@@ -32,9 +41,12 @@ from occdata.labels.config import LabelConfig
 from occdata.store import manifest as mf
 from occdata.store.arrays import open_group, write_arrays
 from occdata.store.atomic import (
+    SCRATCH_PREFIX,
     atomic_symlink,
     atomic_write_json,
     file_digests,
+    fsync_dir,
+    fsync_tree,
     publish_dir,
     remove_leftovers,
     remove_tree,
@@ -53,6 +65,9 @@ from occdata.store.tables import (
     with_columns_first,
     write_table,
 )
+
+if TYPE_CHECKING:
+    from occdata.store.scratch import ScratchPart
 
 FrameRecord = (
     Mapping  # {"frame": row, "calibration": row, "objects": columns or Table, "arrays": name -> array}
@@ -109,7 +124,9 @@ class StoreWriter:
     Notes
     -----
     :meth:`write_part` may run in threads, or in processes forked from the one holding the writer (they share
-    its lock); :meth:`commit` must run in the process that created the writer.
+    its lock); :meth:`commit` must run in the process that created the writer. Any other process or dask task
+    writes parts with :func:`~occdata.store.scratch.write_scratch_part`, and the writer adopts them
+    (:meth:`adopt_part`).
     """
 
     def __init__(
@@ -130,7 +147,7 @@ class StoreWriter:
         self._pid = os.getpid()
         if self.root.exists() and not self.root.is_dir():
             raise StoreError(f"cannot write a store at {self.root}: it is a file")
-        if self.root.is_dir() and not _looks_like_store(self.root):
+        if self.root.is_dir() and not looks_like_store(self.root):
             raise StoreError(
                 f"cannot write a store at {self.root}: the folder exists and is not a store (no "
                 "manifest.json, "
@@ -194,6 +211,10 @@ class StoreWriter:
         mf.check_part_name(part_name)
         return (self.parts_dir / part_name / mf.PART_JSON).is_file()
 
+    def part_path(self, part_name: str) -> Path:
+        """The folder of part ``part_name`` in this writer's generation (to read a published part's files)."""
+        return self.parts_dir / mf.check_part_name(part_name)
+
     def part_info(self, part_name: str) -> dict:
         """The ``part.json`` of a published part."""
         return mf.read_json(self.parts_dir / mf.check_part_name(part_name) / mf.PART_JSON, "part description")
@@ -254,108 +275,114 @@ class StoreWriter:
         staging.mkdir()
         try:
             keys = {name: config.key for name, config in (label_sets or {}).items()}
-            info = self._write_part_files(staging, part_name, list(frames), lookup, list(skipped), keys)
+            info = write_part_files(staging, part_name, list(frames), self.dataset, lookup, list(skipped), keys)
             publish_dir(staging, final, durable=self.durable)
         except BaseException:
             remove_tree(staging)
             raise
         return info
 
-    def _write_part_files(
-        self,
-        staging: Path,
-        part_name: str,
-        frames: list,
-        lookup: SpecTable,
-        skipped: list,
-        label_set_keys: dict[str, str] | None = None,
-    ) -> dict:
-        where = f"part {part_name!r}"
-        for k, rec in enumerate(frames):
-            if not isinstance(rec, Mapping) or not {"frame", "arrays"} <= set(rec) or set(rec) - _RECORD_KEYS:
-                got = sorted(rec) if isinstance(rec, Mapping) else type(rec).__name__
-                raise StoreError(
-                    f"{where}, frame {k}: a FrameRecord is a dict with keys frame, calibration, "
-                    f"objects, arrays; got {got}"
-                )
-        n = len(frames)
-        frame_ids = [str(rec["frame"].get("frame_id", "")) for rec in frames]
-        # tables ---------------------------------------------------------------------------------
-        book = {
-            "part": pa.array([part_name] * n, type=pa.string()),
-            "index_in_part": pa.array(np.arange(n, dtype=np.int32)),
-        }
-        frames_t = with_columns_first(table_from_rows([rec["frame"] for rec in frames], where), book)
-        calib_rows = [dict(rec.get("calibration") or {}) for rec in frames]
-        for fid, row in zip(frame_ids, calib_rows, strict=True):
-            row.setdefault("frame_id", fid)
-        calib_t = with_columns_first(table_from_rows(calib_rows, where), book) if n else pa.table({})
-        object_tables = []
-        for k, rec in enumerate(frames):
-            t = table_from_columns(rec.get("objects"), f"{where}, frame {k} ({frame_ids[k]})")
-            m = t.num_rows
-            if "frame_id" not in t.column_names:
-                t = t.append_column("frame_id", pa.array([frame_ids[k]] * m, type=pa.string()))
-            t = with_columns_first(
-                t,
-                {
-                    "part": pa.array([part_name] * m, type=pa.string()),
-                    "index_in_part": pa.array(np.full(m, k, dtype=np.int32)),
-                },
+    def adopt_part(self, scratch: ScratchPart, verify_checksums: bool = False) -> dict:
+        """Publish a part written by :func:`~occdata.store.scratch.write_scratch_part` (one atomic rename).
+
+        The part is checked first: its folder is a scratch folder of this store, ``part.json`` is there and
+        names this part, the current schema version and this writer's dataset, and the files on disk are
+        exactly those ``part.json`` lists, each of its listed size (and sha256, with ``verify_checksums``).
+        Then it is renamed into the writer's generation, where :meth:`has_part` sees it. A scratch part that
+        fails the checks is removed (it is of this store, and only the lock holder adopts).
+
+        Parameters
+        ----------
+        scratch : what ``write_scratch_part`` returned (it may come from another process or machine).
+        verify_checksums : also hash every file against ``part.json`` (reads the whole part once).
+
+        Returns
+        -------
+        The part's description (its part.json).
+
+        Raises
+        ------
+        StoreError
+            The folder is not a scratch folder of this store (it is left alone), is gone (a worker that does
+            not see the store's folder at the same path), or fails a check; the part is published already.
+        """
+        self._check_open()
+        from occdata.store.scratch import ScratchPart
+
+        if not isinstance(scratch, ScratchPart):
+            raise StoreError(
+                f"adopt_part() takes a ScratchPart (from write_scratch_part), got {type(scratch).__name__}"
             )
-            object_tables.append(t)
-        objects_t = concat(object_tables, where) if object_tables else pa.table({})
-        tables = {}
-        for name, t in (("frames", frames_t), ("calibration", calib_t), ("objects", objects_t)):
-            if n:
-                t = conform_table(t, name, self.dataset, where)
-                check_table(t, name, self.dataset, where, skip=_PART_TABLE_SKIP)
-            tables[name] = t
-            write_table(t, staging / mf.TABLE_FILES[name])
-        # arrays ---------------------------------------------------------------------------------
-        names = sorted(frames[0]["arrays"]) if n else []
-        for k, rec in enumerate(frames):
-            if sorted(rec["arrays"]) != names:
-                raise StoreError(
-                    f"{where}, frame {k} ({frame_ids[k]}): arrays {sorted(rec['arrays'])} differ from frame "
-                    "0's "
-                    f"{names}; every frame of a part has the same arrays"
-                )
-        arrays = {}
-        for name in names:
-            spec = lookup(name, where)
-            arrays[name] = (
-                spec,
-                [
-                    spec.check(rec["arrays"][name], f"{where}, frame {k} ({frame_ids[k]})")
-                    for k, rec in enumerate(frames)
-                ],
+        name = mf.check_part_name(scratch.part)
+        src = Path(scratch.path)
+        where = f"the scratch part {name!r} at {src}"
+        if (
+            not src.is_absolute()
+            or os.path.realpath(src.parent) != os.path.realpath(self.root)
+            or not src.name.startswith(SCRATCH_PREFIX)
+        ):
+            raise StoreError(
+                f"{where} is not a scratch folder of {self.root}; write it with write_scratch_part({self.root}, ...)"
             )
-        zarr_dir = staging / mf.ZARR_DIR
-        group = open_group(zarr_dir, mode="w")
-        group.attrs["occdata"] = {"part": part_name, "schema_version": mf.SCHEMA_VERSION}
-        group.require_group("labels")
-        descs = write_arrays(group, arrays, where) if arrays else {}
-        check_arrays(descs, where)
-        counts = {"frames": n, "objects": tables["objects"].num_rows}
-        splits = _value_counts(tables["frames"], "split") if n else {}
-        info = {
-            "schema_version": mf.SCHEMA_VERSION,
-            "part": part_name,
-            "dataset": self.dataset,
-            "n_frames": n,
-            "frame_ids": frame_ids,
-            "splits": splits,
-            "counts": counts,
-            "arrays": descs,
-            "label_sets": sorted({lab[0] for a in descs if (lab := label_array_name(a))}),
-            "label_set_keys": dict(label_set_keys or {}),
-            "skipped": _dedupe([dict(s) for s in skipped]),
-            "created": creation_info(),
-        }
-        info["files"] = file_digests(staging)
-        atomic_write_json(staging / mf.PART_JSON, info, durable=False)  # publish_dir fsyncs the folder
+        try:
+            if not src.is_dir():
+                raise StoreError(f"{where} is gone (does every worker see the store's folder at the same path?)")
+            info = self._check_scratch(src, name, where, verify_checksums)
+            if self.has_part(name):
+                raise StoreError(f"part {name!r} of {self.root} is published already; check has_part() first")
+            if self.durable and not scratch.durable:
+                fsync_tree(src)
+            publish_dir(src, self.parts_dir / name, durable=False)  # fsynced already: the rename only
+        except BaseException:
+            remove_tree(src)
+            raise
+        if self.durable:
+            fsync_dir(self.parts_dir)
         return info
+
+    def _check_scratch(self, src: Path, name: str, where: str, verify_checksums: bool) -> dict:
+        if not (src / mf.PART_JSON).is_file():
+            raise StoreError(f"{where} has no {mf.PART_JSON}: it was not written completely")
+        info = mf.read_json(src / mf.PART_JSON, "part description")
+        for key, want in (("part", name), ("schema_version", mf.SCHEMA_VERSION), ("dataset", self.dataset)):
+            if info.get(key) != want:
+                raise StoreError(f"{where}: its {mf.PART_JSON} says {key} {info.get(key)!r}, expected {want!r}")
+        listed = info.get("files")
+        if not isinstance(listed, dict):
+            raise StoreError(f"{where}: its {mf.PART_JSON} lists no files")
+        on_disk = {}
+        for dirpath, _dirnames, filenames in os.walk(src):
+            for f in filenames:
+                p = Path(dirpath) / f
+                on_disk[p.relative_to(src).as_posix()] = p
+        on_disk.pop(mf.PART_JSON)
+        missing = sorted(set(listed) - set(on_disk))
+        unlisted = sorted(set(on_disk) - set(listed))
+        if missing or unlisted:
+            raise StoreError(
+                f"{where}: files listed in {mf.PART_JSON} are missing ({', '.join(missing[:3]) or 'none'}) or "
+                f"files are not listed ({', '.join(unlisted[:3]) or 'none'})"
+            )
+        for rel, d in sorted(listed.items()):
+            size = on_disk[rel].stat().st_size
+            if size != d.get("bytes"):
+                raise StoreError(f"{where}: {rel} has {size} bytes, {mf.PART_JSON} says {d.get('bytes')}")
+            if verify_checksums and sha256_file(on_disk[rel]) != d.get("sha256"):
+                raise StoreError(f"{where}: {rel} does not match its sha256 in {mf.PART_JSON}")
+        return info
+
+    def remove_scratch(self) -> list[str]:
+        """Remove every scratch part of this store nobody adopted (a run's end, or its failure).
+
+        Only the lock holder may: the scratch folders are of tasks it started. Returns the names removed.
+        """
+        self._check_open()
+        removed = []
+        for p in sorted(self.root.iterdir()):
+            if p.name.startswith(SCRATCH_PREFIX):
+                remove_tree(p)
+                removed.append(p.name)
+        return removed
 
     # ------------------------------------------------------------------ commit
 
@@ -629,7 +656,111 @@ class StoreWriter:
             pass
 
 
-def _looks_like_store(root: Path) -> bool:
+def write_part_files(
+    staging: Path,
+    part_name: str,
+    frames: list,
+    dataset: str,
+    lookup: SpecTable,
+    skipped: list,
+    label_set_keys: dict[str, str] | None = None,
+) -> dict:
+    """Write every file of one part into the (new, empty) folder ``staging``; ``part.json`` last.
+
+    What :meth:`StoreWriter.write_part` and :func:`~occdata.store.scratch.write_scratch_part` share: the
+    records are checked against the schema of ``dataset`` and the specs of ``lookup``, the tables and arrays
+    are written, and ``part.json`` records the part's description with the digest of every other file.
+    Nothing is fsynced (the caller publishes the folder). Returns the part's description.
+    """
+    where = f"part {part_name!r}"
+    for k, rec in enumerate(frames):
+        if not isinstance(rec, Mapping) or not {"frame", "arrays"} <= set(rec) or set(rec) - _RECORD_KEYS:
+            got = sorted(rec) if isinstance(rec, Mapping) else type(rec).__name__
+            raise StoreError(
+                f"{where}, frame {k}: a FrameRecord is a dict with keys frame, calibration, "
+                f"objects, arrays; got {got}"
+            )
+    n = len(frames)
+    frame_ids = [str(rec["frame"].get("frame_id", "")) for rec in frames]
+    # tables ---------------------------------------------------------------------------------
+    book = {
+        "part": pa.array([part_name] * n, type=pa.string()),
+        "index_in_part": pa.array(np.arange(n, dtype=np.int32)),
+    }
+    frames_t = with_columns_first(table_from_rows([rec["frame"] for rec in frames], where), book)
+    calib_rows = [dict(rec.get("calibration") or {}) for rec in frames]
+    for fid, row in zip(frame_ids, calib_rows, strict=True):
+        row.setdefault("frame_id", fid)
+    calib_t = with_columns_first(table_from_rows(calib_rows, where), book) if n else pa.table({})
+    object_tables = []
+    for k, rec in enumerate(frames):
+        t = table_from_columns(rec.get("objects"), f"{where}, frame {k} ({frame_ids[k]})")
+        m = t.num_rows
+        if "frame_id" not in t.column_names:
+            t = t.append_column("frame_id", pa.array([frame_ids[k]] * m, type=pa.string()))
+        t = with_columns_first(
+            t,
+            {
+                "part": pa.array([part_name] * m, type=pa.string()),
+                "index_in_part": pa.array(np.full(m, k, dtype=np.int32)),
+            },
+        )
+        object_tables.append(t)
+    objects_t = concat(object_tables, where) if object_tables else pa.table({})
+    tables = {}
+    for name, t in (("frames", frames_t), ("calibration", calib_t), ("objects", objects_t)):
+        if n:
+            t = conform_table(t, name, dataset, where)
+            check_table(t, name, dataset, where, skip=_PART_TABLE_SKIP)
+        tables[name] = t
+        write_table(t, staging / mf.TABLE_FILES[name])
+    # arrays ---------------------------------------------------------------------------------
+    names = sorted(frames[0]["arrays"]) if n else []
+    for k, rec in enumerate(frames):
+        if sorted(rec["arrays"]) != names:
+            raise StoreError(
+                f"{where}, frame {k} ({frame_ids[k]}): arrays {sorted(rec['arrays'])} differ from frame "
+                "0's "
+                f"{names}; every frame of a part has the same arrays"
+            )
+    arrays = {}
+    for name in names:
+        spec = lookup(name, where)
+        arrays[name] = (
+            spec,
+            [
+                spec.check(rec["arrays"][name], f"{where}, frame {k} ({frame_ids[k]})")
+                for k, rec in enumerate(frames)
+            ],
+        )
+    zarr_dir = staging / mf.ZARR_DIR
+    group = open_group(zarr_dir, mode="w")
+    group.attrs["occdata"] = {"part": part_name, "schema_version": mf.SCHEMA_VERSION}
+    group.require_group("labels")
+    descs = write_arrays(group, arrays, where) if arrays else {}
+    check_arrays(descs, where)
+    counts = {"frames": n, "objects": tables["objects"].num_rows}
+    splits = _value_counts(tables["frames"], "split") if n else {}
+    info = {
+        "schema_version": mf.SCHEMA_VERSION,
+        "part": part_name,
+        "dataset": dataset,
+        "n_frames": n,
+        "frame_ids": frame_ids,
+        "splits": splits,
+        "counts": counts,
+        "arrays": descs,
+        "label_sets": sorted({lab[0] for a in descs if (lab := label_array_name(a))}),
+        "label_set_keys": dict(label_set_keys or {}),
+        "skipped": _dedupe([dict(s) for s in skipped]),
+        "created": creation_info(),
+    }
+    info["files"] = file_digests(staging)
+    atomic_write_json(staging / mf.PART_JSON, info, durable=False)  # publish_dir fsyncs the folder
+    return info
+
+
+def looks_like_store(root: Path) -> bool:
     """Empty, holding only hidden entries (a lock, leftovers), a manifest, or a generation folder."""
     entries = [p.name for p in root.iterdir()]
     if all(n.startswith(".") for n in entries):

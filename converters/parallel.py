@@ -1,0 +1,223 @@
+"""Running a converter's independent tasks: in this process, in worker processes, or on dask.distributed.
+
+The one runner of the converters (KITTI parts, Waymo segments). A task is a picklable module-level function
+called as ``fn(*job, progress=callback)``; ``progress(n)`` says that n more items (frames) are done, and the
+task returns a SMALL picklable summary: what it makes goes to the file system (a part written with
+:func:`occdata.store.scratch.write_scratch_part`), not back through a pipe. :func:`run_tasks` runs the tasks
+and yields ``(job index, summary)`` to the process holding the store's writer, which adopts the parts;
+meanwhile it moves the caller's progress bar:
+
+* serial (``workers <= 1``, or a single job): each task runs here, the bar moves per item;
+* worker processes (``workers > 1``): a pool of ``workers`` processes started by ``forkserver`` (``spawn``
+  where there is none; never ``fork``: the parent holds the store's lock, threads and other locks, which
+  forked workers would inherit), one task per process at a time, OpenCV on one thread in each; the tasks
+  report progress through a multiprocessing queue that this process drains while it waits, so the bar still
+  moves per item. As always with these start methods, a script that starts a conversion with workers must
+  do so under ``if __name__ == "__main__":`` (each worker imports the main module);
+* dask (``dask=`` a scheduler address, or ``"local"`` for a LocalCluster of ``workers`` workers): one dask
+  task per job; the bar moves when a task ends, by ``count(summary)`` items.
+
+``ordered=True`` yields the summaries in job order (a summary that arrives early waits for those before it),
+else as the tasks finish. An exception raised by a task is raised here as soon as it arrives. Closing the
+generator (``.close()``, which a ``for`` loop left by an exception does not do by itself: call it in a
+``finally``) cancels the tasks not started and waits for the running ones of the worker processes; dask
+cannot interrupt a running task.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import queue as queue_module
+import time
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+from occdata.errors import OccDataError
+
+__all__ = ["run_tasks"]
+
+_WORKER_QUEUE = None
+
+
+def _single_thread() -> None:
+    """One OpenCV thread: the parallelism is across tasks, one per core."""
+    try:
+        import cv2
+
+        cv2.setNumThreads(1)
+    except ImportError:  # pragma: no cover - OpenCV is a dependency
+        pass
+
+
+def _init_worker(q) -> None:
+    global _WORKER_QUEUE
+    _WORKER_QUEUE = q
+    _single_thread()
+
+
+def _queue_progress(n: int) -> None:
+    if _WORKER_QUEUE is not None:
+        _WORKER_QUEUE.put(n)
+
+
+def _pool_call(fn: Callable, job: tuple):
+    return fn(*job, progress=_queue_progress)
+
+
+def _dask_call(fn: Callable, job: tuple):
+    _single_thread()
+    return fn(*job, progress=None)
+
+
+class _NoBar:
+    def update(self, n: int = 1) -> None:
+        pass
+
+
+def run_tasks(
+    fn: Callable,
+    jobs: Sequence[tuple],
+    *,
+    workers: int = 1,
+    bar=None,
+    ordered: bool = False,
+    dask: str | None = None,
+    dask_processes: bool = True,
+    count: Callable[[object], int] | None = None,
+    name: Callable[[tuple], str] | None = None,
+) -> Iterator[tuple[int, object]]:
+    """Run ``fn(*job, progress=...)`` for every job; yield ``(index of the job, its result)``.
+
+    Parameters
+    ----------
+    fn : a module-level function (it is pickled by reference to the worker processes).
+    jobs : the positional arguments of each call (picklable).
+    workers : processes (1: here, serially).
+    bar : anything with ``update(n)`` (a tqdm bar), moved per item; None for none.
+    ordered : yield in job order (else in order of completion).
+    dask : a dask.distributed scheduler address, or "local" (a LocalCluster of ``workers`` workers, processes
+        or threads as ``dask_processes`` says).
+    count : with dask, the items a result stands for (moves the bar when the task ends; default 0).
+    name : with dask, a readable name of a job for the task's key.
+
+    Raises
+    ------
+    OccDataError
+        ``dask`` without dask and distributed installed.
+    """
+    bar = bar if bar is not None else _NoBar()
+    jobs = list(jobs)
+    if dask:
+        results = _run_dask(fn, jobs, dask, workers, bar, dask_processes, count, name)
+        if ordered:
+            results = _in_order(results)
+        yield from results
+    elif workers > 1 and len(jobs) > 1:
+        yield from _run_processes(fn, jobs, workers, bar, ordered)
+    else:
+        for i, job in enumerate(jobs):
+            yield i, fn(*job, progress=bar.update)
+
+
+def _in_order(results: Iterator[tuple[int, object]]) -> Iterator[tuple[int, object]]:
+    ready: dict[int, object] = {}
+    nxt = 0
+    try:
+        for i, r in results:
+            ready[i] = r
+            while nxt in ready:
+                yield nxt, ready.pop(nxt)
+                nxt += 1
+    finally:
+        results.close()
+
+
+def _run_processes(fn: Callable, jobs: list[tuple], workers: int, bar, ordered: bool) -> Iterator[tuple[int, object]]:
+    ctx = multiprocessing.get_context(
+        "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+    )
+    q = ctx.Queue()
+
+    def drain() -> None:
+        while True:
+            try:
+                bar.update(q.get_nowait())
+            except queue_module.Empty:
+                return
+
+    pool = ProcessPoolExecutor(
+        max_workers=min(workers, len(jobs)), mp_context=ctx, initializer=_init_worker, initargs=(q,)
+    )
+    try:
+        pending = {pool.submit(_pool_call, fn, job): i for i, job in enumerate(jobs)}
+        ready: dict[int, object] = {}
+        nxt = 0
+        while pending:
+            done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            drain()
+            for fut in done:
+                i = pending.pop(fut)
+                result = fut.result()  # a task's exception, raised here
+                if not ordered:
+                    yield i, result
+                else:
+                    ready[i] = result
+            while nxt in ready:
+                yield nxt, ready.pop(nxt)
+                nxt += 1
+        drain()
+    finally:
+        # tasks not started are cancelled; the running ones are waited for (their scratch output is then
+        # complete or removed by the task itself, and the caller removes what nobody adopted)
+        pool.shutdown(wait=True, cancel_futures=True)
+        q.close()
+
+
+def _run_dask(
+    fn: Callable,
+    jobs: list[tuple],
+    address: str,
+    workers: int,
+    bar,
+    processes: bool,
+    count: Callable[[object], int] | None,
+    name: Callable[[tuple], str] | None,
+) -> Iterator[tuple[int, object]]:
+    try:
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError as e:  # pragma: no cover - the 'dask' extra is optional
+        raise OccDataError(f"--dask needs the 'dask' extra (dask and distributed): {e}") from None
+    cluster = None
+    if address == "local":
+        cluster = LocalCluster(
+            n_workers=max(1, workers), threads_per_worker=1, processes=processes, dashboard_address=None
+        )
+        client = Client(cluster)
+    else:
+        client = Client(address)
+    futures = []
+    index = {}
+    try:
+        for i, job in enumerate(jobs):
+            label = name(job) if name is not None else str(i)
+            fut = client.submit(
+                _dask_call,
+                fn,
+                job,
+                key=f"occdata-{label}-{os.getpid()}-{time.monotonic_ns()}",
+                pure=False,
+                retries=0,
+            )
+            futures.append(fut)
+            index[fut.key] = i
+        for fut in as_completed(futures):
+            result = fut.result()
+            if count is not None:
+                bar.update(count(result))
+            yield index[fut.key], result
+    finally:
+        client.cancel(futures)
+        client.close()
+        if cluster is not None:
+            cluster.close()
