@@ -33,6 +33,7 @@ from occdata.errors import InputError, OccDataError
 from occdata.labels import LabelConfig
 from occdata.progress import progress_bar
 from occdata.store import StoreWriter
+from occdata.store.labelsets import refuse_other_config
 from occdata.store.scratch import write_scratch_part
 
 DEFAULT_FRAMES_PER_PART = 64
@@ -238,13 +239,7 @@ def _check_committed(writer: StoreWriter, label_set: str, config: LabelConfig, i
     if prev is None or prev["generation"] != writer.generation:
         return  # nothing committed, or overwrite: a new generation
     where = writer.root / "manifest.json"
-    known = prev.get("label_sets", {}).get(label_set)
-    if known is not None and known.get("key") != config.key:
-        raise OccDataError(
-            f"{where}: label set {label_set!r} was made with configuration {known.get('key')}, not "
-            f"{config.key} as asked now; use --overwrite to replace the store, or 'occdata labels' to add "
-            "a label set of another configuration"
-        )
+    refuse_other_config(prev, label_set, config, where)
     fmt = prev.get("extra", {}).get("image_format")
     if fmt is not None and fmt != image_format:
         raise OccDataError(

@@ -45,6 +45,7 @@ from occdata.errors import InputError, OccDataError
 from occdata.labels import LabelConfig
 from occdata.progress import progress_bar
 from occdata.store import StoreWriter
+from occdata.store.labelsets import refuse_other_config
 from occdata.store.scratch import write_scratch_part
 
 from .model import Source, WaymoFrame
@@ -371,13 +372,7 @@ def _check_committed(writer: StoreWriter, label_set: str, config: LabelConfig, o
     if prev is None:
         return
     where = writer.root / "manifest.json"
-    known = prev.get("label_sets", {}).get(label_set)
-    if known is not None and known.get("key") != config.key:
-        raise OccDataError(
-            f"{where}: label set {label_set!r} was made with configuration {known.get('key')}, not "
-            f"{config.key} as asked now; use --overwrite to replace the store, or 'occdata labels' to add "
-            "a label set of another configuration"
-        )
+    refuse_other_config(prev, label_set, config, where)
     held = prev.get("extra", {}).get("options")
     if held is not None and held != options.to_dict():
         raise OccDataError(

@@ -10,9 +10,7 @@ from occdata.cli.label_options import add_label_options, label_config_from_args
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--workers", type=int, default=1, metavar="N", help="processes converting in parallel (default 1)"
-    )
+    p.add_argument("--workers", type=int, default=1, metavar="N", help="processes converting in parallel (default 1)")
     p.add_argument(
         "--overwrite",
         action="store_true",
@@ -83,12 +81,16 @@ def run_kitti(args: argparse.Namespace) -> int:
         image_format=args.image_format,
         progress=not args.no_progress,
     )
-    dt = time.perf_counter() - t0
-    rate = report.frames_written / dt if dt > 0 else 0.0
+    print_report(args.store, report, time.perf_counter() - t0, lambda s: f"{s['split']}/{s['frame_id']}")
+    return 0
+
+
+def print_report(store: str, report, seconds: float, name_of) -> None:
+    """One line of what a conversion did, then one per skipped frame (``name_of(skipped) -> str``)."""
+    rate = report.frames_written / seconds if seconds > 0 else 0.0
     print(
-        f"{args.store}: {report.frames_written} frames written in {report.parts_written} parts "
+        f"{store}: {report.frames_written} frames written in {report.parts_written} parts "
         f"({rate:.1f} frames/s), {report.parts_reused} parts already done, {len(report.skipped)} skipped"
     )
     for s in report.skipped:
-        print(f"  skipped {s['split']}/{s['frame_id']}: {s['reason']}")
-    return 0
+        print(f"  skipped {name_of(s)}: {s['reason']}")

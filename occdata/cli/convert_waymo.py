@@ -11,6 +11,7 @@ import argparse
 import time
 from collections.abc import Callable
 
+from occdata.cli.convert import print_report
 from occdata.cli.label_options import label_config_from_args
 
 DESCRIPTION = """\
@@ -159,13 +160,10 @@ def run_waymo(args: argparse.Namespace) -> int:
         skip_bad=args.skip_bad,
         progress=not args.no_progress,
     )
-    dt = time.perf_counter() - t0
-    rate = report.frames_written / dt if dt > 0 else 0.0
-    print(
-        f"{args.store}: {report.frames_written} frames written in {report.parts_written} parts "
-        f"({rate:.1f} frames/s), {report.parts_reused} parts already done, {len(report.skipped)} skipped"
-    )
-    for s in report.skipped:
-        what = s.get("frame_id") or (f"frame index {s['frame_index']}" if "frame_index" in s else "segment")
-        print(f"  skipped {s['split']}/{s['segment']} {what}: {s['reason']}")
+    print_report(args.store, report, time.perf_counter() - t0, _skipped_name)
     return 0
+
+
+def _skipped_name(s: dict) -> str:
+    what = s.get("frame_id") or (f"frame index {s['frame_index']}" if "frame_index" in s else "segment")
+    return f"{s['split']}/{s['segment']} {what}"

@@ -137,6 +137,21 @@ def add_label_set(
     return True
 
 
+def refuse_other_config(manifest: dict, name: str, config: LabelConfig, where) -> None:
+    """Raise StoreError if a committed label set ``name`` was made with another configuration than ``config``.
+
+    What a converter asks before it writes anything into a committed store: new parts published before the
+    commit refused them would leave one label set made with two configurations.
+    """
+    known = manifest.get("label_sets", {}).get(name)
+    if known is not None and known.get("key") != config.key:
+        raise StoreError(
+            f"{where}: label set {name!r} was made with configuration {known.get('key')}, not "
+            f"{config.key} as asked now; use --overwrite to replace the store, or 'occdata labels' to add "
+            "a label set of another configuration"
+        )
+
+
 def _check_conflict(manifest: dict, name: str, config: LabelConfig, root) -> None:
     have = manifest["label_sets"].get(name)
     if have is not None and have["key"] != config.key:
