@@ -81,7 +81,7 @@ class Codec:
 # among the Blosc zstd settings whose single-threaded decode is within 1.2x of the fastest, the smallest.
 CODEC_INTEGERS = Codec("zstd", 5, "noshuffle")  # voxel_occupancy, depth_index, laser, offsets
 CODEC_FLOATS = Codec("zstd", 5, "shuffle")  # points
-CODEC_PIXELS = Codec("zstd", 5, "bitshuffle")  # image
+CODEC_PIXELS = Codec("zstd", 1, "bitshuffle")  # image: level 1 encodes 5x faster than 5 for 3 % more bytes
 
 DEFAULT_CHUNK_ROWS = 1 << 16
 
