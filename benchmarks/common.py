@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import occdata
+from occdata.cli.info import size_on_disk
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_KITTI = REPO.parent / "shared" / "data" / "kitti"
@@ -91,14 +92,8 @@ def raw_bytes(root: Path, subs: Sequence[str] = ("image_2", "velodyne")) -> tupl
 
 
 def tree_bytes(root: Path) -> int:
-    """Bytes of the regular files under ``root`` (links not followed)."""
-    total = 0
-    for base, _, files in os.walk(root):
-        for f in files:
-            p = Path(base) / f
-            if not p.is_symlink():
-                total += p.stat().st_size
-    return total
+    """Bytes of the regular files under ``root`` (links not followed): what ``occdata info`` reports."""
+    return size_on_disk(root)
 
 
 def table(headers: Sequence[str], rows: Sequence[Sequence], title: str = "") -> str:

@@ -21,7 +21,8 @@ def add_parser(sub) -> None:
     p.add_argument("store", metavar="STORE")
 
 
-def _size_on_disk(root: Path) -> int:
+def size_on_disk(root: Path) -> int:
+    """Bytes of the regular files under ``root`` (symbolic links are not followed, nor counted)."""
     total = 0
     for dirpath, _, files in os.walk(root):
         for f in files:
@@ -56,7 +57,7 @@ def describe(store: Store) -> str:
             f"stride {config.stride}; rays from {config.ray_origin}"
         )
     lines.append(f"arrays     {', '.join(store.arrays)}")
-    size = _size_on_disk(store.root)
+    size = size_on_disk(store.root)
     lines.append(f"size       {size / 1e6:.1f} MB ({size / max(1, len(store)) / 1e3:.0f} kB per frame)")
     if store.skipped:
         lines.append(f"skipped    {len(store.skipped)} frames:")
