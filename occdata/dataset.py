@@ -7,19 +7,19 @@ assembled from the store's tables and arrays as numpy (the transforms work on nu
 
 from __future__ import annotations
 
+import inspect
 import os
 from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
 import torch
 
+from occdata.classes import DATASET_CLASSES, DEFAULT_CLASSES, check_classes
 from occdata.labels import LabelConfig, frustum_occupancy, make_image_labels
+from occdata.labels.image_content import full_extent, valid_cells, valid_pixels
 from occdata.relabel import frame_points
 from occdata.store import Store
 from occdata.transforms import OBJECT_KEYS
-
-DEFAULT_CLASSES = {"kitti": ("Car", "Pedestrian", "Cyclist"), "waymo": ("Vehicle", "Pedestrian", "Cyclist")}
-"""The classes a detector of the field trains on, per dataset (each dataset's own class names)."""
 
 SPLIT_UNIONS = {"trainval": ("train", "val", "trainval")}
 """Splits made of others: KITTI's trainval is every training frame, stored once under train or val."""
@@ -30,12 +30,18 @@ ALL_FIELDS = (
     "depth_index",
     "frustum_occupancy",
     "voxel_occupancy",
+    "image_valid",
+    "valid_cells",
     "points",
 )
 """What a sample can hold. ``objects`` covers boxes_3d, boxes_2d, labels, difficulty and the ignore regions;
-``points`` adds the LiDAR points (sample frame) and their origins. Calibration is always there."""
+``image_valid`` / ``valid_cells`` say where the image shows the source image (not padding); ``points`` adds
+the LiDAR points (sample frame) and their origins. Calibration is always there."""
 
-DEFAULT_FIELDS = ("image", "objects", "depth_index", "frustum_occupancy", "voxel_occupancy")
+DEFAULT_FIELDS = ("image", "objects", "depth_index", "voxel_occupancy")
+"""The fields loaded unless ``fields=`` says otherwise. Frustum occupancy is left out: it is a pure function of
+the depth-index map, 80x its size; make it where training runs with
+:func:`occdata.labels.frustum_torch.frustum_occupancy_batch` (any device), or ask for the field."""
 
 # Per-object columns of a sample (numpy name -> store column)
 _OBJECT_COLUMNS = {
@@ -57,24 +63,39 @@ class OccDataset(torch.utils.data.Dataset):
     ----------
     root : path of a store written by ``occdata convert``.
     split : "train", "val", "trainval" (KITTI: every training frame), "test", or any split the store holds.
-    transforms : a callable ``(sample, rng) -> sample`` on numpy samples, e.g. ``occdata.transforms.Compose``.
+    transforms : a callable ``(sample, rng) -> sample`` on numpy samples, e.g. ``occdata.transforms.Compose``
+        (``rng`` a :class:`numpy.random.Generator` to draw every random parameter from). A one-argument callable
+        ``(sample) -> sample`` (torchvision's habit) is accepted too; it draws from its own randomness, so
+        :class:`EpochSampler` cannot make it reproducible.
     classes : class names kept as objects; ``labels`` index into this tuple. Default: the dataset's three
-        (KITTI Car, Pedestrian, Cyclist; Waymo Vehicle, Pedestrian, Cyclist). DontCare regions are returned
-        apart (``ignore_boxes_2d``); objects of other classes are left out.
+        (KITTI Car, Pedestrian, Cyclist; Waymo Vehicle, Pedestrian, Cyclist). A name the store's dataset does
+        not have is an error listing the known ones. DontCare regions are returned apart
+        (``ignore_boxes_2d``); objects of other classes are left out.
     label_set : which label set of the store (default: the store's default).
-    fields : what to load (see ``ALL_FIELDS``); a loader that does not ask for frustum occupancy does not pay
-        for it.
-    seed : augmentation seed. Sample i of epoch e draws its parameters from ``default_rng([seed, e, idx])``,
-        idx being the frame's row in the store (``sample["index"]``, not i), so the same seed gives the same
-        samples in any worker layout, and a frame the same augmentation in every split that holds it;
-        ``set_epoch`` or an index ``(e, i)`` (see :class:`EpochSampler`, for persistent workers) changes e.
+    fields : what to load (see ``ALL_FIELDS``; default ``DEFAULT_FIELDS``); a loader that does not ask for
+        frustum occupancy does not pay for it.
+    seed : augmentation seed.
 
-    A sample (``dataset[i]``) is a dict of torch tensors: ``image`` uint8 (3, H, W) RGB, ``K`` float32 (3, 3),
-    ``lidar_to_frame`` and ``cam_to_frame`` float32 (4, 4), ``boxes_3d`` float32 (M, 7) sample frame
+    Augmentations are new in every epoch under any sampler. ``dataset[i]`` (a plain index: ``shuffle=True``,
+    ``RandomSampler``, ``DistributedSampler``) draws from a generator of this process seeded from
+    ``(seed, torch.initial_seed(), epoch, rank)``: the DataLoader gives each worker a new
+    ``torch.initial_seed()`` every epoch, and a persistent worker's generator keeps advancing, so draws
+    never repeat; a run is reproducible after ``torch.manual_seed`` with a fixed worker layout.
+    ``dataset[(e, i)]`` (what :class:`EpochSampler` yields) draws from ``default_rng([seed, e, idx])``, idx
+    being the frame's row in the store (``sample["index"]``): the same seed and epoch give the same samples
+    in any worker layout and on any number of GPUs, and a frame the same augmentation in every split that
+    holds it. ``load_numpy(i, epoch=e)`` is the same.
+
+    A sample (``dataset[i]``) is a dict of torch tensors (README, 'Training with it', lists every key):
+    ``image`` uint8 (3, H, W) RGB, ``K`` float32 (3, 3), ``lidar_to_frame`` and ``cam_to_frame`` float32
+    (4, 4), ``image_size`` int64 (2,) (H, W); per object: ``boxes_3d`` float32 (M, 7) sample frame
     (x, y, z, l, w, h, yaw), ``boxes_2d`` float32 (M, 4), ``labels`` int64 (M,), ``difficulty`` int8 (M,)
-    (KITTI 0/1/2 easy/moderate/hard, -1 none; Waymo 1/2 LEVEL_1/LEVEL_2), ``ignore_boxes_2d`` float32 (G, 4),
-    ``depth_index`` int16 (Hf, Wf), ``frustum_occupancy`` int8 (D, Hf, Wf), ``voxel_occupancy`` int8
-    (X, Y, Z), and ``frame_id`` (str, the dataset's own id), ``index`` (int, row in the store).
+    (KITTI 0/1/2 easy/moderate/hard, -1 none; Waymo 1/2 LEVEL_1/LEVEL_2), ``truncation``, ``alpha``,
+    ``rotation_y`` float32 (M,), ``occlusion`` int8 (M,), ``num_points`` int32 (M,) and, after a crop,
+    ``visible_fraction`` float32 (M,); ``ignore_boxes_2d`` float32 (G, 4); ``depth_index`` int16 (Hf, Wf),
+    ``frustum_occupancy`` int8 (D, Hf, Wf), ``voxel_occupancy`` int8 (X, Y, Z), ``image_valid`` bool (H, W),
+    ``valid_cells`` bool (Hf, Wf) when asked for; and ``frame_id`` (str, the dataset's own id), ``index``
+    (int, row in the store).
     """
 
     def __init__(
@@ -92,13 +113,15 @@ class OccDataset(torch.utils.data.Dataset):
         if unknown:
             raise ValueError(f"unknown fields {sorted(unknown)}; choose from {', '.join(ALL_FIELDS)}")
         self.fields = tuple(fields)
-        self.transforms = transforms
+        self.transforms = _two_argument_transform(transforms)
         self.seed = int(seed)
         self.epoch = 0
+        self._stream: np.random.Generator | None = None
+        self._stream_key: tuple | None = None
         store = Store(self.root)
         if classes is None:
             classes = DEFAULT_CLASSES.get(store.dataset, DEFAULT_CLASSES["kitti"])
-        self.classes = tuple(classes)
+        self.classes = check_classes(classes, store_classes(store), self.root)
         self.split = split
         have = set(np.unique(store.column("split")).tolist()) if len(store) else set()
         wanted = [s for s in SPLIT_UNIONS.get(split, (split,)) if s in have]
@@ -133,6 +156,7 @@ class OccDataset(torch.utils.data.Dataset):
     def __getstate__(self):
         state = self.__dict__.copy()
         state["_store"] = None  # workers open their own handles
+        state["_stream"] = state["_stream_key"] = None  # and draw their own augmentations
         return state
 
     def __len__(self) -> int:
@@ -144,14 +168,34 @@ class OccDataset(torch.utils.data.Dataset):
         return self._indices.copy()
 
     def set_epoch(self, epoch: int) -> None:
-        """Draw other augmentations: sample i of epoch e uses ``default_rng([seed, e, idx])``, idx its row."""
+        """Mix ``epoch`` into this process's augmentation generator (plain indices; see the class docstring).
+
+        Not needed for new augmentations (they are new each epoch without it), and not seen by persistent
+        workers, whose generators advance anyway; Accelerate calls it. For exact reproducibility by epoch use
+        :class:`EpochSampler`, whose indices carry the epoch.
+        """
         self.epoch = int(epoch)
+
+    def augmentation_rng(self, idx: int, epoch: int | None = None) -> np.random.Generator:
+        """The generator the transforms of store frame ``idx`` draw from (see the class docstring)."""
+        if epoch is not None:
+            return np.random.default_rng([self.seed, int(epoch), int(idx)])
+        rank = torch.distributed.get_rank() if _distributed() else 0
+        key = (os.getpid(), torch.initial_seed(), self.epoch, rank)
+        if self._stream is None or self._stream_key != key:
+            # the pid only tells a forked copy to start its own stream; the seed is what reproduces a run
+            self._stream = np.random.default_rng([self.seed, *key[1:]])
+            self._stream_key = key
+        return self._stream
 
     # --- assembling a sample --------------------------------------------------------------------------
 
     def load_numpy(self, i: int, epoch: int | None = None) -> dict:
-        """Sample i as numpy arrays, after the transforms (what ``__getitem__`` converts to tensors)."""
-        epoch = self.epoch if epoch is None else epoch
+        """Sample i as numpy arrays, after the transforms (what ``__getitem__`` converts to tensors).
+
+        ``epoch`` given: the augmentation of that epoch, reproducibly (as ``dataset[(epoch, i)]``); None: a
+        new draw from this process's generator (as ``dataset[i]``).
+        """
         store = self.store
         idx = int(self._indices[i])
         geometric = self.transforms is not None
@@ -178,15 +222,27 @@ class OccDataset(torch.utils.data.Dataset):
         if geometric:
             if self._window_points[idx]:
                 sample["voxels_from_points"] = False
-            rng = np.random.default_rng([self.seed, epoch, idx])
-            sample = self.transforms(sample, rng)
+            sample["source_extent"] = full_extent(sample["image_size"])
+            sample = self.transforms(sample, self.augmentation_rng(idx, epoch))
             sample.pop("voxels_from_points", None)
+        extent = sample.pop("source_extent", None)
+        if extent is None:
+            extent = full_extent(_image_size(sample))
         if wants_image_labels and "depth_index" not in sample:
-            # after the transforms, made once from the points with the final camera and image size (a
+            # after the transforms, made once from the points with the final camera, image size and extent (a
             # transform recomputes a depth index it is given; not giving it one saves one per transform)
             sample["depth_index"] = make_image_labels(
-                sample["points"], sample["K"], _image_size(sample), sample["cam_to_frame"], self.label_config
+                sample["points"],
+                sample["K"],
+                _image_size(sample),
+                sample["cam_to_frame"],
+                self.label_config,
+                extent,
             )
+        if "image_valid" in self.fields:
+            sample["image_valid"] = valid_pixels(extent, _image_size(sample))
+        if "valid_cells" in self.fields:
+            sample["valid_cells"] = valid_cells(extent, _image_size(sample), self.label_config.stride)
         if "frustum_occupancy" in self.fields:
             sample["frustum_occupancy"] = frustum_occupancy(sample["depth_index"], self.label_config.bins.num_bins)
         if "depth_index" not in self.fields:
@@ -224,13 +280,60 @@ class OccDataset(torch.utils.data.Dataset):
         return collate(samples)
 
 
+def store_classes(store: Store) -> tuple[str, ...]:
+    """The object classes a store can hold: its dataset's (occdata.classes), then any other it holds."""
+    known = list(DATASET_CLASSES.get(store.dataset, ()))
+    if len(store):
+        held = np.unique(np.asarray(store.column("class_name", table="objects")).astype(str)).tolist()
+        known += [c for c in held if c not in known and c != "DontCare"]
+    return tuple(known)
+
+
+def _distributed() -> bool:
+    return torch.distributed.is_available() and torch.distributed.is_initialized()
+
+
+def _two_argument_transform(transform: Callable | None) -> Callable | None:
+    """``transform`` as a ``(sample, rng)`` callable; a one-argument one is wrapped; anything else refused."""
+    if transform is None:
+        return None
+    if not callable(transform):
+        raise TypeError(f"transforms must be callable as transform(sample, rng), got {type(transform).__name__}")
+    try:
+        signature = inspect.signature(transform)
+    except (TypeError, ValueError):  # a builtin without a signature: call it as the dataset does
+        return transform
+    for args in ((None, None), (None,)):
+        try:
+            signature.bind(*args)
+        except TypeError:
+            continue
+        return transform if len(args) == 2 else _OneArgument(transform)
+    raise TypeError(
+        f"the dataset calls its transforms as transform(sample, rng) (sample: a dict of numpy arrays, rng: a "
+        f"numpy.random.Generator) or transform(sample); {transform!r} takes neither {signature}"
+    )
+
+
+class _OneArgument:
+    """A one-argument transform called as ``(sample, rng)`` (picklable, for DataLoader workers)."""
+
+    def __init__(self, transform: Callable):
+        self.transform = transform
+
+    def __call__(self, sample: dict, rng: np.random.Generator) -> dict:
+        return self.transform(sample)
+
+    def __repr__(self) -> str:
+        return repr(self.transform)
+
+
 def _image_size(sample: dict) -> tuple[int, int]:
     if "image" in sample:
         return tuple(sample["image"].shape[:2])
     return tuple(sample["image_size"])
 
 
-PER_OBJECT = OBJECT_KEYS
 _FLOAT32 = (
     "K",
     "cam_to_frame",
@@ -274,7 +377,7 @@ def collate(samples: list[dict]) -> dict:
     counts: dict[str, list[int]] = {}
     for key in samples[0].keys():
         values = [s[key] for s in samples]
-        if key in PER_OBJECT or key == "ignore_boxes_2d":
+        if key in OBJECT_KEYS or key == "ignore_boxes_2d":
             dtype = _common_dtype(key, values)
             plan[key] = ((len(values), max(len(v) for v in values), *values[0].shape[1:]), dtype)
             batch[key] = None
@@ -309,7 +412,7 @@ def collate(samples: list[dict]) -> dict:
             dest.copy_(torch.tensor(counts[key], dtype=torch.int64))
         elif key == "object_mask":
             torch.lt(torch.arange(dest.shape[1])[None, :], torch.tensor(counts["num_objects"])[:, None], out=dest)
-        elif key in PER_OBJECT or key == "ignore_boxes_2d":
+        elif key in OBJECT_KEYS or key == "ignore_boxes_2d":
             dest.fill_(-1 if key == "labels" else 0)
             for b, v in enumerate(s[key] for s in samples):
                 dest[b, : len(v)] = v
@@ -325,7 +428,7 @@ def _common_dtype(key: str, values: list) -> torch.dtype | None:
     """The dtype of the batched tensor: per-object fields, the samples' dtypes promoted (torch's rule);
     stacked fields, the dtype they share if the numpy copy can take it, else None (torch.stack then)."""
     dtypes = [v.dtype for v in values]
-    if key in PER_OBJECT or key == "ignore_boxes_2d":
+    if key in OBJECT_KEYS or key == "ignore_boxes_2d":
         out = dtypes[0]
         for d in dtypes[1:]:
             out = torch.promote_types(out, d)
@@ -373,26 +476,54 @@ def _allocate(plan: dict[str, tuple[tuple[int, ...], torch.dtype]]) -> dict[str,
     return {k: out[k] for k in plan}
 
 
-class EpochSampler(torch.utils.data.Sampler):
-    """Yields ``(epoch, index)`` so that persistent workers draw new augmentations each epoch.
+class EpochSampler(torch.utils.data.DistributedSampler):
+    """Yields ``(epoch, index)``: augmentations reproducible by seed and epoch, on one GPU or several.
 
-    Call ``set_epoch(e)`` before each epoch (as with DistributedSampler); with ``shuffle`` the order is a
-    permutation drawn from ``default_rng([seed, e])``.
+    Call ``set_epoch(e)`` before each epoch (as with DistributedSampler; Lightning does it by itself). The
+    dataset draws sample i of epoch e from ``default_rng([dataset seed, e, frame row])``, whatever the worker
+    layout or the number of processes, persistent workers included.
+
+    The semantics of :class:`torch.utils.data.DistributedSampler`, of which this is a subclass (so that
+    Lightning and others keep it instead of putting a sampler of their own in its place): the permutation of
+    epoch e (``default_rng([seed, e])``, the same on every rank; ``range(n)`` without ``shuffle``) is padded
+    by repeating its first indices to a multiple of ``num_replicas`` (or cut to one, with ``drop_last``), and
+    rank r takes every ``num_replicas``-th index from position r: the ranks' shards are disjoint (but for the
+    padding) and together make the epoch.
+
+    Parameters
+    ----------
+    dataset : OccDataset (any sized dataset that takes ``(epoch, index)`` items).
+    shuffle : draw a new order each epoch.
+    seed : the order's seed (the augmentations' is the dataset's).
+    num_replicas, rank : world size and this process's rank; default: from ``torch.distributed`` when it is
+        initialised, else 1 and 0.
+    drop_last : cut the epoch to a multiple of ``num_replicas`` instead of padding it.
     """
 
-    def __init__(self, dataset: OccDataset, shuffle: bool = True, seed: int = 0):
+    def __init__(
+        self,
+        dataset,
+        shuffle: bool = True,
+        seed: int = 0,
+        num_replicas: int | None = None,
+        rank: int | None = None,
+        drop_last: bool = False,
+    ):
+        if num_replicas is None:
+            num_replicas = torch.distributed.get_world_size() if _distributed() else 1
+        if rank is None:
+            rank = torch.distributed.get_rank() if _distributed() else 0
+        super().__init__(
+            dataset, num_replicas=num_replicas, rank=rank, shuffle=shuffle, seed=seed, drop_last=drop_last
+        )
         self.n = len(dataset)
-        self.shuffle = shuffle
-        self.seed = seed
-        self.epoch = 0
-
-    def set_epoch(self, epoch: int) -> None:
-        self.epoch = int(epoch)
-
-    def __len__(self) -> int:
-        return self.n
 
     def __iter__(self) -> Iterator[tuple[int, int]]:
-        order = np.random.default_rng([self.seed, self.epoch]).permutation(self.n) if self.shuffle else range(self.n)
-        for i in order:
+        order = np.random.default_rng([self.seed, self.epoch]).permutation(self.n) if self.shuffle else None
+        order = np.arange(self.n) if order is None else order
+        if self.drop_last:
+            order = order[: self.total_size]
+        elif self.total_size > self.n:
+            order = np.concatenate([order, np.resize(order, self.total_size - self.n)])
+        for i in order[self.rank : self.total_size : self.num_replicas]:
             yield (self.epoch, int(i))

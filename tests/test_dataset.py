@@ -73,10 +73,13 @@ def store_root(kitti_root, tmp_path_factory) -> Path:
     return root
 
 
+LABEL_FIELDS = ("image", "objects", "depth_index", "frustum_occupancy", "voxel_occupancy")
+"""The default fields and the frustum, which the labels tests check too."""
+
+
 @functools.cache
 def _dataset(root: str, split: str, aug: str, seed: int, fields: tuple | None = None) -> OccDataset:
-    kw = {} if fields is None else {"fields": fields}
-    return OccDataset(root, split=split, transforms=AUGMENTATIONS[aug](), seed=seed, **kw)
+    return OccDataset(root, split=split, transforms=AUGMENTATIONS[aug](), seed=seed, fields=fields or LABEL_FIELDS)
 
 
 def dataset(store_root, split="trainval", aug="none", seed=0, fields=None) -> OccDataset:
@@ -163,6 +166,13 @@ def map_boxes(M: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     return np.concatenate([np.minimum(p1, p2), np.maximum(p1, p2)], axis=1)
 
 
+def source_extent(aug: str, raw: dict, sample: dict) -> np.ndarray:
+    """The raw image's outer pixel edges in the sample's pixels: where its image labels may be made."""
+    M, _ = pixel_maps(aug, raw, sample)
+    h, w = raw["image"].shape[:2]
+    return map_boxes(M, [-0.5, -0.5, w - 0.5, h - 0.5])[0]
+
+
 def clip_to(boxes: np.ndarray, size) -> np.ndarray:
     h, w = size
     return np.clip(boxes, [-0.5, -0.5, -0.5, -0.5], [w - 0.5, h - 0.5, w - 0.5, h - 0.5])
@@ -219,7 +229,7 @@ def scan_in_frame(raw: dict, sample: dict) -> np.ndarray:
 @pytest.mark.parametrize("split,i", FRAMES[:4], ids=FRAME_IDS[:4])
 def test_box_corners_land_where_raw_label_and_p2_put_them(store_root, kitti_root, aug, seed, split, i):
     ds = dataset(store_root, split, aug, seed)
-    s = ds.load_numpy(i)
+    s = ds.load_numpy(i, epoch=0)
     raw = raw_of(kitti_root, ds, s)
     M, _ = pixel_maps(aug, raw, s)
     exp = expected_objects(aug, raw, s, ds.classes)
@@ -248,14 +258,14 @@ def test_box_corners_land_where_raw_label_and_p2_put_them(store_root, kitti_root
 @pytest.mark.parametrize("split,i", FRAMES, ids=FRAME_IDS)
 def test_image_labels_equal_labels_made_from_the_raw_scan(store_root, kitti_root, aug, seed, split, i):
     ds = dataset(store_root, split, aug, seed)
-    s = ds.load_numpy(i)
+    s = ds.load_numpy(i, epoch=0)
     raw = raw_of(kitti_root, ds, s)
     assert s["lidar_to_frame"].dtype == np.float64 and s["K"].dtype == np.float64
     if "flip" in aug:
         assert np.linalg.det(s["lidar_to_frame"][:3, :3]) == pytest.approx(-1.0)
     points = scan_in_frame(raw, s)
     h, w = s["image_size"]
-    expected = make_image_labels(points, s["K"], (h, w), s["cam_to_frame"], ds.label_config)
+    expected = make_image_labels(points, s["K"], (h, w), s["cam_to_frame"], ds.label_config, source_extent(aug, raw, s))
     di = s["depth_index"]
     assert di.dtype == np.int16
     assert di.shape == (math.ceil(h / 4), math.ceil(w / 4))
@@ -275,7 +285,7 @@ def test_image_labels_equal_labels_made_from_the_raw_scan(store_root, kitti_root
 @pytest.mark.parametrize("split,i", FRAMES, ids=FRAME_IDS)
 def test_voxel_grid_equals_grid_made_from_the_raw_scan(store_root, kitti_root, aug, seed, split, i):
     ds = dataset(store_root, split, aug, seed)
-    s = ds.load_numpy(i)
+    s = ds.load_numpy(i, epoch=0)
     raw = raw_of(kitti_root, ds, s)
     points = scan_in_frame(raw, s)  # after a flip: the mirrored points (lidar_to_frame has det -1)
     origin = s["lidar_to_frame"][:3, 3]  # ... and the mirrored LiDAR origin
@@ -291,7 +301,7 @@ def test_points_dropped_by_the_store_change_no_label(store_root, kitti_root, spl
     """The store keeps the points whose segment from the LiDAR reaches x > 0; the others are behind the
     camera and behind the grid (x >= 2), so no label made from the whole raw scan differs."""
     ds = dataset(store_root, split, fields=("points",) + tuple(f for f in ALL_FIELDS if f != "points"))
-    s = ds.load_numpy(i)
+    s = ds.load_numpy(i, epoch=0)
     raw = raw_of(kitti_root, ds, s)
     points = scan_in_frame(raw, s)
     origin = s["lidar_to_frame"][:3, 3]
@@ -321,7 +331,7 @@ def test_points_dropped_by_the_store_change_no_label(store_root, kitti_root, spl
 @pytest.mark.parametrize("split,i", FRAMES, ids=FRAME_IDS)
 def test_image_is_the_original_png_mirrored_or_warped(store_root, kitti_root, aug, seed, split, i):
     ds = dataset(store_root, split, aug, seed)
-    s = ds.load_numpy(i)
+    s = ds.load_numpy(i, epoch=0)
     raw = raw_of(kitti_root, ds, s)
     _, A = pixel_maps(aug, raw, s)
     original = raw["image"]
@@ -338,7 +348,7 @@ def test_image_is_the_original_png_mirrored_or_warped(store_root, kitti_root, au
     assert s["image"].dtype == np.uint8
     assert tuple(s["image_size"]) == s["image"].shape[:2]
     np.testing.assert_array_equal(s["image"], expected)
-    t = ds[i]["image"]
+    t = ds[(0, i)]["image"]
     assert t.dtype == torch.uint8 and tuple(t.shape) == (3,) + expected.shape[:2]
     assert torch.equal(t, torch.from_numpy(np.ascontiguousarray(expected.transpose(2, 0, 1))))
 
@@ -348,7 +358,7 @@ def test_resize_and_crop_matrices_are_the_documented_ones(store_root, kitti_root
     default_rng([seed, epoch, index]) with GUPNet's distributions; other seeds give other crops."""
     crops = []
     for i in range(4):
-        s = dataset(store_root, "trainval", "resize").load_numpy(i)
+        s = dataset(store_root, "trainval", "resize").load_numpy(i, epoch=0)
         raw = raw_of(kitti_root, dataset(store_root), s)
         h, w = raw["image"].shape[:2]
         _, A = pixel_maps("resize", raw, s)
@@ -357,7 +367,7 @@ def test_resize_and_crop_matrices_are_the_documented_ones(store_root, kitti_root
         expected = np.array([[a, 0, 0.5 * a - 0.5], [0, a, c], [0, 0, 1]])
         np.testing.assert_allclose(A, expected, rtol=0, atol=1e-9)
         for seed in (0, 1, 2, 5):
-            s = dataset(store_root, "trainval", "crop", seed).load_numpy(i)
+            s = dataset(store_root, "trainval", "crop", seed).load_numpy(i, epoch=0)
             _, A = pixel_maps("crop", raw, s)
             assert OUT_SIZE[1] / (1.4 * w) - 1e-12 <= A[0, 0] <= OUT_SIZE[1] / (0.6 * w) + 1e-12
             rng = np.random.default_rng([seed, 0, s["index"]])
@@ -374,7 +384,7 @@ def test_resize_and_crop_matrices_are_the_documented_ones(store_root, kitti_root
 @pytest.mark.parametrize("split,i", FRAMES, ids=FRAME_IDS)
 def test_objects_match_the_raw_label_rows(store_root, kitti_root, aug, seed, split, i):
     ds = dataset(store_root, split, aug, seed)
-    s = ds.load_numpy(i)
+    s = ds.load_numpy(i, epoch=0)
     raw = raw_of(kitti_root, ds, s)
     exp = expected_objects(aug, raw, s, ds.classes)
     rows = exp["rows"]
@@ -412,14 +422,14 @@ def test_difficulty_levels_cover_easy_moderate_and_none(store_root, kitti_root):
     ds = dataset(store_root)
     seen = set()
     for i in range(len(ds)):
-        seen.update(ds.load_numpy(i)["difficulty"].tolist())
+        seen.update(ds.load_numpy(i, epoch=0)["difficulty"].tolist())
     assert {-1, 0, 1} <= seen
 
 
 def test_other_classes_index_into_ds_classes(store_root, kitti_root):
     ds = OccDataset(store_root, split="trainval", classes=("Truck", "Car"))
     for i in range(len(ds)):
-        s = ds.load_numpy(i)
+        s = ds.load_numpy(i, epoch=0)
         raw = raw_of(kitti_root, ds, s)
         rows, dontcare = raw_rows(raw, ds.classes)
         types = np.asarray(raw["objects"].type).astype(str)
@@ -427,21 +437,22 @@ def test_other_classes_index_into_ds_classes(store_root, kitti_root):
         np.testing.assert_array_equal(s["boxes_2d"], raw["objects"].bbox[rows])
         np.testing.assert_array_equal(s["ignore_boxes_2d"], raw["objects"].bbox[dontcare].reshape(-1, 4))
     val = OccDataset(store_root, split="val", classes=("Truck", "Car"))
-    assert val.load_numpy(0)["frame_id"] == "000001" and val.load_numpy(0)["labels"].tolist() == [0, 1]
+    first = val.load_numpy(0, epoch=0)
+    assert first["frame_id"] == "000001" and first["labels"].tolist() == [0, 1]
 
 
 def test_frame_ids_are_the_kitti_ids(store_root):
     ds = dataset(store_root)
-    assert sorted(ds.load_numpy(i)["frame_id"] for i in range(len(ds))) == list(TRAINVAL_IDS)
-    assert dataset(store_root, "test").load_numpy(0)["frame_id"] == "000000"
+    assert sorted(ds.load_numpy(i, epoch=0)["frame_id"] for i in range(len(ds))) == list(TRAINVAL_IDS)
+    assert dataset(store_root, "test").load_numpy(0, epoch=0)["frame_id"] == "000000"
 
 
 @pytest.mark.parametrize("aug,seed", [("none", 0), ("flip", 0), ("resize", 0), ("flip+crop", 3)])
 @pytest.mark.parametrize("split,i", [("trainval", 0), ("trainval", 3), ("test", 0)])
 def test_tensors_have_the_documented_dtypes_and_shapes(store_root, aug, seed, split, i):
     ds = dataset(store_root, split, aug, seed)
-    n = ds.load_numpy(i)
-    t = ds[i]
+    n = ds.load_numpy(i, epoch=0)
+    t = ds[(0, i)]
     h, w = n["image"].shape[:2]
     hf, wf = math.ceil(h / 4), math.ceil(w / 4)
     m, g = len(n["labels"]), len(n["ignore_boxes_2d"])
@@ -504,8 +515,8 @@ def test_image_and_objects_only_read_no_label_array(store_root, monkeypatch, aug
         _forbid(monkeypatch, mod, "make_image_labels")
     _forbid(monkeypatch, "occdata.transforms.functional", "voxel_occupancy")
     for i in range(len(ds)):
-        s = ds.load_numpy(i)
-        t = ds[i]
+        s = ds.load_numpy(i, epoch=0)
+        t = ds[(0, i)]
         for sample in (s, t):
             for key in ("depth_index", "frustum_occupancy", "voxel_occupancy", "points", "point_origins"):
                 assert key not in sample
@@ -519,22 +530,22 @@ def test_without_frustum_field_frustum_is_not_computed(store_root, kitti_root, m
     ds = OccDataset(store_root, split="trainval", transforms=AUGMENTATIONS[aug](), fields=fields)
     for mod in ("occdata.transforms.functional", "occdata.dataset"):
         _forbid(monkeypatch, mod, "frustum_occupancy")
-    s = ds.load_numpy(1)
-    assert "frustum_occupancy" not in s and "frustum_occupancy" not in ds[1]
+    s = ds.load_numpy(1, epoch=0)
+    assert "frustum_occupancy" not in s and "frustum_occupancy" not in ds[(0, 1)]
     raw = raw_of(kitti_root, ds, s)
-    np.testing.assert_array_equal(
-        s["depth_index"],
-        make_image_labels(scan_in_frame(raw, s), s["K"], s["image_size"], s["cam_to_frame"], ds.label_config),
+    expected = make_image_labels(
+        scan_in_frame(raw, s), s["K"], s["image_size"], s["cam_to_frame"], ds.label_config, source_extent(aug, raw, s)
     )
+    np.testing.assert_array_equal(s["depth_index"], expected)
 
 
 def test_frustum_without_depth_index_field(store_root, monkeypatch):
     ds = OccDataset(store_root, split="trainval", fields=("frustum_occupancy",))
     names = _record_reads(monkeypatch)
-    s = ds.load_numpy(0)
+    s = ds.load_numpy(0, epoch=0)
     assert "depth_index" not in s and "image" not in s and "boxes_3d" not in s and "voxel_occupancy" not in s
     assert names == ["labels/default/depth_index"]
-    full = dataset(store_root).load_numpy(0)
+    full = dataset(store_root).load_numpy(0, epoch=0)
     np.testing.assert_array_equal(s["frustum_occupancy"], full["frustum_occupancy"])
 
 
@@ -545,7 +556,7 @@ def test_objects_without_image_are_augmented_from_the_image_size(store_root):
     bare = OccDataset(store_root, split="trainval", transforms=aug, seed=3, fields=("objects",))
     full = dataset(store_root, "trainval", "flip+crop", 3)
     for i in range(len(bare)):
-        a, b = bare.load_numpy(i), full.load_numpy(i)
+        a, b = bare.load_numpy(i, epoch=0), full.load_numpy(i, epoch=0)
         assert "image" not in a and a["image_size"] == b["image_size"] == OUT_SIZE
         for key in ("K",) + PER_OBJECT + ("ignore_boxes_2d", "visible_fraction"):
             np.testing.assert_array_equal(a[key], b[key], err_msg=key)
@@ -554,11 +565,11 @@ def test_objects_without_image_are_augmented_from_the_image_size(store_root):
 def test_a_pickled_dataset_gives_the_same_samples(store_root):
     """What a spawned DataLoader worker receives: the dataset without its open store, reopened lazily."""
     ds = dataset(store_root, "trainval", "flip+crop", 3)
-    ds.load_numpy(0)  # the store is open
+    ds.load_numpy(0, epoch=0)  # the store is open
     copy = pickle.loads(pickle.dumps(ds))
     assert copy._store is None
     for i in range(len(ds)):
-        a, b = ds[i], copy[i]
+        a, b = ds[(0, i)], copy[(0, i)]
         _assert_batches_equal(a, b)
 
 
@@ -592,10 +603,14 @@ def _loader_dataset(store_root) -> OccDataset:
 
 
 def test_dataloader_with_workers_matches_a_plain_loop(store_root):
+    """With EpochSampler the workers draw exactly what dataset[(epoch, i)] draws in one process."""
     ds = _loader_dataset(store_root)
-    loader = DataLoader(ds, batch_size=2, num_workers=2, persistent_workers=True, collate_fn=ds.collate)
+    sampler = EpochSampler(ds, shuffle=False)
+    loader = DataLoader(
+        ds, batch_size=2, sampler=sampler, num_workers=2, persistent_workers=True, collate_fn=ds.collate
+    )
     got = list(loader)
-    expected = [OccDataset.collate([ds[i] for i in (k, k + 1)]) for k in (0, 2)]
+    expected = [OccDataset.collate([ds[(0, i)] for i in (k, k + 1)]) for k in (0, 2)]
     assert len(got) == 2
     for g, e in zip(got, expected, strict=True):
         _assert_batches_equal(g, e)
@@ -616,11 +631,6 @@ def test_epoch_sampler_draws_new_augmentations_with_persistent_workers(store_roo
         expected = [OccDataset.collate([ds[(epoch, i)] for i in order[k : k + 2]]) for k in (0, 2)]
         for g, e in zip(got, expected, strict=True):
             _assert_batches_equal(g, e)
-        ds.set_epoch(epoch)
-        plain = [OccDataset.collate([ds[i] for i in order[k : k + 2]]) for k in (0, 2)]
-        for g, e in zip(got, plain, strict=True):
-            _assert_batches_equal(g, e)
-        ds.set_epoch(0)
         by_epoch.append({fid: b["K"][j] for b in got for j, fid in enumerate(b["frame_id"])})
     assert by_epoch[0].keys() == by_epoch[1].keys() == set(TRAINVAL_IDS)
     assert any(not torch.equal(by_epoch[0][f], by_epoch[1][f]) for f in TRAINVAL_IDS)
@@ -630,9 +640,16 @@ def test_pin_memory_works_on_cpu(store_root):
     ds = _loader_dataset(store_root)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # "pin_memory ... no accelerator" on a CPU-only machine
-        loader = DataLoader(ds, batch_size=2, num_workers=2, pin_memory=True, collate_fn=OccDataset.collate)
+        loader = DataLoader(
+            ds,
+            batch_size=2,
+            sampler=EpochSampler(ds, shuffle=False),
+            num_workers=2,
+            pin_memory=True,
+            collate_fn=OccDataset.collate,
+        )
         got = list(loader)
-    expected = [OccDataset.collate([ds[i] for i in (k, k + 1)]) for k in (0, 2)]
+    expected = [OccDataset.collate([ds[(0, i)] for i in (k, k + 1)]) for k in (0, 2)]
     for g, e in zip(got, expected, strict=True):
         _assert_batches_equal(g, e)
 
@@ -643,8 +660,8 @@ def test_pin_memory_works_on_cpu(store_root):
 def test_collate_pads_objects_and_counts_them(store_root):
     train = dataset(store_root, "trainval", "resize")
     test = dataset(store_root, "test", "resize")
-    by_id = {train.load_numpy(i)["frame_id"]: i for i in range(len(train))}
-    samples = [train[by_id["000000"]], train[by_id["000001"]], test[0]]
+    by_id = {train.load_numpy(i, epoch=0)["frame_id"]: i for i in range(len(train))}
+    samples = [train[by_id["000000"]], train[by_id["000001"]], test[(0, 0)]]
     counts = [len(s["labels"]) for s in samples]
     ignores = [len(s["ignore_boxes_2d"]) for s in samples]
     assert counts == [1, 2, 0] and ignores == [0, 4, 0]
@@ -680,10 +697,10 @@ def test_collate_pads_objects_and_counts_them(store_root):
 
 def test_collate_refuses_images_of_different_sizes(store_root):
     ds = dataset(store_root)
-    sizes = {ds.load_numpy(i)["image_size"] for i in range(len(ds))}
+    sizes = {ds.load_numpy(i, epoch=0)["image_size"] for i in range(len(ds))}
     assert len(sizes) > 1  # 1224x370, 1242x375 and 1238x374
     with pytest.raises(ValueError, match=r"'image' of different shapes .*add a Resize"):
-        OccDataset.collate([ds[i] for i in range(len(ds))])
+        OccDataset.collate([ds[(0, i)] for i in range(len(ds))])
     with pytest.raises(ValueError, match="empty"):
         OccDataset.collate([])
 
@@ -716,7 +733,7 @@ class _TwoSamples(torch.utils.data.Dataset):
 
 def test_collate_in_a_worker_puts_small_fields_and_large_ones_in_two_blocks(store_root):
     ds = dataset(store_root, "trainval", "resize")
-    samples = [ds[i] for i in range(4)]
+    samples = [ds[(0, i)] for i in range(4)]
     loader = DataLoader(_TwoSamples(samples), batch_size=2, num_workers=2, collate_fn=OccDataset.collate)
     for k, batch in enumerate(loader):
         expected = OccDataset.collate(samples[2 * k : 2 * k + 2])
@@ -738,13 +755,13 @@ def test_collate_in_a_worker_puts_small_fields_and_large_ones_in_two_blocks(stor
 def test_splits(store_root, kitti_root):
     trainval = dataset(store_root, "trainval")
     assert len(trainval) == 4
-    assert sorted(trainval.load_numpy(i)["frame_id"] for i in range(4)) == list(TRAINVAL_IDS)
+    assert sorted(trainval.load_numpy(i, epoch=0)["frame_id"] for i in range(4)) == list(TRAINVAL_IDS)
     for split, ids in (("train", ["000000", "000003"]), ("val", ["000001", "000006"])):
         ds = dataset(store_root, split)
-        assert sorted(ds.load_numpy(i)["frame_id"] for i in range(len(ds))) == ids
+        assert sorted(ds.load_numpy(i, epoch=0)["frame_id"] for i in range(len(ds))) == ids
     test = dataset(store_root, "test")
     assert len(test) == 1
-    s = test.load_numpy(0)
+    s = test.load_numpy(0, epoch=0)
     assert s["frame_id"] == "000000" and len(s["labels"]) == 0 and len(s["boxes_3d"]) == 0
     # KITTI has two frames 000000: the test split's is testing/000000, not training/000000
     np.testing.assert_array_equal(s["image"], _raw(str(kitti_root), "testing", "000000")["image"])

@@ -27,6 +27,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from occdata.classes import KITTI_CLASSES
 from occdata.errors import InputError
 from occdata.geometry import KittiCalibration
 
@@ -44,8 +45,6 @@ __all__ = [
     "write_labels",
 ]
 
-KITTI_CLASSES = ("Car", "Van", "Truck", "Pedestrian", "Person_sitting", "Cyclist", "Tram", "Misc", "DontCare")
-"""Every object type a KITTI label_2 file may hold."""
 
 CALIB_KEYS = ("P0", "P1", "P2", "P3", "R0_rect", "Tr_velo_to_cam")
 """The calibration entries read, in the order KITTI writes them."""

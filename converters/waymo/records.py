@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from occdata.classes import WAYMO_CLASS_OF_TYPE as CLASS_OF_TYPE
 from occdata.geometry import box_corners, boxes_to_kitti, points_in_boxes, transform_points, wrap_angle
 from occdata.geometry.camera import affine_intrinsics, crop_resize_affine
 from occdata.labels import LabelConfig, voxel_occupancy
@@ -79,8 +80,6 @@ __all__ = [
     "scaled_camera",
 ]
 
-CLASS_OF_TYPE = {1: "Vehicle", 2: "Pedestrian", 3: "Sign", 4: "Cyclist"}
-"""``Label.Type`` number -> the class name stored (Waymo's own names; type 0, unknown, is not stored)."""
 
 IMAGE_FORMATS = ("jpeg", "raw")
 

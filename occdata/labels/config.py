@@ -95,11 +95,18 @@ def ray_origins(config: LabelConfig, point_origins: np.ndarray, cam_to_frame: np
 
 
 def make_image_labels(
-    points_frame: np.ndarray, K: np.ndarray, image_size, cam_to_frame: np.ndarray, config: LabelConfig
+    points_frame: np.ndarray,
+    K: np.ndarray,
+    image_size,
+    cam_to_frame: np.ndarray,
+    config: LabelConfig,
+    extent=None,
 ) -> np.ndarray:
-    """Depth-index map (ceil(H/s), ceil(W/s)) int16 of sample-frame points seen by the camera (K, cam_to_frame)."""
+    """Depth-index map (ceil(H/s), ceil(W/s)) int16 of sample-frame points seen by the camera (K, cam_to_frame),
+    counting only points whose pixel shows the source image (``extent``, default: all of it; see
+    :mod:`occdata.labels.image_content`)."""
     points_cam = transform_points(invert(cam_to_frame), points_frame)
-    return depth_index_map(points_cam, K, image_size, config.stride, config.bins)
+    return depth_index_map(points_cam, K, image_size, config.stride, config.bins, extent)
 
 
 def make_labels(

@@ -7,12 +7,13 @@ import numpy as np
 
 from occdata.geometry.camera import check_image_size, feature_shape, project
 from occdata.labels.depth_bins import DepthBins
+from occdata.labels.image_content import check_extent, full_extent
 
 NO_POINT = -1
 
 
 def depth_index_map(
-    points_cam: np.ndarray, K: np.ndarray, image_size, stride: int, bins: DepthBins
+    points_cam: np.ndarray, K: np.ndarray, image_size, stride: int, bins: DepthBins, extent=None
 ) -> np.ndarray:
     """Smallest valid depth bin of the LiDAR points falling in each feature-map cell.
 
@@ -29,6 +30,9 @@ def depth_index_map(
         Feature stride s; pixel (r, c) belongs to cell (r // s, c // s).
     bins : DepthBins
         The depth discretisation.
+    extent : (4,) float, optional
+        The source image's extent (x1, y1, x2, y2) in this image's pixels (:mod:`occdata.labels.image_content`):
+        a point counts only if the centre of its pixel lies inside it. Default: the whole image (every pixel).
 
     Returns
     -------
@@ -38,9 +42,10 @@ def depth_index_map(
         raise ValueError(f"bins must be a DepthBins, got {type(bins).__name__}")
     h, w = check_image_size(image_size)
     hf, wf = feature_shape((h, w), stride)
+    x1, y1, x2, y2 = full_extent((h, w)) if extent is None else check_extent(extent)
     uv, depth = project(points_cam, K)
     cell = np.empty(len(depth), dtype=np.int64)
-    _cells(uv, depth, h, w, int(stride), wf, cell)
+    _cells(uv, depth, h, w, int(stride), wf, x1, y1, x2, y2, cell)
     seen = cell >= 0
     index = bins.index(depth[seen])
     flat = np.full(hf * wf, NO_POINT, dtype=np.int16)
@@ -49,8 +54,9 @@ def depth_index_map(
 
 
 @numba.njit(cache=True, nogil=True)
-def _cells(uv, depth, h, w, s, wf, out):  # pragma: no cover - compiled
-    """Feature cell (r // s) * Wf + c // s of each point in front of the camera and inside the image, else -1.
+def _cells(uv, depth, h, w, s, wf, x1, y1, x2, y2, out):  # pragma: no cover - compiled
+    """Feature cell (r // s) * Wf + c // s of each point in front of the camera and inside the image whose
+    pixel centre lies in the extent [x1, x2) x [y1, y2), else -1.
 
     Pixel (r, c) = (floor(v + 0.5), floor(u + 0.5)) as in :func:`occdata.geometry.camera.pixel_of`.
     """
@@ -62,7 +68,7 @@ def _cells(uv, depth, h, w, s, wf, out):  # pragma: no cover - compiled
         if z > 0 and np.isfinite(z) and np.isfinite(u) and np.isfinite(v):
             c = np.floor(u + 0.5)
             r = np.floor(v + 0.5)
-            if 0 <= r < h and 0 <= c < w:
+            if 0 <= r < h and 0 <= c < w and x1 <= c < x2 and y1 <= r < y2:
                 out[k] = (int(r) // s) * wf + int(c) // s
 
 

@@ -17,6 +17,10 @@ rotation_y, alpha    (M,)           float64 KITTI angles, radians in [-pi, pi)
 visible_fraction     (M,)           float64 area of the clipped 2D box / area of the whole one
 labels, ...          (M, ...)       any     other per-object arrays: follow the object filter
 ignore_boxes_2d      (G, 4)         float64 DontCare regions, pixels
+source_extent        (4,)           float64 the source image's edges (x1, y1, x2, y2) in this image's pixels:
+                                            image labels are made only where it shows the source image
+                                            (occdata.labels.image_content); follows a flip / crop like a
+                                            2D box, never clipped
 points               (N, 3)         float64 LiDAR points, sample frame, metres (extra columns allowed)
 point_origins        (3,) / (N, 3)  float64 the sensor origin of each point, sample frame, metres
 depth_index          (Hf, Wf)       int16   CONVENTIONS 'Depth-index map'
@@ -86,6 +90,7 @@ NON_OBJECT_KEYS = frozenset(
         "cam_to_frame",
         "lidar_to_frame",
         "ignore_boxes_2d",
+        "source_extent",
         "points",
         "point_origins",
         "depth_index",
@@ -222,7 +227,8 @@ def _require(sample: Mapping[str, Any], keys: tuple[str, ...], needed_for: str) 
 def recompute_image_labels(sample: Mapping[str, Any]) -> Sample:
     """Recompute ``depth_index`` and ``frustum_occupancy`` (whichever are present) from the sample's points.
 
-    Uses the sample's own ``points`` (sample frame), ``K``, image size and ``cam_to_frame`` with the stride
+    Uses the sample's own ``points`` (sample frame), ``K``, image size, ``cam_to_frame`` and
+    ``source_extent`` (if present: points count only where the image shows the source image) with the stride
     and bins of ``label_config``: the labels of an augmented sample are those made afresh from it
     (CONVENTIONS, 'Invariants'). A warped or mirrored label map is not exact: a flip moves the cell
     boundaries whenever W is not a multiple of the stride, and a resize moves them always.
@@ -237,7 +243,9 @@ def recompute_image_labels(sample: Mapping[str, Any]) -> Sample:
     config = _label_config(sample, " and ".join(wanted))
     _require(sample, ("points", "cam_to_frame"), " and ".join(wanted))
     points = np.asarray(sample["points"], dtype=np.float64)
-    di = make_image_labels(points[:, :3], sample["K"], image_size(sample), sample["cam_to_frame"], config)
+    di = make_image_labels(
+        points[:, :3], sample["K"], image_size(sample), sample["cam_to_frame"], config, sample.get("source_extent")
+    )
     if "depth_index" in sample:
         out["depth_index"] = di
     if "frustum_occupancy" in sample:
@@ -325,7 +333,7 @@ def flip_sample_leaves(sample: Mapping[str, Any], recompute_voxels: bool = False
 
         - image: ``image[:, ::-1]`` (C-contiguous copy); image_size unchanged;
         - K: :func:`~occdata.geometry.flip_intrinsics` (cx -> W - 1 - cx; closed form, exact);
-        - boxes_2d, ignore_boxes_2d: (x1, x2) -> (W - 1 - x2, W - 1 - x1);
+        - boxes_2d, ignore_boxes_2d, source_extent: (x1, x2) -> (W - 1 - x2, W - 1 - x1);
         - boxes_3d: y -> -y, yaw -> -yaw; rotation_y, alpha: a -> pi - a, wrapped to [-pi, pi);
         - points, point_origins: y -> -y; lidar_to_frame: MIRROR_Y @ lidar_to_frame (determinant -1);
         - cam_to_frame: unchanged (checked: raises ValueError if the frame does not satisfy CONVENTIONS);
@@ -347,6 +355,8 @@ def flip_sample_leaves(sample: Mapping[str, Any], recompute_voxels: bool = False
     for key in ("boxes_2d", "ignore_boxes_2d"):
         if key in sample:
             out[key] = flip_boxes_2d(sample[key], w)
+    if "source_extent" in sample:
+        out["source_extent"] = flip_boxes_2d(sample["source_extent"], w).reshape(4)
     if "boxes_3d" in sample:
         out["boxes_3d"] = flip_boxes_3d(sample["boxes_3d"])
     for key in ("rotation_y", "alpha"):
@@ -483,7 +493,9 @@ def affine_sample_leaves(
           box has no area (x2 <= x1 or y2 <= y1), or if its visible_fraction is below ``min_visible``. Without
           boxes_2d no object is dropped (3D boxes alone do not say what the image shows).
         - ignore_boxes_2d: A applied, clipped; regions left without area are dropped;
-        - depth_index, frustum_occupancy: recomputed from the points with the new K and out_size;
+        - source_extent: A applied, not clipped (the output's padding is where it does not reach);
+        - depth_index, frustum_occupancy: recomputed from the points with the new K, out_size and
+          source_extent;
         - boxes_3d, points, voxel_occupancy, the 4x4 transforms: unchanged (a crop or resize is a change of
           the image's pixel coordinates only).
     """
@@ -510,6 +522,8 @@ def affine_sample_leaves(
     if "ignore_boxes_2d" in sample:
         ign = clip_boxes_2d(affine_boxes_2d(sample["ignore_boxes_2d"], A), (h_out, w_out))
         out["ignore_boxes_2d"] = ign[_area(ign) > 0]
+    if "source_extent" in sample:
+        out["source_extent"] = affine_boxes_2d(sample["source_extent"], A).reshape(4)
     if "boxes_2d" in sample:
         full = affine_boxes_2d(sample["boxes_2d"], A)
         clipped = clip_boxes_2d(full, (h_out, w_out))
