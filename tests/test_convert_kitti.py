@@ -568,7 +568,7 @@ def test_bad_input_fails_clearly_leaves_nothing_and_skip_bad_skips(case, base_st
     assert (skipped["split"], skipped["frame_id"]) == ("val", "000006")
     assert where in skipped["reason"] and words in skipped["reason"]
     assert s.manifest["counts"]["skipped"] == 1
-    assert "skipped val/000006" in out
+    assert "skipped 1 frame, for 1 reason:" in out and "(val/000006)" in out  # counted by reason
 
 
 def test_listed_id_with_a_missing_file(kitti_root, tmp_path, capsys, base_store):

@@ -1,6 +1,8 @@
 """``occdata convert kitti``: a KITTI 3D object root -> a store.
 
-The frames are planned into parts (:func:`plan_parts`: ``<split>-NNNN``, ``frames_per_part`` frames each).
+The frames come from the split lists (:func:`.layout.plan_splits`: a folder holding part of the benchmark
+converts the frames it has, and the rule used is said in one line), and are planned into parts
+(:func:`plan_parts`: ``<split>-NNNN``, ``frames_per_part`` frames each).
 A part is one task (:func:`convert_part`), run in this process or in a worker process
 (:func:`occdata.converters.parallel.run_tasks`): it turns its frames into records (:mod:`.records`) and
 writes the part frame by frame, checked against the schema, into a scratch folder of the store
@@ -26,7 +28,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from occdata.converters.kitti.layout import SPLITS, KittiEntry, available_splits, find_frames
+from occdata.converters.kitti.layout import KittiEntry, plan_splits
 from occdata.converters.kitti.records import frame_record
 from occdata.converters.parallel import run_tasks
 from occdata.errors import InputError, OccDataError
@@ -43,41 +45,25 @@ record at a time: parts are written frame by frame)."""
 
 @dataclass
 class ConvertReport:
-    """What a conversion did: frames written now, parts reused from an earlier run, frames skipped."""
+    """What a conversion did: frames written now, parts reused from an earlier run, frames skipped, and the
+    split rule it used (:meth:`SplitPlan.rule`) with the note on frames no list names, if any."""
 
     frames_written: int = 0
     parts_written: int = 0
     parts_reused: int = 0
     skipped: list[dict] = field(default_factory=list)
+    splits: str = ""
+    unlisted: str | None = None
 
 
 def plan_frames(
-    kitti_root: str | Path, splits: Iterable[str] | None = None, check_files: bool = True
+    kitti_root: str | Path,
+    splits: Iterable[str] | None = None,
+    skip_bad: bool = False,
+    split_lists: str | Path | None = None,
 ) -> list[KittiEntry]:
-    """Every frame to convert, each once (``check_files``: see :func:`find_frames`).
-
-    A training frame listed in train (or val) is stored under that split; trainval is their union, so a frame
-    that only trainval lists is stored as "trainval". The test split comes from testing/.
-    """
-    have = available_splits(kitti_root)
-    wanted = tuple(have) if splits is None else tuple(splits)
-    for s in wanted:
-        if s not in SPLITS:
-            raise OccDataError(f"unknown KITTI split {s!r}; known: {', '.join(SPLITS)}")
-        if s not in have:
-            folder = "testing" if s == "test" else "training"
-            raise InputError(Path(kitti_root) / folder, f"split {s!r} was asked for, but this folder is missing")
-    found = find_frames(kitti_root, wanted, check_files)
-    entries: list[KittiEntry] = []
-    seen: set[tuple[str, str]] = set()
-    order = [s for s in ("train", "val", "trainval", "test") if s in found]
-    for split in order:
-        for e in found[split]:
-            where = ("testing" if split == "test" else "training", e.frame_id)
-            if where not in seen:
-                seen.add(where)
-                entries.append(e)
-    return entries
+    """Every frame to convert, each once (see :func:`plan_splits` and :meth:`SplitPlan.entries`)."""
+    return plan_splits(kitti_root, None if splits is None else tuple(splits), split_lists, skip_bad).entries()
 
 
 def plan_parts(entries: list[KittiEntry], frames_per_part: int) -> list[tuple[str, list[KittiEntry]]]:
@@ -157,6 +143,8 @@ def convert_kitti(
     image_format: str = "raw",
     frames_per_part: int = DEFAULT_FRAMES_PER_PART,
     progress: bool = True,
+    split_lists: str | Path | None = None,
+    notice: Callable[[str], object] | None = None,
 ) -> ConvertReport:
     """Convert a KITTI root into a store (see the module docstring).
 
@@ -175,16 +163,28 @@ def convert_kitti(
     image_format : "raw" (decoded pixels, compressed) or "png" (the original bytes).
     frames_per_part : frames per atomically published part (a task of one worker).
     progress : show a progress bar on stderr.
+    split_lists : a folder of split lists (train.txt, val.txt, trainval.txt, test.txt) to use instead of
+        ``ImageSets/`` and the standard lists (see :mod:`.layout`).
+    notice : called, before any work, with the line saying which split rule was used ("splits: ..."), and
+        with one naming the frames on disk that no list names, if any.
     """
     config = label_config or LabelConfig.paper_default("kitti")
     label_sets = {label_set: config}
-    entries = plan_frames(kitti_root, splits, check_files=not skip_bad)
+    plan = plan_splits(kitti_root, None if splits is None else tuple(splits), split_lists, skip_bad)
+    # frames an own list names but the folder lacks (skip_bad): recorded as skipped, never read
+    report = ConvertReport(skipped=list(plan.skipped), splits=plan.rule(), unlisted=plan.unlisted_note())
+    if notice is not None:
+        notice(f"splits: {report.splits}")
+        if report.unlisted:
+            notice(f"splits: {report.unlisted}")
+    entries = plan.entries()
     if not entries:
         raise InputError(
-            kitti_root, "no KITTI frames found (expected training/ or testing/ with image_2, velodyne, calib)"
+            kitti_root,
+            "no KITTI frames to convert (expected training/ or testing/ with image_2, velodyne, calib); splits: "
+            + "; ".join(filter(None, (report.splits, report.unlisted))),
         )
     parts = plan_parts(entries, frames_per_part)
-    report = ConvertReport()
     workers = max(1, int(workers or 1))
     with StoreWriter(store_root, dataset="kitti", overwrite=overwrite) as writer:
         _check_committed(writer, label_set, config, image_format)
@@ -220,7 +220,11 @@ def convert_kitti(
             label_sets=label_sets,
             default_label_set=label_set,
             skipped=list(skipped_before) + report.skipped,
-            extra={"source": os.fspath(Path(kitti_root).resolve()), "image_format": image_format},
+            extra={
+                "source": os.fspath(Path(kitti_root).resolve()),
+                "image_format": image_format,
+                "splits": report.splits,
+            },
         )
     return report
 

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import time
 
+from occdata.cli.info import summarize_skipped
 from occdata.cli.label_options import add_label_options, label_config_from_args
 
 
@@ -37,7 +39,10 @@ def add_parser(sub) -> None:
         "kitti",
         help="the KITTI 3D object benchmark",
         description="Convert a KITTI 3D object root (training/ and testing/ with image_2, velodyne, calib, label_2; "
-        "ImageSets/ if present, else the standard split lists) into STORE.",
+        "ImageSets/ if present, else the standard split lists) into STORE. A folder holding part of the benchmark "
+        "(a subset, a partial download) converts the frames it has of the standard lists; a list of the "
+        "dataset's own (ImageSets/, --split-lists) must name only frames that are there. The first line says "
+        "which split rule was used.",
     )
     k.add_argument("source", metavar="KITTI_ROOT")
     k.add_argument("store", metavar="STORE")
@@ -47,6 +52,13 @@ def add_parser(sub) -> None:
         choices=("train", "val", "trainval", "test"),
         default=None,
         help="splits to convert (default: every split found)",
+    )
+    k.add_argument(
+        "--split-lists",
+        default=None,
+        metavar="DIR",
+        help="take the split lists from DIR (train.txt, val.txt, trainval.txt, test.txt: one six-digit frame id "
+        "a line) instead of ImageSets/ and the standard lists; the splits are those DIR has a list for",
     )
     k.add_argument(
         "--image-format",
@@ -80,17 +92,20 @@ def run_kitti(args: argparse.Namespace) -> int:
         skip_bad=args.skip_bad,
         image_format=args.image_format,
         progress=not args.no_progress,
+        split_lists=args.split_lists,
+        notice=functools.partial(print, flush=True),  # before the progress bar, and before the work
     )
-    print_report(args.store, report, time.perf_counter() - t0, lambda s: f"{s['split']}/{s['frame_id']}")
+    print_report(args.store, report, time.perf_counter() - t0)
     return 0
 
 
-def print_report(store: str, report, seconds: float, name_of) -> None:
-    """One line of what a conversion did, then one per skipped frame (``name_of(skipped) -> str``)."""
+def print_report(store: str, report, seconds: float) -> None:
+    """One line of what a conversion did, then the skipped frames counted by reason (:func:`summarize_skipped`)."""
     rate = report.frames_written / seconds if seconds > 0 else 0.0
     print(
         f"{store}: {report.frames_written} frames written in {report.parts_written} parts "
         f"({rate:.1f} frames/s), {report.parts_reused} parts already done, {len(report.skipped)} skipped"
     )
-    for s in report.skipped:
-        print(f"  skipped {name_of(s)}: {s['reason']}")
+    summary = summarize_skipped(report.skipped)
+    if summary:
+        print(f"skipped {summary[0]}", *summary[1:], sep="\n")

@@ -198,10 +198,5 @@ def run_waymo(args: argparse.Namespace) -> int:
         skip_bad=args.skip_bad,
         progress=not args.no_progress,
     )
-    print_report(args.store, report, time.perf_counter() - t0, _skipped_name)
+    print_report(args.store, report, time.perf_counter() - t0)
     return 0
-
-
-def _skipped_name(s: dict) -> str:
-    what = s.get("frame_id") or (f"frame index {s['frame_index']}" if "frame_index" in s else "segment")
-    return f"{s['split']}/{s['segment']} {what}"

@@ -1,22 +1,37 @@
-"""``occdata info STORE``: what a store holds."""
+"""``occdata info STORE``: what a store holds.
+
+Also the words every command uses for what a store records: :func:`describe_config` (a label set's
+configuration) and :func:`summarize_skipped` (frames a conversion skipped, counted by reason), so that
+``occdata convert``, ``occdata labels`` and ``occdata info`` say the same thing the same way.
+"""
 
 from __future__ import annotations
 
 import argparse
 import os
-from pathlib import Path
+import re
+from collections.abc import Mapping, Sequence
+from pathlib import Path, PurePath
 
 import numpy as np
 
+from occdata.labels import LabelConfig
 from occdata.store import Store
+
+SHOWN_IDS = 5
+"""Frames named per reason in a summary of skipped frames."""
+
+# an InputError as text: "PATH: REASON" or "PATH, line N: REASON" (occdata.errors.InputError)
+_INPUT_ERROR = re.compile(r"^(?P<path>.+?)(?:, line \d+)?: (?P<message>.*)$", re.DOTALL)
+_NUMBER = re.compile(r"\d+(?:\.\d+)?")
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser(
         "info",
         help="print what a store holds",
-        description="Print a store's dataset, splits, frames, objects per class, label sets, "
-        "arrays and size on disk.",
+        description="Print a store's dataset, source, splits, frames, objects per class, label sets with their "
+        "configuration, arrays, size on disk and the frames its conversion skipped (counted by reason).",
     )
     p.add_argument("store", metavar="STORE")
 
@@ -32,42 +47,116 @@ def size_on_disk(root: Path) -> int:
     return total
 
 
+def describe_config(config: LabelConfig) -> str:
+    """A label set's configuration in words: grid (shape, voxel size, ranges), depth bins, stride, ray origin."""
+    g, b = config.grid, config.bins
+    vs = g.voxel_size
+    size = _num(vs[0]) if len(set(vs)) == 1 else "x".join(map(_num, vs))
+    ranges = ", ".join(
+        f"{axis} {_num(lo)}..{_num(hi)}" for axis, lo, hi in zip("xyz", g.range_min, g.range_max, strict=True)
+    )
+    return (
+        f"grid {'x'.join(map(str, g.shape))} of {size} m over {ranges} m; depth {b.mode} {b.num_bins} bins "
+        f"{_num(b.depth_min)}..{_num(b.depth_max)} m; stride {config.stride}; rays from {config.ray_origin}"
+    )
+
+
+def skipped_name(s: Mapping) -> str:
+    """A skipped frame as a user finds it: ``split/frame_id`` (KITTI), ``split/segment frame`` (Waymo)."""
+    if "segment" in s:
+        what = s.get("frame_id") or (f"frame index {s['frame_index']}" if "frame_index" in s else "segment")
+        return f"{s.get('split', '?')}/{s['segment']} {what}"
+    return "/".join(str(v) for v in (s.get("split"), s.get("frame_id")) if v) or "?"
+
+
+def summarize_skipped(skipped: Sequence[Mapping], shown: int = SHOWN_IDS) -> list[str]:
+    """Skipped frames counted by reason, with the first few of each: a heading, then one line per reason.
+
+    A reason is the kind of file (its folder and suffix, e.g. ``calib/*.txt``) and the message without the
+    numbers that vary from frame to frame (a byte count, a line number), so that 3 truncated scans are one
+    reason and 7,000 absent frames one line. Reasons are ordered by count, most frequent first.
+
+    Returns
+    -------
+    ``["3 frames, for 2 reasons:", "  2  calib/*.txt: ...  (train/000000, val/000001)", ...]``; [] for none.
+    """
+    if not skipped:
+        return []
+    groups: dict[tuple[str, str], list[tuple[str, str]]] = {}
+    for s in skipped:
+        kind, message = _reason_parts(str(s.get("reason", "")))
+        groups.setdefault((kind, _NUMBER.sub("#", message)), []).append((message, skipped_name(s)))
+    n = len(skipped)
+    lines = [f"{n} frame{'s' if n != 1 else ''}, for {len(groups)} reason{'s' if len(groups) != 1 else ''}:"]
+    width = len(str(max(len(v) for v in groups.values())))
+    for (kind, _), items in sorted(groups.items(), key=lambda kv: -len(kv[1])):  # stable: first met first
+        names = [name for _, name in items]
+        more = f", ... ({len(names) - shown} more)" if len(names) > shown else ""
+        reason = f"{kind}: " if kind else ""
+        reason += _common_message([m for m, _ in items])
+        lines.append(f"  {len(items):>{width}}  {reason}  ({', '.join(names[:shown])}{more})")
+    return lines
+
+
 def describe(store: Store) -> str:
     """A human-readable summary of a store."""
     m = store.manifest
+    extra = m.get("extra", {})
     lines = [
         f"store      {store.root}",
         f"dataset    {store.dataset} (schema version {m['schema_version']}, {len(store.parts)} parts, "
         f"committed {m.get('committed', {}).get('utc', '?')})",
     ]
+    if extra.get("source"):
+        lines.append(f"source     {extra['source']}")
     splits = ", ".join(f"{k} {v}" for k, v in sorted(m.get("splits", {}).items()))
     lines.append(f"frames     {len(store)}: {splits}")
+    if extra.get("splits"):  # the split rule a KITTI conversion used
+        lines.append(f"splits     {extra['splits']}")
     if store.objects.num_rows:
         names = np.asarray(store.column("class_name", table="objects")).astype(str)
         uniq, counts = np.unique(names, return_counts=True)
         order = np.argsort(-counts)
         lines.append("objects    " + ", ".join(f"{uniq[k]} {counts[k]}" for k in order))
     for name, config in store.label_sets.items():
-        g, b = config.grid, config.bins
         default = " (default)" if name == store.default_label_set else ""
-        lines.append(
-            f"labels     {name}{default}: grid {'x'.join(map(str, g.shape))} of {g.voxel_size[0]} m over "
-            f"x {g.range_min[0]}..{g.range_max[0]}, y {g.range_min[1]}..{g.range_max[1]}, "
-            f"z {g.range_min[2]}..{g.range_max[2]}; {b.mode} {b.num_bins} bins {b.depth_min}..{b.depth_max} m; "
-            f"stride {config.stride}; rays from {config.ray_origin}"
-        )
-    options = m.get("extra", {}).get("options")
+        lines.append(f"labels     {name}{default}: {describe_config(config)}")
+    options = extra.get("options")
     if options:  # how the converter made the records (Waymo: which points, their rounding, the camera pose)
         lines.append("options    " + ", ".join(f"{k} {_shown(v)}" for k, v in sorted(options.items())))
     lines.append(f"arrays     {', '.join(store.arrays)}")
     size = size_on_disk(store.root)
     lines.append(f"size       {size / 1e6:.1f} MB ({size / max(1, len(store)) / 1e3:.0f} kB per frame)")
-    if store.skipped:
-        lines.append(f"skipped    {len(store.skipped)} frames:")
-        lines.extend(
-            f"  {s.get('split', '')}/{s.get('frame_id', '')}: {s.get('reason', '')}" for s in store.skipped
-        )
+    summary = summarize_skipped(store.skipped)
+    if summary:
+        lines.append(f"skipped    {summary[0]}")
+        lines.extend(summary[1:])
     return "\n".join(lines)
+
+
+def _reason_parts(reason: str) -> tuple[str, str]:
+    """(the kind of file, the message) of a recorded reason; ("", reason) if it names no file."""
+    match = _INPUT_ERROR.match(reason)
+    if match is None or "/" not in match["path"] and "\\" not in match["path"]:
+        return "", reason
+    path = PurePath(match["path"])
+    kind = f"{path.parent.name}/*{path.suffix}" if path.suffix else f"{path.parent.name}/{path.name}"
+    return kind, match["message"]
+
+
+def _common_message(messages: list[str]) -> str:
+    """The messages of one reason (equal but for their numbers) as one: a number that differs becomes N."""
+    texts = _NUMBER.split(messages[0])
+    numbers = [_NUMBER.findall(m) for m in messages]
+    out = texts[0]
+    for k, text in enumerate(texts[1:]):
+        values = {nums[k] for nums in numbers}
+        out += (values.pop() if len(values) == 1 else "N") + text
+    return out
+
+
+def _num(value: float) -> str:
+    return f"{value:g}"
 
 
 def _shown(value) -> str:

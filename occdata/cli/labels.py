@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import functools
 
-from occdata.cli.label_options import add_label_options, label_config_from_args
+from occdata.cli.info import describe_config
+from occdata.cli.label_options import add_label_options, label_config_from_args, readable_name
 from occdata.errors import StoreError
+from occdata.labels import LabelConfig
 from occdata.progress import progress_bar
 from occdata.relabel import stored_frame_labels, uncovered_reason
 from occdata.store import Store
@@ -18,7 +20,8 @@ def add_parser(sub) -> None:
         help="add a label set (another grid, voxel size, bins, stride or ray origin) from the stored points",
         description="Make a new label set for every frame from the points, camera and image size already in "
         "the store (no image is converted again) and publish it atomically: readers see it only once it is "
-        "complete. A set of the same name and configuration is not made twice.",
+        "complete. Without --label-set the set is named after how its configuration differs from the paper's "
+        "(e.g. --voxel-size 0.2 makes 'vox0.2'). A set of the same configuration is not made twice.",
     )
     p.add_argument("store", metavar="STORE")
     p.add_argument("--workers", type=int, default=1, metavar="N", help="processes (default 1)")
@@ -26,10 +29,25 @@ def add_parser(sub) -> None:
     add_label_options(p)
 
 
+def default_set_name(store: Store, config: LabelConfig) -> str:
+    """The name of a new set of ``config`` when none is asked for.
+
+    The store's own name for this configuration if it has a set of it already (so that it is not made twice
+    under two names, and an interrupted run resumes under the same name), else :func:`readable_name`, with
+    the first 8 hex digits of the configuration's key appended if a set of another configuration holds that
+    name.
+    """
+    for name, have in store.label_sets.items():
+        if have.key == config.key:
+            return name
+    name = readable_name(config, store.dataset)
+    return f"{name}-{config.key[:8]}" if name in store.label_sets else name
+
+
 def run(args: argparse.Namespace) -> int:
     store = Store(args.store)
     config = label_config_from_args(args, store.dataset)
-    name = args.label_set or f"set-{config.key}"
+    name = args.label_set or default_set_name(store, config)
     reason = uncovered_reason(config, store)
     if reason is not None:
         raise StoreError(f"{args.store}: cannot make label set {name!r} exactly from the stored points: {reason}")
@@ -38,12 +56,8 @@ def run(args: argparse.Namespace) -> int:
         total=len(store), unit="frame", desc=f"labels {name}", enabled=not args.no_progress
     ) as bar:
         added = store.add_label_set(name, config, compute, workers=args.workers, progress=bar.update)
-    shape = "x".join(str(n) for n in config.grid.shape)
-    verb = "added" if added else "already there:"
-    print(
-        f"{args.store}: label set {name!r} {verb} (grid {shape} at {config.grid.voxel_size[0]} m, "
-        f"{config.bins.mode} {config.bins.num_bins} bins, stride {config.stride}, rays from {config.ray_origin})"
-    )
+    verb = "added" if added else "already there"
+    print(f"{args.store}: label set {name!r} {verb}: {describe_config(config)}")
     return 0
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from occdata import __version__
@@ -44,7 +45,32 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+EXIT_BROKEN_PIPE = 141
+"""The exit status when stdout's reader went away (``occdata info STORE | head``): 128 + SIGPIPE, what a
+shell reports for any Unix tool stopped that way, so that ``set -o pipefail`` treats occdata as it treats
+``cat``, and a command stopped before its work was done (a conversion whose output was closed) is never
+reported as a success."""
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run the ``occdata`` command; returns its exit status.
+
+    A reader that closes stdout early (``occdata info STORE | head``) ends the command quietly with
+    :data:`EXIT_BROKEN_PIPE`, whatever was writing (a subcommand, ``--help``, a usage error).
+    """
+    try:
+        try:
+            return _run(argv)
+        finally:
+            sys.stdout.flush()  # a closed pipe is met here, not at interpreter exit
+    except BrokenPipeError:
+        if not _stdout_is_broken():
+            raise  # another pipe (a worker's): a real error, with its traceback
+        _silence_stdout()
+        return EXIT_BROKEN_PIPE
+
+
+def _run(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "command", None) or not hasattr(args, "run"):
@@ -60,6 +86,30 @@ def main(argv: list[str] | None = None) -> int:
             f"occdata {args.command}: interrupted; finished work is kept, re-run to resume", file=sys.stderr
         )
         return 130
+
+
+def _stdout_is_broken() -> bool:
+    """Whether stdout is a pipe or socket whose reader has gone (poll says POLLERR); True if it cannot be
+    told (no poll, no file descriptor): the recipe's assumption."""
+    try:
+        import select
+
+        poller = select.poll()
+        poller.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(events & (select.POLLERR | select.POLLHUP) for _, events in poller.poll(0))
+    except (AttributeError, OSError, ValueError):
+        return True
+
+
+def _silence_stdout() -> None:
+    """Point stdout's file descriptor at /dev/null: Python flushes stdout again at exit, and that flush
+    would print a second BrokenPipeError ("Exception ignored ...") on stderr."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (AttributeError, OSError, ValueError):  # no real file descriptor (an in-process capture)
+        pass
 
 
 if __name__ == "__main__":
