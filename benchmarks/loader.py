@@ -15,15 +15,16 @@ in the same order, one epoch (the ``trainval`` split: all of them), through a ``
 with ``--batch-size`` and each ``--workers`` count, in the same run:
 
 * **ours**: ``OccDataset(store, "trainval", transforms=Compose([RandomFlip(0.5), RandomCropScale(p=0.5,
-  out_size=(384, 1280))]))`` with its default fields (image, objects, depth_index, frustum_occupancy,
-  voxel_occupancy), ``collate_fn=OccDataset.collate``;
+  out_size=(384, 1280))]))`` with its default fields (image, objects, depth_index, voxel_occupancy; the
+  frustum occupancy is made on the training side from the batch's depth index, timed apart below),
+  ``collate_fn=OccDataset.collate``;
 * **raw folder, numpy labels**: what a user has without this project: each sample reads KITTI's files
   (``cv2.imread`` of the PNG, ``np.fromfile`` of the velodyne scan, the calib and label_2 text), makes the
   voxel occupancy from the points on the fly with the straightforward vectorised-numpy implementation of the
   same exact semantics (``benchmarks/numpy_baseline.py``, the baseline of ``benchmarks/labels.py``: no exact
   label code exists outside this project, the anchors approximate on the GPU), applies the same augmentation
   with the same random parameters, makes the depth-index map of the augmented image (numpy too), then the
-  frustum occupancy and tensors exactly as ours. ~2 s a sample: measured on ``--numpy-samples`` samples;
+  tensors exactly as ours. ~2 s a sample: measured on ``--numpy-samples`` samples;
 * **raw folder, occdata's kernels**: the same with occdata's own (numba) label kernels, and without the
   pre-augmentation depth-index map that the augmentation would throw away: an optimistic stand-in, the
   fastest a raw-folder pipeline can be (it needs occdata). Both raw-folder pipelines' samples are checked
@@ -34,12 +35,14 @@ Samples per second are steady-state: from the first batch's arrival to the last 
 first batch excluded; the rate including them is printed too), best of ``--repeat`` runs (the machine is
 shared). Ratios: ours / raw folder with numpy labels (goal >= 10x), ours / raw folder with occdata's
 kernels (no goal: the share of a sample that a store saves when the labels are fast anyway), ours / decode
-floor (goal >= 0.7x).
+floor (goal >= 0.8x, at 2 workers under the load of this shared machine).
 
 Last, the time of each stage of one OccDataset sample, following ``OccDataset.load_numpy`` (median over the
 frames, one process, flip and crop both forced so that every stage runs): tables, read image, read points,
 read the voxel labels, flip (image, voxels, points), crop (warp), the depth index made once after the
-transforms, frustum occupancy, to_tensors, collate; and ``ours[i]`` itself as drawn.
+transforms, to_tensors, collate; the bytes a sample sends from a worker; the frustum occupancy made from a
+batch's depth index with ``frustum_occupancy_batch`` (what the training side does) against the numpy field;
+and ``ours[i]`` itself as drawn.
 """
 
 from __future__ import annotations
@@ -67,6 +70,8 @@ from occdata.dataset import OccDataset, to_tensors  # noqa: E402
 from occdata.geometry import invert, kitti_frame, transform_points  # noqa: E402
 from occdata.labels import frustum_occupancy, voxel_occupancy  # noqa: E402
 from occdata.labels.config import make_image_labels, ray_origins  # noqa: E402
+from occdata.labels.frustum_torch import frustum_occupancy_batch  # noqa: E402
+from occdata.labels.image_content import full_extent  # noqa: E402
 from occdata.relabel import frame_points  # noqa: E402
 from occdata.transforms import Compose, RandomCropScale, RandomFlip  # noqa: E402
 from occdata.transforms.functional import affine_sample_leaves, flip_sample_leaves  # noqa: E402
@@ -143,26 +148,36 @@ class RawFolderDataset(torch.utils.data.Dataset):
             sample["voxel_occupancy"] = voxel_occupancy_numpy(points, origins, grid.origin, grid.size, grid.shape)[0]
         else:
             sample["voxel_occupancy"] = voxel_occupancy(points, origins, grid)
+        sample["source_extent"] = full_extent(image.shape[:2])
         sample = self.transforms(sample, np.random.default_rng([self.seed, self.epoch, idx]))
-        # made once, from the points with the final camera and image size (as OccDataset does)
+        # made once, from the points with the final camera, image size and extent (as OccDataset does)
         size = sample["image"].shape[:2]
+        extent = sample.pop("source_extent")
         if self.labels == "numpy":
             b = self.config.bins
             cam = transform_points(invert(sample["cam_to_frame"]), sample["points"])
+            cam = cam[_on_image_content(cam, sample["K"], extent)]
             sample["depth_index"] = depth_index_map_numpy(
                 cam, sample["K"], size, self.config.stride, b.mode, b.num_bins, b.depth_min, b.depth_max
             )
         else:
             sample["depth_index"] = make_image_labels(
-                sample["points"], sample["K"], size, sample["cam_to_frame"], self.config
+                sample["points"], sample["K"], size, sample["cam_to_frame"], self.config, extent
             )
-        sample["frustum_occupancy"] = frustum_occupancy(sample["depth_index"], self.config.bins.num_bins)
         sample.pop("points")
         sample.pop("point_origins")
         return sample
 
     def __getitem__(self, i: int) -> dict:
         return to_tensors(self.load_numpy(int(i)))
+
+
+def _on_image_content(points_cam: np.ndarray, K: np.ndarray, extent: np.ndarray) -> np.ndarray:
+    """(N,) bool: the points whose pixel centre lies in the source extent (occdata.labels.image_content)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        hom = points_cam @ K.T
+        c, r = np.floor(hom[:, 0] / hom[:, 2] + 0.5), np.floor(hom[:, 1] / hom[:, 2] + 0.5)
+    return (c >= extent[0]) & (c < extent[2]) & (r >= extent[1]) & (r < extent[3])
 
 
 class DecodeFloor(torch.utils.data.Dataset):
@@ -208,8 +223,10 @@ def check_same(ours: OccDataset, raw: RawFolderDataset, count: int) -> list[str]
     """Differences between our samples and the raw-folder pipeline's, for the first ``count`` samples."""
     problems = []
     for i in range(min(count, len(ours))):
-        a, b = ours.load_numpy(i), raw.load_numpy(i)
-        for key in ("image", "K", "depth_index", "frustum_occupancy", "voxel_occupancy", "labels"):
+        a, b = ours.load_numpy(i, epoch=0), raw.load_numpy(i)
+        if set(a) - {"label_config"} != set(b) - {"label_config"}:
+            problems.append(f"sample {i}: keys differ: {sorted(set(a) ^ set(b))}")
+        for key in ("image", "K", "depth_index", "voxel_occupancy", "labels"):
             if not np.array_equal(a[key], b[key]):
                 problems.append(f"sample {i}: {key} differs")
         for key in ("boxes_3d", "boxes_2d"):
@@ -231,8 +248,8 @@ def _metadata(ours: OccDataset, store, idx: int) -> dict:
     }
 
 
-def _flip_image(image: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(image[:, ::-1])  # what flip_sample_leaves does
+def _flip_image_numpy(image: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(image[:, ::-1])  # the pixels flip_sample_leaves gives, by numpy
 
 
 def _flip_voxels(vox: np.ndarray) -> np.ndarray:
@@ -280,8 +297,9 @@ def stage_times(ours: OccDataset, batch_size: int) -> list[tuple[str, float]]:
             "read voxel_occupancy", store.read, idx, f"labels/{label_set}/voxel_occupancy"
         )
         flipped = timed("RandomFlip (fired)", flip_sample_leaves, sample)
-        timed("  of which image flip (negative-stride copy)", _flip_image, sample["image"], top=False)
-        timed("    (cv2.flip(image, 1), the same pixels, for comparison)", cv2.flip, sample["image"], 1, top=False)
+        timed("  of which image flip (cv2.flip, what the transform does)", cv2.flip, sample["image"], 1, top=False)
+        timed("    (negative-stride numpy copy, the same pixels, for comparison)", _flip_image_numpy,
+              sample["image"], top=False)  # fmt: skip
         timed("  of which voxel flip", _flip_voxels, sample["voxel_occupancy"], top=False)
         params = crop.sample_params(flipped, rng)
         out = timed("RandomCropScale", affine_sample_leaves, flipped, params["matrix"], params["out_size"],
@@ -289,13 +307,19 @@ def stage_times(ours: OccDataset, batch_size: int) -> list[tuple[str, float]]:
         timed("  of which warpAffine of the image", _warp, flipped["image"], params["matrix"], top=False)
         out["depth_index"] = timed(
             "depth index, once after the transforms", make_image_labels, out["points"], out["K"],
-            out["image"].shape[:2], out["cam_to_frame"], ours.label_config,
+            out["image"].shape[:2], out["cam_to_frame"], ours.label_config, out.pop("source_extent", None),
         )  # fmt: skip
-        out["frustum_occupancy"] = timed("frustum occupancy (80 x 96 x 320 int8)", frustum_occupancy,
-                                         out["depth_index"], bins)  # fmt: skip
+        timed("  (frustum occupancy in numpy, 80 x 96 x 320 int8: not a default field)", frustum_occupancy,
+              out["depth_index"], bins, top=False)  # fmt: skip
         out.pop("points")
         out.pop("point_origins")
         tensors = timed("to_tensors", to_tensors, out)
+        sent = sum(v.numel() * v.element_size() for v in tensors.values() if isinstance(v, torch.Tensor))
+        steps.setdefault("  (KB a sample sends from a worker)", []).append(sent / 1e3)
+        di = torch.stack([tensors["depth_index"]] * batch_size)
+        fb = f"  (frustum_occupancy_batch of a batch of {batch_size} in torch, per sample: the training side)"
+        timed(fb, frustum_occupancy_batch, di, bins, top=False)
+        steps[fb][-1] /= batch_size
         collate_key = f"collate (batch of {batch_size}), per sample, {torch.get_num_threads()} torch threads"
         timed(collate_key, OccDataset.collate, [tensors] * batch_size, top=False)
         steps[collate_key][-1] /= batch_size
@@ -379,10 +403,10 @@ def main(argv: list[str] | None = None) -> int:
         for w in args.workers:
             o, n, r, f = (rates[(p[0], w)][0] for p in pipelines)
             ratio_rows.append([w, f"{o / n:.1f}x", "yes" if o / n >= 10 else "no", f"{o / r:.2f}x",
-                               f"{o / f:.2f}x", "yes" if o / f >= 0.7 else "no"])  # fmt: skip
+                               f"{o / f:.2f}x", "yes" if o / f >= 0.8 else "no"])  # fmt: skip
         print()
         print(table(["workers", "ours / raw folder (numpy labels)", ">= 10x",
-                     "ours / raw folder (occdata's kernels)", "ours / decode floor", ">= 0.7x"], ratio_rows,
+                     "ours / raw folder (occdata's kernels)", "ours / decode floor", ">= 0.8x"], ratio_rows,
                     "Ratios (steady state)"))  # fmt: skip
         print()
         stages = stage_times(ours, args.batch_size)

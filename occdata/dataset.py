@@ -496,7 +496,8 @@ class EpochSampler(torch.utils.data.DistributedSampler):
     shuffle : draw a new order each epoch.
     seed : the order's seed (the augmentations' is the dataset's).
     num_replicas, rank : world size and this process's rank; default: from ``torch.distributed`` when it is
-        initialised, else 1 and 0.
+        initialised, else 1 and 0. Under Hugging Face Accelerate, which shards every loader's batches itself
+        (``BatchSamplerShard``), pass ``num_replicas=1, rank=0``, or each rank would see a quarter of the epoch.
     drop_last : cut the epoch to a multiple of ``num_replicas`` instead of padding it.
     """
 

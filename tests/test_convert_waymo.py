@@ -277,7 +277,8 @@ def test_boxes_project_where_the_raw_labels_do(serial, sims):
 
 
 def test_real_frame(serial, real_frame):
-    ds = OccDataset(serial, split="train", classes=CLASSES)
+    fields = ("image", "objects", "depth_index", "frustum_occupancy", "voxel_occupancy")
+    ds = OccDataset(serial, split="train", classes=CLASSES, fields=fields)
     j = next(j for j in range(len(ds)) if ds.store.frame_id(int(ds._indices[j])).startswith(REAL_SEGMENT))
     sample = ds.load_numpy(j)
     i = sample["index"]

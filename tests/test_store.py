@@ -227,10 +227,14 @@ def test_tables_round_trip(store_root):
         s.frame_indices("test")
 
 
-def test_tables_readable_by_duckdb_if_installed(store_root):
-    duckdb = pytest.importorskip("duckdb")  # the pyarrow checks above are the ones that always run
-    n = duckdb.sql(f"select count(*) from '{store_root / 'objects.parquet'}'").fetchone()[0]
-    assert n == Store(store_root).objects.num_rows
+def test_tables_readable_by_duckdb(store_root):
+    import duckdb  # in the dev extra; fetchall is on relations in duckdb 1.x and 2.x (fetchone left in 2.0)
+
+    s = Store(store_root)
+    ((n,),) = duckdb.sql(f"select count(*) from '{store_root / 'objects.parquet'}'").fetchall()
+    assert n == s.objects.num_rows
+    ((frames,),) = duckdb.sql(f"select count(distinct frame_id) from '{store_root / 'frames.parquet'}'").fetchall()
+    assert frames == len(set(s.column("frame_id").tolist()))
 
 
 def test_read_every_array_of_every_frame(store_root):
