@@ -8,22 +8,56 @@ from pathlib import Path
 
 import numpy as np
 
+# what the pictures show: all but the raw points and the frustum (a function of the depth index); the padding
+# masks of a zoom-out crop (image_valid, valid_cells) are drawn when the dataset offers them
+_NOT_DRAWN = ("points", "frustum_occupancy")
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def _non_negative(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more, got {value}")
+    return value
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser(
         "demo",
         help="convert the shipped KITTI sample, load it with augmentations, draw pictures",
         description="Convert the real KITTI frames shipped with occdata into OUT/store, read them back through "
-        "OccDataset with the training augmentations (random flip, random crop-and-scale to 384x1280), write a "
-        "picture per frame into OUT (image with 3D and 2D boxes, depth-index overlay, bird's-eye voxel view; "
-        "as stored and augmented), and print the loader's throughput.",
+        "OccDataset with the training augmentations (random flip, random crop-and-scale to 384x1280), write two "
+        "pictures of every converted frame into OUT, training and testing (SPLIT_FRAME_stored.png and "
+        "SPLIT_FRAME_augmented.png: image with 3D and 2D boxes, depth-index overlay with a colour bar in "
+        "metres, bird's-eye voxel view with metre axes), a picture of one loader batch (batch.png), and print "
+        "the loader's steady-state throughput (after a warm-up epoch, which holds the worker start-up).",
     )
     p.add_argument("out", metavar="OUT", help="folder for the store and the pictures")
     p.add_argument(
-        "--workers", type=int, default=0, metavar="N", help="DataLoader workers for the throughput run"
+        "--workers", type=_non_negative, default=0, metavar="N", help="DataLoader workers for the throughput run"
     )
-    p.add_argument("--epochs", type=int, default=3, metavar="E", help="epochs of the throughput run")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--epochs",
+        type=_positive,
+        default=10,
+        metavar="E",
+        help="timed epochs of the throughput run, after one warm-up epoch (default 10)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="augmentation and shuffling seed")
+
+
+def _splits_in_order(store) -> list[str]:
+    """The store's splits, labelled ones first, each group in the order of its first frame (KITTI: train,
+    val, test)."""
+    splits = np.asarray(store.column("split")).astype(str)
+    _, first = np.unique(splits, return_index=True)
+    return sorted((str(splits[k]) for k in first), key=lambda s: (s == "test", int(np.argmax(splits == s))))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -31,55 +65,71 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from occdata.converters.kitti.convert import convert_kitti
-    from occdata.dataset import OccDataset
+    from occdata.dataset import ALL_FIELDS, EpochSampler, OccDataset
     from occdata.demo import demo_kitti_root
+    from occdata.store import Store
     from occdata.transforms import Compose, RandomCropScale, RandomFlip
-    from occdata.viz.draw import sample_figure, write_png
+    from occdata.viz import save
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    store = out / "store"
+    store_root = out / "store"
     t0 = time.perf_counter()
-    report = convert_kitti(demo_kitti_root(), store, workers=1, progress=False)
+    report = convert_kitti(demo_kitti_root(), store_root, workers=1, progress=False)
     t_convert = time.perf_counter() - t0
     print(
-        f"converted {report.frames_written} frames into {store} in {t_convert:.1f} s "
+        f"converted {report.frames_written} frames into {store_root} in {t_convert:.1f} s "
         f"({report.parts_reused} parts were there already)"
     )
 
-    augment = Compose([RandomFlip(p=0.5), RandomCropScale(p=0.5, out_size=(384, 1280))])
-    plain = OccDataset(store, split="trainval")
-    train = OccDataset(store, split="trainval", transforms=augment, seed=args.seed)
-    c = plain.label_config
-    written = []
-    for i in range(len(plain)):
-        fid = plain.store.frame_id(int(plain.indices[i]))
-        for name, ds in (("stored", plain), ("augmented", train)):
-            path = out / f"{fid}_{name}.png"
-            write_png(path, sample_figure(ds.load_numpy(i), c.grid, c.stride, c.bins.num_bins, plain.classes))
-            written.append(path)
-    print(f"wrote {len(written)} pictures into {out} (e.g. {written[0].name}, {written[1].name})")
+    def augment():
+        return Compose([RandomFlip(p=0.5), RandomCropScale(p=0.5, out_size=(384, 1280))])
 
+    # every frame converted, split by split (the testing frame has no labels: its pictures show no boxes)
+    fields = [f for f in ALL_FIELDS if f not in _NOT_DRAWN]
+    written = []
+    for split in _splits_in_order(Store(store_root)):
+        plain = OccDataset(store_root, split=split, fields=fields)
+        augmented = OccDataset(store_root, split=split, fields=fields, transforms=augment(), seed=args.seed)
+        for i in range(len(plain)):
+            fid = plain.store.frame_id(int(plain.indices[i])).replace("/", "_")
+            for kind, ds in (("stored", plain), ("augmented", augmented)):
+                written.append(save(out / f"{split}_{fid}_{kind}.png", ds[i], ds, title=f"{split}, {kind}"))
+    print(f"wrote {len(written)} pictures into {out}: " + ", ".join(p.name for p in written))
+
+    # throughput with the default fields, as a training run loads them
+    train = OccDataset(store_root, split="trainval", transforms=augment(), seed=args.seed)
+    sampler = EpochSampler(train, shuffle=True, seed=args.seed)
     loader = torch.utils.data.DataLoader(
         train,
         batch_size=2,
-        shuffle=True,
+        sampler=sampler,
         num_workers=args.workers,
         collate_fn=OccDataset.collate,
         persistent_workers=args.workers > 0,
     )
+    # The warm-up epoch holds what happens once per run: starting the workers (persistent, so only once),
+    # opening the store in each of them, first calls. Timing it would make more workers look slower.
+    t0 = time.perf_counter()
+    sampler.set_epoch(0)
+    for _batch in loader:
+        pass
+    t_start = time.perf_counter() - t0
     n = 0
     t0 = time.perf_counter()
-    for epoch in range(args.epochs):
-        train.set_epoch(epoch)
+    for epoch in range(1, args.epochs + 1):
+        sampler.set_epoch(epoch)
         for batch in loader:
             n += len(batch["frame_id"])
     dt = time.perf_counter() - t0
-    shapes = {k: tuple(v.shape) for k, v in batch.items() if isinstance(v, torch.Tensor)}
     print(
-        f"loader: {n} augmented samples in {dt:.2f} s = {n / dt:.1f} samples/s "
-        f"(num_workers={args.workers}, batch 2)"
+        f"loader: {n / dt:.0f} samples/s steady state (num_workers={args.workers}, batch 2; {n} augmented "
+        f"samples over {args.epochs} epochs in {dt:.2f} s; start-up {t_start:.1f} s excluded: the warm-up epoch"
+        + (f" and {args.workers} worker start-up{'s' if args.workers > 1 else ''})" if args.workers else ")")
     )
+    save(out / "batch.png", batch, train, title="last loader batch")
+    print(f"wrote {out / 'batch.png'}: the last batch, drawn from the collated tensors")
+    shapes = {k: tuple(v.shape) for k, v in batch.items() if isinstance(v, torch.Tensor)}
     print(
         "batch:",
         ", ".join(

@@ -9,14 +9,22 @@ import numpy as np
 from occdata.errors import OccDataError
 from occdata.store import Store
 
+# Fields a picture needs: everything but the raw points and the frustum (a function of the depth index that
+# the picture does not show); new fields of the dataset (e.g. the padding masks) are drawn when present.
+_NOT_DRAWN = ("points", "frustum_occupancy")
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser(
         "show",
-        help="draw a frame: boxes on the image, depth-index overlay, bird's-eye voxel view",
+        help="draw a frame: boxes on the image, depth-index overlay, bird's-eye voxel view (default classes; "
+        "--all-classes for every class)",
         description="Write a PNG of one frame of a store: the image with its 3D boxes (projected with the "
-        "stored camera) and 2D boxes, the depth-index map over the image, and a bird's-eye view of the voxel "
-        "grid with occupied, free and unknown in three colours.",
+        "stored camera) and 2D boxes, the depth-index map over the image with a colour bar in metres, and a "
+        "bird's-eye view of the voxel grid (occupied, free, unknown; metre axes, the ego vehicle). The objects "
+        "drawn are those of the classes OccDataset loads by default (OccDataset(classes=None): KITTI Car, "
+        "Pedestrian, Cyclist; Waymo Vehicle, Pedestrian, Cyclist); --all-classes draws every class the store "
+        "holds. DontCare regions are drawn grey either way.",
     )
     p.add_argument("store", metavar="STORE")
     p.add_argument(
@@ -28,6 +36,13 @@ def add_parser(sub) -> None:
     p.add_argument("out", metavar="OUT.png")
     p.add_argument("--split", default=None, help="the split, where a frame id is in several (KITTI 000000)")
     p.add_argument("--label-set", default=None, help="label set to draw (default: the store's default)")
+    p.add_argument(
+        "--all-classes",
+        action="store_true",
+        help="draw the objects of every class in the store (KITTI also Van, Truck, Person_sitting, Tram, Misc), "
+        "not only the classes OccDataset loads by default (KITTI Car, Pedestrian, Cyclist; Waymo Vehicle, "
+        "Pedestrian, Cyclist)",
+    )
 
 
 def find_frame(store: Store, frame: str, split: str | None) -> int:
@@ -47,27 +62,39 @@ def find_frame(store: Store, frame: str, split: str | None) -> int:
     return int(hits[0])
 
 
-def figure_of(store_root: str, index: int, label_set: str | None = None) -> np.ndarray:
-    """The picture of store frame ``index`` (no augmentation), RGB uint8."""
+def store_classes(store: Store) -> set[str]:
+    """Every class name of the store's objects but DontCare."""
+    return {str(c) for c in store.column("class_name", table="objects")} - {"DontCare"}
+
+
+def figure_of(
+    store_root: str, index: int, label_set: str | None = None, all_classes: bool = False
+) -> tuple[np.ndarray, tuple[str, ...]]:
+    """The picture of store frame ``index`` (no augmentation), RGB uint8 (H, W, 3), and the classes drawn.
+
+    ``all_classes`` draws every class of the store (the default ones first, then the others by name);
+    otherwise those OccDataset loads by default.
+    """
     from occdata.dataset import ALL_FIELDS, OccDataset  # torch: imported only when a picture is drawn
-    from occdata.viz.draw import sample_figure
+    from occdata.viz import draw
 
     store = Store(store_root)
     split = str(store.column("split")[index])
-    classes = sorted({str(c) for c in store.column("class_name", table="objects")} - {"DontCare"})
-    fields = [f for f in ALL_FIELDS if f != "points"]
-    ds = OccDataset(store_root, split=split, classes=classes, label_set=label_set, fields=fields)
+    fields = [f for f in ALL_FIELDS if f not in _NOT_DRAWN]
+    ds = OccDataset(store_root, split=split, label_set=label_set, fields=fields)
+    if all_classes:
+        extra = sorted(store_classes(store) - set(ds.classes))
+        ds = OccDataset(store_root, split=split, classes=ds.classes + tuple(extra), label_set=label_set, fields=fields)
     position = int(np.flatnonzero(ds.indices == index)[0])
-    sample = ds.load_numpy(position)
-    c = ds.label_config
-    return sample_figure(sample, c.grid, c.stride, c.bins.num_bins, classes)
+    return draw(ds.load_numpy(position), ds, title=split), ds.classes
 
 
 def run(args: argparse.Namespace) -> int:
     store = Store(args.store)
-    from occdata.viz.draw import write_png
+    from occdata.viz import write_png
 
     index = find_frame(store, args.frame, args.split)
-    write_png(args.out, figure_of(args.store, index, args.label_set))
-    print(f"{args.out}: frame {store.frame_id(index)} ({store.column('split')[index]})")
+    figure, classes = figure_of(args.store, index, args.label_set, args.all_classes)
+    write_png(args.out, figure)
+    print(f"{args.out}: frame {store.frame_id(index)} ({store.column('split')[index]}), classes {', '.join(classes)}")
     return 0
