@@ -20,7 +20,7 @@ occdata: exact occupancy labels for monocular 3D detection (OccupancyM3D), from 
   occdata convert kitti KITTI_ROOT STORE
   occdata convert waymo WAYMO_ROOT STORE --one-third
   occdata info STORE                    what a store holds
-  occdata show STORE FRAME OUT.png      image with boxes, depth-index overlay, bird's-eye voxel view
+  occdata show STORE FRAME OUT.png      one frame: boxes, depth overlay, bird's-eye view (--all-classes)
   occdata labels STORE --voxel-size 0.2 add a label set from the stored points
   occdata verify STORE                  check manifest, tables, arrays and checksums
 """
