@@ -350,10 +350,7 @@ def plan_splits(
         An unknown split name.
     """
     layout = KittiLayout(Path(root), None if lists is None else Path(lists))
-    if splits is None:
-        wanted = layout.available_splits()
-    else:
-        wanted = (splits,) if isinstance(splits, str) else tuple(splits)
+    wanted = _wanted_splits(layout, splits)
     for s in wanted:
         if s not in SPLITS:
             raise OccDataError(f"unknown KITTI split {s!r}; known: {', '.join(SPLITS)}")
@@ -442,13 +439,14 @@ def find_frames(
         names the missing file and the list).
     """
     layout = KittiLayout(Path(root))
+    return {s: layout.frames(s, check_files) for s in _wanted_splits(layout, splits)}
+
+
+def _wanted_splits(layout: KittiLayout, splits: str | list[str] | tuple[str, ...] | None) -> tuple[str, ...]:
+    """The split names asked for, as a tuple; None: every split whose folder exists."""
     if splits is None:
-        wanted = layout.available_splits()
-    elif isinstance(splits, str):
-        wanted = (splits,)
-    else:
-        wanted = tuple(splits)
-    return {s: layout.frames(s, check_files) for s in wanted}
+        return layout.available_splits()
+    return (splits,) if isinstance(splits, str) else tuple(splits)
 
 
 class _FolderFiles:
