@@ -75,8 +75,9 @@ def test_no_depth_label_in_padding_and_the_rule_written_out(store_root):
             src = np.linalg.inv(M) @ np.stack([c, r, np.ones_like(c)])
             inside = (src[0] >= -0.5) & (src[0] < w_raw - 0.5) & (src[1] >= -0.5) & (src[1] < h_raw - 0.5)
             b = config.bins
-            expected = ref_depth_index_map(
-                points_cam[inside], s["K"], (h, w), config.stride, b.mode, b.num_bins, b.depth_min, b.depth_max
+            kept = points_cam[inside]
+            expected = ref_depth_index_map(  # the bins are tested elsewhere: here, which points count
+                kept, s["K"], (h, w), config.stride, b.mode, b.num_bins, b.depth_min, b.depth_max, b.index(kept[:, 2])
             )
             np.testing.assert_array_equal(s["depth_index"], expected)
             np.testing.assert_array_equal(s["frustum_occupancy"], frustum_occupancy(expected, b.num_bins))
@@ -252,7 +253,7 @@ def _ddp_rank(rank: int, world: int, port: int, store: str, out: str) -> None:
     try:
         ds = occdata.OccDataset(store, "trainval", transforms=zoom_out(), fields=("objects",))
         sampler = occdata.EpochSampler(ds, shuffle=True, seed=5)  # rank and world size from torch.distributed
-        loader = DataLoader(ds, batch_size=1, sampler=sampler, num_workers=1, collate_fn=ds.collate)
+        loader = DataLoader(ds, batch_size=1, sampler=sampler, collate_fn=ds.collate)
         mine = []
         for epoch in range(2):
             sampler.set_epoch(epoch)
