@@ -1,0 +1,88 @@
+"""``occdata eval STORE PREDICTIONS``: score predictions against a store's ground truth."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+from occdata.errors import OccDataError
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "eval",
+        help="score predictions against a store's ground truth (KITTI AP_R40 / AP_R11, AOS)",
+        description="Score 3D detections of one split against the ground truth stored by `occdata convert`, "
+        "by the benchmark's official definition, on the CPU. KITTI: PREDICTIONS is a folder of <frame_id>.txt "
+        "in label_2's columns with the score as the 16th (what the KITTI server and mono3D codebases write); "
+        "the result is the devkit's AP_R40 and AP_R11 of bbox, BEV and 3D, and AOS, Easy / Moderate / Hard, "
+        "at the strict (Car 0.7, Pedestrian and Cyclist 0.5) and loose overlaps, in percent. Prediction files "
+        "whose frame id is not in the split are counted and named, never scored; frames without a file are "
+        "scored as frames without detections, and counted.",
+    )
+    p.add_argument("store", metavar="STORE")
+    p.add_argument("predictions", metavar="PREDICTIONS", help="KITTI: a folder of <frame_id>.txt")
+    p.add_argument("--split", default="val", help="the split to score (default: val)")
+    p.add_argument("--metric", default=None, choices=("kitti",), help="default: the store's dataset's")
+    p.add_argument("--json", metavar="OUT.json", default=None, help="also write the result as JSON")
+    p.add_argument(
+        "--plots", metavar="DIR", default=None, help="write precision-recall curves, one PNG per class and metric"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from occdata.eval.evaluator import Evaluator
+    from occdata.eval.kitti import OVERLAP_SETS, format_kitti
+
+    ev = Evaluator(args.store, split=args.split, metric=args.metric)
+    ev.add_kitti_folder(args.predictions)
+    print(ev.report())
+    if not ev.predictions:
+        raise OccDataError(f"{args.predictions}: no prediction file names a frame of split {args.split!r}")
+    curves = ev.curves()
+    result = ev.compute(curves)
+    print(format_kitti(result), end="")
+    if args.json:
+        _write_atomically(Path(args.json), json.dumps(result, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    if args.plots:
+        written = write_plots(curves, result, Path(args.plots), OVERLAP_SETS)
+        print(f"wrote {written} precision-recall curves into {args.plots}")
+    return 0
+
+
+def write_plots(curves, result: dict, folder: Path, overlap_sets) -> int:
+    """One PNG per class, overlap set and metric: the three difficulties' curves."""
+    import numpy as np
+
+    from occdata.viz.pr_curves import pr_curve_figure
+    from occdata.viz.text import write_png
+
+    folder.mkdir(parents=True, exist_ok=True)
+    n = 0
+    for c_index, cls in enumerate(curves.classes):
+        for k, overlap_set in enumerate(overlap_sets):
+            for metric in ("bbox", "bev", "3d", "aos"):
+                if metric == "aos" and curves.orientation is None:
+                    continue
+                c = curves.curve(cls, overlap_set, metric)
+                ap = result[cls][overlap_set][metric]["AP_R40"]
+                labels = [f"{d}: AP_R40 {v:.2f}" for d, v in zip(("easy", "moderate", "hard"), ap, strict=True)]
+                m = 0 if metric == "aos" else ("bbox", "bev", "3d").index(metric)  # AOS matches as bbox does
+                iou = float(curves.min_overlaps[k, m, c_index])
+                title = f"{cls} {metric} @ {iou:.2f} ({overlap_set})"
+                # only the slots that hold a threshold: the rest are the devkit's zero padding
+                valid = np.arange(c["recall"].shape[1])[None, :] < c["num_slots"][:, None]
+                recall = np.where(valid, c["recall"], np.nan)
+                picture = pr_curve_figure(recall, np.where(valid, c["precision"], np.nan), labels, title)
+                write_png(folder / f"{cls}_{overlap_set}_{metric}.png", picture)
+                n += 1
+    return n
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)

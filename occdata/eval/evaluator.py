@@ -1,0 +1,287 @@
+"""``Evaluator``: predictions of one split of a store against the store's own ground truth.
+
+Predictions come in the sample frame exactly as :class:`~occdata.OccDataset` gives its (un-augmented) samples,
+one call of :meth:`Evaluator.add` per frame, or from the files users already have (a KITTI folder of
+``<frame_id>.txt``). Frame ids that match nothing in the split are counted and shown, never scored as misses;
+frames of the split without predictions are scored as frames without detections (and counted too).
+Evaluators built on several DDP ranks merge (:meth:`Evaluator.merge`, :meth:`Evaluator.gather`) to the
+single-process result.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from occdata.classes import DEFAULT_CLASSES
+from occdata.errors import OccDataError
+from occdata.eval.kitti import KittiCurves, kitti_ap, kitti_pr_curves, observation_angle, project_boxes_2d
+from occdata.eval.kitti_files import read_kitti_folder, write_kitti_folder
+from occdata.geometry.boxes import boxes_to_kitti, check_boxes, kitti_to_boxes
+from occdata.geometry.frame import KittiCalibration, kitti_frame
+from occdata.store import Store
+
+METRICS = ("kitti",)
+"""The metrics an evaluator computes (``metric=``)."""
+
+_CALIBRATION_KEYS = ("P0", "P1", "P2", "P3", "R0_rect", "Tr_velo_to_cam")
+_EXAMPLES = 5
+
+
+class Evaluator:
+    """Collects predictions for one split of a store and scores them by the benchmark's definition.
+
+    Parameters
+    ----------
+    source : a store's path, or an :class:`~occdata.OccDataset` (its store, split and classes are used).
+    split : the split to score (default: the dataset's, else "val"); "trainval" is every training frame.
+    metric : "kitti" (the devkit's AP_R40 / AP_R11 and AOS, :mod:`occdata.eval.kitti`); default: the store's
+        dataset's own.
+    classes : the class names ``labels`` index into (default: the dataset's, else the store's defaults).
+    """
+
+    def __init__(
+        self,
+        source: str | os.PathLike | Any,
+        split: str | None = None,
+        metric: str | None = None,
+        classes: Sequence[str] | None = None,
+    ):
+        if isinstance(source, (str, os.PathLike)):
+            self.root = os.fspath(source)
+            split = split or "val"
+        else:  # an OccDataset
+            self.root = source.root
+            split = split or source.split
+            classes = classes if classes is not None else source.classes
+        store = Store(self.root)
+        self.dataset = store.dataset
+        self.metric = metric or self.dataset
+        if self.metric not in METRICS:
+            raise OccDataError(f"unknown metric {self.metric!r}; this evaluator computes {', '.join(METRICS)}")
+        if self.metric == "kitti" and self.dataset != "kitti":
+            raise OccDataError(f"{self.root} is a {self.dataset} store: the KITTI metric needs KITTI ground truth")
+        self.split = split
+        self.classes = tuple(classes) if classes is not None else DEFAULT_CLASSES.get(self.dataset, ())
+        self._rows = _split_rows(store, split)
+        ids = store.column("frame_id").astype(str)
+        self._row_of = {str(ids[r]): int(r) for r in self._rows}
+        self._store: Store | None = store
+        self.predictions: dict[str, dict[str, np.ndarray]] = {}
+        self.unmatched: list[str] = []
+
+    # --- the store, reopened where needed (a pickled evaluator: DDP gather) ----------------------------------
+
+    @property
+    def store(self) -> Store:
+        if self._store is None:
+            self._store = Store(self.root)
+        return self._store
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_store": None}
+
+    @property
+    def frame_ids(self) -> list[str]:
+        """The split's frame ids, in store order."""
+        return list(self._row_of)
+
+    # --- adding predictions ------------------------------------------------------------------------------
+
+    def add(
+        self,
+        frame_id: str,
+        boxes_3d: Any,
+        scores: Any,
+        labels: Any,
+        boxes_2d: Any = None,
+    ) -> None:
+        """The predictions of one frame (a second call for the same frame replaces the first: DDP samplers
+        pad an epoch by giving some frames twice).
+
+        Parameters
+        ----------
+        frame_id : the dataset's frame id (``sample["frame_id"]``).
+        boxes_3d : (D, 7) sample frame (x, y, z, l, w, h, yaw), metres / radians, as ``OccDataset`` gives the
+            un-augmented sample's boxes. Tensors are accepted.
+        scores : (D,) confidence (any scale: only the order counts).
+        labels : (D,) indices into ``classes``, or class names.
+        boxes_2d : (D, 4) pixels, optional: without them the 3D boxes' projections into the image are used
+            (the devkit needs a 2D box for its height rule and its bbox metric).
+        """
+        frame_id = str(frame_id)
+        if frame_id not in self._row_of:
+            self.unmatched.append(frame_id)
+            return
+        boxes = check_boxes(_numpy(boxes_3d))
+        n = len(boxes)
+        scores = _numpy(scores).astype(np.float64).reshape(-1)
+        names = self._names(_numpy(labels).reshape(-1))
+        if len(scores) != n or len(names) != n:
+            raise OccDataError(
+                f"frame {frame_id}: {n} boxes, {len(scores)} scores and {len(names)} labels: one each per box"
+            )
+        row = self._row_of[frame_id]
+        if boxes_2d is None:
+            K = self.store.matrix("K", row)
+            boxes2d = project_boxes_2d(boxes, K, self.store.matrix("cam_to_frame", row), self.store.image_size(row))
+        else:
+            boxes2d = _numpy(boxes_2d).astype(np.float64).reshape(n, 4)
+        self.predictions[frame_id] = {
+            "names": names,
+            "scores": scores,
+            "boxes_3d": boxes,
+            "boxes_2d": boxes2d,
+            "alpha": observation_angle(boxes, self._rect_to_frame(row)),
+        }
+
+    def _names(self, labels: np.ndarray) -> np.ndarray:
+        if labels.dtype.kind in "iu":
+            if len(labels) and (labels.min() < 0 or labels.max() >= len(self.classes)):
+                raise OccDataError(
+                    f"labels must index the classes {self.classes}, got {labels.min()} .. {labels.max()}"
+                )
+            return np.asarray(self.classes, dtype=str)[labels] if len(labels) else np.zeros(0, dtype=str)
+        return labels.astype(str)
+
+    def _rect_to_frame(self, row: int) -> np.ndarray:
+        calib = self.store.calibration_of(row)
+        return kitti_frame(KittiCalibration(**{k: calib[k] for k in _CALIBRATION_KEYS})).rect_to_frame
+
+    def add_kitti_folder(self, folder: str | Path) -> None:
+        """Add every ``<frame_id>.txt`` of a KITTI prediction folder (label_2 columns and the score)."""
+        for frame_id, p in read_kitti_folder(folder).items():
+            if frame_id not in self._row_of:
+                self.unmatched.append(frame_id)
+                continue
+            rect_to_frame = self._rect_to_frame(self._row_of[frame_id])
+            self.predictions[frame_id] = {
+                "names": p["names"],
+                "scores": p["scores"],
+                "boxes_3d": kitti_to_boxes(p["location"], p["dimensions_hwl"], p["rotation_y"], rect_to_frame),
+                "boxes_2d": p["boxes_2d"],
+                "alpha": p["alpha"],
+            }
+
+    def write_kitti_folder(self, folder: str | Path, all_frames: bool = True) -> None:
+        """Write the predictions as KITTI files (one per frame of the split with ``all_frames``, empty where a
+        frame has none: what the KITTI server wants)."""
+        out = {}
+        for frame_id in self.frame_ids if all_frames else list(self.predictions):
+            p = self.predictions.get(frame_id, _no_predictions())
+            location, hwl, ry = boxes_to_kitti(p["boxes_3d"], self._rect_to_frame(self._row_of[frame_id]))
+            out[frame_id] = {
+                "names": p["names"],
+                "boxes_2d": p["boxes_2d"],
+                "alpha": p["alpha"],
+                "dimensions_hwl": hwl,
+                "location": location,
+                "rotation_y": ry,
+                "scores": p["scores"],
+            }
+        write_kitti_folder(folder, out)
+
+    # --- several processes ---------------------------------------------------------------------------------
+
+    def merge(self, other: Evaluator) -> Evaluator:
+        """Take another evaluator's predictions (same store and split) into this one; returns self."""
+        if (other.root, other.split, other.metric) != (self.root, self.split, self.metric):
+            raise OccDataError("can only merge evaluators of the same store, split and metric")
+        self.predictions.update(other.predictions)
+        self.unmatched.extend(other.unmatched)
+        return self
+
+    def gather(self) -> Evaluator:
+        """Under ``torch.distributed``: every rank's predictions merged into this evaluator (a collective:
+        call it on every rank). Without an initialised process group, nothing to do."""
+        import torch.distributed as dist
+
+        if not (dist.is_available() and dist.is_initialized()):
+            return self
+        states: list = [None] * dist.get_world_size()
+        dist.all_gather_object(states, (self.predictions, self.unmatched))
+        self.predictions, self.unmatched = {}, []
+        for predictions, unmatched in states:
+            self.predictions.update(predictions)
+            self.unmatched.extend(unmatched)
+        return self
+
+    # --- scoring -----------------------------------------------------------------------------------------
+
+    def ground_truth(self) -> list[dict[str, np.ndarray]]:
+        """The split's ground truth, one dict a frame in :attr:`frame_ids` order (occdata.eval.kitti's keys)."""
+        out = []
+        for row in self._rows:
+            o = self.store.objects_of(int(row))
+            boxes = np.asarray(o["box_3d"], dtype=np.float64).reshape(-1, 7)
+            out.append(
+                {
+                    "names": np.asarray(o["class_name"]).astype(str),
+                    "boxes_2d": np.asarray(o["box_2d"], dtype=np.float64).reshape(-1, 4),
+                    "truncation": np.asarray(o["truncation"]),
+                    "occlusion": np.asarray(o["occlusion"]),
+                    "boxes_3d": np.where(np.isfinite(boxes), boxes, 0.0),  # DontCare rows have none
+                    "alpha": np.asarray(o["alpha"], dtype=np.float64),
+                }
+            )
+        return out
+
+    def missing(self) -> list[str]:
+        """Frames of the split without predictions (scored as frames without detections)."""
+        return [f for f in self._row_of if f not in self.predictions]
+
+    def report(self) -> str:
+        """One line on what was matched: predictions of unknown frames and frames without predictions."""
+        parts = [f"{len(self.predictions)} of {len(self._row_of)} {self.split} frames have predictions"]
+        if self.unmatched:
+            ex = ", ".join(sorted(set(self.unmatched))[:_EXAMPLES])
+            parts.append(f"{len(set(self.unmatched))} predicted frame ids are not in the split (e.g. {ex}): not scored")
+        missing = self.missing()
+        if missing:
+            parts.append(f"{len(missing)} frames without predictions (e.g. {', '.join(missing[:_EXAMPLES])})")
+        return "; ".join(parts)
+
+    def curves(self) -> KittiCurves:
+        """The metric's precision-recall curves (for "kitti": :func:`occdata.eval.kitti.kitti_pr_curves`)."""
+        gt = self.ground_truth()
+        dt = [self.predictions.get(f, _no_predictions()) for f in self._row_of]
+        return kitti_pr_curves(gt, dt, self.classes)
+
+    def compute(self, curves: KittiCurves | None = None) -> dict:
+        """The metric's result (for "kitti": :func:`occdata.eval.kitti.kitti_evaluate`'s dict, in percent);
+        from ``curves`` if given (the ones :meth:`curves` returned), else computed."""
+        return kitti_ap(curves if curves is not None else self.curves())
+
+
+def _split_rows(store: Store, split: str) -> np.ndarray:
+    from occdata.dataset import SPLIT_UNIONS  # the splits a split name stands for, as the dataset reads them
+
+    have = set(np.unique(store.column("split")).tolist()) if len(store) else set()
+    wanted = [s for s in SPLIT_UNIONS.get(split, (split,)) if s in have]
+    if not wanted:
+        raise OccDataError(f"{store.root}: the store has no split {split!r} (it has: {', '.join(sorted(have))})")
+    return np.asarray(store.frame_indices(wanted), dtype=np.int64)
+
+
+def _no_predictions() -> dict[str, np.ndarray]:
+    return {
+        "names": np.zeros(0, dtype=str),
+        "scores": np.zeros(0),
+        "boxes_3d": np.zeros((0, 7)),
+        "boxes_2d": np.zeros((0, 4)),
+        "alpha": np.zeros(0),
+    }
+
+
+def _numpy(x: Any) -> np.ndarray:
+    """An array or tensor (any device) as numpy."""
+    if hasattr(x, "detach"):
+        x = x.detach().cpu().numpy()
+    return np.asarray(x)
+
+
+__all__ = ["METRICS", "Evaluator"]

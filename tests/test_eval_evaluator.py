@@ -1,0 +1,186 @@
+"""The evaluator on a store of the shipped real KITTI frames: prediction files, frame matching, merging, the CLI."""
+
+from __future__ import annotations
+
+import json
+import pickle
+import socket
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from occdata.cli.main import main
+from occdata.converters.kitti.convert import convert_kitti
+from occdata.errors import InputError, OccDataError
+from occdata.eval.evaluator import Evaluator
+from occdata.eval.kitti_files import format_kitti_predictions, parse_kitti_predictions, read_kitti_folder
+
+# label_2 lines of the real frame 000006 (shipped in occdata/demo_data/kitti), with a score appended
+REAL_LINES = """\
+Car 0.00 0 -1.55 548.00 171.33 572.40 194.42 1.48 1.56 3.62 -2.72 0.82 48.22 -1.62 0.93
+Car 0.00 0 -1.21 505.25 168.37 575.44 209.18 1.67 1.64 4.32 -2.61 1.13 31.73 -1.30 0.5
+Cyclist 0.00 3 -1.95 0.00 164.31 38.45 261.96 1.71 0.49 1.74 -16.53 2.39 20.32 -2.61 7
+"""
+
+
+@pytest.fixture(scope="module")
+def store_root(kitti_root, tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("eval") / "store"
+    convert_kitti(kitti_root, root, workers=1, progress=False)
+    return root
+
+
+def _noisy_predictions(ev: Evaluator, seed: int = 0) -> dict:
+    """Ground-truth boxes of the default classes, moved a little, with random scores, and a false positive."""
+    rng = np.random.default_rng(seed)
+    out = {}
+    for frame_id, gt in zip(ev.frame_ids, ev.ground_truth(), strict=True):
+        keep = np.isin(gt["names"], ev.classes)
+        boxes = gt["boxes_3d"][keep].copy()
+        boxes[:, :3] += rng.normal(0, 0.2, (len(boxes), 3))
+        boxes = np.concatenate([boxes, [[20.0, 3.0, -0.8, 4.0, 1.7, 1.5, 0.3]]])
+        names = np.concatenate([gt["names"][keep], ["Car"]])
+        out[frame_id] = (boxes, rng.random(len(boxes)), names)
+    return out
+
+
+def test_prediction_lines_round_trip_exactly():
+    parsed = parse_kitti_predictions(REAL_LINES, "000006.txt")
+    assert parsed["names"].tolist() == ["Car", "Car", "Cyclist"]
+    np.testing.assert_array_equal(parsed["scores"], [0.93, 0.5, 7.0])
+    np.testing.assert_array_equal(parsed["location"][0], [-2.72, 0.82, 48.22])
+    np.testing.assert_array_equal(parsed["dimensions_hwl"][2], [1.71, 0.49, 1.74])
+    again = parse_kitti_predictions(format_kitti_predictions(parsed))
+    for key, value in parsed.items():
+        np.testing.assert_array_equal(again[key], value, err_msg=key)
+    awkward = {**parsed, "scores": np.array([0.1 + 0.2, 1e-17, 123456789.123456789])}
+    back = parse_kitti_predictions(format_kitti_predictions(awkward))
+    assert back["scores"].tolist() == awkward["scores"].tolist()  # bit for bit
+
+
+def test_malformed_prediction_files_name_file_and_line(tmp_path):
+    label_only = REAL_LINES.splitlines()[0].rsplit(" ", 1)[0]
+    with pytest.raises(InputError, match=r"000006.txt, line 2: has 15 columns.*adds the score"):
+        parse_kitti_predictions("\n" + label_only + "\n", "000006.txt")
+    with pytest.raises(InputError, match=r"x.txt, line 1: holds a value that is not a number"):
+        parse_kitti_predictions(REAL_LINES.replace("0.93", "high", 1), "x.txt")
+    with pytest.raises(InputError, match="non-finite"):
+        parse_kitti_predictions(REAL_LINES.replace("0.93", "nan", 1), "x.txt")
+    with pytest.raises(InputError, match="holds no <frame_id>.txt"):
+        read_kitti_folder(tmp_path)
+
+
+def test_written_folder_scores_like_the_predictions_added(store_root, tmp_path):
+    ev = Evaluator(store_root, split="trainval")
+    for frame_id, (boxes, scores, names) in _noisy_predictions(ev).items():
+        ev.add(frame_id, torch.from_numpy(boxes), scores, names)  # tensors and names accepted
+    direct = ev.compute()
+    ev.write_kitti_folder(tmp_path / "pred")
+    assert sorted(p.stem for p in (tmp_path / "pred").iterdir()) == sorted(ev.frame_ids)
+    read = Evaluator(store_root, split="trainval")
+    read.add_kitti_folder(tmp_path / "pred")
+    assert read.compute() == direct
+    for f in ev.frame_ids:
+        np.testing.assert_allclose(read.predictions[f]["boxes_3d"], ev.predictions[f]["boxes_3d"], atol=1e-12)
+    car = direct["Car"]["strict"]["3d"]["AP_R40"]
+    assert 0 < car[1] < 100  # moved boxes and a false positive: neither nothing nor everything
+
+
+def test_ground_truth_as_predictions_beats_noisy_ones(store_root):
+    exact = Evaluator(store_root, split="trainval")
+    for frame_id, gt in zip(exact.frame_ids, exact.ground_truth(), strict=True):
+        keep = np.isin(gt["names"], exact.classes)
+        exact.add(frame_id, gt["boxes_3d"][keep], np.full(keep.sum(), 100.0), gt["names"][keep], gt["boxes_2d"][keep])
+    noisy = Evaluator(store_root, split="trainval")
+    for frame_id, (boxes, scores, names) in _noisy_predictions(noisy).items():
+        noisy.add(frame_id, boxes, scores, names)
+    a, b = exact.compute(), noisy.compute()
+    for metric in ("bbox", "bev", "3d"):
+        assert a["Car"]["strict"][metric]["AP_R40"][1] >= b["Car"]["strict"][metric]["AP_R40"][1]
+    assert a["Car"]["strict"]["3d"]["AP_R40"][1] > b["Car"]["strict"]["3d"]["AP_R40"][1]
+
+
+def test_unknown_frames_are_reported_not_scored(store_root):
+    ev = Evaluator(store_root, split="val")
+    assert ev.frame_ids == ["000001", "000006"]
+    ev.add("000003", np.zeros((0, 7)), [], [])  # a train frame: not in val
+    ev.add("007480", np.zeros((0, 7)), [], [])
+    ev.add("000006", np.zeros((1, 7)) + [10, 0, -1, 4, 1.7, 1.5, 0], [0.5], [0])
+    report = ev.report()
+    assert "1 of 2 val frames have predictions" in report
+    assert "2 predicted frame ids are not in the split (e.g. 000003, 007480): not scored" in report
+    assert "1 frames without predictions (e.g. 000001)" in report
+    with pytest.raises(OccDataError, match="labels must index the classes"):
+        ev.add("000006", np.zeros((1, 7)), [0.5], [7])
+    with pytest.raises(OccDataError, match="1 boxes, 2 scores"):
+        ev.add("000006", np.zeros((1, 7)), [0.5, 0.2], [0])
+
+
+def test_merged_halves_equal_one_evaluator(store_root):
+    whole = Evaluator(store_root, split="trainval")
+    halves = [Evaluator(store_root, split="trainval") for _ in range(2)]
+    for k, (frame_id, (boxes, scores, names)) in enumerate(_noisy_predictions(whole, seed=3).items()):
+        whole.add(frame_id, boxes, scores, names)
+        halves[k % 2].add(frame_id, boxes, scores, names)
+        if k == 0:
+            halves[1].add(frame_id, boxes, scores, names)  # DDP padding: a frame on two ranks
+    assert halves[0].merge(halves[1]).compute() == whole.compute()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _gather_rank(rank: int, world: int, port: int, store: str, out: str) -> None:
+    torch.distributed.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world)
+    try:
+        ev = Evaluator(store, split="trainval")
+        for k, (frame_id, (boxes, scores, names)) in enumerate(_noisy_predictions(ev, seed=3).items()):
+            if k % world == rank:
+                ev.add(frame_id, boxes, scores, names)
+        ev.gather()
+        if rank == 0:  # scored in the parent: the ranks need not compile the metric's kernels
+            Path(out).write_bytes(pickle.dumps((ev.predictions, ev.unmatched)))
+    finally:
+        torch.distributed.destroy_process_group()
+
+
+def test_gathered_ranks_equal_one_process(store_root, tmp_path):
+    out = tmp_path / "gathered.pickle"
+    torch.multiprocessing.spawn(_gather_rank, args=(2, _free_port(), str(store_root), str(out)), nprocs=2)
+    gathered = Evaluator(store_root, split="trainval")
+    gathered.predictions, gathered.unmatched = pickle.loads(out.read_bytes())
+    one = Evaluator(store_root, split="trainval")
+    for frame_id, (boxes, scores, names) in _noisy_predictions(one, seed=3).items():
+        one.add(frame_id, boxes, scores, names)
+    assert sorted(gathered.predictions) == sorted(one.predictions) == sorted(one.frame_ids)
+    assert gathered.compute() == one.compute()
+
+
+def test_cli_prints_the_devkit_table_and_writes_json_and_plots(store_root, tmp_path, capsys):
+    ev = Evaluator(store_root, split="trainval")
+    for frame_id, (boxes, scores, names) in _noisy_predictions(ev).items():
+        ev.add(frame_id, boxes, scores, names)
+    ev.write_kitti_folder(tmp_path / "pred")
+    (tmp_path / "pred" / "123456.txt").write_text("")
+    code = main(["eval", str(store_root), str(tmp_path / "pred"), "--split", "trainval",
+                 "--json", str(tmp_path / "r.json"), "--plots", str(tmp_path / "plots")])  # fmt: skip
+    printed = capsys.readouterr().out
+    assert code == 0
+    assert "4 of 4 trainval frames have predictions; 1 predicted frame ids are not in the split" in printed
+    assert "Car AP_R40@0.70, 0.70, 0.70:" in printed and "Pedestrian AP_R11@0.50, 0.25, 0.25:" in printed
+    result = json.loads((tmp_path / "r.json").read_text())
+    assert result == json.loads(json.dumps(ev.compute()))
+    assert set(result) == {"Car", "Pedestrian", "Cyclist"}
+    assert set(result["Car"]) == {"strict", "loose"}
+    assert set(result["Car"]["strict"]) == {"bbox", "bev", "3d", "aos"}
+    assert set(result["Car"]["strict"]["3d"]) == {"AP_R40", "AP_R11"}
+    assert len(result["Car"]["strict"]["3d"]["AP_R40"]) == 3
+    plots = sorted(p.name for p in (tmp_path / "plots").iterdir())
+    assert len(plots) == 3 * 2 * 4 and "Car_strict_3d.png" in plots
+    assert main(["eval", str(store_root), str(tmp_path / "nothing")]) == 1
+    assert "nothing: is not a folder of KITTI prediction files" in capsys.readouterr().err
