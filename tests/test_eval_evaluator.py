@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import json
 import pickle
-import socket
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from gloo_ranks import run_ranks
 
 from occdata.cli.main import main
 from occdata.converters.kitti.convert import convert_kitti
@@ -129,29 +129,19 @@ def test_merged_halves_equal_one_evaluator(store_root):
     assert halves[0].merge(halves[1]).compute() == whole.compute()
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _gather_rank(rank: int, world: int, port: int, store: str, out: str) -> None:
-    torch.distributed.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world)
-    try:
-        ev = Evaluator(store, split="trainval")
-        for k, (frame_id, (boxes, scores, names)) in enumerate(_noisy_predictions(ev, seed=3).items()):
-            if k % world == rank:
-                ev.add(frame_id, boxes, scores, names)
-        ev.gather()
-        if rank == 0:  # scored in the parent: the ranks need not compile the metric's kernels
-            Path(out).write_bytes(pickle.dumps((ev.predictions, ev.unmatched)))
-    finally:
-        torch.distributed.destroy_process_group()
+def _gather_rank(rank: int, world: int, store: str, out: str) -> None:
+    ev = Evaluator(store, split="trainval")
+    for k, (frame_id, (boxes, scores, names)) in enumerate(_noisy_predictions(ev, seed=3).items()):
+        if k % world == rank:
+            ev.add(frame_id, boxes, scores, names)
+    ev.gather()
+    if rank == 0:  # scored in the parent: the ranks need not compile the metric's kernels
+        Path(out).write_bytes(pickle.dumps((ev.predictions, ev.unmatched)))
 
 
 def test_gathered_ranks_equal_one_process(store_root, tmp_path):
     out = tmp_path / "gathered.pickle"
-    torch.multiprocessing.spawn(_gather_rank, args=(2, _free_port(), str(store_root), str(out)), nprocs=2)
+    run_ranks(_gather_rank, 2, str(store_root), str(out))
     gathered = Evaluator(store_root, split="trainval")
     gathered.predictions, gathered.unmatched = pickle.loads(out.read_bytes())
     one = Evaluator(store_root, split="trainval")

@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from gloo_ranks import run_ranks
 from reference_labels import ref_depth_index_map
 from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
 
@@ -242,36 +242,24 @@ def test_epoch_sampler_is_a_distributed_sampler():
     assert isinstance(occdata.EpochSampler(list(range(3))), DistributedSampler)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _ddp_rank(rank: int, world: int, port: int, store: str, out: str) -> None:
-    torch.distributed.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world)
-    try:
-        ds = occdata.OccDataset(store, "trainval", transforms=zoom_out(), fields=("objects",))
-        sampler = occdata.EpochSampler(ds, shuffle=True, seed=5)  # rank and world size from torch.distributed
-        loader = DataLoader(ds, batch_size=1, sampler=sampler, collate_fn=ds.collate)
-        mine = []
-        for epoch in range(2):
-            sampler.set_epoch(epoch)
-            for batch in loader:
-                mine.append([epoch, int(batch["index"][0]), batch["K"][0].tolist()])
-        gathered = [None] * world
-        torch.distributed.all_gather_object(gathered, mine)
-        if rank == 0:
-            Path(out).write_text(json.dumps({"world": sampler.num_replicas, "ranks": gathered}))
-    finally:
-        torch.distributed.destroy_process_group()
+def _ddp_rank(rank: int, world: int, store: str, out: str) -> None:
+    ds = occdata.OccDataset(store, "trainval", transforms=zoom_out(), fields=("objects",))
+    sampler = occdata.EpochSampler(ds, shuffle=True, seed=5)  # rank and world size from torch.distributed
+    loader = DataLoader(ds, batch_size=1, sampler=sampler, collate_fn=ds.collate)
+    mine = []
+    for epoch in range(2):
+        sampler.set_epoch(epoch)
+        for batch in loader:
+            mine.append([epoch, int(batch["index"][0]), batch["K"][0].tolist()])
+    gathered = [None] * world
+    torch.distributed.all_gather_object(gathered, mine)
+    if rank == 0:
+        Path(out).write_text(json.dumps({"world": sampler.num_replicas, "ranks": gathered}))
 
 
 def test_two_processes_share_the_epoch_and_its_augmentations(store_root, tmp_path):
     out = tmp_path / "ddp.json"
-    torch.multiprocessing.spawn(
-        _ddp_rank, args=(2, _free_port(), str(store_root), str(out)), nprocs=2, join=True
-    )
+    run_ranks(_ddp_rank, 2, str(store_root), str(out))
     result = json.loads(out.read_text())
     assert result["world"] == 2
     ds = occdata.OccDataset(store_root, "trainval", transforms=zoom_out(), fields=("objects",))
