@@ -63,13 +63,10 @@ def make_set(n_frames: int, n_gt: float, n_pred: float, seed: int) -> tuple[list
         names = rng.choice(CLASSES, size=g, p=CLASS_P)
         dist = np.clip(rng.gamma(3.0, 8.0, size=g), 4.0, 75.0)  # KITTI's objects: mostly 10-40 m
         b3 = _boxes(rng, names, dist)
-        b2 = project_boxes_2d(b3, K, CAM_TO_FRAME, IMAGE_SIZE)
         trunc = np.where(rng.random(g) < 0.8, 0.0, np.round(rng.uniform(0, 0.8, g), 2))
         occ = rng.choice(4, size=g, p=[0.5, 0.3, 0.15, 0.05])
-        alpha = observation_angle(b3, rect_to_frame)
-        gts.append({"names": names, "boxes_2d": b2.astype(np.float32), "truncation": trunc.astype(np.float32),
-                    "occlusion": occ.astype(np.int8), "boxes_3d": b3.astype(np.float32),
-                    "alpha": alpha.astype(np.float32)})
+        gts.append({"names": names, "truncation": trunc.astype(np.float32), "occlusion": occ.astype(np.int8),
+                    "boxes_3d": b3})
         # true detections: 1-3 noisy copies of each real object
         real = np.flatnonzero(names != "DontCare")
         copies = rng.integers(1, 4, size=len(real))
@@ -89,11 +86,17 @@ def make_set(n_frames: int, n_gt: float, n_pred: float, seed: int) -> tuple[list
         fp = _boxes(rng, fp_names, np.clip(rng.gamma(3.0, 9.0, size=n_fp), 3.0, 80.0))
         fp_score = rng.uniform(0.01, 0.5, n_fp) ** 2
         b3d = np.concatenate([det, fp])
-        dts.append({"names": np.concatenate([det_names, fp_names]),
-                    "boxes_2d": project_boxes_2d(b3d, K, CAM_TO_FRAME, IMAGE_SIZE).astype(np.float32),
-                    "boxes_3d": b3d.astype(np.float32),
-                    "alpha": observation_angle(b3d, rect_to_frame).astype(np.float32),
+        dts.append({"names": np.concatenate([det_names, fp_names]), "boxes_3d": b3d,
                     "scores": np.concatenate([score, fp_score]).astype(np.float32)})
+    # projections and observation angles of every box at once (per frame, the set takes long to draw)
+    for frames in (gts, dts):
+        boxes = np.concatenate([f["boxes_3d"] for f in frames])
+        b2 = np.split(project_boxes_2d(boxes, K, CAM_TO_FRAME, IMAGE_SIZE).astype(np.float32),
+                      np.cumsum([len(f["boxes_3d"]) for f in frames])[:-1])
+        alpha = np.split(observation_angle(boxes, rect_to_frame).astype(np.float32),
+                         np.cumsum([len(f["boxes_3d"]) for f in frames])[:-1])
+        for f, b, a in zip(frames, b2, alpha, strict=True):
+            f["boxes_2d"], f["alpha"], f["boxes_3d"] = b, a, f["boxes_3d"].astype(np.float32)
     return gts, dts
 
 

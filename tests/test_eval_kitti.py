@@ -115,6 +115,33 @@ def test_mmdetection3d_vector():
         assert set(result[c]["strict"]["3d"]) == {"AP_R40", "AP_R11"}
 
 
+def test_overlaps_equal_the_devkit_camera_formulas():
+    """BEV and 3D IoU of sample-frame boxes (kitti_to_boxes) equal the port's camera-frame ones: its x-z
+    rectangle (heading (cos ry, -sin ry)) and the vertical overlap of [y - h, y] (y down, bottom at y)."""
+    from test_rotated_iou import ref_intersection
+
+    rng = np.random.default_rng(11)
+    n = 12
+    loc = np.column_stack([rng.uniform(-3, 3, n), rng.uniform(1.0, 2.0, n), rng.uniform(15, 20, n)])
+    lhw = np.column_stack([rng.uniform(3, 5, n), rng.uniform(1.3, 2.0, n), rng.uniform(1.5, 2.0, n)])
+    ry = rng.uniform(-np.pi, np.pi, n)
+    boxes = _camera_boxes(loc, lhw, ry)
+    bev = bev_iou(boxes[:, [0, 1, 3, 4, 6]], boxes[:, [0, 1, 3, 4, 6]])
+    iou3 = box3d_iou(boxes, boxes)
+    assert np.count_nonzero(bev > 0) > 2 * n  # pairs that overlap, not only the diagonal
+    for i in range(n):
+        for j in range(n):
+            # the port's BEV rectangle in (x, z), mirrored to (x, -z) to be counter-clockwise (rotated_iou doc)
+            inter = float(ref_intersection((loc[i, 0], -loc[i, 2], lhw[i, 0], lhw[i, 2], ry[i]),
+                                           (loc[j, 0], -loc[j, 2], lhw[j, 0], lhw[j, 2], ry[j])))
+            area_i, area_j = lhw[i, 0] * lhw[i, 2], lhw[j, 0] * lhw[j, 2]
+            assert bev[i, j] == pytest.approx(inter / (area_i + area_j - inter) if inter else 0.0, abs=1e-12)
+            iw = min(loc[i, 1], loc[j, 1]) - max(loc[i, 1] - lhw[i, 1], loc[j, 1] - lhw[j, 1])
+            inc = inter * max(iw, 0.0)
+            vol_i, vol_j = area_i * lhw[i, 1], area_j * lhw[j, 1]
+            assert iou3[i, j] == pytest.approx(inc / (vol_i + vol_j - inc) if inc else 0.0, abs=1e-12)
+
+
 def test_format_like_the_devkit():
     text = format_kitti(kitti_evaluate([MM_GT], [MM_DT], MM_CLASSES))
     lines = text.splitlines()
@@ -292,12 +319,23 @@ def test_aos_weights_true_positives_by_orientation():
     result = _eval(g, d)
     _all_metrics_equal(result, "Car", 50.0, 50.0, metrics=("aos",))
     _all_metrics_equal(result, "Car", 100.0, 100.0, metrics=("bbox", "bev", "3d"))
-    # without alpha: no AOS, reported as None
+    # alpha -10 everywhere (KITTI result files of detectors without orientation): no AOS, reported as None
+    for f in d:
+        f["alpha"] = [-10.0] * len(f["alpha"])
+    assert _eval(g, d)["Car"]["strict"]["aos"] == {"AP_R40": [None] * 3, "AP_R11": [None] * 3}
+    # without alpha: the same; a frame without detections needs none, a frame with detections does
     for f in d:
         del f["alpha"]
     result = _eval(g, d)
     assert result["Car"]["strict"]["aos"] == {"AP_R40": [None] * 3, "AP_R11": [None] * 3}
     assert "aos" not in format_kitti(result)
+    g2, d2 = scene(41)
+    g2.append(_empty_gt())
+    d2.append({k: v for k, v in _empty_dt().items() if k != "alpha"})
+    _all_metrics_equal(_eval(g2, d2), "Car", 100.0, 100.0)
+    del d2[0]["alpha"]
+    with pytest.raises(ValueError, match=r"'alpha' is given in some frames but not in frames \[0\]"):
+        _eval(g2, d2)
 
 
 # --- ignore rules --------------------------------------------------------------------------------------------

@@ -106,6 +106,30 @@ def test_random_rectangles_match_the_exact_reference():
     np.testing.assert_array_equal(bev_intersection(a, b), got[2])
 
 
+def test_near_degenerate_configurations_match_the_reference():
+    # nearly parallel edges, shared corners, tiny turns and shifts: where clipping meets rounding
+    rng = np.random.default_rng(7)
+    base = np.array([12.0, -3.0, 4.0, 1.8, 0.6])
+    cases = []
+    for eps in (0.0, 1e-12, 1e-9, 1e-6):
+        for turn in (0.0, np.pi / 2, np.pi / 4, np.pi):
+            b = base.copy()
+            b[4] += turn + eps
+            cases.append(b)
+            s = b.copy()
+            s[:2] += eps * rng.normal(size=2)
+            cases.append(s)
+    corner = base.copy()  # sharing one corner exactly, on the diagonal
+    c, s_ = np.cos(base[4]), np.sin(base[4])
+    corner[0] += c * 4.0 - s_ * 1.8
+    corner[1] += s_ * 4.0 + c * 1.8
+    cases.append(corner)
+    got = bev_iou(base[None], np.array(cases))[0]
+    for g, b in zip(got, cases, strict=True):
+        assert g == pytest.approx(ref_overlap(tuple(base), tuple(b)), rel=1e-9, abs=1e-12)
+        assert 0.0 <= g <= 1.0 + 1e-12
+
+
 def test_identical_boxes_have_iou_one():
     rng = np.random.default_rng(1)
     a = _random_rects(rng, 20)

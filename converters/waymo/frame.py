@@ -34,6 +34,7 @@ import cv2
 import numpy as np
 
 from occdata.geometry import box_corners, cam_to_frame_from_up, invert, transform_points
+from occdata.geometry.boxes import transform_boxes
 
 from .model import Boxes3D, CameraCalibration, WaymoFrame
 from .range_image import PointCloud, frame_point_cloud
@@ -267,17 +268,8 @@ def project_points(points_vehicle: np.ndarray, cam: FrontCamera) -> tuple[np.nda
 
 
 def boxes_to_frame(boxes_vehicle: np.ndarray, lidar_to_frame: np.ndarray) -> np.ndarray:
-    """Vehicle-frame boxes (M, 7) -> sample-frame boxes (M, 7) (CONVENTIONS.md, 'Boxes').
-
-    The centre is mapped exactly, the size kept; the yaw is that of the heading direction
-    (cos h, sin h, 0) after the frame's rotation, projected onto the frame's x-y plane.
-    """
-    b = np.asarray(boxes_vehicle, dtype=np.float64).reshape(-1, 7)
-    T = np.asarray(lidar_to_frame, dtype=np.float64)
-    centre = transform_points(T, b[:, :3])
-    heading = np.stack([np.cos(b[:, 6]), np.sin(b[:, 6]), np.zeros(len(b))], axis=1) @ T[:3, :3].T
-    yaw = np.arctan2(heading[:, 1], heading[:, 0])
-    return np.concatenate([centre, b[:, 3:6], yaw[:, None]], axis=1)
+    """Vehicle-frame boxes (M, 7) -> sample-frame boxes (M, 7): :func:`occdata.geometry.boxes.transform_boxes`."""
+    return transform_boxes(np.asarray(boxes_vehicle, dtype=np.float64).reshape(-1, 7), lidar_to_frame)
 
 
 _EDGES = np.array(

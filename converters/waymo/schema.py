@@ -13,7 +13,10 @@ and protobuf 4.21 -> 7.x changed that contract several times), no build step, on
 The messages live in a PRIVATE descriptor pool, so importing the official ``waymo_open_dataset`` package in
 the same process (which registers the same full names in the default pool) does not conflict.
 
-Public names: :data:`Frame`, :data:`Label`, :data:`MatrixFloat`, :data:`MatrixInt32`, ... (message classes),
+Also the submission format of ``metrics.proto``: :data:`Object` (a Label with a score, context name, frame
+timestamp and camera) and :data:`Objects`.
+
+Public names: :data:`Frame`, :data:`Label`, :data:`Objects`, :data:`MatrixFloat`, ... (message classes),
 :data:`CameraName`, :data:`LaserName` (name <-> number maps), :func:`message_class`.
 """
 
@@ -280,6 +283,22 @@ def _file_descriptor() -> descriptor_pb2.FileDescriptorProto:
             _field("no_label_zones", 7, "M:Polygon2dProto", repeated=True),
         ],
     )
+    # metrics.proto's submission format (the same package): a prediction is a Label with a score
+    score = _field("score", 2, "float")
+    score.default_value = "1"  # metrics.proto: [default = 1.0]
+    metrics_object = _message(
+        "Object",
+        [
+            _field("object", 1, "M:Label"),
+            score,
+            _field("overlap_with_nlz", 3, "bool"),
+            _field("context_name", 4, "string"),
+            _field("frame_timestamp_micros", 5, "int64"),
+            _field("camera_name", 6, "E:CameraName.Name"),
+        ],
+    )
+    # Not declared: no_label_zone_objects = 2 (NoLabelZoneObject).
+    metrics_objects = _message("Objects", [_field("objects", 1, "M:Object", repeated=True)])
     fd.message_type.extend(
         [
             label,
@@ -299,6 +318,8 @@ def _file_descriptor() -> descriptor_pb2.FileDescriptorProto:
             camera_labels,
             laser,
             frame,
+            metrics_object,
+            metrics_objects,
         ]
     )
     return fd
@@ -327,6 +348,8 @@ MatrixShape = message_class("MatrixShape")
 Transform = message_class("Transform")
 Velocity = message_class("Velocity")
 Label = message_class("Label")
+Object = message_class("Object")
+Objects = message_class("Objects")
 Polygon2dProto = message_class("Polygon2dProto")
 
 CameraName = MappingProxyType(dict(_CAMERA_NAMES))

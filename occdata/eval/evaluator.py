@@ -2,8 +2,10 @@
 
 Predictions come in the sample frame exactly as :class:`~occdata.OccDataset` gives its (un-augmented) samples,
 one call of :meth:`Evaluator.add` per frame, or from the files users already have (a KITTI folder of
-``<frame_id>.txt``). Frame ids that match nothing in the split are counted and shown, never scored as misses;
-frames of the split without predictions are scored as frames without detections (and counted too).
+``<frame_id>.txt``, a Waymo ``metrics_pb2.Objects`` file). KITTI predictions are kept in the sample frame,
+Waymo ones in the vehicle frame (the frame of their files and of the official metric), so that a file read
+and written again is the same file. Frame ids that match nothing in the split are counted and shown, never
+scored as misses; frames of the split without predictions are scored as frames without detections (and counted too).
 Evaluators built on several DDP ranks merge (:meth:`Evaluator.merge`, :meth:`Evaluator.gather`) to the
 single-process result.
 """
@@ -21,12 +23,15 @@ from occdata.classes import DEFAULT_CLASSES
 from occdata.errors import OccDataError
 from occdata.eval.kitti import KittiCurves, kitti_ap, kitti_pr_curves, observation_angle, project_boxes_2d
 from occdata.eval.kitti_files import read_kitti_folder, write_kitti_folder
-from occdata.geometry.boxes import boxes_to_kitti, check_boxes, kitti_to_boxes
+from occdata.eval.waymo import WAYMO_IOU, WaymoFrame, evaluate_waymo
+from occdata.eval.waymo_files import TYPE_OF_CLASS, read_waymo_objects, write_waymo_objects
+from occdata.geometry.boxes import boxes_to_kitti, check_boxes, kitti_to_boxes, transform_boxes
 from occdata.geometry.frame import KittiCalibration, kitti_frame
+from occdata.geometry.rigid import invert
 from occdata.store import Store
 
-METRICS = ("kitti",)
-"""The metrics an evaluator computes (``metric=``)."""
+METRICS = {"kitti": "kitti", "waymo": "waymo"}
+"""metric -> the dataset whose ground truth it needs."""
 
 _CALIBRATION_KEYS = ("P0", "P1", "P2", "P3", "R0_rect", "Tr_velo_to_cam")
 _EXAMPLES = 5
@@ -39,9 +44,11 @@ class Evaluator:
     ----------
     source : a store's path, or an :class:`~occdata.OccDataset` (its store, split and classes are used).
     split : the split to score (default: the dataset's, else "val"); "trainval" is every training frame.
-    metric : "kitti" (the devkit's AP_R40 / AP_R11 and AOS, :mod:`occdata.eval.kitti`); default: the store's
-        dataset's own.
+    metric : "kitti" (the devkit's AP_R40 / AP_R11 and AOS, :mod:`occdata.eval.kitti`) or "waymo" (3D AP / APH
+        at LEVEL_1 / LEVEL_2 by type and range, :mod:`occdata.eval.waymo`); default: the store's dataset's own.
     classes : the class names ``labels`` index into (default: the dataset's, else the store's defaults).
+    iou : Waymo only: IoU thresholds by type (default Vehicle 0.7, Pedestrian and Cyclist 0.5), e.g.
+        ``{"VEHICLE": 0.5}`` for the paper's second column.
     """
 
     def __init__(
@@ -50,6 +57,7 @@ class Evaluator:
         split: str | None = None,
         metric: str | None = None,
         classes: Sequence[str] | None = None,
+        iou: dict[str, float] | None = None,
     ):
         if isinstance(source, (str, os.PathLike)):
             self.root = os.fspath(source)
@@ -63,8 +71,12 @@ class Evaluator:
         self.metric = metric or self.dataset
         if self.metric not in METRICS:
             raise OccDataError(f"unknown metric {self.metric!r}; this evaluator computes {', '.join(METRICS)}")
-        if self.metric == "kitti" and self.dataset != "kitti":
-            raise OccDataError(f"{self.root} is a {self.dataset} store: the KITTI metric needs KITTI ground truth")
+        if METRICS[self.metric] != self.dataset:
+            raise OccDataError(
+                f"{self.root} is a {self.dataset} store: the {self.metric} metric needs {METRICS[self.metric]} "
+                "ground truth"
+            )
+        self.iou = {**WAYMO_IOU, **{k.upper(): float(v) for k, v in (iou or {}).items()}}
         self.split = split
         self.classes = tuple(classes) if classes is not None else DEFAULT_CLASSES.get(self.dataset, ())
         self._rows = _split_rows(store, split)
@@ -73,6 +85,7 @@ class Evaluator:
         self._store: Store | None = store
         self.predictions: dict[str, dict[str, np.ndarray]] = {}
         self.unmatched: list[str] = []
+        self.other_camera = 0
 
     # --- the store, reopened where needed (a pickled evaluator: DDP gather) ----------------------------------
 
@@ -126,6 +139,10 @@ class Evaluator:
                 f"frame {frame_id}: {n} boxes, {len(scores)} scores and {len(names)} labels: one each per box"
             )
         row = self._row_of[frame_id]
+        if self.metric == "waymo":
+            vehicle = transform_boxes(boxes, invert(self.store.matrix("lidar_to_frame", row)))
+            self.predictions[frame_id] = {"boxes": vehicle, "types": _waymo_types(names), "scores": scores}
+            return
         if boxes_2d is None:
             K = self.store.matrix("K", row)
             boxes2d = project_boxes_2d(boxes, K, self.store.matrix("cam_to_frame", row), self.store.image_size(row))
@@ -152,8 +169,30 @@ class Evaluator:
         calib = self.store.calibration_of(row)
         return kitti_frame(KittiCalibration(**{k: calib[k] for k in _CALIBRATION_KEYS})).rect_to_frame
 
+    def add_waymo_objects(self, path: str | Path) -> None:
+        """Add the predictions of a Waymo ``metrics_pb2.Objects`` file (boxes in the vehicle frame). Objects of
+        another camera than the store's (FRONT) are left out and counted in :meth:`report`."""
+        self._require("waymo")
+        for frame_id, p in read_waymo_objects(path).items():
+            if frame_id not in self._row_of:
+                self.unmatched.append(frame_id)
+                continue
+            mine = (p["camera_name"] == 0) | (p["camera_name"] == _FRONT)
+            self.other_camera += int((~mine).sum())
+            self.predictions[frame_id] = {key: p[key][mine] for key in ("boxes", "types", "scores")}
+
+    def write_waymo_objects(self, path: str | Path) -> None:
+        """Write the predictions as one Waymo ``metrics_pb2.Objects`` file (the submission format)."""
+        self._require("waymo")
+        write_waymo_objects(path, self.predictions)
+
+    def _require(self, metric: str) -> None:
+        if self.metric != metric:
+            raise OccDataError(f"{metric} files need a {metric} evaluator; this one scores {self.metric}")
+
     def add_kitti_folder(self, folder: str | Path) -> None:
         """Add every ``<frame_id>.txt`` of a KITTI prediction folder (label_2 columns and the score)."""
+        self._require("kitti")
         for frame_id, p in read_kitti_folder(folder).items():
             if frame_id not in self._row_of:
                 self.unmatched.append(frame_id)
@@ -170,6 +209,7 @@ class Evaluator:
     def write_kitti_folder(self, folder: str | Path, all_frames: bool = True) -> None:
         """Write the predictions as KITTI files (one per frame of the split with ``all_frames``, empty where a
         frame has none: what the KITTI server wants)."""
+        self._require("kitti")
         out = {}
         for frame_id in self.frame_ids if all_frames else list(self.predictions):
             p = self.predictions.get(frame_id, _no_predictions())
@@ -193,6 +233,7 @@ class Evaluator:
             raise OccDataError("can only merge evaluators of the same store, split and metric")
         self.predictions.update(other.predictions)
         self.unmatched.extend(other.unmatched)
+        self.other_camera += other.other_camera
         return self
 
     def gather(self) -> Evaluator:
@@ -213,11 +254,24 @@ class Evaluator:
     # --- scoring -----------------------------------------------------------------------------------------
 
     def ground_truth(self) -> list[dict[str, np.ndarray]]:
-        """The split's ground truth, one dict a frame in :attr:`frame_ids` order (occdata.eval.kitti's keys)."""
+        """The split's ground truth, one dict a frame in :attr:`frame_ids` order: occdata.eval.kitti's keys, or
+        for Waymo ``boxes`` (G, 7) in the vehicle frame, ``types``, ``difficulty`` (1 / 2), ``num_points``."""
         out = []
         for row in self._rows:
             o = self.store.objects_of(int(row))
             boxes = np.asarray(o["box_3d"], dtype=np.float64).reshape(-1, 7)
+            if self.metric == "waymo":
+                out.append(
+                    {
+                        # the store's boxes are in the sample frame, tilted from the vehicle's by the camera's
+                        # roll: back in the vehicle frame their yaw differs by ~1e-4 rad (transform_boxes)
+                        "boxes": transform_boxes(boxes, invert(self.store.matrix("lidar_to_frame", int(row)))),
+                        "types": _waymo_types(np.asarray(o["class_name"]).astype(str)),
+                        "difficulty": np.asarray(o["difficulty"], dtype=np.int64),
+                        "num_points": np.asarray(o["num_lidar_points"], dtype=np.int64),
+                    }
+                )
+                continue
             out.append(
                 {
                     "names": np.asarray(o["class_name"]).astype(str),
@@ -237,6 +291,8 @@ class Evaluator:
     def report(self) -> str:
         """One line on what was matched: predictions of unknown frames and frames without predictions."""
         parts = [f"{len(self.predictions)} of {len(self._row_of)} {self.split} frames have predictions"]
+        if self.other_camera:
+            parts.append(f"{self.other_camera} predictions of other cameras than FRONT left out")
         if self.unmatched:
             ex = ", ".join(sorted(set(self.unmatched))[:_EXAMPLES])
             parts.append(f"{len(set(self.unmatched))} predicted frame ids are not in the split (e.g. {ex}): not scored")
@@ -246,15 +302,41 @@ class Evaluator:
         return "; ".join(parts)
 
     def curves(self) -> KittiCurves:
-        """The metric's precision-recall curves (for "kitti": :func:`occdata.eval.kitti.kitti_pr_curves`)."""
+        """KITTI's precision-recall curves (:func:`occdata.eval.kitti.kitti_pr_curves`)."""
+        self._require("kitti")
         gt = self.ground_truth()
         dt = [self.predictions.get(f, _no_predictions()) for f in self._row_of]
         return kitti_pr_curves(gt, dt, self.classes)
 
     def compute(self, curves: KittiCurves | None = None) -> dict:
-        """The metric's result (for "kitti": :func:`occdata.eval.kitti.kitti_evaluate`'s dict, in percent);
-        from ``curves`` if given (the ones :meth:`curves` returned), else computed."""
+        """The metric's result: for "kitti" :func:`occdata.eval.kitti.kitti_evaluate`'s dict, in percent (from
+        ``curves`` if given: the ones :meth:`curves` returned); for "waymo"
+        :func:`occdata.eval.waymo.evaluate_waymo`'s, in [0, 1]."""
+        if self.metric == "waymo":
+            return self._waymo(curves=False)
         return kitti_ap(curves if curves is not None else self.curves())
+
+    def _waymo(self, curves: bool) -> dict:
+        none = {"boxes": np.zeros((0, 7)), "types": np.zeros(0, np.int64), "scores": np.zeros(0)}
+        frames = [
+            WaymoFrame(
+                frame_id=f,
+                gt_boxes=gt["boxes"],
+                gt_types=gt["types"],
+                gt_difficulty=gt["difficulty"],
+                gt_num_points=gt["num_points"],
+                pred_boxes=self.predictions.get(f, none)["boxes"],
+                pred_types=self.predictions.get(f, none)["types"],
+                pred_scores=self.predictions.get(f, none)["scores"],
+            )
+            for f, gt in zip(self._row_of, self.ground_truth(), strict=True)
+        ]
+        return evaluate_waymo(frames, iou_thresholds=self.iou, curves=curves)
+
+    def waymo_curves(self) -> dict:
+        """Waymo: the result with its precision-recall curves under ``"pr"``."""
+        self._require("waymo")
+        return self._waymo(curves=True)
 
 
 def _split_rows(store: Store, split: str) -> np.ndarray:
@@ -265,6 +347,16 @@ def _split_rows(store: Store, split: str) -> np.ndarray:
     if not wanted:
         raise OccDataError(f"{store.root}: the store has no split {split!r} (it has: {', '.join(sorted(have))})")
     return np.asarray(store.frame_indices(wanted), dtype=np.int64)
+
+
+_FRONT = 1  # CameraName.FRONT
+
+
+def _waymo_types(names: np.ndarray) -> np.ndarray:
+    unknown = sorted({n for n in names.tolist() if n not in TYPE_OF_CLASS})
+    if unknown:
+        raise OccDataError(f"not Waymo classes: {unknown}; Waymo's are {', '.join(TYPE_OF_CLASS)}")
+    return np.asarray([TYPE_OF_CLASS[n] for n in names.tolist()], dtype=np.int64)
 
 
 def _no_predictions() -> dict[str, np.ndarray]:

@@ -42,12 +42,14 @@ Detections, D rows:
   projections of its 3D boxes (:func:`project_boxes_2d`); a frame without the key is an error naming it.
 - ``boxes_3d`` (D, 7) float: sample frame, as the ground truth.
 - ``alpha`` (optional, (D,) float, radians): needed for AOS (:func:`observation_angle` derives it from the 3D
-  box). Without it in every frame, AOS is not computed and reported as None.
+  box). Without it in every frame that has detections, or with -10 everywhere (what KITTI result files of
+  detectors without orientation hold), AOS is not computed and reported as None.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -197,12 +199,25 @@ def _cat(parts: list[np.ndarray], tail: tuple[int, ...], dtype=None) -> np.ndarr
     return np.concatenate(parts, axis=0)
 
 
+def _detection_alpha(parts: list[np.ndarray], with_alpha: list[bool]) -> np.ndarray | None:
+    if not with_alpha or not all(with_alpha):
+        return None
+    alpha = np.ascontiguousarray(_cat(parts, ()), dtype=np.float64)
+    # KITTI result files of detectors without orientation write alpha = -10: no AOS then, as the devkit port
+    if alpha.size and np.all(alpha == -10):
+        return None
+    return alpha
+
+
 def _pack(gt: Sequence[Mapping], dt: Sequence[Mapping]) -> _Packed:
     if len(gt) != len(dt):
         raise ValueError(f"ground truth and detections must list the same frames: {len(gt)} != {len(dt)}")
     g_names, g2d, gtr, goc, g3d, gal, d_names, d2d, d3d, dal, dsc, dc = ([] for _ in range(12))
     g_counts, d_counts, dc_counts = [], [], []
-    with_alpha = ["alpha" in f for f in dt]
+    # a frame without detections needs no alpha
+    with_alpha = ["alpha" in f or len(np.asarray(f.get("names", ()))) == 0 for f in dt]
+    if not any("alpha" in f for f in dt):
+        with_alpha = [False] * len(dt)
     if any(with_alpha) and not all(with_alpha):
         missing = [i for i, a in enumerate(with_alpha) if not a][:5]
         raise ValueError(f"detections: 'alpha' is given in some frames but not in frames {missing}")
@@ -230,7 +245,7 @@ def _pack(gt: Sequence[Mapping], dt: Sequence[Mapping]) -> _Packed:
         d2d.append(_field(d, "boxes_2d", w, (4,), n))
         d3d.append(_field(d, "boxes_3d", w, (7,), n))
         dsc.append(_field(d, "scores", w, (), n))
-        if with_alpha[i]:
+        if with_alpha[i] and "alpha" in d:
             dal.append(_field(d, "alpha", w, (), n))
         d_counts.append(n)
     all_names = np.concatenate([np.zeros(0, dtype=str), *g_names, *d_names])
@@ -256,7 +271,7 @@ def _pack(gt: Sequence[Mapping], dt: Sequence[Mapping]) -> _Packed:
         gt_alpha=np.ascontiguousarray(_cat(gal, ()), dtype=np.float64),
         dt_box2d=np.ascontiguousarray(_widen(_cat(d2d, (4,)))),
         dt_box3d=np.ascontiguousarray(_cat(d3d, (7,)), dtype=np.float64),
-        dt_alpha=np.ascontiguousarray(_cat(dal, ()), dtype=np.float64) if all(with_alpha) and dt else None,
+        dt_alpha=_detection_alpha(dal, with_alpha),
         dt_score=np.ascontiguousarray(_cat(dsc, ()), dtype=np.float64),
         dc_box2d=np.ascontiguousarray(_widen(_cat(dc, (4,)))),
     )
@@ -702,8 +717,6 @@ def kitti_pr_curves(
     -------
     :class:`KittiCurves`.
     """
-    import time
-
     t0 = time.perf_counter()
     names, mo = _resolve_classes(classes, min_overlaps)
     p = _pack(gt, dt)

@@ -59,6 +59,22 @@ def flip_boxes_3d(boxes: np.ndarray) -> np.ndarray:
     return out
 
 
+def transform_boxes(boxes: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Boxes (M, 7) moved by a rigid transform T (4, 4) into another z-up frame (CONVENTIONS.md, 'Boxes').
+
+    The centre is mapped exactly, the size kept; the yaw is that of the heading direction (cos h, sin h, 0)
+    after T's rotation, projected onto the new frame's x-y plane. Exact when T keeps z; between frames that
+    tilt by a fraction of a degree (Waymo's vehicle frame and the sample frame) the yaw moves by that
+    tilt's square, ~1e-4 rad, and the corners by millimetres.
+    """
+    b = check_boxes(boxes)
+    T = check_transform(T, "T")
+    centre = transform_points(T, b[:, :3])
+    heading = np.stack([np.cos(b[:, 6]), np.sin(b[:, 6]), np.zeros(len(b))], axis=1) @ T[:3, :3].T
+    yaw = np.arctan2(heading[:, 1], heading[:, 0])
+    return np.concatenate([centre, b[:, 3:6], yaw[:, None]], axis=1)
+
+
 def kitti_to_boxes(
     location: np.ndarray, dimensions_hwl: np.ndarray, rotation_y: np.ndarray, rect_to_frame: np.ndarray
 ) -> np.ndarray:

@@ -1,0 +1,122 @@
+"""Waymo prediction files: a serialized ``metrics_pb2.Objects``, the official submission format.
+
+Each ``Object`` holds a ``Label`` (its 3D box in the vehicle frame at the frame's timestamp: centre, length,
+width, height, heading; its type), a score in [0, 1], ``context_name`` (the segment),
+``frame_timestamp_micros`` and, for camera predictions, ``camera_name``. Read and written with the project's
+own protobuf schema (:mod:`occdata.converters.waymo.schema`), no TensorFlow. A frame is keyed as the store keys
+it: ``"<context_name>/<frame_timestamp_micros>"``.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from occdata.classes import WAYMO_CLASS_OF_TYPE
+from occdata.errors import InputError, OccDataError
+
+TYPE_OF_CLASS = {name: number for number, name in WAYMO_CLASS_OF_TYPE.items()}
+"""Class name -> Waymo ``Label.Type`` number."""
+
+
+def _schema():
+    try:
+        from occdata.converters.waymo import schema
+    except ImportError as e:  # protobuf is the waymo extra's
+        raise OccDataError(f"Waymo prediction files need protobuf: pip install 'occdata[waymo]' ({e})") from None
+    return schema
+
+
+def frame_key(context_name: str, timestamp_micros: int) -> str:
+    """The store's frame id of a Waymo frame."""
+    return f"{context_name}/{int(timestamp_micros)}"
+
+
+def read_waymo_objects(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
+    """The predictions of an ``Objects`` file, by frame.
+
+    Returns
+    -------
+    frame id -> ``boxes`` (D, 7) float64 (x, y, z, length, width, height, heading), vehicle frame, metres /
+    radians; ``types`` (D,) int64 ``Label.Type``; ``scores`` (D,) float64; ``camera_name`` (D,) int64 (0 if
+    unset).
+
+    Raises
+    ------
+    InputError
+        naming the file: not an ``Objects`` message, or object N without a box, a type, a context name or a
+        timestamp.
+    """
+    schema = _schema()
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "is not a file of Waymo predictions (a serialized metrics_pb2.Objects)")
+    try:
+        message = schema.Objects.FromString(path.read_bytes())
+    except Exception as e:  # protobuf's DecodeError, and what a truncated varint raises
+        raise InputError(path, f"is not a serialized metrics_pb2.Objects ({type(e).__name__}: {e})") from None
+    frames: dict[str, dict[str, list]] = {}
+    for n, o in enumerate(message.objects):
+        missing = [
+            what
+            for what, ok in (
+                ("object.box", o.object.HasField("box")),
+                ("object.type", o.object.HasField("type")),
+                ("context_name", o.HasField("context_name")),
+                ("frame_timestamp_micros", o.HasField("frame_timestamp_micros")),
+            )
+            if not ok
+        ]
+        if missing:
+            raise InputError(path, f"object {n} has no {', '.join(missing)}", line=None)
+        b = o.object.box
+        f = frames.setdefault(frame_key(o.context_name, o.frame_timestamp_micros), _empty())
+        f["boxes"].append((b.center_x, b.center_y, b.center_z, b.length, b.width, b.height, b.heading))
+        f["types"].append(int(o.object.type))
+        f["scores"].append(float(o.score))
+        f["camera_name"].append(int(o.camera_name))
+    return {
+        key: {
+            "boxes": np.asarray(f["boxes"], dtype=np.float64).reshape(-1, 7),
+            "types": np.asarray(f["types"], dtype=np.int64),
+            "scores": np.asarray(f["scores"], dtype=np.float64),
+            "camera_name": np.asarray(f["camera_name"], dtype=np.int64),
+        }
+        for key, f in frames.items()
+    }
+
+
+def write_waymo_objects(path: str | Path, frames: Mapping[str, Mapping[str, np.ndarray]], camera_name: int = 1) -> None:
+    """Write predictions by frame id (``"<context>/<timestamp>"``: ``boxes`` (D, 7) vehicle frame, ``types``
+    (D,) ``Label.Type``, ``scores`` (D,)) as one ``Objects`` file, whole or not at all.
+
+    ``camera_name`` is set on every object (1, FRONT, by default; 0 leaves it unset). Scores are stored as
+    float32, as the format holds them.
+    """
+    schema = _schema()
+    message = schema.Objects()
+    for key, f in frames.items():
+        context, _, stamp = str(key).rpartition("/")
+        if not context or not stamp.isdigit():
+            raise OccDataError(f"frame id {key!r} is not <context_name>/<frame_timestamp_micros>")
+        boxes = np.asarray(f["boxes"], dtype=np.float64).reshape(-1, 7)
+        for box, kind, score in zip(boxes, np.asarray(f["types"]).reshape(-1), np.asarray(f["scores"]).reshape(-1),
+                                    strict=True):  # fmt: skip
+            o = message.objects.add()
+            o.context_name, o.frame_timestamp_micros, o.score = context, int(stamp), float(score)
+            if camera_name:
+                o.camera_name = int(camera_name)
+            o.object.type = int(kind)
+            b = o.object.box
+            b.center_x, b.center_y, b.center_z, b.length, b.width, b.height, b.heading = (float(v) for v in box)
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_bytes(message.SerializeToString())
+    os.replace(tmp, path)
+
+
+def _empty() -> dict[str, list]:
+    return {"boxes": [], "types": [], "scores": [], "camera_name": []}
