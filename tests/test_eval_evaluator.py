@@ -174,3 +174,108 @@ def test_cli_prints_the_devkit_table_and_writes_json_and_plots(store_root, tmp_p
     assert len(plots) == 3 * 2 * 4 and "Car_strict_3d.png" in plots
     assert main(["eval", str(store_root), str(tmp_path / "nothing")]) == 1
     assert "nothing: is not a folder of KITTI prediction files" in capsys.readouterr().err
+
+
+# --- Waymo: a simulated store (no real range image exists here), the official submission format -------------
+
+
+@pytest.fixture(scope="module")
+def waymo_store(tmp_path_factory) -> Path:
+    import waymo_sim as ws
+
+    root = tmp_path_factory.mktemp("waymo_eval")
+    segment, t0 = "2000000000000000001_000_000_020_000", 1_553_735_853_462_203
+    frames = [
+        ws.simulate_frame(top_width=240, side_shape=(12, 40), segment=segment, timestamp_micros=t0 + 100_000 * k)
+        for k in range(3)
+    ]
+    (root / "validation").mkdir()
+    ws.write_v1(root / "validation" / f"segment-{segment}_with_camera_labels.tfrecord", frames)
+    assert main(["convert", "waymo", str(root), str(root / "store"), "--no-progress"]) == 0
+    return root / "store"
+
+
+def test_waymo_predictions_from_samples_score_one_and_round_trip(waymo_store, tmp_path):
+    from occdata import OccDataset
+
+    ds = OccDataset(waymo_store, "val")
+    ev = Evaluator(ds)
+    assert ev.metric == "waymo" and len(ev.frame_ids) == 3
+    for i in range(len(ds)):
+        s = ds[(0, i)]
+        ev.add(s["frame_id"], s["boxes_3d"], torch.ones(len(s["labels"])), s["labels"])
+    result = ev.compute()
+    gt_types = {int(t) for g in ev.ground_truth() for t in g["types"]}
+    assert gt_types  # the simulated scene has vehicles in the camera's view
+    for level in ("LEVEL_1", "LEVEL_2"):
+        assert result[level]["VEHICLE"]["AP"] == pytest.approx(1.0)
+        assert result[level]["VEHICLE"]["APH"] == pytest.approx(1.0, abs=1e-4)  # yaw back to the vehicle frame
+    assert set(result) == {"LEVEL_1", "LEVEL_2", "iou"} and result["iou"]["VEHICLE"] == 0.7
+    ev.write_waymo_objects(tmp_path / "pred.bin")
+    read = Evaluator(waymo_store, split="val")
+    read.add_waymo_objects(tmp_path / "pred.bin")
+    for f in ev.frame_ids:
+        np.testing.assert_array_equal(read.predictions[f]["boxes"], ev.predictions[f]["boxes"])
+        np.testing.assert_array_equal(read.predictions[f]["types"], ev.predictions[f]["types"])
+    assert read.compute() == result
+    # boxes moved a quarter of their length along their heading (IoU 0.75 / 1.25 = 0.6) are missed at Vehicle
+    # IoU 0.7 and found at 0.5 (the papers' second column)
+    shifted = Evaluator(waymo_store, split="val", iou={"VEHICLE": 0.5})
+    strict = Evaluator(waymo_store, split="val")
+    for f, p in ev.predictions.items():
+        b = p["boxes"].copy()
+        b[:, 0] += 0.25 * b[:, 3] * np.cos(b[:, 6])
+        b[:, 1] += 0.25 * b[:, 3] * np.sin(b[:, 6])
+        shifted.predictions[f] = strict.predictions[f] = {**p, "boxes": b}
+    assert shifted.compute()["LEVEL_2"]["VEHICLE"]["AP"] == pytest.approx(1.0)
+    assert strict.compute()["LEVEL_2"]["VEHICLE"]["AP"] == 0.0
+
+
+def test_waymo_objects_of_other_frames_and_cameras_are_reported(waymo_store, tmp_path):
+    from occdata.converters.waymo.schema import Objects
+
+    ev = Evaluator(waymo_store, split="val")
+    context, stamp = ev.frame_ids[0].split("/")
+    message = Objects()
+    for ctx, ts, camera in ((context, int(stamp), 1), (context, int(stamp), 2), ("other_segment", 5, 1)):
+        o = message.objects.add()
+        o.context_name, o.frame_timestamp_micros, o.camera_name, o.score = ctx, ts, camera, 0.9
+        o.object.type = 1
+        b = o.object.box
+        b.center_x, b.length, b.width, b.height = 20.0, 4.5, 2.0, 1.6
+    (tmp_path / "p.bin").write_bytes(message.SerializeToString())
+    ev.add_waymo_objects(tmp_path / "p.bin")
+    report = ev.report()
+    assert "1 of 3 val frames have predictions" in report
+    assert "1 predictions of other cameras than FRONT left out" in report
+    assert "1 predicted frame ids are not in the split (e.g. other_segment/5)" in report
+    (tmp_path / "bad.bin").write_bytes(b"\x0a\xff\xff")
+    with pytest.raises(InputError, match=r"bad.bin: is not a serialized metrics_pb2.Objects"):
+        ev.add_waymo_objects(tmp_path / "bad.bin")
+    del message.objects[1:]
+    message.objects[0].ClearField("context_name")
+    (tmp_path / "nocontext.bin").write_bytes(message.SerializeToString())
+    with pytest.raises(InputError, match="object 0 has no context_name"):
+        ev.add_waymo_objects(tmp_path / "nocontext.bin")
+
+
+def test_cli_scores_a_waymo_submission(waymo_store, tmp_path, capsys):
+    from occdata import OccDataset
+
+    ds = OccDataset(waymo_store, "val")
+    ev = Evaluator(ds)
+    for i in range(len(ds)):
+        s = ds[(0, i)]
+        ev.add(s["frame_id"], s["boxes_3d"], torch.full((len(s["labels"]),), 0.8), s["labels"])
+    ev.write_waymo_objects(tmp_path / "pred.bin")
+    args = ["eval", str(waymo_store), str(tmp_path / "pred.bin"), "--json", str(tmp_path / "w.json"), "--iou", "0.5"]
+    assert main([*args, "--plots", str(tmp_path / "plots")]) == 0
+    printed = capsys.readouterr().out
+    assert "3 of 3 val frames have predictions" in printed and "LEVEL_2" in printed
+    result = json.loads((tmp_path / "w.json").read_text())
+    assert set(result["LEVEL_1"]["VEHICLE"]) == {"AP", "APH", "range"}
+    assert set(result["LEVEL_1"]["VEHICLE"]["range"]) == {"0-30", "30-50", "50+"}
+    assert result["iou"] == {"VEHICLE": 0.5, "PEDESTRIAN": 0.5, "CYCLIST": 0.5}
+    assert len(list((tmp_path / "plots").iterdir())) == 6
+    assert main(["eval", str(waymo_store), str(tmp_path / "pred.bin"), "--iou", "CAR=0.5"]) == 1
+    assert "unknown type 'CAR'" in capsys.readouterr().err

@@ -13,19 +13,31 @@ from occdata.errors import OccDataError
 def add_parser(sub) -> None:
     p = sub.add_parser(
         "eval",
-        help="score predictions against a store's ground truth (KITTI AP_R40 / AP_R11, AOS)",
+        help="score predictions against a store's ground truth (KITTI AP_R40 / AP_R11, AOS; Waymo AP / APH)",
         description="Score 3D detections of one split against the ground truth stored by `occdata convert`, "
         "by the benchmark's official definition, on the CPU. KITTI: PREDICTIONS is a folder of <frame_id>.txt "
         "in label_2's columns with the score as the 16th (what the KITTI server and mono3D codebases write); "
         "the result is the devkit's AP_R40 and AP_R11 of bbox, BEV and 3D, and AOS, Easy / Moderate / Hard, "
         "at the strict (Car 0.7, Pedestrian and Cyclist 0.5) and loose overlaps, in percent. Prediction files "
         "whose frame id is not in the split are counted and named, never scored; frames without a file are "
-        "scored as frames without detections, and counted.",
+        "scored as frames without detections, and counted. Waymo: PREDICTIONS is a serialized metrics_pb2.Objects "
+        "(the official submission format: boxes in the vehicle frame, context_name, frame_timestamp_micros), read "
+        "without TensorFlow; the result is the official 3D detection AP and APH at LEVEL_1 and LEVEL_2, by type "
+        "and by range (0-30, 30-50, 50+ m), at IoU 0.7 Vehicle / 0.5 Pedestrian and Cyclist (--iou to change).",
     )
     p.add_argument("store", metavar="STORE")
-    p.add_argument("predictions", metavar="PREDICTIONS", help="KITTI: a folder of <frame_id>.txt")
+    p.add_argument(
+        "predictions", metavar="PREDICTIONS", help="KITTI: a folder of <frame_id>.txt; Waymo: an Objects file"
+    )
     p.add_argument("--split", default="val", help="the split to score (default: val)")
-    p.add_argument("--metric", default=None, choices=("kitti",), help="default: the store's dataset's")
+    p.add_argument("--metric", default=None, choices=("kitti", "waymo"), help="default: the store's dataset's")
+    p.add_argument(
+        "--iou",
+        action="append",
+        default=[],
+        metavar="[TYPE=]V",
+        help="Waymo IoU thresholds: 0.5 for every type (the papers' second column), or VEHICLE=0.5; repeatable",
+    )
     p.add_argument("--json", metavar="OUT.json", default=None, help="also write the result as JSON")
     p.add_argument(
         "--plots", metavar="DIR", default=None, help="write precision-recall curves, one PNG per class and metric"
@@ -36,7 +48,9 @@ def run(args: argparse.Namespace) -> int:
     from occdata.eval.evaluator import Evaluator
     from occdata.eval.kitti import OVERLAP_SETS, format_kitti
 
-    ev = Evaluator(args.store, split=args.split, metric=args.metric)
+    ev = Evaluator(args.store, split=args.split, metric=args.metric, iou=_iou(args.iou))
+    if ev.metric == "waymo":
+        return _run_waymo(ev, args)
     ev.add_kitti_folder(args.predictions)
     print(ev.report())
     if not ev.predictions:
@@ -51,6 +65,63 @@ def run(args: argparse.Namespace) -> int:
         written = write_plots(curves, result, Path(args.plots), OVERLAP_SETS)
         print(f"wrote {written} precision-recall curves into {args.plots}")
     return 0
+
+
+def _iou(values: list[str]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for v in values:
+        kind, _, number = v.rpartition("=")
+        try:
+            threshold = float(number)
+        except ValueError:
+            raise OccDataError(f"--iou {v!r}: give a number, or TYPE=number (e.g. VEHICLE=0.5)") from None
+        if not 0.0 < threshold <= 1.0:
+            raise OccDataError(f"--iou {v!r}: an IoU threshold lies in (0, 1]")
+        for t in [kind.upper()] if kind else ["VEHICLE", "PEDESTRIAN", "CYCLIST", "SIGN"]:
+            if t not in ("VEHICLE", "PEDESTRIAN", "CYCLIST", "SIGN"):
+                raise OccDataError(f"--iou {v!r}: unknown type {kind!r} (VEHICLE, PEDESTRIAN, CYCLIST, SIGN)")
+            out[t] = threshold
+    return out
+
+
+def _run_waymo(ev, args: argparse.Namespace) -> int:
+    from occdata.eval.waymo import format_waymo
+
+    ev.add_waymo_objects(args.predictions)
+    print(ev.report())
+    if not ev.predictions:
+        raise OccDataError(f"{args.predictions}: no prediction names a frame of split {args.split!r}")
+    result = ev.waymo_curves()
+    curves = result.pop("pr")
+    print(format_waymo(result).rstrip("\n"))
+    if args.json:
+        _write_atomically(Path(args.json), json.dumps(result, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    if args.plots:
+        written = write_waymo_plots(curves, result, Path(args.plots))
+        print(f"wrote {written} precision-recall curves into {args.plots}")
+    return 0
+
+
+def write_waymo_plots(curves: dict, result: dict, folder: Path) -> int:
+    """One PNG per level and type: precision and heading-weighted precision against recall."""
+    import numpy as np
+
+    from occdata.viz.pr_curves import pr_curve_figure
+    from occdata.viz.text import write_png
+
+    folder.mkdir(parents=True, exist_ok=True)
+    n = 0
+    for level, types in curves.items():
+        for kind, c in types.items():
+            r = result[level][kind]
+            recall = np.asarray([c["recall"], c["recall"]], dtype=np.float64)
+            precision = np.asarray([c["precision"], c["precision_ha"]], dtype=np.float64)
+            labels = [f"AP {r['AP']:.4f}", f"APH {r['APH']:.4f}"]
+            title = f"{kind} {level} @ IoU {result['iou'][kind]:.2f}"
+            write_png(folder / f"{kind}_{level}.png", pr_curve_figure(recall, precision, labels, title))
+            n += 1
+    return n
 
 
 def write_plots(curves, result: dict, folder: Path, overlap_sets) -> int:
