@@ -23,6 +23,9 @@ def _rank_main(rank: int, world: int, port: int, fn: Callable, args: tuple) -> N
 
 
 def run_ranks(fn: Callable, world: int, *args) -> None:
-    """``fn(rank, world, *args)`` in ``world`` spawned processes with torch.distributed initialised; raises if
-    any fails. ``fn`` must be importable (a module-level function of a test module)."""
-    torch.multiprocessing.spawn(_rank_main, args=(world, _free_port(), fn, args), nprocs=world, join=True)
+    """``fn(rank, world, *args)`` in ``world`` processes with torch.distributed initialised; raises if any
+    fails. Forked, not spawned: a spawned rank imports torch and occdata again (~5 s each on this machine);
+    the ranks run no OpenMP work, so forking after the parent's torch is safe here."""
+    torch.multiprocessing.start_processes(
+        _rank_main, args=(world, _free_port(), fn, args), nprocs=world, join=True, start_method="fork"
+    )
