@@ -244,11 +244,12 @@ class Evaluator:
         if not (dist.is_available() and dist.is_initialized()):
             return self
         states: list = [None] * dist.get_world_size()
-        dist.all_gather_object(states, (self.predictions, self.unmatched))
-        self.predictions, self.unmatched = {}, []
-        for predictions, unmatched in states:
+        dist.all_gather_object(states, (self.predictions, self.unmatched, self.other_camera))
+        self.predictions, self.unmatched, self.other_camera = {}, [], 0
+        for predictions, unmatched, other_camera in states:
             self.predictions.update(predictions)
             self.unmatched.extend(unmatched)
+            self.other_camera += other_camera
         return self
 
     # --- scoring -----------------------------------------------------------------------------------------

@@ -404,9 +404,10 @@ def _measure_shard(
     s,
     pl,
     gl,
-    iou32,
+    adm,
+    wq,
     ha32,
-    thr32,
+    la32,
     pd_k,
     pd_nlz,
     gt_lvl,
@@ -416,8 +417,14 @@ def _measure_shard(
     fn1,
     fn2,
     sha,
+    sla,
 ):
-    """Adds one frame's measurements of one shard (predictions ``pl``, ground truth ``gl``: local indices)."""
+    """Adds one frame's measurements of one shard (predictions ``pl``, ground truth ``gl``: local indices).
+
+    ``adm[a, b]`` says whether the pair may be matched, ``wq[a, b]`` is its quantized matching weight (the
+    Hungarian maximises their sum), ``ha32`` / ``la32`` the per-pair values summed over true positives into
+    ``sha`` / ``sla`` (heading accuracy; longitudinal affinity for the LET metrics), all (frame preds, frame gt).
+    """
     npd = pl.shape[0]
     ngt = gl.shape[0]
     n_gt1 = 0
@@ -439,7 +446,7 @@ def _measure_shard(
     col_ok = np.zeros(ngt, dtype=np.bool_)
     for a in range(npd):
         for b in range(ngt):
-            if iou32[pl[a], gl[b]] >= thr32:
+            if adm[pl[a], gl[b]]:
                 row_ok[a] = True
                 col_ok[b] = True
     nr = 0
@@ -487,10 +494,10 @@ def _measure_shard(
     for r in range(nr):
         ia = pl[rows[r]]
         for cc in range(ncol):
-            x = iou32[ia, gl[cols[cc]]]
-            if x >= thr32:
+            ib = gl[cols[cc]]
+            if adm[ia, ib]:
                 bonus = (nr - r) * (ncol + 1) + (ncol - cc) if scale > 0 else 0
-                cost[rank[r] + 1, cc + 1] = -(_quantize(x) * max(scale, 1) + bonus)
+                cost[rank[r] + 1, cc + 1] = -(wq[ia, ib] * max(scale, 1) + bonus)
     u = np.zeros(nr + 1, dtype=np.int64)
     v = np.zeros(m + 1, dtype=np.int64)
     p = np.zeros(m + 1, dtype=np.int64)
@@ -504,6 +511,7 @@ def _measure_shard(
     c_m1 = 0
     c_m = 0
     c_sha = np.float32(0.0)
+    c_sla = np.float32(0.0)
     for c in range(n_cut - 1, -1, -1):
         changed = False
         while added < nr and pd_k[pl[rows[order[added]]]] > c:
@@ -521,6 +529,7 @@ def _measure_shard(
             c_m1 = 0
             c_m = 0
             c_sha = np.float32(0.0)
+            c_sla = np.float32(0.0)
             # In the frame's prediction order, as the op sums heading accuracy (in float32).
             for r in range(nr):
                 q = rank[r] + 1
@@ -535,11 +544,97 @@ def _measure_shard(
                 if gt_lvl[ib] <= 1:
                     c_m1 += 1
                 c_sha = np.float32(c_sha + ha32[ia, ib])
+                c_sla = np.float32(c_sla + la32[ia, ib])
         tp[s, c] += c_tp
         fp[s, c] += npres[c] - c_tp_free
         fn1[s, c] += n_gt1 - c_m1
         fn2[s, c] += ngt - c_m
         sha[s, c] = np.float32(sha[s, c] + c_sha)
+        sla[s, c] = np.float32(sla[s, c] + c_sla)
+
+
+@numba.njit(cache=True)
+def _measure_frame(
+    g0,
+    ng,
+    p0,
+    npd,
+    gt_type,
+    gt_rng,
+    pd_type,
+    pd_rng,
+    adm,
+    wq,
+    ha32,
+    la32,
+    kk,
+    nlz,
+    lvl,
+    n_cut,
+    tp,
+    fp,
+    fn1,
+    fn2,
+    sha,
+    sla,
+    with_range,
+):
+    """Adds one frame's measurements to every OBJECT_TYPE shard, and to the RANGE shards if ``with_range``.
+
+    The frame's boxes are ``gt_*[g0:g0 + ng]`` and ``pd_*[p0:p0 + npd]``; the (npd, ng) pair matrices, ``kk``,
+    ``nlz`` and ``lvl`` are the frame's own (local indices). Pairs of different types are never considered.
+    """
+    for typ in range(1, _NUM_TYPES + 1):
+        n_p = 0
+        for a in range(npd):
+            if pd_type[p0 + a] == typ:
+                n_p += 1
+        n_g = 0
+        for b in range(ng):
+            if gt_type[g0 + b] == typ:
+                n_g += 1
+        if n_p == 0 and n_g == 0:
+            continue
+        pl = np.empty(n_p, dtype=np.int64)
+        gl = np.empty(n_g, dtype=np.int64)
+        t = 0
+        for a in range(npd):
+            if pd_type[p0 + a] == typ:
+                pl[t] = a
+                t += 1
+        t = 0
+        for b in range(ng):
+            if gt_type[g0 + b] == typ:
+                gl[t] = b
+                t += 1
+        _measure_shard(typ - 1, pl, gl, adm, wq, ha32, la32, kk, nlz, lvl, n_cut, tp, fp, fn1, fn2, sha, sla)
+        if not with_range:
+            continue
+        for rb in range(3):
+            n_pr = 0
+            for a in range(n_p):
+                if pd_rng[p0 + pl[a]] == rb:
+                    n_pr += 1
+            n_gr = 0
+            for b in range(n_g):
+                if gt_rng[g0 + gl[b]] == rb:
+                    n_gr += 1
+            if n_pr == 0 and n_gr == 0:
+                continue
+            plr = np.empty(n_pr, dtype=np.int64)
+            glr = np.empty(n_gr, dtype=np.int64)
+            t = 0
+            for a in range(n_p):
+                if pd_rng[p0 + pl[a]] == rb:
+                    plr[t] = pl[a]
+                    t += 1
+            t = 0
+            for b in range(n_g):
+                if gt_rng[g0 + gl[b]] == rb:
+                    glr[t] = gl[b]
+                    t += 1
+            s = _NUM_TYPES + 3 * (typ - 1) + rb
+            _measure_shard(s, plr, glr, adm, wq, ha32, la32, kk, nlz, lvl, n_cut, tp, fp, fn1, fn2, sha, sla)
 
 
 @numba.njit(cache=True)
@@ -569,6 +664,7 @@ def _measure_all(
     fn1 = np.zeros((_NUM_SHARDS, n_cut), dtype=np.int64)
     fn2 = np.zeros((_NUM_SHARDS, n_cut), dtype=np.int64)
     sha = np.zeros((_NUM_SHARDS, n_cut), dtype=np.float32)
+    sla = np.zeros((_NUM_SHARDS, n_cut), dtype=np.float32)  # unused here: the plain metrics have no affinity
     n_frames = gt_off.shape[0] - 1
     for f in range(n_frames):
         g0, g1 = gt_off[f], gt_off[f + 1]
@@ -577,72 +673,48 @@ def _measure_all(
         npd = p1 - p0
         if ng == 0 and npd == 0:
             continue
-        # IoU and heading accuracy of the frame's same-type pairs (0 across types: never matched).
-        iou32 = np.zeros((npd, ng), dtype=np.float32)
+        # IoU and heading accuracy of the frame's same-type pairs (0 across types: never matched); admissible
+        # pairs reach their type's threshold, and weigh their quantized IoU in the matching.
+        adm = np.zeros((npd, ng), dtype=np.bool_)
+        wq = np.zeros((npd, ng), dtype=np.int64)
         ha32 = np.zeros((npd, ng), dtype=np.float32)
         for a in range(npd):
             for b in range(ng):
                 if pd_type[p0 + a] == gt_type[g0 + b]:
                     x = np.float32(_iou3d(pd_box[p0 + a], gt_box[g0 + b]))
-                    iou32[a, b] = x
-                    if x >= thr32[pd_type[p0 + a]] and x > 0:
-                        ha32[a, b] = _heading_accuracy32(pd_box[p0 + a, 6], gt_box[g0 + b, 6])
+                    if x >= thr32[pd_type[p0 + a]]:
+                        adm[a, b] = True
+                        wq[a, b] = _quantize(x)
+                        if x > 0:
+                            ha32[a, b] = _heading_accuracy32(pd_box[p0 + a, 6], gt_box[g0 + b, 6])
         t_iou[0] += npd * ng
         if iou_only:
             continue
-        lvl = gt_lvl[g0:g1]
-        kk = pd_k[p0:p1]
-        nlz = pd_nlz[p0:p1]
-        for typ in range(1, _NUM_TYPES + 1):
-            n_p = 0
-            for a in range(npd):
-                if pd_type[p0 + a] == typ:
-                    n_p += 1
-            n_g = 0
-            for b in range(ng):
-                if gt_type[g0 + b] == typ:
-                    n_g += 1
-            if n_p == 0 and n_g == 0:
-                continue
-            pl = np.empty(n_p, dtype=np.int64)
-            gl = np.empty(n_g, dtype=np.int64)
-            t = 0
-            for a in range(npd):
-                if pd_type[p0 + a] == typ:
-                    pl[t] = a
-                    t += 1
-            t = 0
-            for b in range(ng):
-                if gt_type[g0 + b] == typ:
-                    gl[t] = b
-                    t += 1
-            thr = thr32[typ]
-            _measure_shard(typ - 1, pl, gl, iou32, ha32, thr, kk, nlz, lvl, n_cut, tp, fp, fn1, fn2, sha)
-            for rb in range(3):
-                n_pr = 0
-                for a in range(n_p):
-                    if pd_rng[p0 + pl[a]] == rb:
-                        n_pr += 1
-                n_gr = 0
-                for b in range(n_g):
-                    if gt_rng[g0 + gl[b]] == rb:
-                        n_gr += 1
-                if n_pr == 0 and n_gr == 0:
-                    continue
-                plr = np.empty(n_pr, dtype=np.int64)
-                glr = np.empty(n_gr, dtype=np.int64)
-                t = 0
-                for a in range(n_p):
-                    if pd_rng[p0 + pl[a]] == rb:
-                        plr[t] = pl[a]
-                        t += 1
-                t = 0
-                for b in range(n_g):
-                    if gt_rng[g0 + gl[b]] == rb:
-                        glr[t] = gl[b]
-                        t += 1
-                s = _NUM_TYPES + 3 * (typ - 1) + rb
-                _measure_shard(s, plr, glr, iou32, ha32, thr, kk, nlz, lvl, n_cut, tp, fp, fn1, fn2, sha)
+        _measure_frame(
+            g0,
+            ng,
+            p0,
+            npd,
+            gt_type,
+            gt_rng,
+            pd_type,
+            pd_rng,
+            adm,
+            wq,
+            ha32,
+            ha32,
+            pd_k[p0:p1],
+            pd_nlz[p0:p1],
+            gt_lvl[g0:g1],
+            n_cut,
+            tp,
+            fp,
+            fn1,
+            fn2,
+            sha,
+            sla,
+            True,
+        )
     return tp, fp, fn1, fn2, sha
 
 
@@ -795,8 +867,10 @@ def _range_bin(boxes: np.ndarray) -> np.ndarray:
     return np.where(r < 30.0, 0, np.where(r < 50.0, 1, 2)).astype(np.int64)
 
 
-def _thresholds(iou_thresholds: Mapping[str, float] | None) -> tuple[np.ndarray, dict[str, float]]:
-    chosen = dict(WAYMO_IOU)
+def _thresholds(
+    iou_thresholds: Mapping[str, float] | None, defaults: Mapping[str, float] = WAYMO_IOU
+) -> tuple[np.ndarray, dict[str, float]]:
+    chosen = dict(defaults)
     if iou_thresholds is not None:
         for k, v in iou_thresholds.items():
             name = str(k).upper().removeprefix("TYPE_")
@@ -821,6 +895,88 @@ def _frame_offsets(frame_of: np.ndarray, order_keys: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------------------------------
 # Evaluation
 # --------------------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Prepared:
+    """Checked inputs sorted by frame (ascending key), as the measurement passes take them."""
+
+    gt_off: np.ndarray  # (F + 1,) offsets of each frame's ground truth
+    gt_box: np.ndarray  # (G, 7) float64 of float32 values
+    gt_type: np.ndarray  # (G,) int64 type ids (1..4)
+    gt_lvl: np.ndarray  # (G,) int64 level (1 / 2)
+    pd_off: np.ndarray  # (F + 1,)
+    pd_box: np.ndarray  # (P, 7)
+    pd_type: np.ndarray  # (P,)
+    pd_k: np.ndarray  # (P,) number of score cutoffs each prediction passes
+    pd_nlz: np.ndarray  # (P,) bool
+    thr: np.ndarray  # (5,) float32 IoU threshold by type id
+    chosen: dict[str, float]  # type name -> IoU threshold
+    cutoffs: np.ndarray  # (C,) float32
+
+
+def _prepare(
+    gt_frame: np.ndarray,
+    gt_boxes: np.ndarray,
+    gt_types: Any,
+    gt_difficulty: np.ndarray,
+    pred_frame: np.ndarray,
+    pred_boxes: np.ndarray,
+    pred_types: Any,
+    pred_scores: np.ndarray,
+    gt_num_points: np.ndarray | None,
+    pred_overlap_nlz: np.ndarray | None,
+    iou_thresholds: Mapping[str, float] | None,
+    cutoffs: np.ndarray | None,
+    default_iou: Mapping[str, float] = WAYMO_IOU,
+) -> _Prepared:
+    # The inputs of evaluate_waymo_arrays, checked; boxes and scores rounded to float32 as the op reads them.
+    gb = _boxes(gt_boxes, "ground truth")
+    pb = _boxes(pred_boxes, "predictions")
+    ng, npd = gb.shape[0], pb.shape[0]
+    gt_t = _type_ids(gt_types, ng, "ground truth")
+    pd_t = _type_ids(pred_types, npd, "predictions")
+    keep, lvl = detection_levels(gt_difficulty, gt_num_points)
+    if lvl.size != ng:
+        raise ValueError(f"ground truth: {lvl.size} difficulties for {ng} boxes")
+    scores = np.asarray(pred_scores, dtype=np.float32).ravel()
+    if scores.size != npd:
+        raise ValueError(f"predictions: {scores.size} scores for {npd} boxes")
+    if npd and (not np.isfinite(scores).all()):
+        raise ValueError("predictions: non-finite scores")
+    nlz = np.zeros(npd, dtype=bool) if pred_overlap_nlz is None else np.asarray(pred_overlap_nlz, bool).ravel()
+    if nlz.size != npd:
+        raise ValueError(f"predictions: {nlz.size} overlap_nlz flags for {npd} boxes")
+    gf = np.asarray(gt_frame).ravel()
+    pf = np.asarray(pred_frame).ravel()
+    if gf.size != ng or pf.size != npd:
+        raise ValueError("one frame key per box is needed (gt_frame, pred_frame)")
+    cut = score_cutoffs() if cutoffs is None else np.asarray(cutoffs, dtype=np.float32).ravel()
+    if cut.size == 0 or np.any(np.diff(cut) < 0):
+        raise ValueError("score cutoffs must be a non-empty ascending sequence")
+    thr, chosen = _thresholds(iou_thresholds, default_iou)
+
+    # Unknown types and dropped ground truth take no part in any shard.
+    gsel = keep & (gt_t > 0)
+    psel = pd_t > 0
+    gb, gt_t, lvl, gf = gb[gsel], gt_t[gsel], lvl[gsel], gf[gsel]
+    pb, pd_t, scores, nlz, pf = pb[psel], pd_t[psel], scores[psel], nlz[psel], pf[psel]
+
+    # Frames in ascending key order (std::set<int64> in the op); boxes keep their order inside a frame.
+    if gf.size + pf.size:
+        keys, inv = np.unique(np.concatenate([gf, pf]), return_inverse=True)
+    else:
+        keys, inv = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    g_of, p_of = inv[: gf.size].astype(np.int64), inv[gf.size :].astype(np.int64)
+    go = np.argsort(g_of, kind="stable")
+    po = np.argsort(p_of, kind="stable")
+    gb, gt_t, lvl, g_of = gb[go], gt_t[go], lvl[go], g_of[go]
+    pb, pd_t, scores, nlz, p_of = pb[po], pd_t[po], scores[po], nlz[po], p_of[po]
+    gt_off = _frame_offsets(g_of, keys)
+    pd_off = _frame_offsets(p_of, keys)
+    # k: how many cutoffs a prediction passes (score >= cutoff), i.e. it takes part at cutoffs 0..k-1.
+    pd_k = np.searchsorted(cut, scores, side="right").astype(np.int64)
+    return _Prepared(gt_off, gb, gt_t, lvl, pd_off, pb, pd_t, pd_k, nlz, thr, chosen, cut)
 
 
 def evaluate_waymo_arrays(
@@ -889,51 +1045,22 @@ def evaluate_waymo_arrays(
     import time
 
     t0 = time.perf_counter()
-    gb = _boxes(gt_boxes, "ground truth")
-    pb = _boxes(pred_boxes, "predictions")
-    ng, npd = gb.shape[0], pb.shape[0]
-    gt_t = _type_ids(gt_types, ng, "ground truth")
-    pd_t = _type_ids(pred_types, npd, "predictions")
-    keep, lvl = detection_levels(gt_difficulty, gt_num_points)
-    if lvl.size != ng:
-        raise ValueError(f"ground truth: {lvl.size} difficulties for {ng} boxes")
-    scores = np.asarray(pred_scores, dtype=np.float32).ravel()
-    if scores.size != npd:
-        raise ValueError(f"predictions: {scores.size} scores for {npd} boxes")
-    if npd and (not np.isfinite(scores).all()):
-        raise ValueError("predictions: non-finite scores")
-    nlz = np.zeros(npd, dtype=bool) if pred_overlap_nlz is None else np.asarray(pred_overlap_nlz, bool).ravel()
-    if nlz.size != npd:
-        raise ValueError(f"predictions: {nlz.size} overlap_nlz flags for {npd} boxes")
-    gf = np.asarray(gt_frame).ravel()
-    pf = np.asarray(pred_frame).ravel()
-    if gf.size != ng or pf.size != npd:
-        raise ValueError("one frame key per box is needed (gt_frame, pred_frame)")
-    cut = score_cutoffs() if cutoffs is None else np.asarray(cutoffs, dtype=np.float32).ravel()
-    if cut.size == 0 or np.any(np.diff(cut) < 0):
-        raise ValueError("score cutoffs must be a non-empty ascending sequence")
-    thr, chosen = _thresholds(iou_thresholds)
-
-    # Unknown types and dropped ground truth take no part in any shard.
-    gsel = keep & (gt_t > 0)
-    psel = pd_t > 0
-    gb, gt_t, lvl, gf = gb[gsel], gt_t[gsel], lvl[gsel], gf[gsel]
-    pb, pd_t, scores, nlz, pf = pb[psel], pd_t[psel], scores[psel], nlz[psel], pf[psel]
-
-    # Frames in ascending key order (std::set<int64> in the op); boxes keep their order inside a frame.
-    if gf.size + pf.size:
-        keys, inv = np.unique(np.concatenate([gf, pf]), return_inverse=True)
-    else:
-        keys, inv = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    g_of, p_of = inv[: gf.size].astype(np.int64), inv[gf.size :].astype(np.int64)
-    go = np.argsort(g_of, kind="stable")
-    po = np.argsort(p_of, kind="stable")
-    gb, gt_t, lvl, g_of = gb[go], gt_t[go], lvl[go], g_of[go]
-    pb, pd_t, scores, nlz, p_of = pb[po], pd_t[po], scores[po], nlz[po], p_of[po]
-    gt_off = _frame_offsets(g_of, keys)
-    pd_off = _frame_offsets(p_of, keys)
-    # k: how many cutoffs a prediction passes (score >= cutoff), i.e. it takes part at cutoffs 0..k-1.
-    pd_k = np.searchsorted(cut, scores, side="right").astype(np.int64)
+    d = _prepare(
+        gt_frame,
+        gt_boxes,
+        gt_types,
+        gt_difficulty,
+        pred_frame,
+        pred_boxes,
+        pred_types,
+        pred_scores,
+        gt_num_points,
+        pred_overlap_nlz,
+        iou_thresholds,
+        cutoffs,
+    )
+    gt_off, gb, gt_t, lvl, pd_off, pb, pd_t = d.gt_off, d.gt_box, d.gt_type, d.gt_lvl, d.pd_off, d.pd_box, d.pd_type
+    pd_k, nlz, thr, chosen, cut = d.pd_k, d.pd_nlz, d.thr, d.chosen, d.cutoffs
     t1 = time.perf_counter()
 
     args = (gt_off, gb, gt_t, lvl, _range_bin(gb), pd_off, pb, pd_t, pd_k, nlz, _range_bin(pb), thr, int(cut.size))
@@ -1001,17 +1128,8 @@ class WaymoFrame:
     pred_overlap_nlz: np.ndarray | None = None
 
 
-def evaluate_waymo(frames: Iterable[WaymoFrame], **kwargs: Any) -> dict[str, Any]:
-    """Waymo 3D detection AP / APH over frames (see :func:`evaluate_waymo_arrays` for options and output).
-
-    Parameters
-    ----------
-    frames : iterable of WaymoFrame
-        Each frame once; frame ids must be distinct and mutually comparable (all ints or all strings). The
-        result does not depend on the order of the frames.
-    **kwargs
-        ``iou_thresholds``, ``cutoffs``, ``recall_delta``, ``types``, ``curves``, ``timings``.
-    """
+def _frame_arrays(frames: Iterable[WaymoFrame]) -> tuple[tuple[Any, ...], dict[str, Any]]:
+    # WaymoFrame list -> the positional and keyword inputs of evaluate_waymo_arrays (shared with the LET metrics).
     frames = list(frames)
     ids = [f.frame_id for f in frames]
     if len(set(ids)) != len(ids):
@@ -1043,7 +1161,7 @@ def evaluate_waymo(frames: Iterable[WaymoFrame], **kwargs: Any) -> dict[str, Any
             if frames
             else None
         )
-    return evaluate_waymo_arrays(
+    return (
         np.repeat(id_arr, gt_n) if frames else np.zeros(0, np.int64),
         cat(lambda f: np.asarray(f.gt_boxes, np.float64).reshape(-1, 7), (0, 7)),
         np.concatenate([_type_ids(f.gt_types, n, "ground truth") for f, n in zip(frames, gt_n, strict=True)])
@@ -1056,12 +1174,27 @@ def evaluate_waymo(frames: Iterable[WaymoFrame], **kwargs: Any) -> dict[str, Any
         if frames
         else np.zeros(0, np.int64),
         cat(lambda f: np.asarray(f.pred_scores, np.float32).ravel(), (0,)),
-        gt_num_points=cat(lambda f: np.asarray(f.gt_num_points, np.int64).ravel(), (0,))
+    ), {
+        "gt_num_points": cat(lambda f: np.asarray(f.gt_num_points, np.int64).ravel(), (0,))
         if all(has_pts) and frames
         else None,
-        pred_overlap_nlz=nlz,
-        **kwargs,
-    )
+        "pred_overlap_nlz": nlz,
+    }
+
+
+def evaluate_waymo(frames: Iterable[WaymoFrame], **kwargs: Any) -> dict[str, Any]:
+    """Waymo 3D detection AP / APH over frames (see :func:`evaluate_waymo_arrays` for options and output).
+
+    Parameters
+    ----------
+    frames : iterable of WaymoFrame
+        Each frame once; frame ids must be distinct and mutually comparable (all ints or all strings). The
+        result does not depend on the order of the frames.
+    **kwargs
+        ``iou_thresholds``, ``cutoffs``, ``recall_delta``, ``types``, ``curves``, ``timings``.
+    """
+    args, extra = _frame_arrays(frames)
+    return evaluate_waymo_arrays(*args, **extra, **kwargs)
 
 
 def format_waymo(result: Mapping[str, Any]) -> str:
