@@ -279,3 +279,31 @@ def test_cli_scores_a_waymo_submission(waymo_store, tmp_path, capsys):
     assert len(list((tmp_path / "plots").iterdir())) == 6
     assert main(["eval", str(waymo_store), str(tmp_path / "pred.bin"), "--iou", "CAR=0.5"]) == 1
     assert "unknown type 'CAR'" in capsys.readouterr().err
+
+
+def test_let_metric_tolerates_depth_errors_that_3d_iou_does_not(waymo_store, tmp_path, capsys):
+    from occdata import OccDataset
+
+    ds = OccDataset(waymo_store, "val")
+    exact = Evaluator(ds, metric="waymo-let")
+    for i in range(len(ds)):
+        s = ds[(0, i)]
+        exact.add(s["frame_id"], s["boxes_3d"], torch.ones(len(s["labels"])), s["labels"])
+    assert exact.iou["VEHICLE"] == 0.5 and exact.iou["PEDESTRIAN"] == 0.3
+    assert exact.compute()["LEVEL_2"]["VEHICLE"] == pytest.approx({"LET-AP": 1.0, "LET-APL": 1.0, "LET-APH": 1.0})
+    # each box pushed 5 % of its range further along the camera's line of sight (within the 10 % tolerance)
+    camera = np.array([1.43, 0.0, 2.18])
+    let, plain = Evaluator(waymo_store, "val", metric="waymo-let"), Evaluator(waymo_store, "val")
+    for f, p in exact.predictions.items():
+        b = p["boxes"].copy()
+        ray = b[:, :3] - camera
+        b[:, :3] += 0.05 * ray
+        let.predictions[f] = plain.predictions[f] = {**p, "boxes": b}
+    r = let.compute()["LEVEL_2"]["VEHICLE"]
+    assert r["LET-AP"] == pytest.approx(1.0) and 0.0 < r["LET-APL"] < 1.0
+    assert plain.compute()["LEVEL_2"]["VEHICLE"]["AP"] < 1.0
+    let.write_waymo_objects(tmp_path / "p.bin")
+    assert main(["eval", str(waymo_store), str(tmp_path / "p.bin"), "--metric", "waymo-let",
+                 "--json", str(tmp_path / "let.json")]) == 0  # fmt: skip
+    assert "LET-APL" in capsys.readouterr().out
+    assert json.loads((tmp_path / "let.json").read_text())["LEVEL_2"]["VEHICLE"] == pytest.approx(r)

@@ -23,14 +23,21 @@ def add_parser(sub) -> None:
         "scored as frames without detections, and counted. Waymo: PREDICTIONS is a serialized metrics_pb2.Objects "
         "(the official submission format: boxes in the vehicle frame, context_name, frame_timestamp_micros), read "
         "without TensorFlow; the result is the official 3D detection AP and APH at LEVEL_1 and LEVEL_2, by type "
-        "and by range (0-30, 30-50, 50+ m), at IoU 0.7 Vehicle / 0.5 Pedestrian and Cyclist (--iou to change).",
+        "and by range (0-30, 30-50, 50+ m), at IoU 0.7 Vehicle / 0.5 Pedestrian and Cyclist (--iou to change); "
+        "--metric waymo-let gives the camera-only LET-3D-AP, LET-3D-APL and LET-3D-APH (longitudinal tolerance "
+        "max(0.1 x range, 0.5 m) from the camera at (1.43, 0, 2.18), LET-IoU 0.5 / 0.3 / 0.3).",
     )
     p.add_argument("store", metavar="STORE")
     p.add_argument(
         "predictions", metavar="PREDICTIONS", help="KITTI: a folder of <frame_id>.txt; Waymo: an Objects file"
     )
     p.add_argument("--split", default="val", help="the split to score (default: val)")
-    p.add_argument("--metric", default=None, choices=("kitti", "waymo"), help="default: the store's dataset's")
+    p.add_argument(
+        "--metric",
+        default=None,
+        choices=("kitti", "waymo", "waymo-let"),
+        help="default: the store's dataset's (waymo for Waymo stores)",
+    )
     p.add_argument(
         "--iou",
         action="append",
@@ -49,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     from occdata.eval.kitti import OVERLAP_SETS, format_kitti
 
     ev = Evaluator(args.store, split=args.split, metric=args.metric, iou=_iou(args.iou))
-    if ev.metric == "waymo":
+    if ev.metric in ("waymo", "waymo-let"):
         return _run_waymo(ev, args)
     ev.add_kitti_folder(args.predictions)
     print(ev.report())
@@ -85,6 +92,7 @@ def _iou(values: list[str]) -> dict[str, float]:
 
 
 def _run_waymo(ev, args: argparse.Namespace) -> int:
+    from occdata.eval.let import format_let
     from occdata.eval.waymo import format_waymo
 
     ev.add_waymo_objects(args.predictions)
@@ -93,7 +101,7 @@ def _run_waymo(ev, args: argparse.Namespace) -> int:
         raise OccDataError(f"{args.predictions}: no prediction names a frame of split {args.split!r}")
     result = ev.waymo_curves()
     curves = result.pop("pr")
-    print(format_waymo(result).rstrip("\n"))
+    print((format_let if ev.metric == "waymo-let" else format_waymo)(result).rstrip("\n"))
     if args.json:
         _write_atomically(Path(args.json), json.dumps(result, indent=2) + "\n")
         print(f"wrote {args.json}")
@@ -104,7 +112,8 @@ def _run_waymo(ev, args: argparse.Namespace) -> int:
 
 
 def write_waymo_plots(curves: dict, result: dict, folder: Path) -> int:
-    """One PNG per level and type: precision and heading-weighted precision against recall."""
+    """One PNG per level and type: precision and its weighted forms (heading; LET: longitudinal affinity)
+    against recall."""
     import numpy as np
 
     from occdata.viz.pr_curves import pr_curve_figure
@@ -115,9 +124,13 @@ def write_waymo_plots(curves: dict, result: dict, folder: Path) -> int:
     for level, types in curves.items():
         for kind, c in types.items():
             r = result[level][kind]
-            recall = np.asarray([c["recall"], c["recall"]], dtype=np.float64)
-            precision = np.asarray([c["precision"], c["precision_ha"]], dtype=np.float64)
-            labels = [f"AP {r['AP']:.4f}", f"APH {r['APH']:.4f}"]
+            if "LET-AP" in r:
+                keys = (("precision", "LET-AP"), ("precision_la", "LET-APL"), ("precision_ha", "LET-APH"))
+            else:
+                keys = (("precision", "AP"), ("precision_ha", "APH"))
+            recall = np.asarray([c["recall"]] * len(keys), dtype=np.float64)
+            precision = np.asarray([c[k] for k, _ in keys], dtype=np.float64)
+            labels = [f"{name} {r[name]:.4f}" for _, name in keys]
             title = f"{kind} {level} @ IoU {result['iou'][kind]:.2f}"
             write_png(folder / f"{kind}_{level}.png", pr_curve_figure(recall, precision, labels, title))
             n += 1

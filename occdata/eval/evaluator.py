@@ -23,6 +23,7 @@ from occdata.classes import DEFAULT_CLASSES
 from occdata.errors import OccDataError
 from occdata.eval.kitti import KittiCurves, kitti_ap, kitti_pr_curves, observation_angle, project_boxes_2d
 from occdata.eval.kitti_files import read_kitti_folder, write_kitti_folder
+from occdata.eval.let import LET_IOU, evaluate_let
 from occdata.eval.waymo import WAYMO_IOU, WaymoFrame, evaluate_waymo
 from occdata.eval.waymo_files import TYPE_OF_CLASS, read_waymo_objects, write_waymo_objects
 from occdata.geometry.boxes import boxes_to_kitti, check_boxes, kitti_to_boxes, transform_boxes
@@ -30,7 +31,7 @@ from occdata.geometry.frame import KittiCalibration, kitti_frame
 from occdata.geometry.rigid import invert
 from occdata.store import Store
 
-METRICS = {"kitti": "kitti", "waymo": "waymo"}
+METRICS = {"kitti": "kitti", "waymo": "waymo", "waymo-let": "waymo"}
 """metric -> the dataset whose ground truth it needs."""
 
 _CALIBRATION_KEYS = ("P0", "P1", "P2", "P3", "R0_rect", "Tr_velo_to_cam")
@@ -45,10 +46,11 @@ class Evaluator:
     source : a store's path, or an :class:`~occdata.OccDataset` (its store, split and classes are used).
     split : the split to score (default: the dataset's, else "val"); "trainval" is every training frame.
     metric : "kitti" (the devkit's AP_R40 / AP_R11 and AOS, :mod:`occdata.eval.kitti`) or "waymo" (3D AP / APH
-        at LEVEL_1 / LEVEL_2 by type and range, :mod:`occdata.eval.waymo`); default: the store's dataset's own.
+        at LEVEL_1 / LEVEL_2 by type and range, :mod:`occdata.eval.waymo`) or "waymo-let" (the camera-only
+        LET-3D-AP / APL / APH, :mod:`occdata.eval.let`); default: the store's dataset's own.
     classes : the class names ``labels`` index into (default: the dataset's, else the store's defaults).
-    iou : Waymo only: IoU thresholds by type (default Vehicle 0.7, Pedestrian and Cyclist 0.5), e.g.
-        ``{"VEHICLE": 0.5}`` for the paper's second column.
+    iou : Waymo only: IoU thresholds by type (default Vehicle 0.7, Pedestrian and Cyclist 0.5; LET: 0.5 / 0.3 /
+        0.3), e.g. ``{"VEHICLE": 0.5}`` for the paper's second column.
     """
 
     def __init__(
@@ -76,7 +78,9 @@ class Evaluator:
                 f"{self.root} is a {self.dataset} store: the {self.metric} metric needs {METRICS[self.metric]} "
                 "ground truth"
             )
-        self.iou = {**WAYMO_IOU, **{k.upper(): float(v) for k, v in (iou or {}).items()}}
+        defaults = LET_IOU if self.metric == "waymo-let" else WAYMO_IOU
+        self.iou = {**defaults, **{k.upper(): float(v) for k, v in (iou or {}).items()}}
+        self._waymo = self.dataset == "waymo"
         self.split = split
         self.classes = tuple(classes) if classes is not None else DEFAULT_CLASSES.get(self.dataset, ())
         self._rows = _split_rows(store, split)
@@ -139,7 +143,7 @@ class Evaluator:
                 f"frame {frame_id}: {n} boxes, {len(scores)} scores and {len(names)} labels: one each per box"
             )
         row = self._row_of[frame_id]
-        if self.metric == "waymo":
+        if self._waymo:
             vehicle = transform_boxes(boxes, invert(self.store.matrix("lidar_to_frame", row)))
             self.predictions[frame_id] = {"boxes": vehicle, "types": _waymo_types(names), "scores": scores}
             return
@@ -172,7 +176,7 @@ class Evaluator:
     def add_waymo_objects(self, path: str | Path) -> None:
         """Add the predictions of a Waymo ``metrics_pb2.Objects`` file (boxes in the vehicle frame). Objects of
         another camera than the store's (FRONT) are left out and counted in :meth:`report`."""
-        self._require("waymo")
+        self._require_waymo()
         for frame_id, p in read_waymo_objects(path).items():
             if frame_id not in self._row_of:
                 self.unmatched.append(frame_id)
@@ -183,8 +187,12 @@ class Evaluator:
 
     def write_waymo_objects(self, path: str | Path) -> None:
         """Write the predictions as one Waymo ``metrics_pb2.Objects`` file (the submission format)."""
-        self._require("waymo")
+        self._require_waymo()
         write_waymo_objects(path, self.predictions)
+
+    def _require_waymo(self) -> None:
+        if not self._waymo:
+            raise OccDataError(f"Waymo files need a Waymo evaluator; this one scores {self.metric}")
 
     def _require(self, metric: str) -> None:
         if self.metric != metric:
@@ -261,7 +269,7 @@ class Evaluator:
         for row in self._rows:
             o = self.store.objects_of(int(row))
             boxes = np.asarray(o["box_3d"], dtype=np.float64).reshape(-1, 7)
-            if self.metric == "waymo":
+            if self._waymo:
                 out.append(
                     {
                         # the store's boxes are in the sample frame, tilted from the vehicle's by the camera's
@@ -313,11 +321,11 @@ class Evaluator:
         """The metric's result: for "kitti" :func:`occdata.eval.kitti.kitti_evaluate`'s dict, in percent (from
         ``curves`` if given: the ones :meth:`curves` returned); for "waymo"
         :func:`occdata.eval.waymo.evaluate_waymo`'s, in [0, 1]."""
-        if self.metric == "waymo":
-            return self._waymo(curves=False)
+        if self._waymo:
+            return self._waymo_result(curves=False)
         return kitti_ap(curves if curves is not None else self.curves())
 
-    def _waymo(self, curves: bool) -> dict:
+    def _waymo_result(self, curves: bool) -> dict:
         none = {"boxes": np.zeros((0, 7)), "types": np.zeros(0, np.int64), "scores": np.zeros(0)}
         frames = [
             WaymoFrame(
@@ -332,12 +340,13 @@ class Evaluator:
             )
             for f, gt in zip(self._row_of, self.ground_truth(), strict=True)
         ]
-        return evaluate_waymo(frames, iou_thresholds=self.iou, curves=curves)
+        evaluate = evaluate_let if self.metric == "waymo-let" else evaluate_waymo
+        return evaluate(frames, iou_thresholds=self.iou, curves=curves)
 
     def waymo_curves(self) -> dict:
         """Waymo: the result with its precision-recall curves under ``"pr"``."""
-        self._require("waymo")
-        return self._waymo(curves=True)
+        self._require_waymo()
+        return self._waymo_result(curves=True)
 
 
 def _split_rows(store: Store, split: str) -> np.ndarray:
