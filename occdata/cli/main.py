@@ -23,7 +23,7 @@ occdata: exact occupancy labels for monocular 3D detection (OccupancyM3D), from 
   occdata show STORE FRAME OUT.png      one frame: boxes, depth overlay, bird's-eye view (--all-classes)
   occdata labels STORE --voxel-size 0.2 add a label set from the stored points
   occdata verify STORE                  check manifest, tables, arrays and checksums
-  occdata eval STORE PREDICTIONS        score predictions (KITTI AP_R40 / AP_R11, AOS)
+  occdata eval STORE PREDICTIONS        score predictions (KITTI AP_R40, Waymo AP / APH, LET)
 """
 
 
