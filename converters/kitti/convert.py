@@ -197,7 +197,7 @@ def convert_kitti(
                 todo.append((name, items))
         if not todo and _is_committed(writer):
             return report  # a finished store: nothing to write, nothing to commit
-        skipped_before = writer.skipped() if hasattr(writer, "skipped") else []
+        skipped_before = writer.skipped()
         store = os.path.abspath(writer.root)  # tasks may run in other processes
         jobs = [(name, items, label_sets, image_format, skip_bad, store) for name, items in todo]
         total = sum(len(items) for _, items in todo)

@@ -25,21 +25,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
 
+import google_crc32c  # the project's declared dependency (a C implementation, ~GB/s)
+
 from occdata.errors import InputError
 
-try:  # google-crc32c is the project's declared dependency (C implementation, ~GB/s)
-    import google_crc32c as _gcrc
 
-    def crc32c(data: bytes | memoryview) -> int:
-        """CRC-32C (Castagnoli) of ``data``, as an unsigned 32-bit int."""
-        return _gcrc.value(bytes(data) if isinstance(data, memoryview) else data)
-
-except ImportError:  # pragma: no cover - fallback for environments with only the `crc32c` package
-    import crc32c as _crc
-
-    def crc32c(data: bytes | memoryview) -> int:
-        """CRC-32C (Castagnoli) of ``data``, as an unsigned 32-bit int."""
-        return _crc.crc32c(data)
+def crc32c(data: bytes | memoryview) -> int:
+    """CRC-32C (Castagnoli) of ``data``, as an unsigned 32-bit int."""
+    return google_crc32c.value(bytes(data) if isinstance(data, memoryview) else data)
 
 
 _MASK_DELTA = 0xA282EAD8

@@ -34,12 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"occdata {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in SUBCOMMANDS:
-        try:
-            module = importlib.import_module(f"occdata.cli.{name}")
-        except ModuleNotFoundError as e:  # a subcommand not built yet must not break the others
-            if e.name != f"occdata.cli.{name}":
-                raise
-            continue
+        module = importlib.import_module(f"occdata.cli.{name}")
         module.add_parser(sub)
         if hasattr(module, "run"):
             sub.choices[name].set_defaults(run=module.run)
