@@ -23,24 +23,18 @@ positives near ground truth and anywhere, scores correlated with the depth error
 
 from __future__ import annotations
 
-import argparse
 import json
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-DEFAULT_REF_PYTHON = "/work/waymo-ref/bin/python"
-WHEEL = "waymo-open-dataset-tf-2-12-0==1.6.7"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from eval_waymo_reference import _SIZE, _TYPE_P, REPO, WHEEL, reference_main  # noqa: E402
+
 CAMERA = np.array([1.43, 0.0, 2.18])
 
-# Waymo label types: 1 VEHICLE, 2 PEDESTRIAN, 3 SIGN, 4 CYCLIST.
-_SIZE = {1: (4.6, 2.0, 1.7), 2: (0.9, 0.9, 1.75), 3: (0.3, 0.8, 0.8), 4: (1.8, 0.7, 1.7)}
-_TYPE_P = (0.58, 0.3, 0.05, 0.07)
 _TYPE_NAME = {1: "VEHICLE", 2: "PEDESTRIAN", 3: "SIGN", 4: "CYCLIST"}
 _RANGE_NAME = ("0-30", "30-50", "50+")
 _METRICS = ("LET-AP", "LET-APL", "LET-APH")
@@ -330,44 +324,7 @@ def compare(npz: Path, official_json: Path, tol: float) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    sub = ap.add_subparsers(dest="cmd")
-    mk = sub.add_parser("make")
-    mk.add_argument("out")
-    mk.add_argument("--frames", type=int, default=2000)
-    mk.add_argument("--seed", type=int, default=0)
-    of = sub.add_parser("official")
-    of.add_argument("npz")
-    of.add_argument("out")
-    cp = sub.add_parser("compare")
-    cp.add_argument("npz")
-    cp.add_argument("official")
-    cp.add_argument("--tol", type=float, default=1e-6)
-    ap.add_argument("--frames", type=int, default=2000)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--tol", type=float, default=1e-6)
-    ap.add_argument("--ref-python", default=DEFAULT_REF_PYTHON)
-    args = ap.parse_args(argv)
-    if args.cmd == "make":
-        np.savez(args.out, **make_scenes(args.frames, args.seed))
-        return 0
-    if args.cmd == "official":
-        run_official(Path(args.npz), Path(args.out))
-        return 0
-    if args.cmd == "compare":
-        return compare(Path(args.npz), Path(args.official), args.tol)
-    if not Path(args.ref_python).exists():
-        print(f"no reference venv at {args.ref_python} (see benchmarks/eval_waymo_reference.py)", file=sys.stderr)
-        return 2
-    with tempfile.TemporaryDirectory() as tmp:
-        npz = Path(tmp) / "scenes.npz"
-        np.savez(npz, **make_scenes(args.frames, args.seed))
-        subprocess.run(
-            [args.ref_python, __file__, "official", str(npz), str(Path(tmp) / "official.json")],
-            check=True,
-            env={"TF_CPP_MIN_LOG_LEVEL": "2", "PATH": "/usr/bin:/bin"},
-        )
-        return compare(npz, Path(tmp) / "official.json", args.tol)
+    return reference_main(argv, __file__, __doc__, make_scenes, run_official, compare)
 
 
 if __name__ == "__main__":

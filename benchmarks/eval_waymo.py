@@ -30,27 +30,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from eval_waymo_reference import DEFAULT_REF_PYTHON, flatten_occdata, make_scenes  # noqa: E402
+from eval_waymo_reference import DEFAULT_REF_PYTHON, evaluate_scenes, flatten_occdata, make_scenes  # noqa: E402
 
-from occdata.eval.waymo import evaluate_waymo_arrays, format_waymo  # noqa: E402
-
-
-def _evaluate(d: dict[str, np.ndarray], timings: dict | None = None, curves: bool = False) -> dict:
-    return evaluate_waymo_arrays(
-        d["gt_frame"],
-        d["gt_box"],
-        d["gt_type"],
-        d["gt_difficulty"],
-        d["pd_frame"],
-        d["pd_box"],
-        d["pd_type"],
-        d["pd_score"],
-        gt_num_points=d["gt_num_points"],
-        pred_overlap_nlz=d["pd_nlz"],
-        types=("VEHICLE", "PEDESTRIAN", "CYCLIST", "SIGN"),
-        curves=curves,
-        timings=timings,
-    )
+from occdata.eval.waymo import format_waymo  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -63,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     t = time.perf_counter()
-    _evaluate(make_scenes(5, seed=99))
+    evaluate_scenes(make_scenes(5, seed=99), curves=False)
     print(f"numba compile / cache load: {time.perf_counter() - t:.2f} s")
 
     t = time.perf_counter()
@@ -77,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
 
     tm: dict[str, float] = {}
     t = time.perf_counter()
-    res = _evaluate(d, timings=tm, curves=True)
+    res = evaluate_scenes(d, timings=tm)
     total = time.perf_counter() - t
     # total holds one extra IoU pass (the profiling one): the evaluation alone is total - iou.
     alone = total - tm["iou"]

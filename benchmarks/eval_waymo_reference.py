@@ -229,13 +229,12 @@ def run_official(npz: Path, out_json: Path) -> None:
 # --------------------------------------------------------------------------------------------------------------
 
 
-def run_occdata(d: dict[str, np.ndarray]) -> tuple[dict, float]:
-    """Evaluates the scenes with occdata (all four types); returns the result with curves and its seconds."""
+def evaluate_scenes(d: dict[str, np.ndarray], curves: bool = True, timings: dict | None = None) -> dict:
+    """occdata's result on the scenes (all four types), with curves by default."""
     sys.path.insert(0, str(REPO))
     from occdata.eval.waymo import evaluate_waymo_arrays
 
-    t0 = time.perf_counter()
-    res = evaluate_waymo_arrays(
+    return evaluate_waymo_arrays(
         d["gt_frame"],
         d["gt_box"],
         d["gt_type"],
@@ -247,8 +246,15 @@ def run_occdata(d: dict[str, np.ndarray]) -> tuple[dict, float]:
         gt_num_points=d["gt_num_points"],
         pred_overlap_nlz=d["pd_nlz"],
         types=("VEHICLE", "PEDESTRIAN", "CYCLIST", "SIGN"),
-        curves=True,
+        curves=curves,
+        timings=timings,
     )
+
+
+def run_occdata(d: dict[str, np.ndarray]) -> tuple[dict, float]:
+    """Evaluates the scenes with occdata; returns the result with curves and its seconds."""
+    t0 = time.perf_counter()
+    res = evaluate_scenes(d)
     return res, time.perf_counter() - t0
 
 
@@ -319,8 +325,10 @@ def compare(npz: Path, official_json: Path, tol: float) -> int:
     return 0 if worst <= tol and worst_count == 0 else 1
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def reference_main(argv: list[str] | None, script: str, doc: str, make_scenes, run_official, compare) -> int:
+    """The command line of a reference script: ``make``, ``official`` (in the reference venv), ``compare``, or,
+    without a command, all three (the official op run by the reference venv's Python on this ``script``)."""
+    ap = argparse.ArgumentParser(description=doc.split("\n")[0])
     sub = ap.add_subparsers(dest="cmd")
     mk = sub.add_parser("make")
     mk.add_argument("out")
@@ -357,11 +365,15 @@ def main(argv: list[str] | None = None) -> int:
         npz = Path(tmp) / "scenes.npz"
         np.savez(npz, **make_scenes(args.frames, args.seed))
         subprocess.run(
-            [args.ref_python, __file__, "official", str(npz), str(Path(tmp) / "official.json")],
+            [args.ref_python, script, "official", str(npz), str(Path(tmp) / "official.json")],
             check=True,
             env={"TF_CPP_MIN_LOG_LEVEL": "2", "PATH": "/usr/bin:/bin"},
         )
         return compare(npz, Path(tmp) / "official.json", args.tol)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return reference_main(argv, __file__, __doc__, make_scenes, run_official, compare)
 
 
 if __name__ == "__main__":
