@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from occdata.classes import DATASET_CLASSES, DEFAULT_CLASSES, check_classes
+from occdata.errors import OccDataError
 from occdata.labels import LabelConfig, frustum_occupancy, make_image_labels
 from occdata.labels.image_content import full_extent, valid_cells, valid_pixels
 from occdata.relabel import frame_points
@@ -123,11 +124,7 @@ class OccDataset(torch.utils.data.Dataset):
             classes = DEFAULT_CLASSES.get(store.dataset, DEFAULT_CLASSES["kitti"])
         self.classes = check_classes(classes, store_classes(store), self.root)
         self.split = split
-        have = set(np.unique(store.column("split")).tolist()) if len(store) else set()
-        wanted = [s for s in SPLIT_UNIONS.get(split, (split,)) if s in have]
-        if not wanted:
-            raise ValueError(f"{self.root}: the store has no split {split!r} (it has: {', '.join(sorted(have))})")
-        self._indices = np.asarray(store.frame_indices(wanted), dtype=np.int64)
+        self._indices = split_rows(store, split)
         if len(self._indices) == 0:
             raise ValueError(f"{self.root}: the store holds no frame of split {split!r}")
         self.label_set = label_set or store.default_label_set
@@ -278,6 +275,18 @@ class OccDataset(torch.utils.data.Dataset):
         RandomCropScale, which warp to ``out_size``). ``frame_id`` and ``index`` become lists.
         """
         return collate(samples)
+
+
+def split_rows(store: Store, split: str) -> np.ndarray:
+    """(N,) int64: the store rows of a split, "trainval" being train and val (:data:`SPLIT_UNIONS`).
+
+    Raises OccDataError naming the splits the store has if it has none of them.
+    """
+    have = set(np.unique(store.column("split")).tolist()) if len(store) else set()
+    wanted = [s for s in SPLIT_UNIONS.get(split, (split,)) if s in have]
+    if not wanted:
+        raise OccDataError(f"{store.root}: the store has no split {split!r} (it has: {', '.join(sorted(have))})")
+    return np.asarray(store.frame_indices(wanted), dtype=np.int64)
 
 
 def store_classes(store: Store) -> tuple[str, ...]:
@@ -517,14 +526,13 @@ class EpochSampler(torch.utils.data.DistributedSampler):
         super().__init__(
             dataset, num_replicas=num_replicas, rank=rank, shuffle=shuffle, seed=seed, drop_last=drop_last
         )
-        self.n = len(dataset)
 
     def __iter__(self) -> Iterator[tuple[int, int]]:
-        order = np.random.default_rng([self.seed, self.epoch]).permutation(self.n) if self.shuffle else None
-        order = np.arange(self.n) if order is None else order
+        n = len(self.dataset)
+        order = np.random.default_rng([self.seed, self.epoch]).permutation(n) if self.shuffle else np.arange(n)
         if self.drop_last:
             order = order[: self.total_size]
-        elif self.total_size > self.n:
-            order = np.concatenate([order, np.resize(order, self.total_size - self.n)])
+        elif self.total_size > n:
+            order = np.concatenate([order, np.resize(order, self.total_size - n)])
         for i in order[self.rank : self.total_size : self.num_replicas]:
             yield (self.epoch, int(i))

@@ -83,7 +83,9 @@ class Evaluator:
         self._waymo = self.dataset == "waymo"
         self.split = split
         self.classes = tuple(classes) if classes is not None else DEFAULT_CLASSES.get(self.dataset, ())
-        self._rows = _split_rows(store, split)
+        from occdata.dataset import split_rows  # the splits a split name stands for, as the dataset reads them
+
+        self._rows = split_rows(store, split)
         ids = store.column("frame_id").astype(str)
         self._row_of = {str(ids[r]): int(r) for r in self._rows}
         self._store: Store | None = store
@@ -347,16 +349,6 @@ class Evaluator:
         """Waymo: the result with its precision-recall curves under ``"pr"``."""
         self._require_waymo()
         return self._waymo_result(curves=True)
-
-
-def _split_rows(store: Store, split: str) -> np.ndarray:
-    from occdata.dataset import SPLIT_UNIONS  # the splits a split name stands for, as the dataset reads them
-
-    have = set(np.unique(store.column("split")).tolist()) if len(store) else set()
-    wanted = [s for s in SPLIT_UNIONS.get(split, (split,)) if s in have]
-    if not wanted:
-        raise OccDataError(f"{store.root}: the store has no split {split!r} (it has: {', '.join(sorted(have))})")
-    return np.asarray(store.frame_indices(wanted), dtype=np.int64)
 
 
 _FRONT = 1  # CameraName.FRONT
