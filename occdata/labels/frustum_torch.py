@@ -35,11 +35,10 @@ def frustum_occupancy_batch(depth_index: torch.Tensor, num_bins: int) -> torch.T
         )
     if isinstance(num_bins, bool) or int(num_bins) != num_bins or num_bins < 1:
         raise ValueError(f"num_bins must be a positive integer, got {num_bins!r}")
-    if depth_index.numel() and (int(depth_index.min()) < -1 or int(depth_index.max()) >= num_bins):
-        raise ValueError(
-            f"depth_index values must lie in [-1, {num_bins}), got {int(depth_index.min())} .. "
-            f"{int(depth_index.max())}"
-        )
+    if depth_index.numel():
+        lo, hi = torch.stack(torch.aminmax(depth_index)).tolist()  # one device -> host copy, not two
+        if lo < -1 or hi >= num_bins:
+            raise ValueError(f"depth_index values must lie in [-1, {num_bins}), got {lo} .. {hi}")
     di = depth_index.unsqueeze(-3)
     bins = torch.arange(int(num_bins), device=depth_index.device, dtype=depth_index.dtype).view(-1, 1, 1)
     occupied = (bins == di).to(torch.int8)
