@@ -53,28 +53,38 @@ def add_parser(sub) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from occdata.eval.evaluator import Evaluator
-    from occdata.eval.kitti import OVERLAP_SETS, format_kitti
+    from occdata.eval.kitti import format_kitti
+    from occdata.eval.let import format_let
+    from occdata.eval.waymo import format_waymo
 
     ev = Evaluator(args.store, split=args.split, metric=args.metric, iou=_iou(args.iou))
-    if ev.metric in ("waymo", "waymo-let"):
-        return _run_waymo(ev, args)
-    ev.add_kitti_folder(args.predictions)
+    waymo = ev.metric in ("waymo", "waymo-let")
+    (ev.add_waymo_objects if waymo else ev.add_kitti_folder)(args.predictions)
     print(ev.report())
     if not ev.predictions:
-        raise OccDataError(f"{args.predictions}: no prediction file names a frame of split {args.split!r}")
-    curves = ev.curves()
-    result = ev.compute(curves)
-    print(format_kitti(result), end="")
+        raise OccDataError(f"{args.predictions}: no prediction names a frame of split {args.split!r}")
+    if waymo:
+        result = ev.waymo_curves()
+        curves = result.pop("pr")
+        table = (format_let if ev.metric == "waymo-let" else format_waymo)(result)
+    else:
+        curves = ev.curves()
+        result = ev.compute(curves)
+        table = format_kitti(result)
+    print(table.rstrip("\n"))
     if args.json:
         _write_atomically(Path(args.json), json.dumps(result, indent=2) + "\n")
         print(f"wrote {args.json}")
     if args.plots:
-        written = write_plots(curves, result, Path(args.plots), OVERLAP_SETS)
+        write = write_waymo_plots if waymo else write_kitti_plots
+        written = write(curves, result, Path(args.plots))
         print(f"wrote {written} precision-recall curves into {args.plots}")
     return 0
 
 
 def _iou(values: list[str]) -> dict[str, float]:
+    from occdata.eval.waymo import TYPE_IDS
+
     out: dict[str, float] = {}
     for v in values:
         kind, _, number = v.rpartition("=")
@@ -84,31 +94,11 @@ def _iou(values: list[str]) -> dict[str, float]:
             raise OccDataError(f"--iou {v!r}: give a number, or TYPE=number (e.g. VEHICLE=0.5)") from None
         if not 0.0 < threshold <= 1.0:
             raise OccDataError(f"--iou {v!r}: an IoU threshold lies in (0, 1]")
-        for t in [kind.upper()] if kind else ["VEHICLE", "PEDESTRIAN", "CYCLIST", "SIGN"]:
-            if t not in ("VEHICLE", "PEDESTRIAN", "CYCLIST", "SIGN"):
-                raise OccDataError(f"--iou {v!r}: unknown type {kind!r} (VEHICLE, PEDESTRIAN, CYCLIST, SIGN)")
+        for t in [kind.upper()] if kind else list(TYPE_IDS):
+            if t not in TYPE_IDS:
+                raise OccDataError(f"--iou {v!r}: unknown type {kind!r} ({', '.join(TYPE_IDS)})")
             out[t] = threshold
     return out
-
-
-def _run_waymo(ev, args: argparse.Namespace) -> int:
-    from occdata.eval.let import format_let
-    from occdata.eval.waymo import format_waymo
-
-    ev.add_waymo_objects(args.predictions)
-    print(ev.report())
-    if not ev.predictions:
-        raise OccDataError(f"{args.predictions}: no prediction names a frame of split {args.split!r}")
-    result = ev.waymo_curves()
-    curves = result.pop("pr")
-    print((format_let if ev.metric == "waymo-let" else format_waymo)(result).rstrip("\n"))
-    if args.json:
-        _write_atomically(Path(args.json), json.dumps(result, indent=2) + "\n")
-        print(f"wrote {args.json}")
-    if args.plots:
-        written = write_waymo_plots(curves, result, Path(args.plots))
-        print(f"wrote {written} precision-recall curves into {args.plots}")
-    return 0
 
 
 def write_waymo_plots(curves: dict, result: dict, folder: Path) -> int:
@@ -137,17 +127,18 @@ def write_waymo_plots(curves: dict, result: dict, folder: Path) -> int:
     return n
 
 
-def write_plots(curves, result: dict, folder: Path, overlap_sets) -> int:
+def write_kitti_plots(curves, result: dict, folder: Path) -> int:
     """One PNG per class, overlap set and metric: the three difficulties' curves."""
     import numpy as np
 
+    from occdata.eval.kitti import OVERLAP_SETS
     from occdata.viz.pr_curves import pr_curve_figure
     from occdata.viz.text import write_png
 
     folder.mkdir(parents=True, exist_ok=True)
     n = 0
     for c_index, cls in enumerate(curves.classes):
-        for k, overlap_set in enumerate(overlap_sets):
+        for k, overlap_set in enumerate(OVERLAP_SETS):
             for metric in ("bbox", "bev", "3d", "aos"):
                 if metric == "aos" and curves.orientation is None:
                     continue
