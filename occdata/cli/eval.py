@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 
 from occdata.errors import OccDataError
+from occdata.store.atomic import atomic_write_bytes
 
 
 def add_parser(sub) -> None:
@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
         table = format_kitti(result)
     print(table.rstrip("\n"))
     if args.json:
-        _write_atomically(Path(args.json), json.dumps(result, indent=2) + "\n")
+        atomic_write_bytes(args.json, (json.dumps(result, indent=2) + "\n").encode())
         print(f"wrote {args.json}")
     if args.plots:
         write = write_waymo_plots if waymo else write_kitti_plots
@@ -155,9 +155,3 @@ def write_kitti_plots(curves, result: dict, folder: Path) -> int:
                 write_png(folder / f"{cls}_{overlap_set}_{metric}.png", picture)
                 n += 1
     return n
-
-
-def _write_atomically(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)

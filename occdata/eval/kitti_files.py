@@ -14,13 +14,13 @@ as OpenPCDet does. Pure text <-> arrays; converting to the sample frame needs th
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 
 from occdata.errors import InputError, OccDataError
+from occdata.store.atomic import atomic_write_bytes
 
 COLUMNS = 16
 """label_2's 15 columns and the score."""
@@ -125,8 +125,4 @@ def write_kitti_folder(folder: str | Path, predictions: Mapping[str, Mapping[str
     for frame_id, frame in predictions.items():
         if not frame_id or "/" in frame_id or frame_id.startswith("."):
             raise OccDataError(f"frame id {frame_id!r} cannot name a KITTI prediction file")
-        text = format_kitti_predictions(frame)
-        target = folder / f"{frame_id}.txt"
-        tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}")
-        tmp.write_text(text)
-        os.replace(tmp, target)
+        atomic_write_bytes(folder / f"{frame_id}.txt", format_kitti_predictions(frame).encode())

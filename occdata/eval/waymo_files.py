@@ -9,7 +9,6 @@ it: ``"<context_name>/<frame_timestamp_micros>"``.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -17,6 +16,7 @@ import numpy as np
 
 from occdata.classes import WAYMO_CLASS_OF_TYPE
 from occdata.errors import InputError, OccDataError
+from occdata.store.atomic import atomic_write_bytes
 
 TYPE_OF_CLASS = {name: number for number, name in WAYMO_CLASS_OF_TYPE.items()}
 """Class name -> Waymo ``Label.Type`` number."""
@@ -112,10 +112,7 @@ def write_waymo_objects(path: str | Path, frames: Mapping[str, Mapping[str, np.n
             o.object.type = int(kind)
             b = o.object.box
             b.center_x, b.center_y, b.center_z, b.length, b.width, b.height, b.heading = (float(v) for v in box)
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_bytes(message.SerializeToString())
-    os.replace(tmp, path)
+    atomic_write_bytes(path, message.SerializeToString())
 
 
 def _empty() -> dict[str, list]:
