@@ -40,8 +40,10 @@ def _json_digest(obj) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def _stable_manifest(m: dict) -> dict:
+def _stable_manifest(m: dict, portable: bool = False) -> dict:
     out = {k: v for k, v in m.items() if k not in VOLATILE_MANIFEST_KEYS and k != "parts"}
+    if portable:  # the source's absolute path differs from one temporary folder to the next
+        out["extra"] = {k: v for k, v in out.get("extra", {}).items() if k != "source"}
     out["parts"] = [{"name": p["name"], "frame_start": p["frame_start"], "n_frames": p["n_frames"]} for p in m["parts"]]
     out.pop("tables", None)  # paths and file sha256 of the commit; the rows are hashed below
     return out
@@ -66,10 +68,14 @@ def _array_update(h, name: str, a: np.ndarray, padded_shape: tuple[int, ...]) ->
     h.update(a.tobytes())
 
 
-def store_digests(root: str | Path) -> dict[str, str]:
-    """Per-component sha256: ``manifest``, ``table/<name>``, ``array/<name>`` (over all frames, in order)."""
+def store_digests(root: str | Path, portable: bool = False) -> dict[str, str]:
+    """Per-component sha256: ``manifest``, ``table/<name>``, ``array/<name>`` (over all frames, in order).
+
+    ``portable`` leaves the source folder's path (``extra.source``) out, so that stores converted from copies
+    of one source in different folders compare equal.
+    """
     s = Store(root)
-    out = {"manifest": _json_digest(_stable_manifest(s.manifest))}
+    out = {"manifest": _json_digest(_stable_manifest(s.manifest, portable))}
     for tname, table in (("frames", s.frames), ("calibration", s.calibration), ("objects", s.objects)):
         out[f"table/{tname}"] = _table_digest(table, VOLATILE_COLUMNS.get(tname, ()))
     hashes = {name: hashlib.sha256() for name in s.arrays}
@@ -80,6 +86,14 @@ def store_digests(root: str | Path) -> dict[str, str]:
             _array_update(hashes[name], f"{i}/{name}", a, padded)
     for name, h in hashes.items():
         out[f"array/{name}"] = h.hexdigest()
+    if portable:  # the encoded bytes too: the same codecs wrote the same chunk files
+        chunks = sorted(
+            (p["name"], rel, d["sha256"])
+            for p in s.manifest["parts"]
+            for rel, d in p["files"].items()
+            if rel.startswith("zarr/") and not rel.endswith(".json")
+        )
+        out["chunk_files"] = _json_digest(chunks)
     out["frames"] = str(len(s))
     return out
 
