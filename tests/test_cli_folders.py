@@ -21,7 +21,7 @@ from occdata.cli.main import main
 from occdata.errors import InputError
 from occdata.labels import DepthBins, LabelConfig, VoxelGrid
 from occdata.store import Store
-from occdata.store.labelsets import check_label_set_name
+from occdata.store.manifest import check_label_set_name
 
 STANDARD = Path(__file__).resolve().parents[1] / "converters" / "kitti" / "splits"
 FILES = {"training": (("image_2", ".png"), ("velodyne", ".bin"), ("calib", ".txt"), ("label_2", ".txt"))}

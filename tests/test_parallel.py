@@ -1,4 +1,4 @@
-"""The converters' task runner, :func:`occdata.converters.parallel.run_tasks`, on its own.
+"""The converters' task runner, :func:`occdata.pipeline.tasks.run_tasks`, on its own.
 
 - Results: every job's result comes back with its index, in job order with ``ordered=True``; the same
   results serially and with 2 worker processes; the bar moves per item in both.
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from occdata.converters.parallel import run_tasks
+from occdata.pipeline.tasks import run_tasks
 from occdata.errors import StoreError
 from occdata.store.lock import StoreLock
 
@@ -130,7 +130,7 @@ def test_workers_die_with_the_main_process_and_the_lock_is_free(tmp_path):
         import sys
         sys.path.insert(0, {os.fspath(HERE)!r})
         from test_parallel import _sleep_and_record
-        from occdata.converters.parallel import run_tasks
+        from occdata.pipeline.tasks import run_tasks
         from occdata.store.lock import StoreLock
 
         if __name__ == "__main__":

@@ -3,57 +3,48 @@
 The frames come from the split lists (:func:`.layout.plan_splits`: a folder holding part of the benchmark
 converts the frames it has, and the rule used is said in one line), and are planned into parts
 (:func:`plan_parts`: ``<split>-NNNN``, ``frames_per_part`` frames each).
-A part is one task (:func:`convert_part`), run in this process or in a worker process
-(:func:`occdata.converters.parallel.run_tasks`): it turns its frames into records (:mod:`.records`) and
-writes the part frame by frame, checked against the schema, into a scratch folder of the store
-(:class:`occdata.store.scratch.ScratchPartWriter`); only a small summary comes back (the scratch part, the
-frames written, the frames skipped, or the bad file as data: path, reason, line). The process holding the
-store's :class:`~occdata.store.StoreWriter` adopts the parts in plan order as they finish (one atomic rename
-each, :meth:`~occdata.store.StoreWriter.adopt_part`), the progress bar moving per frame, and commits once
-at the end. So the work that used to be serial in the main process (encoding and writing the arrays) runs
-in the workers too, and a crash costs at most the parts in flight.
+The conversion is the one conversion loop (:mod:`occdata.pipeline.loop`): a part is one task
+(:func:`convert_part`), run in this process or in a worker process; it turns its frames into records
+(:mod:`.records`) and stages the part frame by frame, checked against the schema, in the store
+(:class:`occdata.store.parts.PartBuilder`); only a small :class:`~occdata.pipeline.loop.PartResult` comes back.
+The process holding the store's :class:`~occdata.store.StoreWriter` publishes the parts in plan order as they
+finish (one atomic rename each), the progress bar moving per frame, and commits once at the end; a crash costs
+at most the parts in flight.
 
 A published part is never redone: an interrupted conversion resumes at the parts not yet published (each
 checked against the plan: same frames, same label configuration and image format), and a finished store is
 left as it is. Without ``skip_bad`` the first bad file (in plan order) stops the conversion with an
 :class:`InputError` naming the file and line, nothing of its part is published, and nothing is committed;
-with it, bad frames are left out and recorded in the manifest's ``skipped`` list. Scratch parts nobody
-adopted are removed at the end of the run, or by the next writer after a crash.
+with it, bad frames are left out and recorded in the manifest's ``skipped`` list. Staged parts nobody
+published are removed at the end of the run, or by the next writer after a crash.
 """
 
 from __future__ import annotations
 
 import os
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from occdata.converters.kitti.layout import KittiEntry, plan_splits
 from occdata.converters.kitti.records import frame_record
-from occdata.converters.parallel import run_tasks
 from occdata.errors import InputError, OccDataError
-from occdata.labels import LabelConfig
+from occdata.labels.config import LabelConfig
+from occdata.pipeline.loop import (
+    BadFrame,
+    ConvertReport,
+    FrameJob,
+    PartResult,
+    check_committed,
+    fill_part,
+    run_parts,
+)
+from occdata.pipeline.loop import plan_parts as plan_todo
 from occdata.progress import progress_bar
-from occdata.store import StoreWriter
-from occdata.store.labelsets import refuse_other_config
-from occdata.store.scratch import ScratchPartWriter
+from occdata.store import PartBuilder, StoreWriter
 
 DEFAULT_FRAMES_PER_PART = 64
 """Frames per part: a crash or a bad file costs at most this many frames per worker (a worker holds one
 record at a time: parts are written frame by frame)."""
-
-
-@dataclass
-class ConvertReport:
-    """What a conversion did: frames written now, parts reused from an earlier run, frames skipped, and the
-    split rule it used (:meth:`SplitPlan.rule`) with the note on frames no list names, if any."""
-
-    frames_written: int = 0
-    parts_written: int = 0
-    parts_reused: int = 0
-    skipped: list[dict] = field(default_factory=list)
-    splits: str = ""
-    unlisted: str | None = None
 
 
 def plan_frames(
@@ -86,8 +77,8 @@ def convert_part(
     skip_bad: bool,
     store_root: str,
     progress: Callable[[int], object] | None = None,
-) -> dict:
-    """Convert the frames of one part and write the part into a scratch folder of the store.
+) -> PartResult:
+    """Convert the frames of one part and stage the part in the store (a task of the conversion loop).
 
     Runs in the process holding the store's writer or in a worker process (anything that sees
     ``store_root``). Bad input is returned, not raised, so that it reaches the main process intact.
@@ -96,38 +87,23 @@ def convert_part(
     ----------
     name, entries : the part and its frames (from :func:`plan_parts`).
     label_sets, image_format : what the records hold (:func:`.records.frame_record`).
-    skip_bad : leave bad frames out (else the first bad frame fails the part, and nothing is written).
+    skip_bad : leave bad frames out (else the first bad frame fails the part, and nothing is staged).
     store_root : the store's folder (absolute path).
     progress : called with 1 after each frame (converted or not).
-
-    Returns
-    -------
-    dict with ``part``, ``scratch`` (the :class:`~occdata.store.scratch.ScratchPart` to adopt; None if the
-    part failed), ``n_frames`` (frames written), ``skipped`` (frames left out, with reasons) and ``error``
-    (None, or the bad file as ``(path, reason, line)``).
     """
-    out = {"part": name, "scratch": None, "n_frames": 0, "skipped": [], "error": None}
+
+    def job(entry: KittiEntry) -> FrameJob:
+        def bad(e: InputError) -> BadFrame:
+            # data, not a raised InputError: the result crosses the process boundary as plain values
+            reason = str(InputError(e.path, e.reason, e.line))
+            skipped = {"split": entry.split, "frame_id": entry.frame_id, "reason": reason}
+            return BadFrame((e.path, e.reason, e.line), skipped)
+
+        return FrameJob(lambda: frame_record(entry, label_sets, image_format), bad)
+
     # frame by frame into the part's files: a worker holds one decoded frame, not the part
-    with ScratchPartWriter(store_root, name, dataset="kitti", label_sets=label_sets) as part:
-        for entry in entries:
-            try:
-                record = frame_record(entry, label_sets, image_format)
-            except InputError as e:
-                # data, not a raised InputError: the summary crosses the process boundary as plain values
-                if not skip_bad:
-                    out["error"] = (e.path, e.reason, e.line)
-                    return out
-                reason = str(InputError(e.path, e.reason, e.line))
-                out["skipped"].append({"split": entry.split, "frame_id": entry.frame_id, "reason": reason})
-            else:
-                part.add(record)
-                out["n_frames"] += 1
-                record = None  # before the next frame is decoded
-            finally:
-                if progress is not None:
-                    progress(1)
-        out["scratch"] = part.finish(out["skipped"])
-    return out
+    builder = PartBuilder.frames(store_root, name, dataset="kitti", label_sets=label_sets)
+    return fill_part(builder, map(job, entries), skip_bad=skip_bad, progress=progress)
 
 
 def convert_kitti(
@@ -185,41 +161,29 @@ def convert_kitti(
             + "; ".join(filter(None, (report.splits, report.unlisted))),
         )
     parts = plan_parts(entries, frames_per_part)
-    workers = max(1, int(workers or 1))
     with StoreWriter(store_root, dataset="kitti", overwrite=overwrite) as writer:
-        _check_committed(writer, label_set, config, image_format)
-        todo = []
-        for name, items in parts:
-            if writer.has_part(name):
-                _check_reused_part(writer, name, items, label_set, config, image_format)
-                report.parts_reused += 1
-            else:
-                todo.append((name, items))
-        if not todo and _is_committed(writer):
+        check_committed(
+            writer,
+            label_set,
+            config,
+            {"image_format": (image_format, "the store holds images as {held!r}, not {asked!r} as asked now")},
+        )
+
+        def check_reused(name: str, job: tuple[str, list[KittiEntry]]) -> None:
+            _check_reused_part(writer, name, job[1], label_set, config, image_format)
+
+        todo = plan_todo(writer, [(name, (name, items)) for name, items in parts], report, check_reused)
+        if todo is None:
             return report  # a finished store: nothing to write, nothing to commit
-        skipped_before = writer.skipped()
         store = os.path.abspath(writer.root)  # tasks may run in other processes
         jobs = [(name, items, label_sets, image_format, skip_bad, store) for name, items in todo]
         total = sum(len(items) for _, items in todo)
-        results = None
-        try:
-            with progress_bar(total=total, unit="frame", desc="convert kitti", enabled=progress) as bar:
-                results = run_tasks(convert_part, jobs, workers=workers, bar=bar, ordered=True)
-                for _, result in results:
-                    if result["error"] is not None:
-                        raise InputError(*result["error"])
-                    writer.adopt_part(result["scratch"])
-                    report.skipped += result["skipped"]
-                    report.parts_written += 1
-                    report.frames_written += result["n_frames"]
-        finally:
-            if results is not None:
-                results.close()  # cancel the parts not started, wait for the running ones
-            writer.remove_scratch()  # the parts converted but not adopted (after an error)
+        with progress_bar(total=total, unit="frame", desc="convert kitti", enabled=progress) as bar:
+            run_parts(writer, convert_part, jobs, report, bar=bar, skip_bad=skip_bad, workers=workers, ordered=True)
         writer.commit(
             label_sets=label_sets,
             default_label_set=label_set,
-            skipped=list(skipped_before) + report.skipped,
+            skipped=report.skipped,
             extra={
                 "source": os.fspath(Path(kitti_root).resolve()),
                 "image_format": image_format,
@@ -227,33 +191,6 @@ def convert_kitti(
             },
         )
     return report
-
-
-def _is_committed(writer: StoreWriter) -> bool:
-    """Whether the writer's generation is committed with exactly the parts it holds now."""
-    prev = writer.previous
-    if prev is None or prev["generation"] != writer.generation:
-        return False
-    return sorted(p["name"] for p in prev["parts"]) == writer.parts()
-
-
-def _check_committed(writer: StoreWriter, label_set: str, config: LabelConfig, image_format: str) -> None:
-    """Refuse, before any part is written, to continue a committed store with other options.
-
-    Without this the new parts were published before commit() refused the configuration, and a later run
-    with the original options reused them: one label set made with two configurations.
-    """
-    prev = writer.previous
-    if prev is None or prev["generation"] != writer.generation:
-        return  # nothing committed, or overwrite: a new generation
-    where = writer.root / "manifest.json"
-    refuse_other_config(prev, label_set, config, where)
-    fmt = prev.get("extra", {}).get("image_format")
-    if fmt is not None and fmt != image_format:
-        raise OccDataError(
-            f"{where}: the store holds images as {fmt!r}, not {image_format!r} as asked now; use --overwrite "
-            "to replace it"
-        )
 
 
 def _check_reused_part(

@@ -1,18 +1,17 @@
 """``occdata convert waymo``: a Waymo Open Dataset root (v1 TFRecords or v2 Parquet) -> a store.
 
 Segments are independent: ONE PART PER SEGMENT, named ``<split>-<segment>`` (e.g.
-``train-10023947602400723454_1120_000_1140_000``). A segment is converted by :func:`convert_segment`, which can
-run in this process, in a worker process (``workers``) or as a dask.distributed task (``dask``), all through
-:func:`occdata.converters.parallel.run_tasks`: it reads the segment, makes its records and writes its part
-frame by frame into a private scratch folder of the store with :class:`occdata.store.scratch.ScratchPartWriter`
-(so the part is checked against the schema where it is made, and a worker holds one decoded frame, not the
-segment), and returns a small summary. The process holding the store's
-:class:`StoreWriter` then adopts the part (:meth:`StoreWriter.adopt_part`: checked, then one atomic rename
-into its generation; the scratch folder is on the store's file system, so a task on another machine that
-shares it writes its bytes there directly: no frame travels back through dask), and one final
-:meth:`StoreWriter.commit` writes the tables and the manifest. A part published is never redone: an
-interrupted conversion resumes at the first unpublished segment. Scratch parts nobody adopted are removed at
-the end of the run, or by the next writer after a crash (they are staging leftovers).
+``train-10023947602400723454_1120_000_1140_000``). The conversion is the one conversion loop
+(:mod:`occdata.pipeline.loop`): a segment is converted by :func:`convert_segment`, in this process, in a worker
+process (``workers``) or as a dask.distributed task (``dask``); it reads the segment, makes its records and
+stages its part frame by frame in the store (:class:`occdata.store.parts.PartBuilder`: the part is checked
+against the schema where it is made, and a worker holds one decoded frame, not the segment), and returns a
+small :class:`~occdata.pipeline.loop.PartResult`. The process holding the store's :class:`StoreWriter`
+publishes the part (checked, then one atomic rename; the staging folder is on the store's file system, so a
+task on another machine that shares it writes its bytes there directly: no frame travels back through dask),
+and one final :meth:`StoreWriter.commit` writes the tables and the manifest. A part published is never
+redone: an interrupted conversion resumes at the first unpublished segment. Staged parts nobody published
+are removed at the end of the run, or by the next writer after a crash.
 
 Frames kept: every ``sample_interval``-th frame of a training segment (frame index % N == 0; ``one_third``
 is N = 3; the index is the record order of a v1 file, the timestamp order of v2), every
@@ -35,19 +34,26 @@ import os
 import re
 import time
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import pyarrow.parquet as pq
 
-from occdata.converters.parallel import run_tasks
 from occdata.errors import InputError, OccDataError
-from occdata.labels import LabelConfig
+from occdata.labels.config import LabelConfig
+from occdata.pipeline.loop import (
+    BadFrame,
+    ConvertReport,
+    FrameJob,
+    PartResult,
+    check_committed,
+    fill_part,
+    plan_parts,
+    run_parts,
+)
 from occdata.progress import progress_bar
-from occdata.store import StoreWriter
-from occdata.store.labelsets import refuse_other_config
-from occdata.store.scratch import ScratchPartWriter
+from occdata.store import PartBuilder, StoreWriter
 
 from .model import Source, WaymoFrame
 from .records import RecordOptions, SegmentContext, conversion_key, frame_id_of, frame_record, store_specs
@@ -97,23 +103,6 @@ class SegmentTask:
     def n_kept(self) -> int:
         """Frames this task converts (0 if unknown)."""
         return 0 if self.n_frames is None else math.ceil(self.n_frames / self.interval)
-
-
-@dataclass
-class ConvertReport:
-    """What a conversion did."""
-
-    frames_written: int = 0
-    parts_written: int = 0
-    parts_reused: int = 0
-    skipped: list[dict] = field(default_factory=list)
-    segments_skipped: int = 0
-    seconds: float = 0.0
-    segments: list[dict] = field(default_factory=list)
-    """Per segment converted now: ``part``, ``n_frames``, ``seconds`` (the task's own time, excluding
-    waiting for a worker), ``cpu_seconds`` (the CPU time of the process that ran it, during the task: the
-    figure that other jobs on the machine do not inflate) and ``pid`` (that process; its first task also pays
-    its imports and compiled-kernel loads, ~0.8 s), for throughput figures."""
 
 
 def segment_name(path: str | os.PathLike) -> str:
@@ -247,14 +236,15 @@ def _segment_frames(
         yield k, build
 
 
-def _error_summary(task: SegmentTask, e: InputError, frame_index: int | None) -> dict:
+def _error(task: SegmentTask, e: InputError, frame_index: int | None) -> tuple:
+    """The bad file as ``(path, reason, line)``, the reason naming the segment and the record or frame."""
     what = "record" if task.fmt == "v1" else "frame"
     where = f"segment {task.segment} ({task.split})"
     if e.line is not None:
         where += f", {what} {e.line}"
     elif frame_index is not None:
         where += f", frame index {frame_index}"
-    return {"path": e.path, "line": e.line, "reason": f"{where}: {e.reason}"}
+    return (e.path, f"{where}: {e.reason}", e.line)
 
 
 def convert_segment(
@@ -267,122 +257,86 @@ def convert_segment(
     progress: Callable[[int], None] | None = None,
     durable: bool = True,
     single_thread: bool = False,
-) -> dict:
-    """Convert one segment and write its part into a scratch folder of the store at ``store_root``.
+) -> PartResult:
+    """Convert one segment and stage its part in the store at ``store_root`` (a task of the conversion loop).
 
     Runs anywhere that sees ``store_root`` at the same path (worker process, dask task on another machine).
-    Nothing is raised for bad input: the summary says what went wrong, as plain values.
+    Nothing is raised for bad input: the result says what went wrong, as plain values.
 
     Parameters
     ----------
     task : the segment.
     options, label_sets : what the records hold (:func:`.records.frame_record`).
-    store_root : the store folder: the scratch part is written inside it, on the same file system
-        (:class:`occdata.store.scratch.ScratchPartWriter`).
+    store_root : the store folder: the part is staged inside it, on the same file system.
     skip_bad : leave bad frames out (else the first bad frame fails the segment).
     conversion : the conversion key recorded in the frames table.
     progress : called with 1 after each kept frame (converted or skipped).
-    durable : fsync the part (the adopting rename is fsynced by the writer).
+    durable : fsync the part (the publishing rename is fsynced by the writer).
     single_thread : OpenCV on one thread (worker processes: one segment per core).
 
     Returns
     -------
-    dict with ``part``, ``split``, ``segment``, ``scratch`` (the :class:`~occdata.store.scratch.ScratchPart`
-    to adopt; None when the segment failed), ``n_frames`` (frames written), ``n_seen``
-    (kept frames looked at), ``skipped`` (bad frames left out), ``error`` (None, or ``{"path", "line",
-    "reason"}`` for a failed segment), ``segment_error`` (True when the segment as a whole was bad).
+    The part's :class:`~occdata.pipeline.loop.PartResult`; its ``stats`` hold ``seconds`` (the task's own
+    time), ``cpu_seconds`` (the CPU time of the process that ran it, all its threads, during the task: the
+    figure that other jobs on the machine do not inflate) and ``pid`` (that process), for throughput figures.
+    A segment whose files cannot be read at all has ``skip_record`` set: with ``skip_bad`` it is left out.
     """
     if single_thread:
         cv2.setNumThreads(1)
-    out = {
-        "part": task.part,
-        "split": task.split,
-        "segment": task.segment,
-        "scratch": None,
-        "n_frames": 0,
-        "n_seen": 0,
-        "skipped": [],
-        "error": None,
-        "segment_error": False,
-        "seconds": 0.0,
-        "cpu_seconds": 0.0,
-        "pid": os.getpid(),
-    }
     t0, c0 = time.perf_counter(), time.process_time()
     context = SegmentContext(options)
     source_file = Path(task.path).name if task.fmt == "v1" else task.segment
-    index = None
+
+    def frames():
+        for index, build in _segment_frames(task, options.returns):
+            yield _frame_job(task, index, build, label_sets, context, source_file, conversion)
+
+    whole: list[tuple] = []
+
+    def bad_segment(e: InputError) -> tuple:  # the segment's files cannot be read at all
+        whole.append(_error(task, e, None))
+        return whole[0]
+
     # frame by frame into the part's files: a worker holds one decoded frame, not the segment
-    with ScratchPartWriter(
+    builder = PartBuilder.frames(
         store_root, task.part, dataset="waymo", specs=store_specs(options), label_sets=label_sets, durable=durable
-    ) as part:
-        try:
-            frames = _segment_frames(task, options.returns)
-            while True:
-                try:
-                    item = next(frames)
-                except StopIteration:
-                    break
-                index, build = item
-                frame_id = ""
-                try:
-                    frame = build()
-                    frame_id = frame_id_of(frame)
-                    record = frame_record(frame, task.split, index, label_sets, context, source_file, conversion)
-                except InputError as e:
-                    err = _error_summary(task, e, index)
-                    if not skip_bad:
-                        out["error"] = err
-                        return out
-                    out["skipped"].append(
-                        {
-                            "split": task.split,
-                            "segment": task.segment,
-                            "frame_index": int(index),
-                            "frame_id": frame_id,
-                            "reason": str(InputError(err["path"], err["reason"], err["line"])),
-                        }
-                    )
-                else:
-                    part.add(record)
-                    out["n_frames"] += 1
-                    frame = record = None  # before the next frame is decoded
-                finally:
-                    out["n_seen"] += 1
-                    if progress is not None:
-                        progress(1)
-        except InputError as e:  # the segment's files cannot be read at all
-            out["error"] = _error_summary(task, e, None)
-            out["segment_error"] = True
-            return out
-        out["scratch"] = part.finish(out["skipped"])
-    out["seconds"] = time.perf_counter() - t0
-    out["cpu_seconds"] = time.process_time() - c0  # this process's CPU, all its threads (a worker: the task's)
+    )
+    out = fill_part(builder, frames(), skip_bad=skip_bad, progress=progress, bad_input=bad_segment)
+    if whole:  # with skip_bad the segment is left out, and retried by the next run
+        reason = str(InputError(*whole[0]))
+        out.skip_record = {"split": task.split, "segment": task.segment, "frame_id": "", "reason": reason}
+    out.stats = {
+        "seconds": time.perf_counter() - t0,
+        "cpu_seconds": time.process_time() - c0,
+        "pid": os.getpid(),
+    }
     return out
+
+
+def _frame_job(task, index, build, label_sets, context, source_file, conversion) -> FrameJob:
+    seen = {"frame_id": ""}
+
+    def make():
+        frame = build()
+        seen["frame_id"] = frame_id_of(frame)
+        return frame_record(frame, task.split, index, label_sets, context, source_file, conversion)
+
+    def bad(e: InputError) -> BadFrame:
+        err = _error(task, e, index)
+        skipped = {
+            "split": task.split,
+            "segment": task.segment,
+            "frame_index": int(index),
+            "frame_id": seen["frame_id"],
+            "reason": str(InputError(*err)),
+        }
+        return BadFrame(err, skipped)
+
+    return FrameJob(make, bad)
 
 
 # ----------------------------------------------------------------------------------------------------------
 # The conversion
-
-
-def _committed(writer: StoreWriter) -> dict | None:
-    prev = writer.previous
-    return prev if prev is not None and prev["generation"] == writer.generation else None
-
-
-def _check_committed(writer: StoreWriter, label_set: str, config: LabelConfig, options: RecordOptions) -> None:
-    """Refuse, before anything is written, to continue a committed store with other options."""
-    prev = _committed(writer)
-    if prev is None:
-        return
-    where = writer.root / "manifest.json"
-    refuse_other_config(prev, label_set, config, where)
-    held = prev.get("extra", {}).get("options")
-    if held is not None and held != options.to_dict():
-        raise OccDataError(
-            f"{where}: the store was converted with {held}, not {options.to_dict()} as asked now; use "
-            "--overwrite to replace it"
-        )
 
 
 def _check_reused_part(writer: StoreWriter, task: SegmentTask, key: str) -> None:
@@ -467,78 +421,41 @@ def convert_waymo(
     report = ConvertReport()
     workers = max(1, int(workers or 1))
     with StoreWriter(store_root, dataset="waymo", overwrite=overwrite) as writer:
-        _check_committed(writer, label_set, config, options)
-        todo = []
-        for t in tasks:
-            if writer.has_part(t.part):
-                _check_reused_part(writer, t, keys[t.split])
-                report.parts_reused += 1
-            else:
-                todo.append(t)
-        prev = _committed(writer)
-        if not todo and prev is not None and sorted(p["name"] for p in prev["parts"]) == writer.parts():
+        check_committed(
+            writer,
+            label_set,
+            config,
+            {"options": (options.to_dict(), "the store was converted with {held}, not {asked} as asked now")},
+        )
+        todo = plan_parts(
+            writer, [(t.part, t) for t in tasks], report, lambda _name, t: _check_reused_part(writer, t, keys[t.split])
+        )
+        if todo is None:
             report.seconds = time.perf_counter() - t0
             return report  # a finished store: nothing to write, nothing to commit
         jobs = [(t, options, label_sets, os.fspath(store_root), skip_bad, keys[t.split]) for t in todo]
-        segment_skips: list[dict] = []
-        total = sum(t.n_kept for t in todo)
-        results = None
-        try:
-            with progress_bar(total=total, unit="frame", desc="convert waymo", enabled=progress) as bar:
-                results = run_tasks(
-                    convert_segment,
-                    jobs,
-                    workers=workers,
-                    bar=bar,
-                    dask=dask,
-                    dask_processes=dask_processes,
-                    count=lambda result: result["n_seen"],
-                    name=lambda job: f"waymo-{job[0].part}",
-                )
-                for _, result in results:
-                    if result["error"] is not None:
-                        err = result["error"]
-                        if not skip_bad:
-                            raise InputError(err["path"], err["reason"], err["line"])
-                        segment_skips.append(
-                            {
-                                "split": result["split"],
-                                "segment": result["segment"],
-                                "frame_id": "",
-                                "reason": str(InputError(err["path"], err["reason"], err["line"])),
-                            }
-                        )
-                        report.segments_skipped += 1
-                        continue
-                    writer.adopt_part(result["scratch"])
-                    report.parts_written += 1
-                    report.frames_written += result["n_frames"]
-                    report.segments.append(
-                        {
-                            "part": result["part"],
-                            "n_frames": result["n_frames"],
-                            "seconds": result["seconds"],
-                            "cpu_seconds": result.get("cpu_seconds", 0.0),
-                            "pid": result.get("pid"),
-                        }
-                    )
-                    report.skipped += result["skipped"]
-        finally:
-            if results is not None:
-                # stop the runner first: cancel what has not started, wait for the worker processes' running
-                # segments (dask cannot interrupt a running task: its scratch part is left for the next
-                # writer to remove), then remove every scratch part of this run nobody adopted
-                results.close()
-            writer.remove_scratch()
-        report.skipped += segment_skips
-        if not writer.parts():
-            raise InputError(
-                waymo_root, "no segment could be converted: " + "; ".join(s["reason"] for s in segment_skips[:3])
+        with progress_bar(
+            total=sum(t.n_kept for t in todo), unit="frame", desc="convert waymo", enabled=progress
+        ) as bar:
+            run_parts(
+                writer,
+                convert_segment,
+                jobs,
+                report,
+                bar=bar,
+                skip_bad=skip_bad,
+                workers=workers,
+                dask=dask,
+                dask_processes=dask_processes,
+                name=lambda job: f"waymo-{job[0].part}",
             )
+        if not writer.parts():
+            reasons = "; ".join(s["reason"] for s in report.skipped_parts[:3])
+            raise InputError(waymo_root, f"no segment could be converted: {reasons}")
         writer.commit(
             label_sets=label_sets,
             default_label_set=label_set,
-            skipped=segment_skips,
+            skipped=report.skipped,
             extra={
                 "source": os.fspath(Path(waymo_root).resolve()),
                 "format": tasks[0].fmt,

@@ -37,7 +37,7 @@ from occdata.classes import WAYMO_CLASS_OF_TYPE as CLASS_OF_TYPE
 from occdata.geometry import box_corners, boxes_to_kitti, points_in_boxes, transform_points, wrap_angle
 from occdata.geometry.camera import affine_intrinsics, crop_resize_affine
 from occdata.labels import LabelConfig, voxel_occupancy
-from occdata.labels.config import make_image_labels, ray_origins
+from occdata.labels.make import make_image_labels, ray_origins
 from occdata.store import ArraySpec, Codec
 
 from .frame import (

@@ -1,17 +1,11 @@
-"""``occdata convert waymo WAYMO_ROOT STORE``: the Waymo subcommand of ``occdata convert``.
-
-:mod:`occdata.cli.convert` imports this module when it exists and calls :func:`add_parser` with its
-``convert`` subparsers and the options every converter shares (``--workers``, ``--overwrite``, ``--skip-bad``,
-``--no-progress``, the label-set options).
-"""
+"""``occdata convert waymo WAYMO_ROOT STORE``: the Waymo subcommand of ``occdata convert``."""
 
 from __future__ import annotations
 
 import argparse
 import time
-from collections.abc import Callable
 
-from occdata.cli.convert import print_report
+from occdata.cli.convert_common import add_common, print_report
 from occdata.cli.label_options import label_config_from_args
 
 DESCRIPTION = """\
@@ -45,8 +39,8 @@ def _scale(text: str) -> float:
     return s
 
 
-def add_parser(which, add_common: Callable[[argparse.ArgumentParser], None]) -> None:
-    """Add ``waymo`` to the ``convert`` subparsers ``which``; ``add_common`` adds the shared options."""
+def add_parser(which) -> None:
+    """Add ``waymo`` to the ``convert`` subparsers ``which``."""
     w = which.add_parser(
         "waymo",
         help="the Waymo Open Dataset (v1 TFRecords or v2 Parquet), FRONT camera",

@@ -102,7 +102,7 @@ def label_config_from_args(args: argparse.Namespace, dataset: str) -> LabelConfi
 
 
 MAX_NAME = 100
-"""The longest label set name (:func:`occdata.store.labelsets.check_label_set_name`)."""
+"""The longest label set name (:func:`occdata.store.manifest.check_label_set_name`)."""
 
 
 def readable_name(config: LabelConfig, dataset: str) -> str:

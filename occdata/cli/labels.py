@@ -8,7 +8,8 @@ import functools
 from occdata.cli.info import describe_config
 from occdata.cli.label_options import add_label_options, label_config_from_args, readable_name
 from occdata.errors import StoreError
-from occdata.labels import LabelConfig
+from occdata.labels.config import LabelConfig
+from occdata.pipeline.label_sets import add_label_set
 from occdata.progress import progress_bar
 from occdata.relabel import stored_frame_labels, uncovered_reason
 from occdata.store import Store
@@ -55,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     with progress_bar(
         total=len(store), unit="frame", desc=f"labels {name}", enabled=not args.no_progress
     ) as bar:
-        added = store.add_label_set(name, config, compute, workers=args.workers, progress=bar.update)
+        added = add_label_set(store, name, config, compute, workers=args.workers, progress=bar.update)
     verb = "added" if added else "already there"
     print(f"{args.store}: label set {name!r} {verb}: {describe_config(config)}")
     return 0

@@ -1,35 +1,42 @@
 """Occupancy labels from LiDAR: depth bins, depth-index maps, frustum and voxel occupancy.
 
 Pure functions on numpy arrays; the semantics are those of ../shared/CONVENTIONS.md, to the pixel and voxel.
+The names below are imported on first use: the configuration (:mod:`.config`, :mod:`.depth_bins`,
+:mod:`.voxel_grid`) is plain data that the store reads without loading the compiled label kernels.
 """
 
-from occdata.labels.config import LabelConfig, make_image_labels, make_labels
-from occdata.labels.depth_bins import DepthBins
-from occdata.labels.depth_index import depth_index_map, frustum_occupancy
-from occdata.labels.voxel_grid import KITTI_GRID, WAYMO_GRID, VoxelGrid
-from occdata.labels.voxel_occupancy import (
-    FREE,
-    OCCUPIED,
-    UNKNOWN,
-    OccupancyStats,
-    voxel_occupancy,
-    voxel_occupancy_with_stats,
-)
+from __future__ import annotations
 
-__all__ = [
-    "FREE",
-    "KITTI_GRID",
-    "OCCUPIED",
-    "UNKNOWN",
-    "WAYMO_GRID",
-    "DepthBins",
-    "LabelConfig",
-    "OccupancyStats",
-    "VoxelGrid",
-    "depth_index_map",
-    "frustum_occupancy",
-    "make_image_labels",
-    "make_labels",
-    "voxel_occupancy",
-    "voxel_occupancy_with_stats",
-]
+import importlib
+
+_LAZY = {
+    "LabelConfig": "occdata.labels.config",
+    "make_image_labels": "occdata.labels.make",
+    "make_labels": "occdata.labels.make",
+    "DepthBins": "occdata.labels.depth_bins",
+    "depth_index_map": "occdata.labels.depth_index",
+    "frustum_occupancy": "occdata.labels.depth_index",
+    "KITTI_GRID": "occdata.labels.voxel_grid",
+    "WAYMO_GRID": "occdata.labels.voxel_grid",
+    "VoxelGrid": "occdata.labels.voxel_grid",
+    "FREE": "occdata.labels.voxel_labels",
+    "OCCUPIED": "occdata.labels.voxel_labels",
+    "UNKNOWN": "occdata.labels.voxel_labels",
+    "OccupancyStats": "occdata.labels.voxel_labels",
+    "voxel_occupancy": "occdata.labels.voxel_labels",
+    "voxel_occupancy_with_stats": "occdata.labels.voxel_labels",
+}
+
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name: str):
+    if name not in _LAZY:
+        raise AttributeError(f"module 'occdata.labels' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_LAZY[name]), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

@@ -4,15 +4,19 @@ Parquet tables (frames, calibration, objects), zarr v3 sharded arrays (one frame
 per part), label sets cached by configuration, a manifest replaced atomically on each commit, a writer lock.
 The layout, every column and array, the codecs and the version policy: schemas/README.md.
 
+Reading: :class:`Store` (read-only). Writing: parts built anywhere with :class:`PartBuilder`, published and
+committed by the one :class:`StoreWriter`. Making a store from a dataset, or a label set from a store, is the
+conversion loop's (:mod:`occdata.pipeline`).
+
 >>> from occdata.store import StoreWriter, Store, SCHEMA_VERSION, ArraySpec  # doctest: +SKIP
 """
 
-from occdata.store.labelsets import add_label_set
 from occdata.store.manifest import SCHEMA_VERSION, read_manifest
+from occdata.store.parts import FrameRecord, PartBuilder, StagedPart
 from occdata.store.reader import Store
 from occdata.store.schema import SCHEMA
 from occdata.store.specs import DEFAULT_SPECS, ArraySpec, Codec
-from occdata.store.writer import FrameRecord, StoreWriter
+from occdata.store.writer import StoreWriter
 
 __all__ = [
     "DEFAULT_SPECS",
@@ -21,8 +25,9 @@ __all__ = [
     "ArraySpec",
     "Codec",
     "FrameRecord",
+    "PartBuilder",
+    "StagedPart",
     "Store",
     "StoreWriter",
-    "add_label_set",
     "read_manifest",
 ]

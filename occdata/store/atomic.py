@@ -9,8 +9,8 @@ one of two primitives:
   (refused if that name exists), then fsync the parent.
 
 Both rely on POSIX rename being atomic within one file system: staging folders always live inside the store.
-Scratch parts (:mod:`occdata.store.scratch`) are staging folders too (``.staging-scratch-*`` in the store's
-folder), published by the same rename.
+Staged parts (:mod:`occdata.store.parts`) are staging folders too (``.staging-scratch-*`` in the store's
+folder, ``.staging-label-*`` in a part's), published by the same rename.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ STAGING_PREFIX = ".staging-"
 TRASH_PREFIX = ".trash-"
 TEMP_PREFIX = ".tmp-"
 SCRATCH_PREFIX = STAGING_PREFIX + "scratch-"
-"""Scratch parts: ``STORE/.staging-scratch-<part>-<pid>-<random>`` (:mod:`occdata.store.scratch`)."""
+"""Staged frames parts: ``STORE/.staging-scratch-<part>-<pid>-<random>`` (:mod:`occdata.store.parts`)."""
 
 
 def staging_name(what: str) -> str:

@@ -27,13 +27,21 @@ A reader refuses a newer version (upgrade occdata) and any version it does not k
 
 from __future__ import annotations
 
+import copy
+import getpass
 import hashlib
 import json
+import os
+import platform
 import re
+import socket
+import sys
+import time
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 from occdata.errors import StoreError
-from occdata.store.atomic import atomic_write_bytes
+from occdata.store.atomic import atomic_write_bytes, sha256_file
 
 SCHEMA_VERSION = 1
 SUPPORTED_VERSIONS = (1,)
@@ -45,6 +53,7 @@ ZARR_DIR = "zarr"
 TABLE_FILES = {"frames": "frames.parquet", "calibration": "calibration.parquet", "objects": "objects.parquet"}
 _GEN_RE = re.compile(r"^gen-(\d{4,})$")
 PART_NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,199}$")
+LABEL_SET_NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,99}$")
 CHECKSUM_KEY = "manifest_sha256"
 _CHECKSUM_PLACEHOLDER = "0" * 64
 # the checksum's entry as the writer renders it: a top-level key (one space of indentation; JSON strings hold
@@ -94,6 +103,175 @@ def check_part_name(name: str) -> str:
             f"{name!r} is not a valid part name: use 1-200 letters, digits, '_', '.', '-', not starting with '.' or '-'"
         )
     return name
+
+
+def check_label_set_name(name: str) -> str:
+    """Check a label set name (letters, digits, ``_ . -``; 1-100 characters; not starting with . or -)."""
+    if not isinstance(name, str) or not LABEL_SET_NAME_RE.match(name):
+        raise StoreError(f"{name!r} is not a valid label set name: use 1-100 letters, digits, '_', '.', '-'")
+    return name
+
+
+def looks_like_store(root: Path) -> bool:
+    """Empty, holding only hidden entries (a lock, leftovers), a manifest, or a generation folder."""
+    entries = [p.name for p in root.iterdir()]
+    if all(n.startswith(".") for n in entries):
+        return True
+    return MANIFEST_NAME in entries or any(generation_number(n) is not None for n in entries)
+
+
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("occdata")
+    except Exception:
+        return "unknown"
+
+
+def creation_info() -> dict:
+    """Who wrote a part or a commit, when, with what (recorded in part.json and the manifest)."""
+    try:
+        user = getpass.getuser()
+    except Exception:
+        user = ""
+    return {
+        "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "occdata": _version(),
+        "python": platform.python_version(),
+        "host": socket.gethostname(),
+        "user": user,
+        "pid": os.getpid(),
+        "argv": list(sys.argv),
+    }
+
+
+def merge_skipped(items: Iterable[Mapping]) -> list[dict]:
+    """Skipped-frame records in their first order, each once."""
+    seen, out = set(), []
+    for s in items:
+        key = json.dumps(s, sort_keys=True, default=str)
+        if key not in seen:
+            seen.add(key)
+            out.append(dict(s))
+    return out
+
+
+def file_digest(path: Path) -> dict:
+    """``{"sha256", "bytes"}`` of one file, as the manifest lists it."""
+    return {"sha256": sha256_file(path), "bytes": path.stat().st_size}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# New manifests: values made from the previous one, which is never modified
+
+
+def comparable_array(desc: Mapping) -> dict:
+    """What must agree between the parts for an array: kind, dtype, shape (as in the spec) and fill."""
+    return {k: desc[k] for k in ("kind", "dtype", "inner_shape", "fill_value")}
+
+
+def same_in_every_part(what: str, by_part: Mapping[str, dict]) -> dict:
+    """The description every part gives of ``what`` (arrays of the store, or of a label set), checked equal.
+
+    Raises
+    ------
+    StoreError
+        Two parts differ (naming both and what each holds).
+    """
+    first = None
+    for name, desc in by_part.items():
+        if first is None:
+            first = name
+        elif desc != by_part[first]:
+            raise StoreError(f"{what} has arrays {desc} in part {name!r} but {by_part[first]} in part {first!r}")
+    return {} if first is None else by_part[first]
+
+
+def label_set_files(label_dir: Path, label_json: Mapping, rel: str) -> dict:
+    """The manifest's file entries of one part's label set: every file ``label.json`` lists, and itself."""
+    files = {rel + k: v for k, v in label_json["files"].items()}
+    files[rel + LABEL_JSON] = file_digest(label_dir / LABEL_JSON)
+    return files
+
+
+def label_set_entry(config: Mapping, key: str, arrays: Mapping) -> dict:
+    """A label set's entry in the manifest."""
+    return {"config": dict(config), "key": key, "arrays": dict(arrays)}
+
+
+def with_parts(
+    previous: Mapping | None,
+    *,
+    dataset: str,
+    generation: str,
+    commit: int,
+    parts: Sequence[dict],
+    tables: Mapping[str, dict],
+    splits: Mapping[str, int],
+    arrays: Mapping[str, dict],
+    label_sets: Mapping[str, dict],
+    default_label_set: str,
+    skipped: Sequence[dict],
+    extra: Mapping | None,
+) -> dict:
+    """The manifest of commit number ``commit``: the store made of ``parts`` and ``tables``; ``previous`` (the
+    committed manifest, or None) gives the creation record when it is of the same generation."""
+    same = previous is not None and previous["generation"] == generation
+    n_frames = sum(int(p["n_frames"]) for p in parts)
+    return {
+        "format": FORMAT,
+        "schema_version": SCHEMA_VERSION,
+        "dataset": dataset,
+        "created": (previous.get("created") if same else None) or creation_info(),
+        "committed": creation_info(),
+        "commit": int(commit),
+        "generation": generation,
+        "n_frames": n_frames,
+        "splits": dict(splits),
+        "counts": {
+            "frames": n_frames,
+            "objects": tables["objects"]["rows"],
+            "parts": len(parts),
+            "skipped": len(skipped),
+        },
+        "tables": dict(tables),
+        "arrays": dict(arrays),
+        "label_sets": dict(sorted(label_sets.items())),
+        "default_label_set": default_label_set,
+        "parts": copy.deepcopy(list(parts)),
+        "skipped": list(skipped),
+        "extra": dict(extra or {}),
+        "revision": 0,
+    }
+
+
+def with_label_set(manifest: Mapping, root: Path, name: str, config: Mapping, key: str) -> dict:
+    """``manifest`` with label set ``name`` added from what every non-empty part holds at
+    ``zarr/labels/<name>/`` (its ``label.json``: key, arrays, files), a new revision of the same commit.
+
+    Raises
+    ------
+    StoreError
+        A part's set made with another key, or with other arrays than another part's.
+    """
+    new = copy.deepcopy(dict(manifest))
+    by_part: dict[str, dict] = {}
+    rel = f"{ZARR_DIR}/labels/{name}/"
+    for part in new["parts"]:
+        if not part["n_frames"]:
+            continue
+        label_dir = root / part["path"] / ZARR_DIR / "labels" / name
+        lj = read_json(label_dir / LABEL_JSON, "label set description")
+        if lj.get("key") != key:
+            raise StoreError(f"{label_dir}: made with configuration {lj.get('key')}, not {key}")
+        by_part[part["name"]] = {a: comparable_array(d) for a, d in lj["arrays"].items()}
+        part["files"].update(label_set_files(label_dir, lj, rel))
+    arrays = same_in_every_part(f"label set {name!r}", by_part)
+    new["label_sets"][name] = label_set_entry(config, key, arrays)
+    new["label_sets"] = dict(sorted(new["label_sets"].items()))
+    new["revision"] = int(manifest.get("revision", 0)) + 1
+    return new
 
 
 def read_manifest(root: str | Path) -> dict:

@@ -1,5 +1,7 @@
 """Reading a store: :class:`Store`, what the PyTorch dataset, verify and every later step read through.
 
+The read side never writes: a store changes only through its :class:`~occdata.store.writer.StoreWriter`.
+
 A Store reads ``manifest.json`` once, at opening, and afterwards only what that manifest names: a store
 committed (or given a label set) meanwhile is not seen until :meth:`Store.refresh`. The three tables are
 loaded at opening (memory-mapped Parquet) and their columns turned into numpy arrays on first use, so a frame
@@ -11,7 +13,7 @@ process.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -366,24 +368,6 @@ class Store:
             elif sha256_file(p) != info["sha256"]:
                 problems.append(f"{p}: sha256 differs from the manifest's")
         return problems
-
-    def add_label_set(
-        self,
-        name: str,
-        config: LabelConfig,
-        compute: Callable[[Store, int], dict[str, np.ndarray]],
-        workers: int = 1,
-        progress: Callable[[int], object] | None = None,
-    ) -> bool:
-        """Compute a new label set for every frame and add it to the store (see :mod:`.labelsets`).
-
-        Returns
-        -------
-        True if the set was added, False if a set of that name and configuration was there already.
-        """
-        from occdata.store.labelsets import add_label_set
-
-        return add_label_set(self, name, config, compute, workers=workers, progress=progress)
 
     # ------------------------------------------------------------------ pickling (spawned workers)
 

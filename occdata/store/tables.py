@@ -301,3 +301,13 @@ def column_types(table: pa.Table) -> dict[str, str]:
     from occdata.store.schema import spell
 
     return {f.name: spell(f) for f in table.schema}
+
+
+def value_counts(table: pa.Table, column: str) -> dict[str, int]:
+    """How many rows hold each value of ``column`` (e.g. frames per split), sorted by value; {} if none."""
+    import pyarrow.compute as pc
+
+    if column not in table.column_names or table.num_rows == 0:
+        return {}
+    counts = pc.value_counts(table.column(column).combine_chunks())
+    return dict(sorted((str(v["values"]), int(v["counts"])) for v in counts.to_pylist()))

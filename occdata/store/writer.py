@@ -1,50 +1,43 @@
-"""Writing a store: parts published atomically, then one commit that makes them visible.
+"""Writing a store: staged parts published atomically, then one commit that makes them visible.
 
-A :class:`StoreWriter` holds the store's lock from creation to :meth:`~StoreWriter.close`. Each
-:meth:`~StoreWriter.write_part` writes a part into a staging folder (``.staging-*``) and publishes it by an
-atomic rename, so a crash never leaves a half-written part under its name; on the next run
-:meth:`~StoreWriter.has_part` tells which parts are done, and staging leftovers are removed.
-:meth:`~StoreWriter.commit` concatenates the parts' tables into the store's tables (new files per commit) and
-replaces ``manifest.json`` atomically: readers see the old store or the new one, never a mix.
+A :class:`StoreWriter` holds the store's lock from creation to :meth:`~StoreWriter.close`; it is the one
+process that changes what a reader can see. Parts are built anywhere (:mod:`occdata.store.parts`: a worker
+process or a dask task that sees the store's folder builds a :class:`~occdata.store.parts.PartBuilder` into a
+staging folder inside the store, without the lock) and the writer publishes them, one path for every kind:
+
+* :meth:`~StoreWriter.publish` checks a :class:`~occdata.store.parts.StagedPart` (a staging folder of this
+  store; its description names this part, schema version and dataset or label set; the files on disk are
+  exactly those it lists, each of its size) and renames it into place, so a crash never leaves a half-written
+  part under its name; :meth:`~StoreWriter.has_part` tells a resumed run which parts are done;
+* :meth:`~StoreWriter.commit` concatenates the parts' tables into the store's tables (new files per commit)
+  and replaces ``manifest.json`` atomically with a new manifest value
+  (:func:`~occdata.store.manifest.with_parts`): readers see the old store or the new one, never a mix;
+  :meth:`~StoreWriter.commit_label_set` does the same for a label set added to every part of a committed
+  store (:func:`~occdata.store.manifest.with_label_set`; the tables stay).
 
 ``overwrite=True`` builds the new store in a new generation folder beside the old one; the old store stays
 readable until the new one commits, and its folder is removed right after. ``overwrite=False`` continues the
-store as it is: a committed store gets more parts (and a new commit), an uncommitted one is resumed.
-
-Parts written elsewhere, then adopted (:mod:`occdata.store.scratch`): a worker process or a dask task that
-sees the store's file system writes a complete part with :func:`~occdata.store.scratch.write_scratch_part`
-into a private scratch folder inside the store (``STORE/.staging-scratch-*``), without the lock, and hands
-back a small :class:`~occdata.store.scratch.ScratchPart`; the lock holder's :meth:`StoreWriter.adopt_part`
-checks it and publishes it with one atomic rename into the current generation. Scratch folders nobody
-adopted (a crashed or interrupted run) are staging leftovers: the next writer removes them when it opens,
-and :meth:`StoreWriter.remove_scratch` removes them at the end of a run.
+store as it is: a committed store gets more parts (and a new commit), an uncommitted one is resumed. Staging
+folders nobody published (a crashed or interrupted run) are leftovers: the writer removes them when it opens,
+and :meth:`StoreWriter.remove_staged` at the end of a run.
 """
 
 from __future__ import annotations
 
-import getpass
 import os
-import platform
-import socket
-import sys
-import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
 
 from occdata.errors import StoreError
 from occdata.labels.config import LabelConfig
 from occdata.store import manifest as mf
-from occdata.store.arrays import ArrayStreams, open_group
 from occdata.store.atomic import (
     SCRATCH_PREFIX,
+    STAGING_PREFIX,
     atomic_symlink,
-    atomic_write_json,
-    file_digests,
     fsync_dir,
     fsync_tree,
     publish_dir,
@@ -54,52 +47,12 @@ from occdata.store.atomic import (
     staging_name,
 )
 from occdata.store.lock import StoreLock
-from occdata.store.schema import check_arrays, check_table, conform_table
+from occdata.store.parts import FRAMES, LABEL_SET, FrameRecord, PartBuilder, StagedPart, build_part
+from occdata.store.schema import check_table, conform_table
 from occdata.store.specs import ArraySpec, SpecTable, label_array_name
-from occdata.store.tables import (
-    column_types,
-    concat,
-    read_table,
-    table_from_columns,
-    table_from_rows,
-    with_columns_first,
-    write_table,
-)
+from occdata.store.tables import column_types, concat, read_table, value_counts, with_columns_first, write_table
 
-if TYPE_CHECKING:
-    from occdata.store.scratch import ScratchPart
-
-FrameRecord = (
-    Mapping  # {"frame": row, "calibration": row, "objects": columns or Table, "arrays": name -> array}
-)
-_RECORD_KEYS = {"frame", "calibration", "objects", "arrays"}
-_PART_TABLE_SKIP = ("frame_index",)  # added at commit, when the parts' order is known
-
-
-def _version() -> str:
-    try:
-        from importlib.metadata import version
-
-        return version("occdata")
-    except Exception:
-        return "unknown"
-
-
-def creation_info() -> dict:
-    """Who wrote the store, when, with what (recorded in part.json and the manifest)."""
-    try:
-        user = getpass.getuser()
-    except Exception:
-        user = ""
-    return {
-        "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "occdata": _version(),
-        "python": platform.python_version(),
-        "host": socket.gethostname(),
-        "user": user,
-        "pid": os.getpid(),
-        "argv": list(sys.argv),
-    }
+__all__ = ["FrameRecord", "StoreWriter"]
 
 
 class StoreWriter:
@@ -123,10 +76,8 @@ class StoreWriter:
 
     Notes
     -----
-    :meth:`write_part` may run in threads, or in processes forked from the one holding the writer (they share
-    its lock); :meth:`commit` must run in the process that created the writer. Any other process or dask task
-    writes parts with :func:`~occdata.store.scratch.write_scratch_part`, and the writer adopts them
-    (:meth:`adopt_part`).
+    :meth:`publish`, :meth:`commit` and :meth:`commit_label_set` run in the process that created the writer;
+    parts are built anywhere (:class:`~occdata.store.parts.PartBuilder`).
     """
 
     def __init__(
@@ -143,11 +94,12 @@ class StoreWriter:
         self.dataset = dataset
         self.overwrite = bool(overwrite)
         self.durable = durable
-        self.specs = SpecTable(specs)
+        self._specs = tuple(specs)
+        SpecTable(self._specs)  # refuse what is not an ArraySpec now
         self._pid = os.getpid()
         if self.root.exists() and not self.root.is_dir():
             raise StoreError(f"cannot write a store at {self.root}: it is a file")
-        if self.root.is_dir() and not looks_like_store(self.root):
+        if self.root.is_dir() and not mf.looks_like_store(self.root):
             raise StoreError(
                 f"cannot write a store at {self.root}: the folder exists and is not a store (no "
                 "manifest.json, "
@@ -193,9 +145,7 @@ class StoreWriter:
         for p in self.parts_dir.iterdir():
             if p.is_dir():
                 self.cleaned += [f"{p.name}/{n}" for n in remove_leftovers(p)]
-                self.cleaned += [
-                    f"{p.name}/zarr/labels/{n}" for n in remove_leftovers(p / mf.ZARR_DIR / "labels")
-                ]
+                self.cleaned += [f"{p.name}/zarr/labels/{n}" for n in remove_leftovers(p / mf.ZARR_DIR / "labels")]
         remove_leftovers(self.gen_dir / "tables")
 
     def _check_open(self) -> None:
@@ -224,39 +174,58 @@ class StoreWriter:
         return mf.read_json(self.parts_dir / mf.check_part_name(part_name) / mf.PART_JSON, "part description")
 
     def skipped(self) -> list[dict]:
-        """Frames recorded as skipped in the published parts (``write_part(..., skipped=...)``)."""
+        """Frames recorded as skipped in the published parts (``PartBuilder.finish(skipped=...)``)."""
         out: list[dict] = []
         for name in self.parts():
             out += self.part_info(name).get("skipped", [])
-        return _dedupe(out)
+        return mf.merge_skipped(out)
+
+    def is_committed(self) -> bool:
+        """Whether this writer's generation is committed with exactly the parts it holds now (a finished
+        store: nothing to write, nothing to commit)."""
+        prev = self.committed
+        return prev is not None and sorted(p["name"] for p in prev["parts"]) == self.parts()
+
+    @property
+    def committed(self) -> dict | None:
+        """The committed manifest this writer continues (same generation), or None (a first conversion, or an
+        overwrite)."""
+        prev = self.previous
+        return prev if prev is not None and prev["generation"] == self.generation else None
 
     # ------------------------------------------------------------------ parts
+
+    def stage_part(
+        self,
+        part_name: str,
+        specs: Iterable[ArraySpec] = (),
+        label_sets: Mapping[str, LabelConfig] | None = None,
+    ) -> PartBuilder:
+        """A :class:`~occdata.store.parts.PartBuilder` of a frames part of this store, with the writer's specs
+        and ``specs`` over them (in this process; workers make their own with ``PartBuilder.frames``)."""
+        self._check_open()
+        self._refuse_published(part_name)
+        return PartBuilder.frames(
+            self.root,
+            part_name,
+            dataset=self.dataset,
+            specs=(*self._specs, *specs),
+            label_sets=label_sets,
+            durable=self.durable,
+        )
 
     def write_part(
         self,
         part_name: str,
-        frames: Sequence[FrameRecord],
+        frames: Iterable[FrameRecord],
         specs: Iterable[ArraySpec] = (),
         skipped: Iterable[Mapping] = (),
         label_sets: Mapping[str, LabelConfig] | None = None,
     ) -> dict:
-        """Write one part (staging folder, then atomic publish).
-
-        Parameters
-        ----------
-        part_name : the part's name, e.g. "train-0003" or a Waymo segment name (see
-            :func:`~occdata.store.manifest.check_part_name`). Parts are ordered by name in the store.
-        frames : FrameRecords, in the part's frame order. Each is a dict with
-            ``"frame"`` (frame-table row: column -> value; numpy arrays become flattened matrix columns),
-            ``"calibration"`` (calibration row, same rules), ``"objects"`` (dict of equal-length columns,
-            M rows, M may be 0; or a pyarrow Table; or None), and ``"arrays"`` (name -> numpy array; kinds and
-            dtypes from the specs). Every frame of a part must have the same columns and arrays.
-            A part may have no frames (all skipped): it is published so that a resumed run skips it.
-        specs : specs for this part only, over the writer's.
-        skipped : frames left out of the part, e.g. ``{"frame_id", "split", "reason"}``; recorded in part.json
-            and gathered into the manifest at commit.
-        label_sets : the configuration of each label set the frames hold; part.json records their keys
-            (``label_set_keys``) so that a resumed run can refuse parts made with another configuration.
+        """Build a frames part here and publish it: :meth:`stage_part`, every frame added
+        (:meth:`PartBuilder.add <occdata.store.parts.PartBuilder.add>` says what a FrameRecord holds; a
+        generator keeps one frame in memory), then :meth:`publish`. A part may have no frames (all skipped):
+        it is published so that a resumed run skips it.
 
         Returns
         -------
@@ -267,113 +236,132 @@ class StoreWriter:
         StoreError
             The part is published already, or a record does not fit (naming the part, frame and column).
         """
-        self._check_open()
-        self._refuse_published(part_name)
-        final = self.parts_dir / part_name
-        lookup = SpecTable([*self.specs._specs.values(), *specs]) if specs else self.specs
-        staging = self.parts_dir / staging_name(part_name)
-        staging.mkdir()
-        try:
-            keys = {name: config.key for name, config in (label_sets or {}).items()}
-            info = write_part_files(staging, part_name, frames, self.dataset, lookup, list(skipped), keys)
-            publish_dir(staging, final, durable=self.durable)
-        except BaseException:
-            remove_tree(staging)
-            raise
-        return info
+        return self.publish(build_part(self.stage_part(part_name, specs, label_sets), frames, skipped))
 
-    def adopt_part(self, scratch: ScratchPart, verify_checksums: bool = False) -> dict:
-        """Publish a part written by :func:`~occdata.store.scratch.write_scratch_part` (one atomic rename).
+    def publish(self, staged: StagedPart, verify_checksums: bool = False) -> dict:
+        """Publish a staged part, of frames or of a label set, with one atomic rename.
 
-        The part is checked first: its folder is a scratch folder of this store, ``part.json`` is there and
-        names this part, the current schema version and this writer's dataset, and the files on disk are
-        exactly those ``part.json`` lists, each of its listed size (and sha256, with ``verify_checksums``).
-        Then it is renamed into the writer's generation, where :meth:`has_part` sees it. A scratch part that
-        fails the checks is removed (it is of this store, and only the lock holder adopts).
+        The part is checked first: its folder is a staging folder of this store (a frames part: in the store's
+        folder; a label set: in the published part it belongs to), its description (``part.json`` or
+        ``label.json``) is there and names this part, the current schema version and this writer's dataset (or
+        the label set and its key), and the files on disk are exactly those it lists, each of its listed size
+        (and sha256, with ``verify_checksums``). A staged part that fails the checks is removed (it is of this
+        store, and only the lock holder publishes).
 
         Parameters
         ----------
-        scratch : what ``write_scratch_part`` returned (it may come from another process or machine).
-        verify_checksums : also hash every file against ``part.json`` (reads the whole part once).
+        staged : what :meth:`PartBuilder.finish <occdata.store.parts.PartBuilder.finish>` returned (it may come
+            from another process or machine).
+        verify_checksums : also hash every file against the description (reads the whole part once).
 
         Returns
         -------
-        The part's description (its part.json).
+        The part's description (its part.json or label.json).
 
         Raises
         ------
         StoreError
-            The folder is not a scratch folder of this store (it is left alone), is gone (a worker that does
-            not see the store's folder at the same path), or fails a check; the part is published already.
+            The folder is not a staging folder of this store (it is left alone), is gone (a worker that does
+            not see the store's folder at the same path), or fails a check; the part (or the part's label set)
+            is published already.
         """
         self._check_open()
-        from occdata.store.scratch import ScratchPart
-
-        if not isinstance(scratch, ScratchPart):
-            raise StoreError(
-                f"adopt_part() takes a ScratchPart (from write_scratch_part), got {type(scratch).__name__}"
-            )
-        name = mf.check_part_name(scratch.part)
-        src = Path(scratch.path)
-        where = f"the scratch part {name!r} at {src}"
+        if not isinstance(staged, StagedPart):
+            raise StoreError(f"publish() takes a StagedPart (from PartBuilder.finish), got {type(staged).__name__}")
+        name = mf.check_part_name(staged.part)
+        src = Path(staged.path)
+        if staged.kind == FRAMES:
+            where, home, prefix = f"the staged part {name!r} at {src}", self.root, SCRATCH_PREFIX
+            final = self.parts_dir / name
+        elif staged.kind == LABEL_SET:
+            mf.check_label_set_name(staged.label_set)
+            where = f"the staged label set {staged.label_set!r} of part {name!r} at {src}"
+            home, prefix = self.parts_dir / name, STAGING_PREFIX
+            final = home / mf.ZARR_DIR / "labels" / staged.label_set
+        else:
+            raise StoreError(f"publish(): unknown kind of part {staged.kind!r}")
         if (
             not src.is_absolute()
-            or os.path.realpath(src.parent) != os.path.realpath(self.root)
-            or not src.name.startswith(SCRATCH_PREFIX)
+            or os.path.realpath(src.parent) != os.path.realpath(home)
+            or not src.name.startswith(prefix)
         ):
-            raise StoreError(
-                f"{where} is not a scratch folder of {self.root}; write it with write_scratch_part({self.root}, ...)"
-            )
+            raise StoreError(f"{where} is not a staging folder of {home}; stage it with PartBuilder on {self.root}")
         try:
             if not src.is_dir():
                 raise StoreError(f"{where} is gone (does every worker see the store's folder at the same path?)")
-            info = self._check_scratch(src, name, where, verify_checksums)
-            self._refuse_published(name)
-            if self.durable and not scratch.durable:
+            info = self._check_staged(src, staged, where, verify_checksums)
+            if staged.kind == FRAMES:
+                self._refuse_published(name)
+            elif final.exists():
+                raise StoreError(f"label set {staged.label_set!r} of part {name!r} is published already")
+            if self.durable and not staged.durable:
                 fsync_tree(src)
-            publish_dir(src, self.parts_dir / name, durable=False)  # fsynced already: the rename only
+            publish_dir(src, final, durable=False)  # fsynced already: the rename only
         except BaseException:
             remove_tree(src)
             raise
         if self.durable:
-            fsync_dir(self.parts_dir)
+            fsync_dir(final.parent)
         return info
 
-    def _check_scratch(self, src: Path, name: str, where: str, verify_checksums: bool) -> dict:
-        if not (src / mf.PART_JSON).is_file():
-            raise StoreError(f"{where} has no {mf.PART_JSON}: it was not written completely")
-        info = mf.read_json(src / mf.PART_JSON, "part description")
-        for key, want in (("part", name), ("schema_version", mf.SCHEMA_VERSION), ("dataset", self.dataset)):
+    def _check_staged(self, src: Path, staged: StagedPart, where: str, verify_checksums: bool) -> dict:
+        desc = staged.description
+        if not (src / desc).is_file():
+            raise StoreError(f"{where} has no {desc}: it was not written completely")
+        info = mf.read_json(src / desc, "part description" if staged.kind == FRAMES else "label set description")
+        if staged.kind == FRAMES:
+            wanted = (("part", staged.part), ("schema_version", mf.SCHEMA_VERSION), ("dataset", self.dataset))
+        else:
+            wanted = (("label_set", staged.label_set), ("key", staged.key))
+        for key, want in wanted:
             if info.get(key) != want:
-                raise StoreError(f"{where}: its {mf.PART_JSON} says {key} {info.get(key)!r}, expected {want!r}")
+                raise StoreError(f"{where}: its {desc} says {key} {info.get(key)!r}, expected {want!r}")
         listed = info.get("files")
         if not isinstance(listed, dict):
-            raise StoreError(f"{where}: its {mf.PART_JSON} lists no files")
+            raise StoreError(f"{where}: its {desc} lists no files")
         on_disk = {}
         for dirpath, _dirnames, filenames in os.walk(src):
             for f in filenames:
                 p = Path(dirpath) / f
                 on_disk[p.relative_to(src).as_posix()] = p
-        on_disk.pop(mf.PART_JSON)
+        on_disk.pop(desc)
         missing = sorted(set(listed) - set(on_disk))
         unlisted = sorted(set(on_disk) - set(listed))
         if missing or unlisted:
             raise StoreError(
-                f"{where}: files listed in {mf.PART_JSON} are missing ({', '.join(missing[:3]) or 'none'}) or "
+                f"{where}: files listed in {desc} are missing ({', '.join(missing[:3]) or 'none'}) or "
                 f"files are not listed ({', '.join(unlisted[:3]) or 'none'})"
             )
         for rel, d in sorted(listed.items()):
             size = on_disk[rel].stat().st_size
             if size != d.get("bytes"):
-                raise StoreError(f"{where}: {rel} has {size} bytes, {mf.PART_JSON} says {d.get('bytes')}")
+                raise StoreError(f"{where}: {rel} has {size} bytes, {desc} says {d.get('bytes')}")
             if verify_checksums and sha256_file(on_disk[rel]) != d.get("sha256"):
-                raise StoreError(f"{where}: {rel} does not match its sha256 in {mf.PART_JSON}")
+                raise StoreError(f"{where}: {rel} does not match its sha256 in {desc}")
         return info
 
-    def remove_scratch(self) -> list[str]:
-        """Remove every scratch part of this store nobody adopted (a run's end, or its failure).
+    def label_set_done(self, part_name: str, name: str, key: str) -> bool:
+        """Whether published part ``part_name`` holds label set ``name`` made with configuration ``key``
+        (an interrupted run published it, or an earlier commit holds it). A folder of that name made with
+        another configuration, which no manifest names, is removed (a run with other options left it)."""
+        self._check_open()
+        final = self.part_path(part_name) / mf.ZARR_DIR / "labels" / mf.check_label_set_name(name)
+        if not final.exists():
+            return False
+        lj_path = final / mf.LABEL_JSON
+        lj = mf.read_json(lj_path, "label set description") if lj_path.is_file() else {}
+        if lj.get("key") == key:
+            return True
+        committed = (self.committed or {}).get("label_sets", {})
+        if name in committed:
+            raise StoreError(f"{final}: label set {name!r} is committed with another configuration")
+        remove_tree(final)
+        return False
 
-        Only the lock holder may: the scratch folders are of tasks it started. Returns the names removed.
+    def remove_staged(self) -> list[str]:
+        """Remove every staged part of this store nobody published (a run's end, or its failure).
+
+        Only the lock holder may: the staging folders are of tasks it started. Returns the names removed.
         """
         self._check_open()
         removed = []
@@ -381,6 +369,8 @@ class StoreWriter:
             if p.name.startswith(SCRATCH_PREFIX):
                 remove_tree(p)
                 removed.append(p.name)
+        for part in self.parts():
+            removed += [f"{part}/{n}" for n in remove_leftovers(self.parts_dir / part)]
         return removed
 
     # ------------------------------------------------------------------ commit
@@ -413,9 +403,7 @@ class StoreWriter:
             No label set configuration for arrays of a set, a set missing from a part, a set whose
             configuration differs from the one it was made with, parts whose arrays disagree.
         """
-        self._check_open()
-        if os.getpid() != self._pid:
-            raise StoreError("commit() must run in the process that created the StoreWriter")
+        self._check_committer("commit")
         label_sets = dict(label_sets)
         for name, cfg in label_sets.items():
             if not isinstance(cfg, LabelConfig):
@@ -429,101 +417,83 @@ class StoreWriter:
         if not names:
             raise StoreError(f"nothing to commit in {self.root}: no part was written")
         infos = [self.part_info(n) for n in names]
-        previous = (
-            self.previous if (self.previous and self.previous["generation"] == self.generation) else None
-        )
+        previous = self.committed
 
         # parts, frame ranges --------------------------------------------------------------------
         parts, start = [], 0
         for name, info in zip(names, infos, strict=True):
             if info.get("dataset", self.dataset) != self.dataset:
-                raise StoreError(
-                    f"part {name!r} was written for dataset {info.get('dataset')!r}, not {self.dataset!r}"
-                )
+                raise StoreError(f"part {name!r} was written for dataset {info.get('dataset')!r}, not {self.dataset!r}")
             parts.append(
                 {
                     "name": name,
                     "path": f"{self.generation}/parts/{name}",
                     "frame_start": start,
                     "n_frames": info["n_frames"],
-                    "files": {**info["files"], mf.PART_JSON: _digest(self.parts_dir / name / mf.PART_JSON)},
+                    "files": {**info["files"], mf.PART_JSON: mf.file_digest(self.parts_dir / name / mf.PART_JSON)},
                 }
             )
             start += info["n_frames"]
-        n_frames = start
-
-        # arrays ---------------------------------------------------------------------------------
-        data_arrays = _gather_arrays(names, infos)
-        label_manifest = self._label_sets(label_sets, names, infos, parts, previous)
+        nonempty = {n: info for n, info in zip(names, infos, strict=True) if info["n_frames"]}
+        data_arrays = _gather_arrays(nonempty)
+        label_manifest = self._label_sets(label_sets, nonempty, parts, previous)
 
         # tables ---------------------------------------------------------------------------------
         commit_no = int(self.previous["commit"]) + 1 if self.previous else 1
-        tables_rel = f"{self.generation}/tables/{commit_no:06d}"
-        tables_dir = self.root / tables_rel
-        staging = self.gen_dir / "tables" / staging_name(f"{commit_no:06d}")
-        staging.mkdir(parents=True)
-        table_info = {}
-        try:
-            for tname, fname in mf.TABLE_FILES.items():
-                t = self._concat_table(tname, parts)
-                write_table(t, staging / fname)
-                table_info[tname] = {
-                    "path": f"{tables_rel}/{fname}",
-                    "rows": t.num_rows,
-                    "columns": column_types(t),
-                    "sha256": sha256_file(staging / fname),
-                    "bytes": (staging / fname).stat().st_size,
-                }
-                if tname == "frames":
-                    splits = _value_counts(t, "split")
-            if tables_dir.exists():
-                remove_tree(tables_dir)  # an earlier attempt of this commit that never reached the manifest
-            publish_dir(staging, tables_dir, durable=self.durable)
-        except BaseException:
-            remove_tree(staging)
-            raise
-
-        all_skipped = _dedupe(
+        tables, splits = self._write_tables(commit_no, parts)
+        all_skipped = mf.merge_skipped(
             [
                 *(previous or {}).get("skipped", []),
                 *(s for info in infos for s in info.get("skipped", [])),
                 *(dict(s) for s in skipped),
             ]
         )
-        created = (previous or {}).get("created") or creation_info()
-        manifest = {
-            "format": mf.FORMAT,
-            "schema_version": mf.SCHEMA_VERSION,
-            "dataset": self.dataset,
-            "created": created,
-            "committed": creation_info(),
-            "commit": commit_no,
-            "generation": self.generation,
-            "n_frames": n_frames,
-            "splits": splits,
-            "counts": {
-                "frames": n_frames,
-                "objects": table_info["objects"]["rows"],
-                "parts": len(parts),
-                "skipped": len(all_skipped),
-            },
-            "tables": table_info,
-            "arrays": data_arrays,
-            "label_sets": label_manifest,
-            "default_label_set": default_label_set,
-            "parts": parts,
-            "skipped": all_skipped,
-            "extra": dict(extra or {}),
-            "revision": 0,
-        }
+        manifest = mf.with_parts(
+            previous,
+            dataset=self.dataset,
+            generation=self.generation,
+            commit=commit_no,
+            parts=parts,
+            tables=tables,
+            splits=splits,
+            arrays=data_arrays,
+            label_sets=label_manifest,
+            default_label_set=default_label_set,
+            skipped=all_skipped,
+            extra=extra,
+        )
         mf.write_manifest(self.root, manifest, durable=self.durable)
         old = self.previous
         self.previous = manifest
         self._after_commit(old, manifest)
         return manifest
 
+    def commit_label_set(self, name: str, config: LabelConfig) -> dict:
+        """Add label set ``name``, published in every non-empty part of the committed store, to its manifest
+        (a new revision of the same commit: the tables stay); return the new manifest.
+
+        Raises
+        ------
+        StoreError
+            Nothing committed to add it to; a part without the set, or with one of another configuration or
+            other arrays.
+        """
+        self._check_committer("commit_label_set")
+        current = self.committed
+        if current is None:
+            raise StoreError(f"{self.root}: no committed store to add label set {name!r} to")
+        new = mf.with_label_set(current, self.root, mf.check_label_set_name(name), config.to_dict(), config.key)
+        mf.write_manifest(self.root, new, durable=self.durable)
+        self.previous = new
+        return new
+
+    def _check_committer(self, what: str) -> None:
+        self._check_open()
+        if os.getpid() != self._pid:
+            raise StoreError(f"{what}() must run in the process that created the StoreWriter")
+
     def _label_sets(
-        self, label_sets: dict, names: list[str], infos: list[dict], parts: list[dict], previous: dict | None
+        self, label_sets: dict, nonempty: dict[str, dict], parts: list[dict], previous: dict | None
     ) -> dict:
         """The manifest's label sets: the given ones, plus the previous commit's that every part holds."""
         prev_sets = (previous or {}).get("label_sets", {})
@@ -537,21 +507,18 @@ class StoreWriter:
         held: dict[str, dict[str, dict]] = {}
         with_part: set[str] = set()
         added: dict[tuple[str, str], dict] = {}
-        nonempty = [n for n, info in zip(names, infos, strict=True) if info["n_frames"]]
-        for name, info in zip(names, infos, strict=True):
-            if not info["n_frames"]:
-                continue
+        for name, info in nonempty.items():
             for a, d in info["arrays"].items():
                 lab = label_array_name(a)
                 if lab is not None:
-                    held.setdefault(lab[0], {}).setdefault(name, {})[lab[1]] = _comparable(d)
+                    held.setdefault(lab[0], {}).setdefault(name, {})[lab[1]] = mf.comparable_array(d)
                     with_part.add(lab[0])
             labels_dir = self.parts_dir / name / mf.ZARR_DIR / "labels"
             for d in sorted(labels_dir.iterdir()) if labels_dir.is_dir() else []:
                 if (d / mf.LABEL_JSON).is_file():
                     lj = mf.read_json(d / mf.LABEL_JSON, "label set description")
                     added[(d.name, name)] = lj
-                    held.setdefault(d.name, {})[name] = {x: _comparable(v) for x, v in lj["arrays"].items()}
+                    held.setdefault(d.name, {})[name] = {x: mf.comparable_array(v) for x, v in lj["arrays"].items()}
         wanted = dict(label_sets)
         for name, cfg in prev_sets.items():
             if name not in wanted and len(held.get(name, {})) == len(nonempty):
@@ -567,20 +534,12 @@ class StoreWriter:
             by_part = held.get(name, {})
             missing = [n for n in nonempty if n not in by_part]
             if missing or not by_part:
-                shown = (
-                    ", ".join(missing[:5]) + (" ..." if len(missing) > 5 else "") if missing else "every part"
-                )
+                shown = ", ".join(missing[:5]) + (" ..." if len(missing) > 5 else "") if missing else "every part"
                 raise StoreError(
                     f"label set {name!r} is missing from part(s) {shown}; write it with the parts, "
-                    "or add it with Store.add_label_set after committing"
+                    "or add it with occdata.pipeline.add_label_set after committing"
                 )
-            first = nonempty[0]
-            for n in nonempty:
-                if by_part[n] != by_part[first]:
-                    raise StoreError(
-                        f"label set {name!r} has arrays {by_part[n]} in part {n!r} but "
-                        f"{by_part[first]} in part {first!r}"
-                    )
+            arrays = mf.same_in_every_part(f"label set {name!r}", {n: by_part[n] for n in nonempty})
             for part in parts:
                 lj = added.get((name, part["name"]))
                 if lj is None:
@@ -591,12 +550,38 @@ class StoreWriter:
                         f"{lj.get('key')}, not {cfg.key}"
                     )
                 rel = f"{mf.ZARR_DIR}/labels/{name}/"
-                part["files"].update({rel + k: v for k, v in lj["files"].items()})
-                part["files"][rel + mf.LABEL_JSON] = _digest(
-                    self.parts_dir / part["name"] / rel / mf.LABEL_JSON
-                )
-            out[name] = {"config": cfg.to_dict(), "key": cfg.key, "arrays": by_part[first]}
+                part["files"].update(mf.label_set_files(self.parts_dir / part["name"] / rel, lj, rel))
+            out[name] = mf.label_set_entry(cfg.to_dict(), cfg.key, arrays)
         return out
+
+    def _write_tables(self, commit_no: int, parts: list[dict]) -> tuple[dict, dict]:
+        """Write the commit's tables (staged, then one rename); return their manifest entries and the frames
+        per split."""
+        tables_rel = f"{self.generation}/tables/{commit_no:06d}"
+        tables_dir = self.root / tables_rel
+        staging = self.gen_dir / "tables" / staging_name(f"{commit_no:06d}")
+        staging.mkdir(parents=True)
+        table_info, splits = {}, {}
+        try:
+            for tname, fname in mf.TABLE_FILES.items():
+                t = self._concat_table(tname, parts)
+                write_table(t, staging / fname)
+                table_info[tname] = {
+                    "path": f"{tables_rel}/{fname}",
+                    "rows": t.num_rows,
+                    "columns": column_types(t),
+                    "sha256": sha256_file(staging / fname),
+                    "bytes": (staging / fname).stat().st_size,
+                }
+                if tname == "frames":
+                    splits = value_counts(t, "split")
+            if tables_dir.exists():
+                remove_tree(tables_dir)  # an earlier attempt of this commit that never reached the manifest
+            publish_dir(staging, tables_dir, durable=self.durable)
+        except BaseException:
+            remove_tree(staging)
+            raise
+        return table_info, splits
 
     def _concat_table(self, tname: str, parts: list[dict]) -> pa.Table:
         pieces = []
@@ -655,195 +640,21 @@ class StoreWriter:
             pass
 
 
-class PartFiles:
-    """Every file of one part, written frame by frame into a new, empty folder; ``part.json`` last.
-
-    What :meth:`StoreWriter.write_part` and :class:`~occdata.store.scratch.ScratchPartWriter` share: each
-    record is checked against the specs of ``lookup`` and its arrays are encoded into the part's shard files
-    when it is added (:class:`~occdata.store.arrays.ArrayStreams`), so memory holds one frame, not the part
-    (a Waymo segment of 199 frames is ~1.7 GB decoded); :meth:`finish` checks the tables against the schema of
-    ``dataset``, writes them, the arrays' metadata and ``part.json`` (the part's description with the digest of
-    every other file). Nothing is fsynced (the caller publishes the folder); on an error the caller removes
-    the folder (:meth:`abort` closes the files first).
-    """
-
-    def __init__(self, staging: Path, part_name: str, dataset: str, lookup: SpecTable):
-        self.staging, self.part_name, self.dataset, self.lookup = staging, part_name, dataset, lookup
-        self.where = f"part {part_name!r}"
-        self.frame_rows: list[Mapping] = []
-        self.calib_rows: list[dict] = []
-        self.object_tables: list[pa.Table] = []
-        self.frame_ids: list[str] = []
-        self.group = open_group(staging / mf.ZARR_DIR, mode="w")
-        self.group.attrs["occdata"] = {"part": part_name, "schema_version": mf.SCHEMA_VERSION}
-        self.group.require_group("labels")
-        self.arrays = ArrayStreams(self.group, lambda name: lookup(name, self.where), self.where)
-        self._finished = False
-
-    def add(self, rec: FrameRecord) -> None:
-        """Check one record and write its arrays; keep its table rows for :meth:`finish`.
-
-        Raises
-        ------
-        StoreError
-            The record does not fit the part: nothing of it is kept, and the next record may follow. Any
-            other error while its arrays are written leaves the part broken: later calls raise, and the caller
-            removes the folder.
-        """
-        if self._finished:
-            raise StoreError(f"{self.where}: the part is finished already")
-        k, where = len(self.frame_ids), self.where
-        if not isinstance(rec, Mapping) or not {"frame", "arrays"} <= set(rec) or set(rec) - _RECORD_KEYS:
-            got = sorted(rec) if isinstance(rec, Mapping) else type(rec).__name__
-            raise StoreError(
-                f"{where}, frame {k}: a FrameRecord is a dict with keys frame, calibration, "
-                f"objects, arrays; got {got}"
-            )
-        fid = str(rec["frame"].get("frame_id", ""))
-        at = f"{where}, frame {k} ({fid})"
-        checked = self.arrays.check(rec["arrays"], at)
-        t = table_from_columns(rec.get("objects"), at)
-        if "frame_id" not in t.column_names:
-            t = t.append_column("frame_id", pa.array([fid] * t.num_rows, type=pa.string()))
-        calib = dict(rec.get("calibration") or {})
-        calib.setdefault("frame_id", fid)
-        self.arrays.add(checked)
-        self.frame_rows.append(rec["frame"])
-        self.calib_rows.append(calib)
-        self.object_tables.append(t)
-        self.frame_ids.append(fid)
-
-    def finish(self, skipped: Iterable[Mapping] = (), label_set_keys: Mapping[str, str] | None = None) -> dict:
-        """Write the tables, the arrays' metadata and ``part.json``; return the part's description (once)."""
-        if self._finished:
-            raise StoreError(f"{self.where}: the part is finished already")
-        self._finished = True
-        n, where, part_name = len(self.frame_ids), self.where, self.part_name
-
-        def book(rows: int, index) -> dict:
-            return {
-                "part": pa.array([part_name] * rows, type=pa.string()),
-                "index_in_part": pa.array(np.asarray(index, dtype=np.int32)),
-            }
-
-        frames_t = with_columns_first(table_from_rows(self.frame_rows, where), book(n, np.arange(n)))
-        calib_t = pa.table({})
-        if n:
-            calib_t = with_columns_first(table_from_rows(self.calib_rows, where), book(n, np.arange(n)))
-        objects = [
-            with_columns_first(t, book(t.num_rows, np.full(t.num_rows, k))) for k, t in enumerate(self.object_tables)
-        ]
-        objects_t = concat(objects, where) if objects else pa.table({})
-        tables = {}
-        for name, t in (("frames", frames_t), ("calibration", calib_t), ("objects", objects_t)):
-            if n:
-                t = conform_table(t, name, self.dataset, where)
-                check_table(t, name, self.dataset, where, skip=_PART_TABLE_SKIP)
-            tables[name] = t
-            write_table(t, self.staging / mf.TABLE_FILES[name])
-        descs = self.arrays.finish()
-        check_arrays(descs, where)
-        info = {
-            "schema_version": mf.SCHEMA_VERSION,
-            "part": part_name,
-            "dataset": self.dataset,
-            "n_frames": n,
-            "frame_ids": list(self.frame_ids),
-            "splits": _value_counts(tables["frames"], "split") if n else {},
-            "counts": {"frames": n, "objects": tables["objects"].num_rows},
-            "arrays": descs,
-            "label_sets": sorted({lab[0] for a in descs if (lab := label_array_name(a))}),
-            "label_set_keys": dict(label_set_keys or {}),
-            "skipped": _dedupe([dict(s) for s in skipped]),
-            "created": creation_info(),
-        }
-        info["files"] = file_digests(self.staging)
-        atomic_write_json(self.staging / mf.PART_JSON, info, durable=False)  # publish_dir fsyncs the folder
-        return info
-
-    def abort(self) -> None:
-        """Close the shard files (the caller removes the folder)."""
-        self.arrays.abort()
-
-
-def write_part_files(
-    staging: Path,
-    part_name: str,
-    frames: Iterable[FrameRecord],
-    dataset: str,
-    lookup: SpecTable,
-    skipped: Iterable[Mapping] = (),
-    label_set_keys: Mapping[str, str] | None = None,
-) -> dict:
-    """Write every file of one part into the (new, empty) folder ``staging`` through :class:`PartFiles`,
-    consuming ``frames`` one at a time (a generator keeps one frame in memory); return the part's
-    description."""
-    files = PartFiles(staging, part_name, dataset, lookup)
-    try:
-        for rec in frames:
-            files.add(rec)
-        return files.finish(skipped, label_set_keys)
-    except BaseException:
-        files.abort()
-        raise
-
-
-def looks_like_store(root: Path) -> bool:
-    """Empty, holding only hidden entries (a lock, leftovers), a manifest, or a generation folder."""
-    entries = [p.name for p in root.iterdir()]
-    if all(n.startswith(".") for n in entries):
-        return True
-    return mf.MANIFEST_NAME in entries or any(mf.generation_number(n) is not None for n in entries)
-
-
-def _digest(path: Path) -> dict:
-    return {"sha256": sha256_file(path), "bytes": path.stat().st_size}
-
-
-def _value_counts(table: pa.Table, column: str) -> dict[str, int]:
-    if column not in table.column_names or table.num_rows == 0:
-        return {}
-    counts = pc.value_counts(table.column(column).combine_chunks())
-    return dict(sorted((str(v["values"]), int(v["counts"])) for v in counts.to_pylist()))
-
-
-def _dedupe(items: Iterable[Mapping]) -> list[dict]:
-    import json
-
-    seen, out = set(), []
-    for s in items:
-        key = json.dumps(s, sort_keys=True, default=str)
-        if key not in seen:
-            seen.add(key)
-            out.append(dict(s))
-    return out
-
-
-def _gather_arrays(names: list[str], infos: list[dict]) -> dict:
+def _gather_arrays(nonempty: Mapping[str, dict]) -> dict:
     """Check that every non-empty part has the same (non-label) arrays; return their descriptions."""
     reference: dict | None = None
     ref_name = ""
-    for name, info in zip(names, infos, strict=True):
-        if not info["n_frames"]:
-            continue
-        desc = {a: _comparable(d) for a, d in info["arrays"].items() if label_array_name(a) is None}
+    for name, info in nonempty.items():
+        desc = {a: mf.comparable_array(d) for a, d in info["arrays"].items() if label_array_name(a) is None}
         if reference is None:
             reference, ref_name = desc, name
             continue
         if set(desc) != set(reference):
             raise StoreError(
-                f"part {name!r} has arrays {sorted(desc)}, part {ref_name!r} has {sorted(reference)}; every "
-                "part "
+                f"part {name!r} has arrays {sorted(desc)}, part {ref_name!r} has {sorted(reference)}; every part "
                 "of a store has the same arrays"
             )
         for a in desc:
             if desc[a] != reference[a]:
-                raise StoreError(
-                    f"array {a!r} is {desc[a]} in part {name!r} but {reference[a]} in part {ref_name!r}"
-                )
+                raise StoreError(f"array {a!r} is {desc[a]} in part {name!r} but {reference[a]} in part {ref_name!r}")
     return reference or {}
-
-
-def _comparable(desc: dict) -> dict:
-    """What must agree between the parts for an array: kind, dtype, shape (as in the spec) and fill."""
-    return {k: desc[k] for k in ("kind", "dtype", "inner_shape", "fill_value")}

@@ -60,9 +60,10 @@ from occdata.geometry.camera import (
     flip_intrinsics,
 )
 from occdata.geometry.rigid import MIRROR_Y, check_transform
-from occdata.labels.config import LabelConfig, make_image_labels, ray_origins
+from occdata.labels.config import LabelConfig
 from occdata.labels.depth_index import frustum_occupancy
-from occdata.labels.voxel_occupancy import voxel_occupancy
+from occdata.labels.make import make_image_labels, ray_origins
+from occdata.labels.voxel_labels import voxel_occupancy
 
 Sample = dict[str, Any]
 

@@ -1,11 +1,12 @@
-"""Running a converter's independent tasks: in this process, in worker processes, or on dask.distributed.
+"""Running independent tasks: in this process, in worker processes, or on dask.distributed.
 
-The one runner of the converters (KITTI parts, Waymo segments) and of ``occdata labels`` (label-set parts). A
-task is a picklable module-level function called as ``fn(*job, progress=callback)``; ``progress(n)`` says that
-n more items (frames) are done, and the task returns a SMALL picklable summary: what it makes goes to the file
-system (a part written with :func:`occdata.store.scratch.write_scratch_part`), not back through a pipe.
+The one runner of the conversion loop (:mod:`occdata.pipeline.loop`: KITTI parts, Waymo segments, label-set
+parts of ``occdata labels``). A task is a picklable module-level function called as
+``fn(*job, progress=callback)``; ``progress(n)`` says that n more items (frames) are done, and the task
+returns a SMALL picklable summary: what it makes goes to the file system (a part staged with
+:class:`occdata.store.parts.PartBuilder`), not back through a pipe.
 :func:`run_tasks` runs the tasks and yields ``(job index, summary)`` to the process holding the store's
-writer, which adopts the parts; meanwhile it moves the caller's progress bar:
+writer, which publishes the parts; meanwhile it moves the caller's progress bar:
 
 * serial (``workers <= 1``, or a single job): each task runs here, the bar moves per item;
 * worker processes (``workers > 1``): a pool of ``workers`` processes started by ``forkserver`` (``spawn``
@@ -20,7 +21,7 @@ writer, which adopts the parts; meanwhile it moves the caller's progress bar:
 * dask (``dask=`` a scheduler address, or ``"local"`` for a LocalCluster of ``workers`` workers): one dask
   task per job; the bar moves when a task ends, by ``count(summary)`` items. A task whose worker dies is
   run again on another worker by the scheduler (a worker death is not a task error; the killed attempt's
-  scratch output is a leftover the caller removes); a task that has killed ``allowed-failures`` workers
+  staged output is a leftover the caller removes); a task that has killed ``allowed-failures`` workers
   (dask's setting, 3 by default) is reported as an :class:`OccDataError` naming the task.
 
 ``ordered=True`` yields the summaries in job order (a summary that arrives early waits for those before it),
@@ -67,7 +68,7 @@ def _die_with_the_caller(alive) -> None:
             alive.recv_bytes()
         except (EOFError, OSError):
             pass
-        os._exit(1)  # the running task's scratch output is a leftover the next writer removes
+        os._exit(1)  # the running task's staged output is a leftover the next writer removes
 
     threading.Thread(target=watch, name="occdata-caller-watch", daemon=True).start()
 
@@ -192,8 +193,8 @@ def _run_processes(fn: Callable, jobs: list[tuple], workers: int, bar, ordered: 
                 nxt += 1
         drain()
     finally:
-        # tasks not started are cancelled; the running ones are waited for (their scratch output is then
-        # complete or removed by the task itself, and the caller removes what nobody adopted)
+        # tasks not started are cancelled; the running ones are waited for (their staged output is then
+        # complete or removed by the task itself, and the caller removes what nobody published)
         pool.shutdown(wait=True, cancel_futures=True)
         q.close()
         alive_w.close()

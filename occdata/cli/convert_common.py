@@ -1,0 +1,36 @@
+"""What ``occdata convert kitti`` and ``occdata convert waymo`` share: the common options and the report."""
+
+from __future__ import annotations
+
+import argparse
+
+from occdata.cli.info import summarize_skipped
+from occdata.cli.label_options import add_label_options
+
+
+def add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--workers", type=int, default=1, metavar="N", help="processes converting in parallel (default 1)")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing store (the old one stays readable until the new one is committed)",
+    )
+    p.add_argument(
+        "--skip-bad",
+        action="store_true",
+        help="convert the rest when a frame is unreadable; the manifest records what was skipped and why",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_label_options(p)
+
+
+def print_report(store: str, report, seconds: float) -> None:
+    """One line of what a conversion did, then the skipped frames counted by reason (:func:`summarize_skipped`)."""
+    rate = report.frames_written / seconds if seconds > 0 else 0.0
+    print(
+        f"{store}: {report.frames_written} frames written in {report.parts_written} parts "
+        f"({rate:.1f} frames/s), {report.parts_reused} parts already done, {len(report.skipped)} skipped"
+    )
+    summary = summarize_skipped(report.skipped)
+    if summary:
+        print(f"skipped {summary[0]}", *summary[1:], sep="\n")

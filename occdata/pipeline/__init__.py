@@ -1,0 +1,6 @@
+"""Making a store's content: the task runner, the conversion loop, and label sets added to a store.
+
+:mod:`.tasks` runs independent tasks (here, in worker processes, on dask); :mod:`.loop` is the one
+conversion loop the KITTI and Waymo converters and ``occdata labels`` share (plan, make a part, skip or fail,
+publish, progress, commit); :mod:`.label_sets` adds a label set to a committed store.
+"""
