@@ -24,3 +24,12 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"needs the real sample data of ../shared/data beside the checkout (not at {SHARED_DATA})")
     return SHARED_DATA
+
+
+@pytest.fixture()
+def store_root(tmp_path) -> Path:
+    """A committed 8-frame KITTI-shaped store (tests/store_records.py): train-0000 of frames 0-4, val-0000 of
+    frames 5-7, label set "default"."""
+    from store_records import build_store
+
+    return build_store(tmp_path)

@@ -4,7 +4,7 @@ The test starts a ``LocalCluster`` of 2 worker processes (1 thread each, under n
 ``occdata convert waymo ROOT STORE --dask ADDRESS`` (the CLI's ``main``, in this process) on 4 simulated v1
 segments of 2 frames (one part each). The first attempt of one segment is held, on whichever worker runs it,
 right after it has written its whole scratch part and before the task returns: the worker's
-``occdata.store.writer.PartFiles.finish`` is wrapped (through ``client.run``) to create a marker file with
+``occdata.store.parts.PartBuilder.finish`` is wrapped (through ``client.run``) to create a marker file with
 its pid and wait. The test SIGKILLs that worker process as soon as the marker appears, so the kill lands
 mid-task, with a complete part on disk that nobody may adopt. Dask reschedules the task (a worker death is
 not a task error) on the other worker or on the one its nanny restarts.
@@ -30,11 +30,11 @@ from pathlib import Path
 import dask
 import distributed
 import pytest
-import waymo_sim as ws
 from store_hash import diff_digests, store_digests
 
 from occdata.cli.main import main
 from occdata.store.verify import verify_store
+from occdata.synth import waymo as ws
 
 SEGMENTS = 4
 FRAMES_PER_SEGMENT = 2
@@ -72,11 +72,11 @@ def reference(waymo_root, tmp_path_factory) -> dict:
 
 
 def _hold_first_attempt(part: str, marker: str, hold_s: float) -> int:
-    """Run in each dask worker (client.run): wrap PartFiles.finish so that the first attempt at ``part``, in
+    """Run in each dask worker (client.run): wrap PartBuilder.finish so that the first attempt at ``part``, in
     whichever worker, writes its files, then records its pid in ``marker`` and waits ``hold_s``."""
-    from occdata.store.writer import PartFiles
+    from occdata.store.parts import PartBuilder
 
-    real = getattr(PartFiles.finish, "__wrapped__", PartFiles.finish)
+    real = getattr(PartBuilder.finish, "__wrapped__", PartBuilder.finish)
 
     def finish(self, *args, **kwargs):
         info = real(self, *args, **kwargs)
@@ -85,13 +85,13 @@ def _hold_first_attempt(part: str, marker: str, hold_s: float) -> int:
                 fd = os.open(marker, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
             except FileExistsError:  # a later attempt: not held
                 return info
-            os.write(fd, json.dumps({"pid": os.getpid(), "scratch": os.fspath(self.staging)}).encode())
+            os.write(fd, json.dumps({"pid": os.getpid(), "scratch": os.fspath(self.folder)}).encode())
             os.close(fd)
             time.sleep(hold_s)
         return info
 
     finish.__wrapped__ = real
-    PartFiles.finish = finish
+    PartBuilder.finish = finish
     return os.getpid()
 
 
