@@ -427,7 +427,7 @@ def collate(samples: list[dict]) -> dict:
                 dest[b, : len(v)] = v
         else:
             # one single-threaded copy through numpy: torch.stack splits large copies over its intra-op
-            # threads, 2-3x slower in a loader that already keeps every core busy (benchmarks/loader.py)
+            # threads, slower in a loader that already keeps every core busy (benchmarks/README.md, loader.py)
             np.stack([s[key].numpy() for s in samples], out=dest.numpy(), casting="no")
         batch[key] = dest
     return batch
@@ -458,12 +458,12 @@ def _allocate(plan: dict[str, tuple[tuple[int, ...], torch.dtype]]) -> dict[str,
     fields, counts, masks, matrices).
 
     A worker sends every tensor storage to the main process as a shared-memory file of its own, its file
-    descriptor handed over by a connection of its own (~1 ms of the main process's CPU each): a batch of ~25
-    storages cost it 6 ms a sample, more than decoding the image; two cost ~1.3 ms (benchmarks/loader.py: 2
-    workers 60 -> 103 samples/s). Two blocks, not one, so that holding a small field (labels kept for
-    evaluation, say) does not hold the batch's images. As torch's own collate does, the batch is written
-    straight into shared memory: sending it copies nothing. A field is a view: ``resize_`` on it would write
-    into its neighbours (torch does not reallocate a shared storage); ``.clone()`` it first to grow it.
+    descriptor handed over by a connection of its own, each costing the main process CPU time: a batch of ~25
+    storages cost it more than decoding the image, two far less (benchmarks/README.md, loader.py). Two
+    blocks, not one, so that holding a small field (labels kept for evaluation, say) does not hold the batch's
+    images. As torch's own collate does, the batch is written straight into shared memory: sending it copies
+    nothing. A field is a view: ``resize_`` on it would write into its neighbours (torch does not reallocate a
+    shared storage); ``.clone()`` it first to grow it.
     """
     if torch.utils.data.get_worker_info() is None:
         return {k: torch.empty(shape, dtype=dtype) for k, (shape, dtype) in plan.items()}
@@ -477,8 +477,9 @@ def _allocate(plan: dict[str, tuple[tuple[int, ...], torch.dtype]]) -> dict[str,
         for k in keys:
             offsets[k] = total
             total += -(-sizes[k] // 64) * 64  # 64-byte aligned: every dtype's view
-        block = torch.empty(0, dtype=torch.uint8)
-        block.set_(torch.UntypedStorage._new_shared(max(total, 1)), 0, (max(total, 1),))
+        # a new block moved to shared memory by share_memory_() (which copies its unwritten bytes there once);
+        # the batch is written into it, and the main process maps the same pages: sending it copies nothing
+        block = torch.empty(max(total, 1), dtype=torch.uint8).share_memory_()
         for k in keys:
             shape, dtype = plan[k]
             out[k] = block[offsets[k] : offsets[k] + sizes[k]].view(dtype).view(shape)

@@ -486,7 +486,7 @@ def read_image(path: str | Path) -> np.ndarray:
         raise InputError(path, f"cannot be decoded as an image: {str(e).strip().splitlines()[-1]}") from None
     if image is None or image.ndim != 3 or image.shape[2] != 3 or image.size == 0:
         raise InputError(path, "cannot be decoded as an image: corrupt, or not an image file")
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)  # the same bytes as image[:, :, ::-1], ~10x faster
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)  # the same bytes as image[:, :, ::-1], faster (benchmarks/README.md)
 
 
 def read_image_size(path: str | Path) -> tuple[int, int]:

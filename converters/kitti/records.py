@@ -50,7 +50,7 @@ def keep_points(points_frame: np.ndarray, origin_frame: np.ndarray) -> np.ndarra
     start at x = 2 m) and everything the camera sees, so any such label set can be made again from the store.
     """
     p = points_frame
-    # column by column: np.all(..., axis=1) over rows of 3 is ~5x slower
+    # column by column: np.all(..., axis=1) over rows of 3 is slower (benchmarks/README.md)
     finite = np.isfinite(p[:, 0]) & np.isfinite(p[:, 1]) & np.isfinite(p[:, 2])
     return finite & ((p[:, 0] > 0) | (origin_frame[0] > 0))
 

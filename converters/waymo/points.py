@@ -303,7 +303,7 @@ class SelectionGeometry:
 @numba.njit(cache=True, nogil=True, inline="always")
 def _inside(x, y, z, b, s):  # pragma: no cover - compiled
     """(x, y, z) in the closed box b[s] = (lo x, lo y, lo z, hi x, hi y, hi z); without branches (& on bools):
-    3x faster than chained comparisons on points that fall either side at random."""
+    faster than chained comparisons on points that fall either side at random (benchmarks/README.md)."""
     return (b[s, 0] <= x) & (x <= b[s, 3]) & (b[s, 1] <= y) & (y <= b[s, 4]) & (b[s, 2] <= z) & (z <= b[s, 5])
 
 
@@ -399,7 +399,7 @@ def point_flags(points: np.ndarray, laser: np.ndarray, geometry: SelectionGeomet
     out = np.empty(len(points), dtype=np.uint32)
     g = geometry
     _flags_kernel(
-        np.ascontiguousarray(points, dtype=np.float32),  # (N, 4) as is: a copy of [:, :3] would cost 7 ms
+        np.ascontiguousarray(points, dtype=np.float32),  # (N, 4) as is: no copy of [:, :3]
         np.ascontiguousarray(laser),
         np.ascontiguousarray(g.lidar_to_frame),
         g.lidar_origins,
@@ -476,7 +476,7 @@ def select_points(
     points: np.ndarray, laser: np.ndarray, flags: np.ndarray, selection: str, geometry: SelectionGeometry
 ) -> Selected:
     """Keep the points of ``selection`` (:func:`selection_mask`) and map them to the sample frame, in one pass
-    (a mask, four gathers and a transform of ~300k points cost ~25 ms in numpy)."""
+    (rather than a mask, four gathers and a transform in numpy: benchmarks/README.md)."""
     n_sets = len(geometry.depth_lo)
     bits = np.uint32(selection_bits(selection, n_sets))
     n = int(np.count_nonzero(flags & bits))

@@ -55,8 +55,8 @@ __all__ = [
 
 _NO_SOURCE = Source("<range image>")
 
-try:  # ISA-L's inflate, if installed (``pip install isal``): the same bytes, twice as fast on range images
-    from isal import isal_zlib as _zlib  # (41 -> 21 ms a real-size frame; zlib's errors map to isal_zlib.error)
+try:  # ISA-L's inflate, if installed (``pip install isal``): the same bytes, faster (benchmarks/README.md)
+    from isal import isal_zlib as _zlib  # zlib's errors map to isal_zlib.error
 except ImportError:  # pragma: no cover - depends on the environment
     _zlib = zlib
 
@@ -130,9 +130,9 @@ def _parse_matrix(raw: bytes) -> tuple[np.ndarray, tuple[int, ...]] | None:
 
     The usual form is exactly one packed ``data`` field (1) and one ``shape`` field (2) holding only ``dims``
     (1, packed or not), in either order. Then the values are a view of ``raw`` (``np.frombuffer``): protobuf's
-    own parse followed by ``np.asarray`` of the repeated field copies them twice (~1 ms per 2.7 MB range
-    image). Anything else (a field repeated, an unknown field, a malformed length) returns None, and the
-    caller parses with protobuf, which also produces the error message for bad input.
+    own parse followed by ``np.asarray`` of the repeated field copies them twice (benchmarks/README.md).
+    Anything else (a field repeated, an unknown field, a malformed length) returns None, and the caller parses
+    with protobuf, which also produces the error message for bad input.
     """
     dtype = np.dtype("<f4")
     pos, n = 0, len(raw)
@@ -389,7 +389,7 @@ def range_image_to_points(
     # With d = (cos az cos incl, sin az cos incl, sin incl) the beam direction,
     # p = r (cos incl (M[:, 0] cos az + M[:, 1] sin az) + sin incl M[:, 2]) + o: the bracketed terms depend on
     # the column only, so they are tabulated per column and gathered; per point a few products remain
-    # (several times faster than a (3, 3) product per point).
+    # (faster than a (3, 3) product per point).
     cos_az, sin_az = np.cos(az), np.sin(az)
     if per_point:
         a = A[:, :, 0] * cos_az[cols, None] + A[:, :, 1] * sin_az[cols, None]

@@ -104,14 +104,14 @@ class RecordOptions:
         error <= 1.95 mm, 1/80 of a 0.16 m voxel; 0.001 -> 1/1024 m); any value > 0 is accepted and this power
         of two is what the field holds after construction. The store then keeps x, y, z as integer numbers of
         quanta, differenced along the scan (:func:`store_specs`: the lossless ``occdata.quantized_delta``
-        codec; 1.74 B/point with 2 cm range noise against 2.68 for the same points as float32,
-        schemas/README.md, "Quantized points"); quanta below 2^-14 m keep the float32 codec. The labels are
-        made from the rounded points, so they stay exactly reproducible from the store.
+        codec, a fraction of the float32 points' bytes: benchmarks/README.md, schemas/README.md "Quantized
+        points"); quanta below 2^-14 m keep the float32 codec. The labels are made from the rounded points, so
+        they stay exactly reproducible from the store.
     intensity_bits : intensities rounded to this many mantissa bits (1..22), for the store's compressor; 0:
         exact. Default 7: relative error <= 2^-8 (0.4 %, an 8-bit colour's step), far below a LiDAR intensity's
-        own calibration. No label uses intensities; a continuous one costs 3.3 B a point exact, 1.3 at 7 bits
-        (benchmarks/convert_waymo.py --noise: i.i.d. log-normal intensities, the worst case for a compressor),
-        against 1.8 B for x, y, z with 2 cm of range noise.
+        own calibration. No label uses intensities, and continuous ones cost more bytes a point exact than x, y,
+        z do (benchmarks/README.md; benchmarks/convert_waymo.py --noise: i.i.d. log-normal intensities, the worst
+        case for a compressor).
     camera_margin : the camera window of ``points`` is the stored image grown by this fraction of its width
         and height on every side (default 0.5, :data:`.points.CAMERA_WINDOW_MARGIN`: what the default
         ``RandomCropScale`` can warp into a training image); 0: the image itself (the smallest "camera"
@@ -178,12 +178,11 @@ class RecordOptions:
 
 
 POINTS_CODEC_EXACT = Codec("zstd", 2, "bitshuffle", typesize=16, blocksize=1 << 18)
-"""The points' codec of ``point_quantum=0`` (float32 as converted). Measured on a real-size simulated frame
-(benchmarks/convert_waymo.py): points (380k x 4 float32) zstd-3 bitshuffle 11.0 B/point in 27 ms against the
-default zstd-5 byte shuffle 11.2 B/point in 95 ms; shuffled by 16-byte rows (``typesize=16``: each column's
-bits together) 8.55 B/point exact, 1.55 with 2^-8 m quanta (2.0 by 4-byte elements); zstd-2 in 256 KiB Blosc
-blocks is as small as zstd-3 in Blosc's own blocks (489 against 492 KiB for 321k points at 2^-8 m; 5.81
-against 5.85 B/point with 2 cm range noise) and encodes in 11 ms instead of 18."""
+"""The points' codec of ``point_quantum=0`` (float32 as converted): zstd-2, bit-shuffled by 16-byte rows
+(``typesize=16``: each column's bits together), in 256 KiB Blosc blocks. On real-size simulated frames
+(benchmarks/convert_waymo.py) smaller than by 4-byte elements and than the default zstd-5 byte shuffle, which
+is far slower to encode; in 256 KiB blocks as small as zstd-3 in Blosc's own, and faster to encode (the
+figures: benchmarks/README.md)."""
 
 MIN_FILTERED_QUANTUM = 2.0**-14
 """The smallest ``point_quantum`` stored with the ``occdata.quantized_delta`` filter: the filter holds
@@ -191,16 +190,14 @@ coordinates up to 2^24 quanta (1024 m at 2^-14 m, 65 km at 2^-8 m) and refuses o
 :data:`POINTS_CODEC_EXACT` (which gains little from such fine rounding anyway)."""
 
 VOXELS_CODEC = Codec("zstd", 5, "bitshuffle", blocksize=1 << 20, order=(0, 3, 1, 2))
-"""The voxel grid stored as (Z, X, Y) (zarr's ``transpose`` codec), bit-shuffled, zstd-5 in 1 MiB blocks. On a
-realistic simulated frame (benchmarks/convert_waymo.py): 33.5 KiB, encoded in 6.9 ms; as (X, Y, Z) without
-shuffle at zstd-3 (the previous setting) 49.5 KiB in 3-9 ms. With the bit shuffle the three values (-1, 0, 1
-as int8) become bit planes of "known" and "occupied", and along Z (25 voxels) a column's planes are runs.
-The price is at reading: transposing back is a strided copy of 1.9 ms (a numba loop: 1.5), so a grid reads
-in 4.5 ms instead of 1.5, and OccDataset on a Waymo store serves 47 instead of 54.5 samples/s in one process,
-74.7 instead of 83.4 with 2 DataLoader workers (benchmarks/loader_waymo.py). Chosen for the store's goal of
-150 KiB a frame beside the image, which continuous intensities (their mantissas are noise to a compressor,
-~1.3 B a point at 7 bits) would take over with the previous grids: 144.6 KiB with them against ~161
-(schemas/README.md, "Waymo: bytes per frame")."""
+"""The voxel grid stored as (Z, X, Y) (zarr's ``transpose`` codec), bit-shuffled, zstd-5 in 1 MiB blocks: on
+realistic simulated frames (benchmarks/convert_waymo.py) smaller than (X, Y, Z) without shuffle at zstd-3 (the
+previous setting). With the bit shuffle the three values (-1, 0, 1 as int8) become bit planes of "known" and
+"occupied", and along Z (25 voxels) a column's planes are runs.
+The price is at reading: transposing back is a strided copy, so a grid reads slower and OccDataset on a Waymo
+store serves fewer samples/s (benchmarks/loader_waymo.py). Chosen for the store's goal of 150 KiB a frame
+beside the image, which continuous intensities (their mantissas are noise to a compressor) would take over
+with the previous grids (the figures: benchmarks/README.md; schemas/README.md, "Waymo: bytes per frame")."""
 
 
 def points_codec(point_quantum: float) -> Codec:
@@ -208,12 +205,11 @@ def points_codec(point_quantum: float) -> Codec:
 
     Quantized points (2^-14 m <= quantum): the x, y, z as int32 differences of quanta along the scan
     (:mod:`occdata.store.point_codec`), the intensity as its float32 bits, then Blosc zstd-2 bit-shuffled by
-    16-byte rows in 1 MiB blocks (one block per 2^16-row chunk). Measured on the first returns of a real-size
-    ``realistic`` simulated frame at 2^-8 m (165k points; ``benchmarks/store_codecs.py --waymo-points``;
-    schemas/README.md, "Quantized points"): 1.74 B/point with 2 cm range noise and 0.84 without, against
-    2.68 and 1.98 for :data:`POINTS_CODEC_EXACT` on the same points, in the same encode time (4.3 against
-    4.9 ms per 100k points; decode 2.1-2.6 against 1.9 ms). zstd-3 is 1 % smaller and encodes in 6.2 ms;
-    zstd-5 3 % smaller in 11.6 ms; Blosc by 4-byte items 21 % larger.
+    16-byte rows in 1 MiB blocks (one block per 2^16-row chunk). On the first returns of real-size
+    ``realistic`` simulated frames (``benchmarks/store_codecs.py --waymo-points``): smaller than
+    :data:`POINTS_CODEC_EXACT` on the same points in about the same encode time; zstd-3 and zstd-5 are barely
+    smaller and slower to encode, Blosc by 4-byte items larger (the figures: benchmarks/README.md;
+    schemas/README.md, "Quantized points").
     """
     q = float(point_quantum)
     if q == 0.0 or q < MIN_FILTERED_QUANTUM:
@@ -285,7 +281,7 @@ def scaled_camera(cam: FrontCamera, scale: float) -> tuple[FrontCamera, int]:
 class SegmentContext:
     """What the frames of one segment share: the undistortion maps of the FRONT camera, by calibration.
 
-    The maps cost 7-14 ms at full size; a segment has one calibration, so they are made once.
+    The maps are costly to make (benchmarks/README.md); a segment has one calibration, so they are made once.
     """
 
     def __init__(self, options: RecordOptions):

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
 
-import google_crc32c  # the project's declared dependency (a C implementation, ~GB/s)
+import google_crc32c  # the project's declared dependency (a C implementation)
 
 from occdata.errors import InputError
 

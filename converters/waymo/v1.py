@@ -169,7 +169,7 @@ def frame_from_proto(
         Also decompress the LiDAR -> camera projections (about a third of the decoding time).
     returns
         The returns to decompress (0 first, 1 second); the others are left None in ``LaserScan.returns``
-        (a converter storing the first return only saves ~12 ms a frame of zlib).
+        (a converter storing the first return only skips inflating the second's).
     """
     ctx = frame.context
     cams = {}

@@ -61,7 +61,7 @@ def _splits_in_order(store) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    # imported here: every `occdata` command builds this parser, and torch costs ~2 s and 185 MB to import
+    # imported here: every `occdata` command builds this parser, and torch is slow to import (benchmarks/README.md)
     import torch
 
     from occdata.converters.kitti.convert import convert_kitti

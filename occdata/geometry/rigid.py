@@ -33,7 +33,7 @@ def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
 def _transform(R, t, p, out):  # pragma: no cover - compiled
     # Written out rather than a BLAS matmul, in one fixed order of operations (no fused multiply-add):
     # bit-identical on every machine, which the tests of "exactly the same labels" rely on; one pass over
-    # the points (float32 read as float64 exactly) instead of numpy's dozen temporaries: ~8x faster.
+    # the points (float32 read as float64 exactly) instead of numpy's dozen temporaries (benchmarks/README.md).
     for k in range(p.shape[0]):
         x = np.float64(p[k, 0])
         y = np.float64(p[k, 1])

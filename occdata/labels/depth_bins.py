@@ -38,9 +38,7 @@ class DepthBins:
         if not (math.isfinite(lo) and math.isfinite(hi)):
             raise ValueError(f"depth_min and depth_max must be finite, got {lo}, {hi}")
         if lo >= hi:
-            raise ValueError(
-                f"depth_min must be smaller than depth_max, got depth_min={lo} >= depth_max={hi}"
-            )
+            raise ValueError(f"depth_min must be smaller than depth_max, got depth_min={lo} >= depth_max={hi}")
         if lo < 0:
             raise ValueError(f"depth_min must not be negative, got {lo}")
         object.__setattr__(self, "depth_min", lo)

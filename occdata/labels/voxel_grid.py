@@ -54,9 +54,7 @@ class VoxelGrid:
             if round(n) < 1:
                 raise ValueError(f"the {axis} range {a} .. {b} is smaller than one {s} m voxel")
             if abs(n - round(n)) > _WHOLE_TOLERANCE * max(1.0, n):
-                raise ValueError(
-                    f"the {axis} range {a} .. {b} is not a whole number of {s} m voxels ({n:.6g} voxels)"
-                )
+                raise ValueError(f"the {axis} range {a} .. {b} is not a whole number of {s} m voxels ({n:.6g} voxels)")
 
     @property
     def shape(self) -> tuple[int, int, int]:

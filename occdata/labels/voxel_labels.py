@@ -64,7 +64,8 @@ def _clip(o, d, lo, hi, vs, t0, t1):  # pragma: no cover - compiled
 
 
 # error_model="numpy": no ZeroDivisionError test per division (every divisor here is non-zero by construction);
-# indices are cast to unsigned so that numba emits no negative-index wraparound per store. Together ~20 %.
+# indices are cast to unsigned so that numba emits no negative-index wraparound per store (benchmarks/README.md,
+# labels.py: what made the kernel faster).
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _occupancy_kernel(points, origins, lo, hi, vs, shape, out):  # pragma: no cover - compiled
     n = points.shape[0]

@@ -324,7 +324,7 @@ def flip_sample_leaves(sample: Mapping[str, Any], recompute_voxels: bool = False
         Recompute voxel_occupancy from the mirrored points even when the grid is y-symmetric. The reversal
         is exact in real arithmetic; in floating point the two could differ only where a point or a ray's
         crossing lies within an ulp of a voxel plane (never seen on real scans), at the price of one ray
-        traversal (~0.05-0.3 s for a KITTI scan). Only when the sample's points are all its voxel grid's
+        traversal of the scan (benchmarks/README.md). Only when the sample's points are all its voxel grid's
         (not a Waymo ``--points camera`` store: :func:`recompute_voxel_occupancy` refuses).
 
     Returns
@@ -346,7 +346,8 @@ def flip_sample_leaves(sample: Mapping[str, Any], recompute_voxels: bool = False
     num_objects(sample)  # a flip drops nothing, but per-object arrays that disagree are a broken sample
     out = dict(sample)
     if "image" in sample:
-        # cv2.flip gives the same pixels as image[:, ::-1] (tested), 30x faster than numpy's strided copy
+        # cv2.flip gives the same pixels as image[:, ::-1] (tested), faster than numpy's strided copy (see
+        # benchmarks/README.md)
         out["image"] = _mirror_image(np.asarray(sample["image"]))
     out["K"] = flip_intrinsics(sample["K"], w)
     if "cam_to_frame" in sample:
