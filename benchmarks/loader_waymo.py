@@ -37,23 +37,26 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from common import table  # noqa: E402
 from convert_waymo import make_frame, write_root  # noqa: E402
 from loader import measure  # noqa: E402
-from waymo_sim import PRESETS  # noqa: E402
+from zarr.codecs import BloscCodec, BytesCodec  # noqa: E402
 
 from occdata.converters.waymo import records as R  # noqa: E402
 from occdata.converters.waymo.convert import convert_waymo  # noqa: E402
 from occdata.dataset import OccDataset  # noqa: E402
-from occdata.store import Codec, Store  # noqa: E402
+from occdata.store import Store  # noqa: E402
+from occdata.synth.waymo import PRESETS  # noqa: E402
 from occdata.transforms import Compose, RandomCropScale, RandomFlip  # noqa: E402
 
 CLASSES = ("Vehicle", "Pedestrian", "Cyclist")
 OUT_SIZE = (640, 960)
 LAYOUTS = {
     "(Z, X, Y) bit-shuffled zstd-5 (store default)": R.VOXELS_CODEC,
-    "(X, Y, Z) zstd-3 (before)": Codec("zstd", 3, "noshuffle", blocksize=1 << 20),
+    "(X, Y, Z) zstd-3 (before)": (
+        BytesCodec(),
+        BloscCodec(cname="zstd", clevel=3, shuffle="noshuffle", blocksize=1 << 20),
+    ),
 }
 
 
@@ -71,7 +74,7 @@ class JpegDecodeFloor(torch.utils.data.Dataset):
         return cv2.cvtColor(cv2.imdecode(np.frombuffer(self.jpegs[i], np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
 
 
-def convert(root: Path, store: Path, codec: Codec) -> None:
+def convert(root: Path, store: Path, codec: tuple) -> None:
     held = R.VOXELS_CODEC
     R.VOXELS_CODEC = codec  # store_specs reads the module's codec: the one thing that differs
     try:

@@ -12,7 +12,7 @@ real KITTI sample beside the checkout: ``<repo>/../shared/data/kitti/training`` 
 
 ``--waymo-points`` measures instead the candidates for Waymo's quantized points (:data:`POINT_SETTINGS`: the
 present float32 codec against the ``occdata.quantized_delta`` filter + Blosc, :mod:`occdata.store.point_codec`)
-on one frame simulated at real size by ``tests/waymo_sim.py`` (the ``realistic`` preset: 165k first-return
+on one frame simulated at real size by :mod:`occdata.synth.waymo` (the ``realistic`` preset: 165k first-return
 points, 151k from TOP, the side LiDARs' returns thinned to 4 %), converted by the converter's own
 ``frame_points`` with x, y, z rounded to 2^-8 m, at 0 and 2 cm (1 sigma) range noise, with the simulation's
 intensities (a few values: they encode the surface) and with continuous log-normal ones (what a real
@@ -33,24 +33,26 @@ import numpy as np
 from occdata.geometry import kitti_frame, transform_points
 from occdata.labels import LabelConfig, make_labels
 from occdata.store.shards import _blosc_decode, decode_chunk, encode_chunk
-from occdata.store.specs import DEFAULT_CHUNK_ROWS, Codec
+from occdata.store.specs import DEFAULT_CHUNK_ROWS, codecs_from_json, describe_codecs
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_KITTI = REPO.parent / "shared" / "data" / "kitti" / "training"
 
-SETTINGS: list[Codec | None] = [None]
-SETTINGS += [
-    Codec("zstd", level, shuffle) for level in (1, 3, 5) for shuffle in ("noshuffle", "shuffle", "bitshuffle")
-]
+
+def Codec(cname: str = "zstd", clevel: int = 3, shuffle: str = "bitshuffle", **more) -> tuple:  # noqa: N802
+    """A zarr codec chain from the store's JSON description of one (:func:`codecs_from_json`)."""
+    return codecs_from_json({"cname": cname, "clevel": clevel, "shuffle": shuffle, **more})
+
+
+SETTINGS: list[tuple | None] = [None]
+SETTINGS += [Codec("zstd", level, shuffle) for level in (1, 3, 5) for shuffle in ("noshuffle", "shuffle", "bitshuffle")]
 SETTINGS += [Codec("lz4", 5, shuffle) for shuffle in ("noshuffle", "shuffle", "bitshuffle")]
 
 POINT_QUANTUM = 2.0**-8
 WAYMO_POINTS_CODEC = Codec("zstd", 2, "bitshuffle", typesize=16, blocksize=1 << 18)  # the float32 one
-POINT_SETTINGS: list[Codec] = [WAYMO_POINTS_CODEC]
+POINT_SETTINGS: list[tuple] = [WAYMO_POINTS_CODEC]
 POINT_SETTINGS += [
-    Codec(
-        "zstd", level, shuffle, typesize=typesize, blocksize=blocksize, quantum=POINT_QUANTUM, quantized_columns=3
-    )
+    Codec("zstd", level, shuffle, typesize=typesize, blocksize=blocksize, quantum=POINT_QUANTUM, quantized_columns=3)
     for typesize in (16, 4)
     for shuffle in ("bitshuffle", "shuffle")
     for level in (1, 2, 3, 5)
@@ -118,16 +120,12 @@ def load_frames(root: Path) -> list[dict]:
 def waymo_points(noise: float, seed: int = 0) -> np.ndarray:
     """The first-return points (N, 4) float32 of one real-size ``realistic`` simulated frame, x, y, z rounded to
     :data:`POINT_QUANTUM` by the converter (module docstring), with range noise ``noise`` metres."""
-    import sys
-
-    sys.path.insert(0, str(REPO / "tests"))
-    import waymo_sim as ws
-
     from occdata.converters.waymo import frame as F
     from occdata.converters.waymo import points as P
     from occdata.converters.waymo import records as R
     from occdata.converters.waymo.model import Source
     from occdata.converters.waymo.v1 import frame_from_proto, parse_frame
+    from occdata.synth import waymo as ws
 
     kw = ws.PRESETS["realistic"].frame_kwargs() | {"range_noise": noise, "seed": seed}
     sim = ws.simulate_frame(top_width=2650, side_shape=(200, 600), **kw)
@@ -141,7 +139,7 @@ def waymo_points(noise: float, seed: int = 0) -> np.ndarray:
     return points
 
 
-def measure_points(points: np.ndarray, codec: Codec, repeat: int) -> tuple[float, float, float]:
+def measure_points(points: np.ndarray, codec: tuple, repeat: int) -> tuple[float, float, float]:
     """(bytes per point, encode ms per 100k points, decode ms per 100k points) in the store's 2^16-row chunks."""
     chunks = _chunks(points, True)
     encoded = [encode_chunk(c, codec) for c in chunks]
@@ -170,7 +168,7 @@ def main_points(repeat: int, markdown: bool) -> None:
             rows = []
             for codec in POINT_SETTINGS:
                 bpp, enc, dec = measure_points(data, codec, repeat)
-                rows.append((str(codec), bpp, enc, dec))
+                rows.append((describe_codecs(codec, data.dtype, data.shape), bpp, enc, dec))
             title = f"points, {100 * noise:.0f} cm noise, {label}: B/point, ms per 100k points"
             if markdown:
                 print(f"**{title}**\n\n| setting | B/point | encode ms | decode ms |\n|---|---:|---:|---:|")
@@ -206,7 +204,7 @@ def _timed(fn, repeat: int) -> float:
     return statistics.median(times)
 
 
-def measure(frames: list[dict], name: str, codec: Codec | None, repeat: int) -> tuple[float, float, float]:
+def measure(frames: list[dict], name: str, codec: tuple | None, repeat: int) -> tuple[float, float, float]:
     """(bytes per frame, encode ms per frame, decode ms per frame) of array ``name``."""
     ragged = name in ("points", "laser")
     sizes, enc, dec = [], [], []
@@ -214,9 +212,7 @@ def measure(frames: list[dict], name: str, codec: Codec | None, repeat: int) -> 
         chunks = _chunks(f[name], ragged)
         encoded = [encode_chunk(c, codec) for c in chunks]
         sizes.append(sum(len(e) for e in encoded))
-        enc.append(
-            _timed(lambda chunks=chunks: [encode_chunk(c, codec) for c in chunks], max(1, repeat // 2))
-        )
+        enc.append(_timed(lambda chunks=chunks: [encode_chunk(c, codec) for c in chunks], max(1, repeat // 2)))
 
         def decode(encoded=encoded, chunks=chunks):
             for e, c in zip(encoded, chunks, strict=True):
@@ -259,12 +255,10 @@ def main(argv: list[str] | None = None) -> None:
         rows = []
         for codec in SETTINGS:
             size, enc, dec = measure(frames, name, codec, args.repeat)
-            rows.append((str(codec) if codec else "none (raw bytes)", size, raw / size, enc, dec))
+            rows.append((_describe(codec, frames, name), size, raw / size, enc, dec))
         if name == "image":
             png = statistics.mean(len(f["png"]) for f in frames)
-            dec = (
-                statistics.mean(_timed(lambda f=f: _decode_png(f["png"]), args.repeat) for f in frames) * 1e3
-            )
+            dec = statistics.mean(_timed(lambda f=f: _decode_png(f["png"]), args.repeat) for f in frames) * 1e3
             rows.append(("PNG file (original bytes), cv2 decode", png, raw / png, float("nan"), dec))
         _print_table(title, rows, args.markdown)
 
@@ -285,3 +279,10 @@ def _print_table(title: str, rows: list[tuple], markdown: bool) -> None:
 
 if __name__ == "__main__":
     main()
+
+
+def _describe(codec: tuple | None, frames: list[dict], name: str) -> str:
+    if codec is None:
+        return "none (raw bytes)"
+    a = np.asarray(frames[0][name])
+    return describe_codecs(codec, a.dtype, a.shape)

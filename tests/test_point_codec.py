@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zarr
-from test_store import CFG, record
+from store_records import CFG, record
+from zarr.codecs import BloscCodec, BytesCodec
 
 from occdata.converters.waymo.records import (
     POINTS_CODEC_EXACT,
@@ -21,9 +22,10 @@ from occdata.converters.waymo.records import (
     store_specs,
 )
 from occdata.errors import StoreError
-from occdata.store import ArraySpec, Codec, Store, StoreWriter
+from occdata.store import ArraySpec, Store, StoreWriter
 from occdata.store import point_codec as pc
 from occdata.store.arrays import open_group
+from occdata.store.point_codec import QuantizedDeltaCodec
 from occdata.store.shards import (
     ShardedArray,
     ZarrArray,
@@ -34,9 +36,14 @@ from occdata.store.shards import (
     open_array,
     write_sharded,
 )
+from occdata.store.specs import UNCOMPRESSED, codecs_from_json, codecs_to_json, describe_codecs
 
 Q = 2.0**-8
-QCODEC = Codec("zstd", 2, "bitshuffle", typesize=16, blocksize=1 << 20, quantum=Q, quantized_columns=3)
+QCODEC = (
+    QuantizedDeltaCodec(quantum=Q, columns=3),
+    BytesCodec(),
+    BloscCodec(cname="zstd", clevel=2, shuffle="bitshuffle", typesize=16, blocksize=1 << 20),
+)
 
 
 def bits(a: np.ndarray) -> np.ndarray:
@@ -91,13 +98,12 @@ def test_round_trip_bit_exact_on_a_scan(noise):
 
 def test_round_trip_of_the_converters_points():
     """The points of a simulated Waymo frame as the converter makes them (x, y, z rounded to 2^-8 m)."""
-    import waymo_sim as ws
-
     from occdata.converters.waymo import frame as F
     from occdata.converters.waymo import points as P
     from occdata.converters.waymo import records as R
     from occdata.converters.waymo.model import Source
     from occdata.converters.waymo.v1 import frame_from_proto, parse_frame
+    from occdata.synth import waymo as ws
 
     sim = ws.simulate_frame(**ws.PRESETS["realistic"].frame_kwargs())
     src = Source("sim", 1)
@@ -174,9 +180,18 @@ def test_quanta_and_codec_fields():
             pc.check_quantum(bad)
     for kw in ({"quantum": 0.004, "quantized_columns": 3}, {"quantum": Q}, {"quantized_columns": 3}):
         with pytest.raises(ValueError):
-            Codec(**kw)
-    assert str(QCODEC) == "qdelta-2^-8x3+blosc-zstd-2-bitshuffle-16-bs1048576"
-    assert not Codec().filtered and QCODEC.filtered
+            codecs_from_json(kw)
+    for bad in (0.004, 0.0, "x"):
+        with pytest.raises(ValueError):
+            QuantizedDeltaCodec(quantum=bad, columns=3)
+    assert describe_codecs(QCODEC, np.float32, (1, 4)) == "qdelta-2^-8x3+blosc-zstd-2-bitshuffle-16-bs1048576"
+    assert codecs_from_json({}) == (BytesCodec(), BloscCodec(cname="zstd", clevel=3, shuffle="bitshuffle"))
+    entry = QCODEC[0].to_dict()
+    assert entry == {"name": pc.NAME, "configuration": {"quantum": Q, "columns": 3}}
+    assert QuantizedDeltaCodec.from_dict(entry) == QCODEC[0]
+    for bad in ({"name": "blosc", "configuration": {}}, {"name": pc.NAME}):
+        with pytest.raises(ValueError):
+            QuantizedDeltaCodec.from_dict(bad)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -189,28 +204,30 @@ def test_old_codec_dicts_load_unchanged_and_new_ones_round_trip():
         {"cname": "zstd", "clevel": 2, "shuffle": "bitshuffle", "typesize": 16, "blocksize": 262144},
     ]
     for d in old:
-        c = Codec.from_dict(d)
-        assert c.to_dict() == d and not c.filtered and c.quantum == 0.0 and c.quantized_columns == 0
-    assert Codec.from_dict(None) is None
-    d = QCODEC.to_dict()
+        c = codecs_from_json(d)
+        assert codecs_to_json(c, np.float32, (1, 4)) == d and not any(isinstance(x, QuantizedDeltaCodec) for x in c)
+    assert codecs_from_json(None) == UNCOMPRESSED and codecs_to_json(UNCOMPRESSED, np.uint8, (1,)) is None
+    d = codecs_to_json(QCODEC, np.float32, (1, 4))
     assert d["quantum"] == Q and d["quantized_columns"] == 3
-    assert Codec.from_dict(json.loads(json.dumps(d))) == QCODEC
-    spec = ArraySpec("points", "ragged", np.float32, (None,), codec=QCODEC)
+    assert codecs_from_json(json.loads(json.dumps(d))) == QCODEC
+    spec = ArraySpec("points", "ragged", np.float32, (None,), codecs=QCODEC)
     assert ArraySpec.from_dict("points", json.loads(json.dumps(spec.to_dict()))) == spec
     old_spec = {"kind": "ragged", "dtype": "float32", "inner_shape": [None], "fill_value": 0, "codec": old[1]}
-    assert ArraySpec.from_dict("points", old_spec).codec == Codec.from_dict(old[1])
+    assert ArraySpec.from_dict("points", old_spec).codecs == codecs_from_json(old[1])
 
 
 def test_spec_refusals():
     with pytest.raises(ValueError, match="float32 only"):
-        ArraySpec("p", "ragged", np.float64, (4,), codec=QCODEC)
+        ArraySpec("p", "ragged", np.float64, (4,), codecs=QCODEC)
     with pytest.raises(ValueError, match="ragged arrays"):
-        ArraySpec("p", "fixed", np.float32, (None, 4), codec=QCODEC)
+        ArraySpec("p", "fixed", np.float32, (None, 4), codecs=QCODEC)
     with pytest.raises(ValueError, match="fewer than the 3"):
-        ArraySpec("p", "ragged", np.float32, (2,), codec=QCODEC)
+        ArraySpec("p", "ragged", np.float32, (2,), codecs=QCODEC)
     with pytest.raises(ValueError, match="fill_value 0.001"):
-        ArraySpec("p", "ragged", np.float32, (4,), fill_value=0.001, codec=QCODEC)
-    spec = ArraySpec("p", "ragged", np.float32, (None,), fill_value=-1.5, codec=QCODEC)
+        ArraySpec("p", "ragged", np.float32, (4,), fill_value=0.001, codecs=QCODEC)
+    with pytest.raises(ValueError, match="need a BloscCodec"):
+        ArraySpec("p", "ragged", np.float32, (4,), codecs=QCODEC[:2])
+    spec = ArraySpec("p", "ragged", np.float32, (None,), fill_value=-1.5, codecs=QCODEC)
     with pytest.raises(StoreError, match="rows of 2 values"):
         spec.check(np.zeros((3, 2), np.float32), "here")
     bad = scan()[:10].copy()
@@ -223,21 +240,22 @@ def test_spec_refusals():
 def test_waymo_specs_follow_point_quantum():
     assert STORE_SPECS == store_specs() == store_specs(RecordOptions())
     points = {s.name: s for s in store_specs()}["points"]
-    assert points.codec.filtered and points.codec.quantum == 2.0**-8 and points.codec.quantized_columns == 3
+    assert points.codecs[0] == QuantizedDeltaCodec(quantum=2.0**-8, columns=3)
     fine = {s.name: s for s in store_specs(RecordOptions(point_quantum=0.001))}["points"]
-    assert fine.codec.quantum == 2.0**-10
+    assert fine.codecs[0] == QuantizedDeltaCodec(quantum=2.0**-10, columns=3)
     for q in (0, 1e-6):  # exact points; quanta too fine for 2^24 of them to reach 1 km
         spec = {s.name: s for s in store_specs(RecordOptions(point_quantum=q))}["points"]
-        assert spec.codec == POINTS_CODEC_EXACT and not spec.codec.filtered
+        assert spec.codecs == tuple(POINTS_CODEC_EXACT)
+        assert not any(isinstance(c, QuantizedDeltaCodec) for c in spec.codecs)
 
 
 # ---------------------------------------------------------------------------------------------------------
 # shards: our reader, zarr's
 
 
-def _write(tmp_path: Path, pts: np.ndarray, chunk_rows: int, codec: Codec = QCODEC, fill=0.0) -> Path:
+def _write(tmp_path: Path, pts: np.ndarray, chunk_rows: int, codecs: tuple = QCODEC, fill=0.0) -> Path:
     group = open_group(tmp_path / "g")
-    write_sharded(group, "values", pts, chunk_rows, codec, fill)
+    write_sharded(group, "values", pts, chunk_rows, codecs, fill)
     return tmp_path / "g" / "values"
 
 
@@ -336,7 +354,7 @@ def test_store_with_the_waymo_default_specs_reads_the_exact_points(tmp_path):
         assert_bits_equal(_zarr_read(values), expect)
         assert_bits_equal(ShardedArray(values).rows(0, n), expect)
         info = json.loads((root / part["path"] / "part.json").read_text())
-        assert info["arrays"]["points"]["codec"] == points_codec(2.0**-8).to_dict()
+        assert info["arrays"]["points"]["codec"] == codecs_to_json(points_codec(2.0**-8), np.float32, (1, 4))
 
 
 def test_store_refuses_points_off_the_grid_naming_the_frame(tmp_path):

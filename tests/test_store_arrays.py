@@ -8,10 +8,16 @@ import os
 import numpy as np
 import pytest
 from store_records import CFG, record
+from zarr.codecs import BloscCodec, BytesCodec, TransposeCodec
 
 from occdata.errors import StoreError
-from occdata.store import ArraySpec, Codec, Store, StoreWriter
+from occdata.store import ArraySpec, Store, StoreWriter
 from occdata.store.shards import ShardedArray, ZarrArray
+from occdata.store.specs import UNCOMPRESSED, codecs_from_json
+
+
+def _transposed(order: tuple[int, ...]) -> tuple:
+    return (TransposeCodec(order=order), BytesCodec(), BloscCodec(cname="zstd", clevel=3, shuffle="bitshuffle"))
 
 
 def test_arrays_round_trip_every_kind_and_dtype(tmp_path):
@@ -20,11 +26,18 @@ def test_arrays_round_trip_every_kind_and_dtype(tmp_path):
     specs += [ArraySpec(f"rows_{np.dtype(d).name}", "ragged", d, (2,), chunk_rows=8) for d in dtypes]
     specs += [
         ArraySpec("scalars", "ragged", np.int64, (), chunk_rows=4),
-        ArraySpec("raw_bytes", "ragged", np.uint8, (), codec=None, chunk_rows=16),
-        ArraySpec("grid", "fixed", np.int8, (4, 5, 6), fill_value=-1, codec=Codec("lz4", 1, "noshuffle")),
+        ArraySpec("raw_bytes", "ragged", np.uint8, (), codecs=UNCOMPRESSED, chunk_rows=16),
+        ArraySpec(
+            "grid",
+            "fixed",
+            np.int8,
+            (4, 5, 6),
+            fill_value=-1,
+            codecs=(BytesCodec(), BloscCodec(cname="lz4", clevel=1, shuffle="noshuffle")),
+        ),
         # stored transposed (zarr's transpose codec), sizes varying so that frames are padded
-        ArraySpec("zgrid", "fixed", np.int8, (None, 5, None), fill_value=-1, codec=Codec(order=(0, 3, 1, 2))),
-        ArraySpec("trows", "ragged", np.int16, (3,), chunk_rows=8, codec=Codec(order=(1, 0))),
+        ArraySpec("zgrid", "fixed", np.int8, (None, 5, None), fill_value=-1, codecs=_transposed((0, 3, 1, 2))),
+        ArraySpec("trows", "ragged", np.int16, (3,), chunk_rows=8, codecs=_transposed((1, 0))),
     ]
     rng = np.random.default_rng(1)
     frames = []
@@ -89,11 +102,11 @@ def test_spec_errors(tmp_path):
         with pytest.raises(StoreError, match="every frame of a part has the same arrays"):
             w.write_part("a", [record(0), r1])
     with pytest.raises(ValueError, match=r"order \(0, 3, 1, 2\) must permute the 3 axes"):
-        ArraySpec("labels/*/depth_index", "fixed", np.int16, (None, None), codec=Codec(order=(0, 3, 1, 2)))
+        ArraySpec("labels/*/depth_index", "fixed", np.int16, (None, None), codecs=_transposed((0, 3, 1, 2)))
     with pytest.raises(ValueError, match="not both"):
-        Codec(order=(1, 0), quantum=2**-8, quantized_columns=3)
+        codecs_from_json({"order": [1, 0], "quantum": 2**-8, "quantized_columns": 3})
     with pytest.raises(ValueError, match="permutation"):
-        Codec(order=(0, 2))
+        codecs_from_json({"order": [0, 2]})
 
 
 def test_one_chunk_read_does_not_read_the_shard(tmp_path, monkeypatch):

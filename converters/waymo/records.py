@@ -32,13 +32,15 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from zarr.codecs import BloscCodec, BytesCodec, TransposeCodec
 
 from occdata.classes import WAYMO_CLASS_OF_TYPE as CLASS_OF_TYPE
 from occdata.geometry import box_corners, boxes_to_kitti, points_in_boxes, transform_points, wrap_angle
 from occdata.geometry.camera import affine_intrinsics, crop_resize_affine
 from occdata.labels import LabelConfig, voxel_occupancy
 from occdata.labels.make import make_image_labels, ray_origins
-from occdata.store import ArraySpec, Codec
+from occdata.store import ArraySpec
+from occdata.store.point_codec import QuantizedDeltaCodec
 
 from .frame import (
     FrontCamera,
@@ -177,7 +179,10 @@ class RecordOptions:
         return dataclasses.asdict(self) | {"returns": list(self.returns)}
 
 
-POINTS_CODEC_EXACT = Codec("zstd", 2, "bitshuffle", typesize=16, blocksize=1 << 18)
+POINTS_CODEC_EXACT = (
+    BytesCodec(),
+    BloscCodec(cname="zstd", clevel=2, shuffle="bitshuffle", typesize=16, blocksize=1 << 18),
+)
 """The points' codec of ``point_quantum=0`` (float32 as converted): zstd-2, bit-shuffled by 16-byte rows
 (``typesize=16``: each column's bits together), in 256 KiB Blosc blocks. On real-size simulated frames
 (benchmarks/convert_waymo.py) smaller than by 4-byte elements and than the default zstd-5 byte shuffle, which
@@ -189,7 +194,11 @@ MIN_FILTERED_QUANTUM = 2.0**-14
 coordinates up to 2^24 quanta (1024 m at 2^-14 m, 65 km at 2^-8 m) and refuses others, so finer quanta keep
 :data:`POINTS_CODEC_EXACT` (which gains little from such fine rounding anyway)."""
 
-VOXELS_CODEC = Codec("zstd", 5, "bitshuffle", blocksize=1 << 20, order=(0, 3, 1, 2))
+VOXELS_CODEC = (
+    TransposeCodec(order=(0, 3, 1, 2)),
+    BytesCodec(),
+    BloscCodec(cname="zstd", clevel=5, shuffle="bitshuffle", blocksize=1 << 20),
+)
 """The voxel grid stored as (Z, X, Y) (zarr's ``transpose`` codec), bit-shuffled, zstd-5 in 1 MiB blocks: on
 realistic simulated frames (benchmarks/convert_waymo.py) smaller than (X, Y, Z) without shuffle at zstd-3 (the
 previous setting). With the bit shuffle the three values (-1, 0, 1 as int8) become bit planes of "known" and
@@ -200,7 +209,7 @@ beside the image, which continuous intensities (their mantissas are noise to a c
 with the previous grids (the figures: benchmarks/README.md; schemas/README.md, "Waymo: bytes per frame")."""
 
 
-def points_codec(point_quantum: float) -> Codec:
+def points_codec(point_quantum: float) -> tuple:
     """The codec of ``points`` for points rounded to ``point_quantum`` metres (a power of two, or 0: exact).
 
     Quantized points (2^-14 m <= quantum): the x, y, z as int32 differences of quanta along the scan
@@ -214,7 +223,11 @@ def points_codec(point_quantum: float) -> Codec:
     q = float(point_quantum)
     if q == 0.0 or q < MIN_FILTERED_QUANTUM:
         return POINTS_CODEC_EXACT
-    return Codec("zstd", 2, "bitshuffle", typesize=16, blocksize=1 << 20, quantum=q, quantized_columns=3)
+    return (
+        QuantizedDeltaCodec(quantum=q, columns=3),
+        BytesCodec(),
+        BloscCodec(cname="zstd", clevel=2, shuffle="bitshuffle", typesize=16, blocksize=1 << 20),
+    )
 
 
 def store_specs(options: RecordOptions | None = None) -> tuple[ArraySpec, ...]:
@@ -229,8 +242,8 @@ def store_specs(options: RecordOptions | None = None) -> tuple[ArraySpec, ...]:
     """
     options = RecordOptions() if options is None else options
     return (
-        ArraySpec("points", "ragged", np.float32, (None,), codec=points_codec(options.point_quantum)),
-        ArraySpec("labels/*/voxel_occupancy", "fixed", np.int8, (None, None, None), fill_value=-1, codec=VOXELS_CODEC),
+        ArraySpec("points", "ragged", np.float32, (None,), codecs=points_codec(options.point_quantum)),
+        ArraySpec("labels/*/voxel_occupancy", "fixed", np.int8, (None, None, None), fill_value=-1, codecs=VOXELS_CODEC),
     )
 
 

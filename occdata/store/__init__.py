@@ -15,7 +15,7 @@ from occdata.store.manifest import SCHEMA_VERSION, read_manifest
 from occdata.store.parts import FrameRecord, PartBuilder, StagedPart
 from occdata.store.reader import Store
 from occdata.store.schema import SCHEMA
-from occdata.store.specs import DEFAULT_SPECS, ArraySpec, Codec
+from occdata.store.specs import DEFAULT_SPECS, UNCOMPRESSED, ArraySpec
 from occdata.store.writer import StoreWriter
 
 __all__ = [
@@ -23,11 +23,11 @@ __all__ = [
     "SCHEMA",
     "SCHEMA_VERSION",
     "ArraySpec",
-    "Codec",
     "FrameRecord",
     "PartBuilder",
     "StagedPart",
     "Store",
     "StoreWriter",
+    "UNCOMPRESSED",
     "read_manifest",
 ]

@@ -64,11 +64,8 @@ class _FixedStream:
         self.spec = spec
         self.shapes: list[tuple[int, ...]] = []
         self.max_shape: tuple[int, ...] | None = None
-        self.writer = ShardWriter(group_dir / spec.name, None, 1 + len(spec.inner_shape), spec.codec)
+        self.writer = ShardWriter(group_dir / spec.name, None, 1 + len(spec.inner_shape), spec.codecs)
         self._pad: np.ndarray | None = None
-
-    def check(self, a: np.ndarray) -> None:
-        """Nothing a checked frame can break (its rank is the spec's)."""
 
     def add(self, a: np.ndarray) -> None:
         s = tuple(int(d) for d in a.shape)
@@ -93,14 +90,16 @@ class _FixedStream:
         path = self.writer.path
 
         def repad(raw: bytes) -> bytes:
-            return encode_chunk(self._padded(decode_chunk(raw, (1, *old), spec.dtype, spec.codec, path)[0]), spec.codec)
+            return encode_chunk(
+                self._padded(decode_chunk(raw, (1, *old), spec.dtype, spec.codecs, path)[0]), spec.codecs
+            )
 
         self.writer.rewrite(repad)  # chunk by chunk: memory holds one frame
 
     def finish(self, group) -> dict:
         spec, n = self.spec, len(self.shapes)
         attrs = {ATTR: {"kind": "fixed", "spec": spec.to_dict(), "frame_shapes": [list(s) for s in self.shapes]}}
-        create_array(group, spec.name, (n, *self.max_shape), spec.dtype, 1, n, spec.codec, spec.fill_value, attrs)
+        create_array(group, spec.name, (n, *self.max_shape), spec.dtype, 1, n, spec.codecs, spec.fill_value, attrs)
         nbytes = self.writer.nbytes
         self.writer.close()
         return {**spec.to_dict(), "max_shape": list(self.max_shape), "frames": n, "stored_bytes": nbytes}
@@ -133,7 +132,7 @@ class _RaggedStream:
         row = tuple(int(d) for d in a.shape[1:])
         if self.row_shape is None:
             self.row_shape = row
-            self.writer = ShardWriter(self.dir / "values", None, 1 + len(row), self.spec.codec)
+            self.writer = ShardWriter(self.dir / "values", None, 1 + len(row), self.spec.codecs)
             self._buf = np.empty((self.spec.chunk_rows, *row), dtype=self.spec.dtype)
         self.counts.append(len(a))
         buf, r, k = self._buf, self.spec.chunk_rows, 0
@@ -157,7 +156,7 @@ class _RaggedStream:
         n_chunks = max(1, -(-total // r))
         g = group.create_group(spec.name, attributes={ATTR: {"kind": "ragged", "spec": spec.to_dict()}})
         write_sharded(g, "offsets", offsets, len(offsets), CODEC_INTEGERS, 0)
-        create_array(g, "values", (total, *self.row_shape), spec.dtype, r, n_chunks * r, spec.codec, spec.fill_value)
+        create_array(g, "values", (total, *self.row_shape), spec.dtype, r, n_chunks * r, spec.codecs, spec.fill_value)
         nbytes = self.writer.nbytes
         if total:
             self.writer.close()
@@ -212,7 +211,8 @@ class ArrayStreams:
             specs = {name: self.lookup(name).renamed(name) for name in names}
             group_dir = array_dir_of(self.group)
             self.streams = {
-                name: _FixedStream(group_dir, spec) if spec.kind == "fixed"
+                name: _FixedStream(group_dir, spec)
+                if spec.kind == "fixed"
                 else _RaggedStream(group_dir, spec, self.where)
                 for name, spec in specs.items()
             }
@@ -227,7 +227,9 @@ class ArrayStreams:
             )
         checked = {name: self.specs[name].check(arrays[name], at) for name in names}
         for name, a in checked.items():
-            self.streams[name].check(a)
+            stream = self.streams[name]
+            if isinstance(stream, _RaggedStream):  # a fixed frame's checked shape fits any part (it re-pads)
+                stream.check(a)
         return checked
 
     def add(self, arrays: Mapping[str, np.ndarray]) -> None:

@@ -28,20 +28,20 @@ Its zarr.json entry (inside ``sharding_indexed``, before ``bytes`` and ``blosc``
     {"name": "occdata.quantized_delta", "configuration": {"quantum": 0.00390625, "columns": 3}}
 
 The class is registered with zarr when this module is imported, which ``import occdata.store`` does, so that
-``zarr.open_array`` reads such arrays back as float32. The kernels are numba-compiled (single pass, no GIL):
+``zarr.open_array`` reads such arrays back as float32. The kernels are numba-compiled on first use (numba is
+imported then, not with ``occdata.store``; single pass, no GIL):
 about 0.8 ms to encode and 0.55 ms to decode 100k (N, 4) points here, against 5-6 ms each in numpy.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 
-import numba
 import numpy as np
 from zarr.abc.codec import ArrayArrayCodec
-from zarr.core.common import parse_named_configuration
-from zarr.core.dtype import Int32
+from zarr.dtype import Int32
 from zarr.registry import register_codec
 
 from occdata.errors import StoreError
@@ -76,7 +76,6 @@ def _as_2d(a: np.ndarray) -> np.ndarray:
     return a.reshape(a.shape[0], math.prod(a.shape[1:])) if a.ndim != 1 else a.reshape(-1, 1)
 
 
-@numba.njit(cache=True, nogil=True)
 def _encode_kernel(x, bits, inv_q, q, n, out):  # pragma: no cover - compiled
     """x (R, C) float32, bits its int32 view, out (R, C) int32; -1, or the flat index of a refused value."""
     R, C = x.shape
@@ -100,7 +99,6 @@ def _encode_kernel(x, bits, inv_q, q, n, out):  # pragma: no cover - compiled
     return -1
 
 
-@numba.njit(cache=True, nogil=True)
 def _decode_kernel(z, f, q, n):  # pragma: no cover - compiled
     """In place: z (R, C) int32 codes, f the float32 view of the same memory."""
     R, C = z.shape
@@ -113,7 +111,6 @@ def _decode_kernel(z, f, q, n):  # pragma: no cover - compiled
             z[i, j] |= c & np.int32(-2147483648)
 
 
-@numba.njit(cache=True, nogil=True)
 def _first_refused(x, inv_q, q, n):  # pragma: no cover - compiled
     R, C = x.shape
     for i in range(R):
@@ -123,6 +120,19 @@ def _first_refused(x, inv_q, q, n):  # pragma: no cover - compiled
             if not (m <= 16777216.0) or np.float32(np.int32(m)) * q != a:
                 return i * C + j
     return -1
+
+
+_COMPILED: dict = {}
+
+
+def _jit(kernel):
+    """``kernel`` compiled by numba (on first use: ``import occdata.store`` loads no numba; cached on disk)."""
+    compiled = _COMPILED.get(kernel)
+    if compiled is None:
+        import numba
+
+        compiled = _COMPILED[kernel] = numba.njit(cache=True, nogil=True)(kernel)
+    return compiled
 
 
 def _refusal(x2: np.ndarray, flat: int, quantum: float, where: str) -> StoreError:
@@ -154,7 +164,7 @@ def _prepare(a: np.ndarray, columns: int) -> np.ndarray:
 def find_refused(a: np.ndarray, quantum: float, columns: int, where: str = "") -> StoreError | None:
     """The error :func:`encode` would raise for the float32 array ``a`` (rows along axis 0), or None."""
     x2 = _prepare(a, columns)
-    flat = _first_refused(x2, np.float32(1.0 / quantum), np.float32(quantum), columns)
+    flat = _jit(_first_refused)(x2, np.float32(1.0 / quantum), np.float32(quantum), columns)
     return None if flat < 0 else _refusal(x2, flat, quantum, where)
 
 
@@ -169,7 +179,7 @@ def encode(a: np.ndarray, quantum: float, columns: int, where: str = "") -> np.n
     """
     x2 = _prepare(a, columns)
     out = np.empty(x2.shape, dtype="<i4")
-    flat = _encode_kernel(x2, x2.view(np.int32), np.float32(1.0 / quantum), np.float32(quantum), columns, out)
+    flat = _jit(_encode_kernel)(x2, x2.view(np.int32), np.float32(1.0 / quantum), np.float32(quantum), columns, out)
     if flat >= 0:
         raise _refusal(x2, flat, quantum, where)
     return out.reshape(a.shape)
@@ -182,7 +192,7 @@ def decode_into(codes: np.ndarray, quantum: float, columns: int) -> np.ndarray:
     z2 = _as_2d(codes)
     if columns > z2.shape[1]:
         raise StoreError(f"{NAME}: {columns} quantized columns, but the rows have {z2.shape[1]} values")
-    _decode_kernel(z2, z2.view(np.float32), np.float32(quantum), columns)
+    _jit(_decode_kernel)(z2, z2.view(np.float32), np.float32(quantum), columns)
     return codes.view(np.float32)
 
 
@@ -209,9 +219,21 @@ class QuantizedDeltaCodec(ArrayArrayCodec):
         object.__setattr__(self, "columns", _check_columns(columns))
 
     @classmethod
-    def from_dict(cls, data: dict) -> QuantizedDeltaCodec:
-        _, config = parse_named_configuration(data, NAME)
-        return cls(**config)
+    def from_dict(cls, data: Mapping) -> QuantizedDeltaCodec:
+        """The codec of its ``zarr.json`` entry ``{"name": NAME, "configuration": {"quantum": q, "columns": n}}``.
+
+        Raises
+        ------
+        ValueError
+            Another codec's entry, or no configuration; TypeError: other configuration keys.
+        """
+        if (
+            not isinstance(data, Mapping)
+            or data.get("name") != NAME
+            or not isinstance(data.get("configuration"), Mapping)
+        ):
+            raise ValueError(f"not a {NAME} codec entry with a configuration: {data!r}")
+        return cls(**data["configuration"])
 
     def to_dict(self) -> dict:
         return {"name": NAME, "configuration": {"quantum": self.quantum, "columns": self.columns}}

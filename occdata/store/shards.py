@@ -8,30 +8,45 @@ little-endian (offset, nbytes) uint64 pair per chunk, then its crc32c) — zarr 
 check), and writing it frame by frame keeps memory at one frame instead of a whole part, without zarr's
 read-modify-write of a shard on every partial write.
 
-Reading goes through :class:`ShardedArray`, which parses the shard index once per process and then reads one
-chunk with one ``pread`` and one Blosc decode: about 40x less overhead than zarr's asynchronous path for a
-small chunk (~40 us instead of ~1.8 ms here), which matters when a DataLoader reads thousands of frames a
-second. A codec with a quantum (:mod:`occdata.store.point_codec`) adds the array -> array codec
-``occdata.quantized_delta`` before ``bytes``: the chunk is then Blosc-decoded into int32 codes and decoded in
-place (~0.5 ms per 100k points). Arrays whose metadata is not of this form (written by something else) are
-read through zarr (:class:`ZarrArray`), with the same methods.
+A chunk's codecs are zarr's own objects (``zarr.codecs``), as the array specs give them and as zarr writes them
+into ``zarr.json``: zero or more array -> array codecs (``TransposeCodec``, the project's
+``QuantizedDeltaCodec`` of :mod:`occdata.store.point_codec`), ``BytesCodec``, and at most one ``BloscCodec``.
+:class:`ChunkCodecs` runs such a chain on one chunk with numpy, numcodecs (the Blosc zarr's codec calls) and the
+point codec's kernels, from the codecs' own configuration: the bytes are zarr's (the tests compare them with
+zarr's encoder and decoder).
+
+Reading goes through :class:`ShardedArray`, which reads the shard index once per process and then a chunk with
+one ``pread`` and one decode, without zarr's per-call overhead: benchmarks/read_path.py measures both readers
+(figures in benchmarks/README.md; the decision in schemas/README.md, "Reading"). Arrays whose metadata is not
+of this form (written by something else) are read through zarr (:class:`ZarrArray`), with the same methods.
 """
 
 from __future__ import annotations
 
 import json
 import os
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+import zarr
+from zarr.abc.codec import ArrayArrayCodec, ArrayBytesCodec, BytesBytesCodec
+from zarr.codecs import BloscCodec, BytesCodec, ShardingCodec, TransposeCodec
+from zarr.registry import get_codec_class
 
 from occdata.errors import StoreError
 from occdata.store import point_codec
-from occdata.store.specs import Codec
+from occdata.store.point_codec import QuantizedDeltaCodec
 
 EMPTY = np.uint64(2**64 - 1)
 _INDEX_ENTRY = 16  # two uint64
 _CRC_BYTES = 4
+_SHUFFLE_CODE = {"noshuffle": 0, "shuffle": 1, "bitshuffle": 2}  # numcodecs' Blosc constants
+SUPPORTED_CODECS = (
+    "zero or more of TransposeCodec and QuantizedDeltaCodec (each at most once), then BytesCodec (little "
+    "endian), then at most one BloscCodec"
+)
+"""The chains the shard writer and reader run (others: zarr reads them, the store's writer does not write them)."""
 
 
 def _crc32c(data: bytes) -> int:
@@ -40,50 +55,187 @@ def _crc32c(data: bytes) -> int:
     return int(google_crc32c.value(data))
 
 
-def encode_chunk(chunk: np.ndarray, codec: Codec | None, where: str = "") -> bytes:
-    """Encode one chunk as zarr's [``occdata.quantized_delta``] + ``bytes`` (little endian) + ``blosc`` codecs do.
+# ----------------------------------------------------------------------------------------------------------
+# a chunk's codecs
+
+
+def split_codecs(codecs: Sequence | None) -> tuple[tuple, BytesCodec, tuple]:
+    """``(filters, serializer, compressors)`` of a chunk's codec chain in encoding order (``None``: raw bytes).
 
     Raises
     ------
-    StoreError
-        A codec with a quantum and a value off its grid (:mod:`occdata.store.point_codec`; ``where`` names
-        the array in the message).
+    ValueError
+        Not a chain of zarr codec objects in zarr's order (array -> array, one array -> bytes, bytes -> bytes), or
+        one the shard writer and reader do not run (:data:`SUPPORTED_CODECS`).
     """
-    data = np.ascontiguousarray(chunk.astype(chunk.dtype.newbyteorder("<"), copy=False))
-    if codec is None:
-        return data.tobytes()
-    if codec.order:
-        data = np.ascontiguousarray(data.transpose(codec.order))
-    if codec.filtered:
-        data = point_codec.encode(data, codec.quantum, codec.quantized_columns, where)
-    return bytes(codec.numcodecs(data.dtype.itemsize).encode(data))
+    chain = (BytesCodec(),) if codecs is None else tuple(codecs)
+    serializers = [k for k, c in enumerate(chain) if isinstance(c, ArrayBytesCodec)]
+    if len(serializers) != 1:
+        raise ValueError(f"a chunk's codecs hold exactly one array -> bytes codec (BytesCodec), got {chain!r}")
+    k = serializers[0]
+    filters, serializer, compressors = chain[:k], chain[k], chain[k + 1 :]
+    if not all(isinstance(c, ArrayArrayCodec) for c in filters) or not all(
+        isinstance(c, BytesBytesCodec) for c in compressors
+    ):
+        raise ValueError(
+            f"codecs must be zarr codec objects in zarr's order (array -> array, bytes, bytes -> bytes): {chain!r}"
+        )
+    kinds = [type(c) for c in filters]
+    if (
+        any(t not in (TransposeCodec, QuantizedDeltaCodec) for t in kinds)
+        or len(set(kinds)) != len(kinds)
+        or type(serializer) is not BytesCodec
+        or _config(serializer).get("endian", "little") != "little"
+        or len(compressors) > 1
+        or any(type(c) is not BloscCodec for c in compressors)
+    ):
+        raise ValueError(f"the store writes and reads {SUPPORTED_CODECS}; got {chain!r}")
+    return filters, serializer, compressors
 
 
-def decode_chunk(data: bytes, shape: tuple[int, ...], dtype: np.dtype, codec: Codec | None, where) -> np.ndarray:
+def resolve_codecs(codecs: Sequence | None, dtype, chunk_shape: Sequence[int]) -> tuple:
+    """The chain as zarr writes it into ``zarr.json`` for chunks of this dtype and shape: the settings a codec
+    leaves to the data type filled in (a ``BloscCodec`` without a typesize or shuffle: the item size, and a shuffle
+    for it; ``BytesCodec``'s endianness of 1-byte types). Found through zarr's public API (an array made in
+    memory, nothing written), once per chain, dtype and shape.
+
+    Raises
+    ------
+    ValueError
+        As :func:`split_codecs`, or zarr refuses the chain for this dtype and shape.
+    """
+    filters, serializer, compressors = split_codecs(codecs)
+    dtype = np.dtype(dtype)
+    shape = tuple(int(s) for s in chunk_shape)
+    key = (dtype.str, shape, tuple(map(repr, (*filters, serializer, *compressors))))
+    hit = _RESOLVED.get(key)
+    if hit is None:
+        arr = zarr.create_array(
+            zarr.storage.MemoryStore(),
+            shape=shape,
+            chunks=shape,
+            dtype=dtype,
+            filters=list(filters),
+            serializer=serializer,
+            compressors=list(compressors),
+            fill_value=0,
+            zarr_format=3,
+        )
+        hit = _RESOLVED[key] = (*arr.filters, arr.serializer, *arr.compressors)
+    return hit
+
+
+_RESOLVED: dict[tuple, tuple] = {}
+
+
+def _config(codec) -> dict:
+    """A codec's configuration as zarr writes it into ``zarr.json`` (its public JSON form)."""
+    return codec.to_dict().get("configuration") or {}
+
+
+class ChunkCodecs:
+    """A chunk's codec chain run with numpy, numcodecs and the point codec's kernels; the bytes are zarr's.
+
+    Parameters
+    ----------
+    codecs : the chain as ``zarr.json`` holds it, in encoding order (:func:`resolve_codecs` makes it from an
+        array spec's; ``None``: raw bytes). :data:`SUPPORTED_CODECS` only (else ValueError).
+    dtype : the array's numpy dtype (stored little endian).
+
+    Attributes
+    ----------
+    order : the chunk's axes as stored (``TransposeCodec``), ``()`` for none.
+    quantized : ``(quantum, columns)`` of ``QuantizedDeltaCodec``, None for none.
+    compressed : whether a ``BloscCodec`` runs.
+    """
+
+    def __init__(self, codecs: Sequence | None, dtype):
+        filters, _, compressors = split_codecs(codecs)
+        self.dtype = np.dtype(dtype).newbyteorder("<")
+        self.filters = filters
+        self.order: tuple[int, ...] = ()
+        self.quantized: tuple[float, int] | None = None
+        for f in filters:
+            if isinstance(f, TransposeCodec):
+                self.order = tuple(int(a) for a in _config(f)["order"])
+            else:
+                self.quantized = (f.quantum, f.columns)
+        self._blosc = None
+        if compressors:
+            from numcodecs.blosc import Blosc
+
+            cfg = _config(compressors[0])
+            self._blosc = Blosc(
+                cname=cfg["cname"],
+                clevel=int(cfg["clevel"]),
+                shuffle=_SHUFFLE_CODE[cfg["shuffle"]],
+                typesize=int(cfg["typesize"]),
+                blocksize=int(cfg.get("blocksize", 0)),
+            )
+
+    @property
+    def compressed(self) -> bool:
+        return self._blosc is not None
+
+    def stored(self, shape: Sequence[int]) -> tuple[tuple[int, ...], np.dtype]:
+        """(shape, dtype) of a chunk of ``shape`` as the array -> array codecs leave it, before ``bytes``."""
+        shape, dtype = tuple(int(s) for s in shape), self.dtype
+        for f in self.filters:
+            if isinstance(f, TransposeCodec):
+                shape = tuple(shape[a] for a in self.order)
+            else:
+                dtype = np.dtype("<i4")
+        return shape, dtype
+
+    def encode(self, chunk: np.ndarray, where: str = "") -> bytes:
+        """The encoded bytes of one chunk (full chunk shape).
+
+        Raises
+        ------
+        StoreError
+            ``QuantizedDeltaCodec`` and a value off its grid (:mod:`occdata.store.point_codec`; ``where`` names
+            the array in the message).
+        """
+        data = np.ascontiguousarray(chunk.astype(self.dtype, copy=False))
+        for f in self.filters:
+            if isinstance(f, TransposeCodec):
+                data = np.ascontiguousarray(data.transpose(self.order))
+            else:
+                data = point_codec.encode(data, *self.quantized, where)
+        return data.tobytes() if self._blosc is None else bytes(self._blosc.encode(data))
+
+    def decode(self, data: bytes, shape: Sequence[int], where) -> np.ndarray:
+        """The chunk of ``shape`` whose encoded bytes are ``data`` (a new writable array)."""
+        stored, dtype = self.stored(shape)
+        buf = np.empty(stored, dtype=dtype)
+        if self._blosc is None:
+            raw = np.frombuffer(data, dtype=np.uint8)
+            if raw.size != buf.nbytes:
+                raise StoreError(f"{where}: a chunk holds {raw.size} bytes, not {buf.nbytes}")
+            buf.reshape(-1).view(np.uint8)[:] = raw
+        else:
+            _blosc_decode(data, buf, where)
+        return self.undo_filters(buf)
+
+    def undo_filters(self, buf: np.ndarray) -> np.ndarray:
+        """The array -> array codecs undone, last first, on a chunk as stored (:meth:`stored`): the quantized
+        codes decoded in place, a transpose undone (a copy)."""
+        for f in reversed(self.filters):
+            if isinstance(f, TransposeCodec):
+                buf = np.ascontiguousarray(buf.transpose(np.argsort(self.order)))
+            else:
+                buf = point_codec.decode_into(buf, *self.quantized)
+        return buf
+
+
+def encode_chunk(chunk: np.ndarray, codecs: Sequence | None, where: str = "") -> bytes:
+    """Encode one chunk (full chunk shape, C order) as zarr does with ``codecs`` (an array spec's chain)."""
+    return ChunkCodecs(resolve_codecs(codecs, chunk.dtype, chunk.shape), chunk.dtype).encode(chunk, where)
+
+
+def decode_chunk(data: bytes, shape: tuple[int, ...], dtype: np.dtype, codecs: Sequence | None, where) -> np.ndarray:
     """The chunk that :func:`encode_chunk` encoded as ``data`` (a new writable array of ``shape``)."""
-    order = codec.order if codec is not None else ()
-    out = np.empty(_stored_shape(shape, order), dtype=np.dtype(dtype).newbyteorder("<"))
-    if codec is None:
-        raw = np.frombuffer(data, dtype=np.uint8)
-        if raw.size != out.nbytes:
-            raise StoreError(f"{where}: a chunk holds {raw.size} bytes, not {out.nbytes}")
-        out.reshape(-1).view(np.uint8)[:] = raw
-        return out
-    _blosc_decode(data, out, where)
-    return _undo_filters(out, (codec.quantum, codec.quantized_columns) if codec.filtered else None, order)
-
-
-def _stored_shape(shape: tuple[int, ...], order: tuple[int, ...]) -> tuple[int, ...]:
-    """A chunk's shape as stored: permuted by the codec's transpose ``order`` (none: as it is)."""
-    return tuple(shape[a] for a in order) if order else tuple(shape)
-
-
-def _undo_filters(buf: np.ndarray, quantized: tuple[float, int] | None, order: tuple[int, ...]) -> np.ndarray:
-    """The array -> array codecs undone on a Blosc-decoded chunk, in reverse order of :func:`encode_chunk`:
-    the quantized codes decoded in place, then the transpose undone (a copy)."""
-    if quantized is not None:
-        point_codec.decode_into(buf.view(np.int32), *quantized)
-    return np.ascontiguousarray(buf.transpose(np.argsort(order))) if order else buf
+    return ChunkCodecs(resolve_codecs(codecs, dtype, shape), dtype).decode(data, shape, where)
 
 
 def create_array(
@@ -93,7 +245,7 @@ def create_array(
     dtype: np.dtype,
     chunk_rows: int,
     shard_rows: int,
-    codec: Codec | None,
+    codecs: Sequence | None,
     fill_value,
     attributes: dict | None = None,
 ):
@@ -104,27 +256,26 @@ def create_array(
     group : a zarr v3 ``Group`` opened for writing.
     name : the array's path in the group.
     shape : full shape; chunks are (chunk_rows, *shape[1:]), the shard is (shard_rows, *shape[1:]).
-    dtype, codec, fill_value, attributes : as for ``zarr.create_array``.
+    dtype, fill_value, attributes : as for ``zarr.create_array``.
+    codecs : a chunk's codec chain (zarr codec objects in encoding order; ``None``: raw bytes).
 
     Returns
     -------
     The zarr ``Array``.
     """
-    dtype = np.dtype(dtype)
+    filters, serializer, compressors = split_codecs(codecs)
     inner = tuple(max(1, int(s)) for s in shape[1:])
-    compressors = None if codec is None else [codec.zarr(dtype.itemsize)]
-    zarr_filters = [] if codec is None else codec.zarr_filters()
-    filters = {"filters": zarr_filters} if zarr_filters else {}
     return group.create_array(
         name,
         shape=tuple(int(s) for s in shape),
-        dtype=dtype,
+        dtype=np.dtype(dtype),
         chunks=(int(chunk_rows), *inner),
         shards=(int(shard_rows), *inner),
-        compressors=compressors,
+        filters=list(filters),
+        serializer=serializer,
+        compressors=list(compressors),
         fill_value=fill_value,
         attributes=attributes or {},
-        **filters,
     )
 
 
@@ -137,13 +288,15 @@ class ShardWriter:
     n_chunks : chunks in the shard (shard_rows / chunk_rows); None: as many as are added (the array's metadata
         is then created after :meth:`close`, with ``shard_rows = len(writer) * chunk_rows``).
     rank : the array's rank (the shard's key is ``c/0/.../0``).
-    codec : the array's codec.
+    codecs : the array's chunk codecs (an array spec's chain; ``None``: raw bytes).
     """
 
-    def __init__(self, array_dir: str | Path, n_chunks: int | None, rank: int, codec: Codec | None):
+    def __init__(self, array_dir: str | Path, n_chunks: int | None, rank: int, codecs: Sequence | None):
         self.path = Path(array_dir, "c", *(["0"] * rank))
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.codec = codec
+        split_codecs(codecs)  # refuse a chain the writer does not run now, before any chunk
+        self.codecs = codecs
+        self._chain: ChunkCodecs | None = None  # resolved for the first chunk's dtype and shape
         self.n_chunks = n_chunks
         self._index: list[tuple[int, int]] = []
         self._pos = 0
@@ -159,10 +312,12 @@ class ShardWriter:
 
     def add(self, chunk: np.ndarray) -> int:
         """Encode and append the next chunk (full chunk shape, C order); return its encoded size."""
-        return self.add_encoded(encode_chunk(chunk, self.codec, str(self.path)))
+        if self._chain is None:
+            self._chain = ChunkCodecs(resolve_codecs(self.codecs, chunk.dtype, chunk.shape), chunk.dtype)
+        return self.add_encoded(self._chain.encode(chunk, str(self.path)))
 
     def add_encoded(self, data: bytes) -> int:
-        """Append the next chunk, already encoded by :func:`encode_chunk` with this codec; return its size."""
+        """Append the next chunk, already encoded by :func:`encode_chunk` with these codecs; return its size."""
         if self.n_chunks is not None and len(self._index) >= self.n_chunks:
             raise StoreError(f"{self.path}: more chunks than the shard holds ({self.n_chunks})")
         self._f.write(data)
@@ -214,7 +369,7 @@ def write_sharded(
     name: str,
     data: np.ndarray,
     chunk_rows: int,
-    codec: Codec | None,
+    codecs: Sequence | None,
     fill_value,
     attributes: dict | None = None,
 ) -> None:
@@ -222,11 +377,11 @@ def write_sharded(
     n = data.shape[0]
     n_chunks = max(1, -(-n // chunk_rows))
     arr = create_array(
-        group, name, data.shape, data.dtype, chunk_rows, n_chunks * chunk_rows, codec, fill_value, attributes
+        group, name, data.shape, data.dtype, chunk_rows, n_chunks * chunk_rows, codecs, fill_value, attributes
     )
     if n == 0:
         return
-    w = ShardWriter(array_dir_of(arr), n_chunks, data.ndim, codec)
+    w = ShardWriter(array_dir_of(arr), n_chunks, data.ndim, codecs)
     try:
         for k in range(n_chunks):
             block = data[k * chunk_rows : (k + 1) * chunk_rows]
@@ -248,7 +403,12 @@ class ShardedArray:
     """Fast reader of a sharded array chunked along axis 0 (see the module docstring).
 
     Holds no open file (one ``open``/``pread``/``close`` per read), so it survives ``fork``; the shard index
-    is read once and kept.
+    is read once and kept. The codecs are zarr's objects made from ``zarr.json`` by zarr's codec registry.
+
+    Parameters
+    ----------
+    array_dir : the array's folder.
+    meta : its ``zarr.json``, parsed (default: read from the folder).
 
     Raises
     ------
@@ -263,53 +423,36 @@ class ShardedArray:
         self.meta = meta
         self.attrs: dict = meta.get("attributes", {}) or {}
         self.shape = tuple(int(s) for s in meta["shape"])
+        sharding = _sharding_codec(meta)
         shard_shape = tuple(int(s) for s in meta["chunk_grid"]["configuration"]["chunk_shape"])
-        codecs = meta.get("codecs", [])
+        chunk_shape = tuple(int(s) for s in sharding.chunk_shape)
         if (
-            meta.get("zarr_format") != 3
-            or meta.get("node_type") != "array"
-            or meta["chunk_grid"].get("name") != "regular"
-            or meta.get("chunk_key_encoding", {}).get("name") != "default"
-            or meta.get("chunk_key_encoding", {}).get("configuration", {}).get("separator", "/") != "/"
-            or len(codecs) != 1
-            or codecs[0].get("name") != "sharding_indexed"
-            or meta.get("storage_transformers")
-        ):
-            raise NotImplementedError("not a single-codec sharded array")
-        cfg = codecs[0]["configuration"]
-        chunk_shape = tuple(int(s) for s in cfg["chunk_shape"])
-        if (
-            cfg.get("index_location", "end") != "end"
-            or [c.get("name") for c in cfg.get("index_codecs", [])] != ["bytes", "crc32c"]
-            or cfg["index_codecs"][0].get("configuration", {}).get("endian", "little") != "little"
+            len(self.shape) < 1
             or chunk_shape[1:] != shard_shape[1:]
             or tuple(max(1, s) for s in self.shape[1:]) != shard_shape[1:]
-            or len(self.shape) < 1
             or self.shape[0] > shard_shape[0]
         ):
             raise NotImplementedError("unsupported sharding layout")
-        inner_codecs = list(cfg["codecs"])
-        self.order: tuple[int, ...] = ()  # the chunk's axes as stored (zarr's transpose codec)
-        if inner_codecs and inner_codecs[0].get("name") == "transpose":
-            order = tuple(int(a) for a in inner_codecs.pop(0).get("configuration", {}).get("order", ()))
-            if sorted(order) != list(range(len(chunk_shape))):
-                raise NotImplementedError(f"transpose order {order} of a rank-{len(chunk_shape)} chunk")
-            self.order = order
-        self.quantized: tuple[float, int] | None = None  # (quantum, columns) of occdata.quantized_delta
-        if inner_codecs and inner_codecs[0].get("name") == point_codec.NAME:
-            self.quantized = _quantized_config(inner_codecs.pop(0), meta, self.shape)
-        inner = [c.get("name") for c in inner_codecs]
-        if inner not in (["bytes"], ["bytes", "blosc"]):
-            raise NotImplementedError(f"unsupported codecs {[c.get('name') for c in cfg['codecs']]}")
-        if inner_codecs[0].get("configuration", {}).get("endian", "little") != "little":
-            raise NotImplementedError("big-endian data")
-        self.compressed = len(inner) == 2
         self.dtype = np.dtype(meta["data_type"]).newbyteorder("<")
+        try:
+            self.codecs = ChunkCodecs(sharding.codecs, self.dtype)
+        except ValueError as e:
+            raise NotImplementedError(str(e)) from None
+        self.order = self.codecs.order  # the chunk's axes as stored (zarr's transpose codec)
+        self.quantized = self.codecs.quantized  # (quantum, columns) of occdata.quantized_delta
+        if self.quantized is not None:
+            width = int(np.prod(chunk_shape[1:]))
+            if self.dtype != np.float32 or self.quantized[1] > width:
+                raise NotImplementedError(
+                    f"{point_codec.NAME}: {self.quantized[1]} quantized columns of {self.dtype} rows of {width}"
+                )
+        self.compressed = self.codecs.compressed
         self.chunk_shape = chunk_shape
         self.chunk_rows = chunk_shape[0]
         self.fill_value = _fill(meta.get("fill_value"), self.dtype)
         self.n_chunks = shard_shape[0] // self.chunk_rows
         self.path = self.dir.joinpath("c", *(["0"] * len(self.shape)))
+        self._stored = self.codecs.stored(chunk_shape)
         self._index: np.ndarray | None = None
 
     def _load_index(self, fd: int) -> np.ndarray:
@@ -331,9 +474,7 @@ class ShardedArray:
         try:
             fd = os.open(self.path, os.O_RDONLY)
         except FileNotFoundError:
-            return [
-                np.full(self.chunk_shape, self.fill_value, dtype=self.dtype) for _ in range(first, last + 1)
-            ]
+            return [np.full(self.chunk_shape, self.fill_value, dtype=self.dtype) for _ in range(first, last + 1)]
         try:
             index = self._index if self._index is not None else self._load_index(fd)
             for k in range(first, last + 1):
@@ -341,7 +482,7 @@ class ShardedArray:
                 if offset == EMPTY:
                     out.append(np.full(self.chunk_shape, self.fill_value, dtype=self.dtype))
                     continue
-                buf = np.empty(_stored_shape(self.chunk_shape, self.order), dtype=self.dtype)
+                buf = np.empty(self._stored[0], dtype=self._stored[1])
                 if self.compressed:
                     raw = os.pread(fd, int(nbytes), int(offset))
                     _blosc_decode(raw, buf, self.path)
@@ -349,7 +490,7 @@ class ShardedArray:
                     view = memoryview(buf.reshape(-1).view(np.uint8))
                     if os.preadv(fd, [view], int(offset)) != buf.nbytes:
                         raise StoreError(f"{self.path}: truncated chunk {k}")
-                out.append(_undo_filters(buf, self.quantized, self.order))
+                out.append(self.codecs.undo_filters(buf))
         finally:
             os.close(fd)
         return out
@@ -421,21 +562,36 @@ def _read_meta(array_dir: Path) -> dict:
         raise StoreError(f"{path}: unreadable zarr metadata ({e})") from None
 
 
-def _quantized_config(entry: dict, meta: dict, shape: tuple[int, ...]) -> tuple[float, int]:
-    """(quantum, columns) of an ``occdata.quantized_delta`` entry that :class:`ShardedArray` reads, else
-    NotImplementedError."""
-    cfg = entry.get("configuration") or {}
-    if set(cfg) != {"quantum", "columns"} or np.dtype(meta["data_type"]) != np.float32:
-        raise NotImplementedError(f"unsupported {point_codec.NAME} configuration {cfg} ({meta['data_type']})")
+def _sharding_codec(meta: dict) -> ShardingCodec:
+    """The ``sharding_indexed`` codec of an array's metadata, as zarr's object, if the array is of the form
+    :class:`ShardedArray` reads (one shard file per array at the default chunk key, the index at its end as
+    little-endian bytes + crc32c); else NotImplementedError."""
+    codecs = meta.get("codecs") or []
+    key = meta.get("chunk_key_encoding") or {}
+    if (
+        meta.get("zarr_format") != 3
+        or meta.get("node_type") != "array"
+        or (meta.get("chunk_grid") or {}).get("name") != "regular"
+        or key.get("name") != "default"
+        or (key.get("configuration") or {}).get("separator", "/") != "/"
+        or meta.get("storage_transformers")
+        or len(codecs) != 1
+        or codecs[0].get("name") != "sharding_indexed"
+    ):
+        raise NotImplementedError("not a single-codec sharded array")
     try:
-        quantum = point_codec.check_quantum(cfg["quantum"])
-    except ValueError as e:
-        raise NotImplementedError(str(e)) from None
-    columns = cfg["columns"]
-    width = int(np.prod([max(1, s) for s in shape[1:]]))
-    if not isinstance(columns, int) or isinstance(columns, bool) or not (1 <= columns <= width):
-        raise NotImplementedError(f"{point_codec.NAME}: {columns!r} quantized columns of rows of {width}")
-    return quantum, columns
+        sharding = get_codec_class("sharding_indexed").from_dict(codecs[0])
+    except Exception as e:  # zarr's registry and codecs raise KeyError, TypeError, ValueError, ...
+        raise NotImplementedError(f"codecs zarr does not parse here ({type(e).__name__}: {e})") from None
+    index = [c.to_dict() for c in sharding.index_codecs]
+    if (
+        not isinstance(sharding, ShardingCodec)
+        or _config(sharding).get("index_location", "end") != "end"
+        or [c["name"] for c in index] != ["bytes", "crc32c"]
+        or (index[0].get("configuration") or {}).get("endian", "little") != "little"
+    ):
+        raise NotImplementedError("unsupported shard index")
+    return sharding
 
 
 def _fill(value, dtype: np.dtype):

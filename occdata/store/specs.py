@@ -1,4 +1,4 @@
-"""What an array of a store is: :class:`ArraySpec` (kind, dtype, per-frame shape, fill, codec, chunking).
+"""What an array of a store is: :class:`ArraySpec` (kind, dtype, per-frame shape, fill, codecs, chunking).
 
 Two kinds of per-frame arrays:
 
@@ -10,6 +10,13 @@ Two kinds of per-frame arrays:
   concatenated into ``values`` (P_total, *inner_shape), chunked along rows, with ``offsets`` (F + 1,) int64.
   ``None`` in ``inner_shape`` marks a dimension that is free but the same for every frame of a part.
 
+A spec's codecs are zarr's own codec objects (``zarr.codecs``), the chain of one chunk in encoding order, as
+zarr writes it into the array's ``zarr.json``: ``(BytesCodec(), BloscCodec(...))``, with an array -> array codec
+before ``bytes`` where one is wanted (``TransposeCodec``, or :class:`~occdata.store.point_codec.QuantizedDeltaCodec`
+for quantized points). The store's own JSON (``part.json``, the manifest, the arrays' attributes) describes them
+in its older form, ``{"cname", "clevel", "shuffle"[, "typesize", "blocksize", "quantum", "quantized_columns",
+"order"]}``: :func:`codecs_to_json` and :func:`codecs_from_json`.
+
 The writer finds the spec of an array by name among the specs given to it, then :data:`DEFAULT_SPECS`; a
 label array ``labels/<set>/<name>`` matches a spec named ``labels/*/<name>``.
 """
@@ -17,149 +24,23 @@ label array ``labels/<set>/<name>`` matches a spec named ``labels/*/<name>``.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, field, replace
 
 import numpy as np
+from zarr.codecs import BloscCodec, BytesCodec, TransposeCodec
 
 from occdata.errors import StoreError
 from occdata.store import point_codec  # registers the zarr codec occdata.quantized_delta
+from occdata.store.point_codec import QuantizedDeltaCodec
+from occdata.store.shards import resolve_codecs, split_codecs
 
 KINDS = ("fixed", "ragged")
 SHUFFLES = ("noshuffle", "shuffle", "bitshuffle")
-_SHUFFLE_CODE = {"noshuffle": 0, "shuffle": 1, "bitshuffle": 2}
+_JSON_KEYS = ("cname", "clevel", "shuffle", "typesize", "blocksize", "quantum", "quantized_columns", "order")
 
-
-@dataclass(frozen=True)
-class Codec:
-    """A Blosc compression setting (the zarr v3 ``blosc`` codec).
-
-    Parameters
-    ----------
-    cname : Blosc's inner compressor: "zstd" (default), "lz4", "lz4hc", "blosclz", "zlib".
-    clevel : compression level 0..9.
-    shuffle : "noshuffle", "shuffle" (byte shuffle) or "bitshuffle".
-    typesize : the element size Blosc shuffles by, bytes; 0 (default): the dtype's. A row's size (16 for
-        (N, 4) float32 points) shuffles the rows' columns apart, so that each column's bytes or bits lie
-        together. Decoding reads it from the Blosc header: only the encoder needs it.
-    blocksize : the bytes Blosc compresses as one block; 0 (default): Blosc's choice for the level. Like
-        typesize, only the encoder needs it.
-    quantum, quantized_columns : 0 (default): none. Else the filter :mod:`occdata.store.point_codec`
-        (``occdata.quantized_delta``) runs before Blosc: the first ``quantized_columns`` columns of each row
-        (x, y, z: 3) are stored as differences along the rows of their number of ``quantum`` (a power of
-        two, metres), the others as their float32 bits, in int32, which Blosc then compresses (``typesize``
-        16 shuffles the four int32 columns of a point apart). Lossless: a value off the grid is refused
-        (:meth:`ArraySpec.check`), never rounded. float32 arrays only.
-    order : () (default): none. Else a permutation of a chunk's axes (the leading frame or row axis
-        included): the chunk is stored transposed to it, zarr's standard ``transpose`` codec, before the
-        filter and Blosc. A Waymo voxel grid chunk (1, X, Y, Z) stored as (1, Z, X, Y), ``order=(0, 3, 1,
-        2)``, lays the Z columns' neighbours together: with Blosc's bit shuffle, 37 KiB a realistic frame
-        instead of 49.5 (schemas/README.md, "Codecs"). Reading transposes back (a copy).
-    """
-
-    cname: str = "zstd"
-    clevel: int = 3
-    shuffle: str = "bitshuffle"
-    typesize: int = 0
-    blocksize: int = 0
-    quantum: float = 0.0
-    quantized_columns: int = 0
-    order: tuple[int, ...] = ()
-
-    def __post_init__(self):
-        if self.shuffle not in SHUFFLES:
-            raise ValueError(f"shuffle must be one of {', '.join(SHUFFLES)}, got {self.shuffle!r}")
-        if not (0 <= int(self.clevel) <= 9):
-            raise ValueError(f"clevel must be in 0..9, got {self.clevel!r}")
-        object.__setattr__(self, "clevel", int(self.clevel))
-        if not (0 <= int(self.typesize) <= 255):
-            raise ValueError(f"typesize must be in 0..255 (0: the dtype's), got {self.typesize!r}")
-        object.__setattr__(self, "typesize", int(self.typesize))
-        if int(self.blocksize) < 0:
-            raise ValueError(f"blocksize must be >= 0 bytes (0: Blosc's choice), got {self.blocksize!r}")
-        object.__setattr__(self, "blocksize", int(self.blocksize))
-        if self.quantum or self.quantized_columns:
-            n = self.quantized_columns
-            if not isinstance(n, int | np.integer) or isinstance(n, bool) or n < 1:
-                raise ValueError(
-                    f"quantized_columns must be an integer >= 1 with a quantum (0 for neither), got {n!r}"
-                )
-            object.__setattr__(self, "quantum", point_codec.check_quantum(self.quantum))
-            object.__setattr__(self, "quantized_columns", int(n))
-        else:
-            object.__setattr__(self, "quantum", 0.0)
-            object.__setattr__(self, "quantized_columns", 0)
-        order = tuple(int(a) for a in self.order)
-        if order and self.filtered:
-            raise ValueError("a codec transposes (order) or quantizes rows (quantum), not both")
-        if order and sorted(order) != list(range(len(order))):
-            raise ValueError(f"order must be a permutation of 0..n-1 (a chunk's axes), got {self.order!r}")
-        object.__setattr__(self, "order", order)
-
-    @property
-    def filtered(self) -> bool:
-        """Whether the ``occdata.quantized_delta`` filter runs before Blosc."""
-        return self.quantized_columns > 0
-
-    def to_dict(self) -> dict:
-        d = {"cname": self.cname, "clevel": self.clevel, "shuffle": self.shuffle}
-        # stores written before: same JSON
-        optional = (
-            ("typesize", self.typesize),
-            ("blocksize", self.blocksize),
-            ("quantum", self.quantum),
-            ("quantized_columns", self.quantized_columns),
-            ("order", list(self.order)),
-        )
-        return d | {k: v for k, v in optional if v}
-
-    @classmethod
-    def from_dict(cls, d: dict | None) -> Codec | None:
-        return None if d is None else cls(**d)
-
-    def numcodecs(self, itemsize: int):
-        """The numcodecs Blosc codec zarr uses for this setting (same bytes as zarr's own encoder)."""
-        from numcodecs.blosc import Blosc
-
-        return Blosc(
-            cname=self.cname,
-            clevel=self.clevel,
-            shuffle=_SHUFFLE_CODE[self.shuffle],
-            typesize=self.typesize or itemsize,
-            blocksize=self.blocksize,
-        )
-
-    def zarr_filters(self) -> list:
-        """The zarr v3 array -> array codecs before ``bytes``, in encoding order: ``TransposeCodec`` (with an
-        ``order``), ``QuantizedDeltaCodec`` (with a quantum), or none."""
-        import zarr
-
-        out = [zarr.codecs.TransposeCodec(order=self.order)] if self.order else []
-        if self.filtered:
-            out.append(point_codec.QuantizedDeltaCodec(quantum=self.quantum, columns=self.quantized_columns))
-        return out
-
-    def zarr(self, itemsize: int):
-        """The zarr v3 ``BloscCodec`` for this setting (the filter, if any: :meth:`zarr_filters`)."""
-        import zarr
-
-        return zarr.codecs.BloscCodec(
-            cname=self.cname,
-            clevel=self.clevel,
-            shuffle=self.shuffle,
-            typesize=self.typesize or itemsize,
-            blocksize=self.blocksize,
-        )
-
-    def __str__(self) -> str:
-        name = f"blosc-{self.cname}-{self.clevel}-{self.shuffle}" + (f"-{self.typesize}" if self.typesize else "")
-        name += f"-bs{self.blocksize}" if self.blocksize else ""
-        if self.filtered:
-            name = f"qdelta-2^{math.frexp(self.quantum)[1] - 1}x{self.quantized_columns}+{name}"
-        if self.order:
-            name = f"transpose{''.join(map(str, self.order))}+{name}"
-        return name
-
+UNCOMPRESSED = (BytesCodec(),)
+"""The chunk's bytes as they are (already-compressed bytes such as PNG)."""
 
 # The settings chosen with benchmarks/store_codecs.py on real KITTI frames (figures in schemas/README.md):
 # among the Blosc zstd settings whose single-threaded decode is within 1.2x of the fastest, the smallest.
@@ -169,19 +50,134 @@ class Codec:
 # over the goal of 100 KB a grid. Larger Blosc blocks do better: zstd 5 in 1 MiB blocks is smaller on voxel grids
 # (8 real frames: mean 73.1 KiB, largest 124.6, against 74.7 and 127.8 with Blosc's own blocks) and encodes in
 # 13.7 ms instead of 21.5, decoding in 1.09 ms instead of 1.18. (zstd 3 in 256 KiB blocks encodes in 4.3 ms but
-# is 3 % larger, which takes the busiest frames of the sample over 100 KB.)
-CODEC_INTEGERS = Codec("zstd", 5, "noshuffle")  # depth_index, laser, offsets
-CODEC_VOXELS = Codec("zstd", 5, "noshuffle", blocksize=1 << 20)
+# is 3 % larger, which takes the busiest frames of the sample over 100 KB.) A BloscCodec without a typesize
+# shuffles by the dtype's item size.
+CODEC_INTEGERS = (BytesCodec(), BloscCodec(cname="zstd", clevel=5, shuffle="noshuffle"))  # depth_index, laser, offsets
+CODEC_VOXELS = (BytesCodec(), BloscCodec(cname="zstd", clevel=5, shuffle="noshuffle", blocksize=1 << 20))
 # KITTI's (N, 4) float32 points in 256 KiB blocks: 4 % smaller again, decoded in 0.68 ms instead of 1.22.
-CODEC_KITTI_POINTS = Codec("zstd", 1, "shuffle", typesize=16, blocksize=1 << 18)
-CODEC_FLOATS = Codec("zstd", 5, "shuffle")  # points
+CODEC_KITTI_POINTS = (
+    BytesCodec(),
+    BloscCodec(cname="zstd", clevel=1, shuffle="shuffle", typesize=16, blocksize=1 << 18),
+)
+CODEC_FLOATS = (BytesCodec(), BloscCodec(cname="zstd", clevel=5, shuffle="shuffle"))  # points
 # image: lz4, not zstd: decoding is the loader's limit (benchmarks/loader.py, 'decode floor'); lz4 decodes a
 # KITTI image in 0.2-0.3 ms instead of 1.5-2.9 ms and encodes in 1.2 ms instead of 6-7 ms, for 1.3x the bytes.
-CODEC_PIXELS = Codec("lz4", 5, "noshuffle")
+CODEC_PIXELS = (BytesCodec(), BloscCodec(cname="lz4", clevel=5, shuffle="noshuffle"))
 
 DEFAULT_CHUNK_ROWS = 1 << 16
 
 _AUTO = "auto"
+
+
+def codecs_from_json(d: dict | None) -> tuple:
+    """The zarr codecs of a codec entry of the store's JSON (``None``: :data:`UNCOMPRESSED`).
+
+    Parameters
+    ----------
+    d : ``{"cname": "zstd", "clevel": 3, "shuffle": "bitshuffle"}`` (those defaults when left out) and
+        optionally ``"typesize"`` (bytes Blosc shuffles by; 0 or absent: the dtype's), ``"blocksize"`` (bytes
+        Blosc compresses as one block; 0 or absent: Blosc's choice), ``"quantum"`` and ``"quantized_columns"``
+        (``QuantizedDeltaCodec`` before ``bytes``: the first columns stored as differences of their number of
+        quanta, a power of two in metres), ``"order"`` (``TransposeCodec`` before ``bytes``: a permutation of a
+        chunk's axes, the leading frame or row axis included).
+
+    Returns
+    -------
+    ``([TransposeCodec | QuantizedDeltaCodec], BytesCodec(), BloscCodec(...))``.
+
+    Raises
+    ------
+    ValueError
+        An unknown key or a value out of range; both an order and a quantum.
+    """
+    if d is None:
+        return UNCOMPRESSED
+    unknown = set(d) - set(_JSON_KEYS)
+    if unknown:
+        raise ValueError(f"unknown codec settings {sorted(unknown)} (known: {', '.join(_JSON_KEYS)})")
+    shuffle = d.get("shuffle", "bitshuffle")
+    if shuffle not in SHUFFLES:
+        raise ValueError(f"shuffle must be one of {', '.join(SHUFFLES)}, got {shuffle!r}")
+    clevel, typesize, blocksize = d.get("clevel", 3), d.get("typesize", 0), d.get("blocksize", 0)
+    if not (0 <= int(clevel) <= 9):
+        raise ValueError(f"clevel must be in 0..9, got {clevel!r}")
+    if not (0 <= int(typesize) <= 255):
+        raise ValueError(f"typesize must be in 0..255 (0: the dtype's), got {typesize!r}")
+    if int(blocksize) < 0:
+        raise ValueError(f"blocksize must be >= 0 bytes (0: Blosc's choice), got {blocksize!r}")
+    chain = []
+    order = tuple(int(a) for a in d.get("order", ()) or ())
+    if order:
+        if sorted(order) != list(range(len(order))):
+            raise ValueError(f"order must be a permutation of 0..n-1 (a chunk's axes), got {d['order']!r}")
+        chain.append(TransposeCodec(order=order))
+    quantum, n = d.get("quantum", 0.0), d.get("quantized_columns", 0)
+    if quantum or n:
+        if not isinstance(n, int | np.integer) or isinstance(n, bool) or n < 1:
+            raise ValueError(f"quantized_columns must be an integer >= 1 with a quantum (0 for neither), got {n!r}")
+        if order:
+            raise ValueError("a codec transposes (order) or quantizes rows (quantum), not both")
+        chain.append(QuantizedDeltaCodec(quantum=point_codec.check_quantum(quantum), columns=int(n)))
+    blosc = BloscCodec(
+        cname=d.get("cname", "zstd"),
+        clevel=int(clevel),
+        shuffle=shuffle,
+        typesize=int(typesize) or None,
+        blocksize=int(blocksize),
+    )
+    return (*chain, BytesCodec(), blosc)
+
+
+def codecs_to_json(codecs: Sequence, dtype, chunk_shape: Sequence[int]) -> dict | None:
+    """The store's JSON entry of a chunk's codecs (:func:`codecs_from_json`'s inverse): None for
+    :data:`UNCOMPRESSED`; the Blosc settings as zarr writes them for chunks of ``dtype`` and ``chunk_shape``, a
+    typesize only where it is not the dtype's item size, a blocksize only where not 0.
+
+    Raises
+    ------
+    ValueError
+        A chain the store does not write (:func:`~occdata.store.shards.split_codecs`), array -> array codecs
+        without a ``BloscCodec`` after them, or both a transpose and a quantizer (no JSON for them).
+    """
+    filters, _, compressors = split_codecs(codecs)
+    if not compressors:
+        if filters:
+            raise ValueError(f"array -> array codecs {filters!r} need a BloscCodec after them (the store's JSON)")
+        return None
+    if len(filters) > 1:
+        raise ValueError("a codec transposes (order) or quantizes rows (quantum), not both")
+    cfg = resolve_codecs(codecs, dtype, chunk_shape)[-1].to_dict()["configuration"]
+    d = {"cname": cfg["cname"], "clevel": cfg["clevel"], "shuffle": cfg["shuffle"]}
+    typesize = 0 if cfg["typesize"] == np.dtype(dtype).itemsize else cfg["typesize"]
+    q = _quantizer(codecs)
+    order = [int(a) for a in filters[0].to_dict()["configuration"]["order"]] if filters and q is None else []
+    optional = (
+        ("typesize", typesize),
+        ("blocksize", cfg.get("blocksize", 0)),
+        ("quantum", 0.0 if q is None else q.quantum),
+        ("quantized_columns", 0 if q is None else q.columns),
+        ("order", order),
+    )
+    return d | {k: v for k, v in optional if v}  # stores written before: same JSON
+
+
+def describe_codecs(codecs: Sequence, dtype, chunk_shape: Sequence[int]) -> str:
+    """A short name of a chunk's codecs, e.g. ``qdelta-2^-8x3+blosc-zstd-2-bitshuffle-16-bs1048576`` or
+    ``none`` (from :func:`codecs_to_json`: typesize and blocksize shown where not the defaults)."""
+    d = codecs_to_json(codecs, dtype, chunk_shape)
+    if d is None:
+        return "none"
+    name = f"blosc-{d['cname']}-{d['clevel']}-{d['shuffle']}" + (f"-{d['typesize']}" if "typesize" in d else "")
+    name += f"-bs{d['blocksize']}" if "blocksize" in d else ""
+    if "quantum" in d:
+        name = f"qdelta-2^{math.frexp(d['quantum'])[1] - 1}x{d['quantized_columns']}+{name}"
+    if "order" in d:
+        name = f"transpose{''.join(map(str, d['order']))}+{name}"
+    return name
+
+
+def _quantizer(codecs: Sequence) -> QuantizedDeltaCodec | None:
+    return next((c for c in codecs if isinstance(c, QuantizedDeltaCodec)), None)
 
 
 @dataclass(frozen=True)
@@ -198,10 +194,12 @@ class ArraySpec:
         entries are free dimensions (fixed: may vary per frame; ragged: constant within a part).
     fill_value : padding of fixed arrays (and of the last, partial row chunk of ragged ones), e.g. -1 for
         "unknown" voxels and invalid depth bins.
-    codec : a :class:`Codec`, ``None`` for no compression (already-compressed bytes such as PNG), or
-        "auto" for the default of this dtype and kind. A codec with a quantum (the ``occdata.quantized_delta``
-        filter) needs a ragged float32 array, rows of at least its ``quantized_columns`` values and a
-        ``fill_value`` on its grid.
+    codecs : the chunk's zarr codecs in encoding order (module docstring): zero or more of ``TransposeCodec``
+        (its order permutes the 1 + len(inner_shape) axes of a chunk) and ``QuantizedDeltaCodec`` (not both),
+        ``BytesCodec()``, and at most one ``BloscCodec`` (required after an array -> array codec); ``None`` or
+        :data:`UNCOMPRESSED` for the bytes as they are; "auto" for the default of this dtype and kind
+        (:func:`default_codecs`). ``QuantizedDeltaCodec`` needs a ragged float32 array, rows of at least its
+        ``columns`` values and a ``fill_value`` on its grid. Stored as a tuple.
     chunk_rows : ragged arrays: rows per chunk (a power of two; 2^16 by default).
     """
 
@@ -210,7 +208,7 @@ class ArraySpec:
     dtype: np.dtype
     inner_shape: tuple = ()
     fill_value: int | float = 0
-    codec: Codec | str | None = field(default=_AUTO)
+    codecs: tuple | str | None = field(default=_AUTO)
     chunk_rows: int = DEFAULT_CHUNK_ROWS
 
     def __post_init__(self):
@@ -224,42 +222,57 @@ class ArraySpec:
         object.__setattr__(self, "dtype", dtype)
         shape = tuple(None if d is None else int(d) for d in self.inner_shape)
         object.__setattr__(self, "inner_shape", shape)
-        if self.codec == _AUTO:
-            object.__setattr__(self, "codec", default_codec(self.kind, dtype, shape))
-        elif self.codec is not None and not isinstance(self.codec, Codec):
+        codecs = self.codecs
+        if isinstance(codecs, str) and codecs == _AUTO:
+            codecs = default_codecs(self.kind, dtype, shape)
+        elif codecs is None:
+            codecs = UNCOMPRESSED
+        elif isinstance(codecs, str) or not isinstance(codecs, Sequence):
             raise ValueError(
-                f"array {self.name!r}: codec must be a Codec, None or 'auto', got {self.codec!r}"
+                f"array {self.name!r}: codecs must be a sequence of zarr codecs, None or 'auto', got {codecs!r}"
             )
-        if isinstance(self.codec, Codec) and self.codec.order and len(self.codec.order) != 1 + len(shape):
-            raise ValueError(
-                f"array {self.name!r}: the codec's order {self.codec.order} must permute the {1 + len(shape)} "
-                f"axes of a chunk (the frame or row axis, then {len(shape)} of the array)"
-            )
+        codecs = tuple(codecs)
+        try:
+            filters, _, compressors = split_codecs(codecs)
+        except ValueError as e:
+            raise ValueError(f"array {self.name!r}: {e}") from None
+        if filters and not compressors:
+            raise ValueError(f"array {self.name!r}: array -> array codecs need a BloscCodec after them")
+        if len(filters) > 1:
+            raise ValueError(f"array {self.name!r}: a codec transposes (order) or quantizes rows (quantum), not both")
+        object.__setattr__(self, "codecs", codecs)
+        for f in filters:
+            order = tuple(f.to_dict()["configuration"]["order"]) if isinstance(f, TransposeCodec) else None
+            if order is not None and len(order) != 1 + len(shape):
+                raise ValueError(
+                    f"array {self.name!r}: the codec's order {order} must permute the {1 + len(shape)} axes of a "
+                    f"chunk (the frame or row axis, then {len(shape)} of the array)"
+                )
         rows = int(self.chunk_rows)
         if rows < 1 or rows & (rows - 1):
             raise ValueError(f"array {self.name!r}: chunk_rows must be a power of two, got {self.chunk_rows}")
         object.__setattr__(self, "chunk_rows", rows)
-        if isinstance(self.codec, Codec) and self.codec.filtered:
+        if _quantizer(codecs) is not None:
             self._check_filter()
 
     def _check_filter(self) -> None:
         """A quantized codec: a float32 array whose rows hold the quantized columns, a fill on the grid."""
-        codec = self.codec
+        q = _quantizer(self.codecs)
+        what = f"the codec {point_codec.NAME} (2^{math.frexp(q.quantum)[1] - 1} x {q.columns} columns)"
         if self.kind != "ragged":
-            raise ValueError(f"array {self.name!r}: the codec {codec} is for ragged arrays (rows of points) only")
+            raise ValueError(f"array {self.name!r}: {what} is for ragged arrays (rows of points) only")
         if self.dtype != np.float32:
-            raise ValueError(f"array {self.name!r}: the codec {codec} quantizes float32 only, not {self.dtype}")
+            raise ValueError(f"array {self.name!r}: {what} quantizes float32 only, not {self.dtype}")
         row = self.inner_shape
-        if None not in row and math.prod(row) < codec.quantized_columns:
+        if None not in row and math.prod(row) < q.columns:
             raise ValueError(
-                f"array {self.name!r}: rows of shape {row} hold fewer than the {codec.quantized_columns} "
-                f"columns the codec {codec} quantizes"
+                f"array {self.name!r}: rows of shape {row} hold fewer than the {q.columns} columns {what} quantizes"
             )
-        fill = np.full((1, codec.quantized_columns), self.fill_value, dtype=np.float32)
-        if fill[0, 0] != self.fill_value or point_codec.find_refused(fill, codec.quantum, codec.quantized_columns):
+        fill = np.full((1, q.columns), self.fill_value, dtype=np.float32)
+        if fill[0, 0] != self.fill_value or point_codec.find_refused(fill, q.quantum, q.columns):
             raise ValueError(
                 f"array {self.name!r}: fill_value {self.fill_value!r} is not a float32 multiple of the codec's "
-                f"quantum {codec.quantum!r}"
+                f"quantum {q.quantum!r}"
             )
 
     @property
@@ -267,11 +280,17 @@ class ArraySpec:
         """ndim of one frame's array (fixed) or of the stored values (ragged: 1 + row rank)."""
         return len(self.inner_shape) + (1 if self.kind == "ragged" else 0)
 
+    @property
+    def probe_chunk(self) -> tuple[int, ...]:
+        """A chunk shape of this array (free dimensions: 4, or the quantized columns) for what depends only on
+        the chunk's rank and dtype (:func:`~occdata.store.shards.resolve_codecs`)."""
+        q = _quantizer(self.codecs)
+        free = max(4, q.columns) if q is not None else 4
+        return (1, *(free if d is None else d for d in self.inner_shape))
+
     def renamed(self, name: str) -> ArraySpec:
         """The same spec under another name (a wildcard label spec made concrete)."""
-        return ArraySpec(
-            name, self.kind, self.dtype, self.inner_shape, self.fill_value, self.codec, self.chunk_rows
-        )
+        return replace(self, name=name)
 
     def check(self, a: np.ndarray, where: str) -> np.ndarray:
         """Check one frame's array against the spec; return it C-contiguous.
@@ -287,21 +306,19 @@ class ArraySpec:
         if a.dtype != self.dtype:
             raise StoreError(f"{where}: array {self.name!r} has dtype {a.dtype}, its spec says {self.dtype}")
         expect = self.inner_shape if self.kind == "fixed" else (None, *self.inner_shape)
-        if a.ndim != len(expect) or any(
-            e is not None and e != s for e, s in zip(expect, a.shape, strict=True)
-        ):
+        if a.ndim != len(expect) or any(e is not None and e != s for e, s in zip(expect, a.shape, strict=True)):
             shown = tuple("*" if e is None else e for e in expect)
             raise StoreError(f"{where}: array {self.name!r} has shape {a.shape}, its spec says {shown}")
         a = np.ascontiguousarray(a)
-        if isinstance(self.codec, Codec) and self.codec.filtered and a.shape[0]:
-            c = self.codec
+        q = _quantizer(self.codecs)
+        if q is not None and a.shape[0]:
             width = math.prod(a.shape[1:])
-            if width < c.quantized_columns:
+            if width < q.columns:
                 raise StoreError(
                     f"{where}: array {self.name!r} has rows of {width} values, fewer than the "
-                    f"{c.quantized_columns} columns its codec {c} quantizes"
+                    f"{q.columns} columns its codec {point_codec.NAME} quantizes"
                 )
-            err = point_codec.find_refused(a, c.quantum, c.quantized_columns, f"{where}: array {self.name!r}")
+            err = point_codec.find_refused(a, q.quantum, q.columns, f"{where}: array {self.name!r}")
             if err is not None:
                 raise err
         return a
@@ -312,7 +329,7 @@ class ArraySpec:
             "dtype": self.dtype.str.lstrip("<>|=") if self.dtype.kind != "b" else "bool",
             "inner_shape": list(self.inner_shape),
             "fill_value": self.fill_value,
-            "codec": None if self.codec is None else self.codec.to_dict(),
+            "codec": codecs_to_json(self.codecs, self.dtype, self.probe_chunk),
             "chunk_rows": self.chunk_rows,
         }
 
@@ -324,12 +341,12 @@ class ArraySpec:
             np.dtype(d["dtype"]),
             tuple(d["inner_shape"]),
             d.get("fill_value", 0),
-            Codec.from_dict(d.get("codec")),
+            codecs_from_json(d.get("codec")),
             d.get("chunk_rows", DEFAULT_CHUNK_ROWS),
         )
 
 
-def default_codec(kind: str, dtype: np.dtype, inner_shape: tuple) -> Codec:
+def default_codecs(kind: str, dtype: np.dtype, inner_shape: tuple) -> tuple:
     """The benchmark's choice for an array of this kind and dtype (schemas/README.md, 'Codecs')."""
     dtype = np.dtype(dtype)
     if dtype.kind == "f":
@@ -341,12 +358,12 @@ def default_codec(kind: str, dtype: np.dtype, inner_shape: tuple) -> Codec:
 
 DEFAULT_SPECS: tuple[ArraySpec, ...] = (
     ArraySpec("image", "fixed", np.uint8, (None, None, 3), fill_value=0),
-    ArraySpec("image_bytes", "ragged", np.uint8, (), codec=None, chunk_rows=1 << 18),
+    ArraySpec("image_bytes", "ragged", np.uint8, (), codecs=UNCOMPRESSED, chunk_rows=1 << 18),
     # 2^14 rows (256 KiB) a chunk: a frame's ~60k points then decode ~1.1x their rows, not ~2x (loader: 2.9 -> 1.9 ms)
-    ArraySpec("points", "ragged", np.float32, (None,), codec=CODEC_KITTI_POINTS, chunk_rows=1 << 14),
+    ArraySpec("points", "ragged", np.float32, (None,), codecs=CODEC_KITTI_POINTS, chunk_rows=1 << 14),
     ArraySpec("laser", "ragged", np.uint8, ()),
     ArraySpec("labels/*/depth_index", "fixed", np.int16, (None, None), fill_value=-1),
-    ArraySpec("labels/*/voxel_occupancy", "fixed", np.int8, (None, None, None), fill_value=-1, codec=CODEC_VOXELS),
+    ArraySpec("labels/*/voxel_occupancy", "fixed", np.int8, (None, None, None), fill_value=-1, codecs=CODEC_VOXELS),
 )
 
 
@@ -367,6 +384,14 @@ class SpecTable:
             if not isinstance(s, ArraySpec):
                 raise TypeError(f"specs must be ArraySpec objects, got {type(s).__name__}")
             self._specs[s.name] = s
+
+    def __iter__(self) -> Iterator[ArraySpec]:
+        """The table's specs: :data:`DEFAULT_SPECS` first, each replaced by a given spec of its name."""
+        return iter(self._specs.values())
+
+    def with_specs(self, specs: Iterable[ArraySpec]) -> SpecTable:
+        """A new table of this one's specs with ``specs`` over them (this one unchanged)."""
+        return SpecTable([*self, *specs])
 
     def __call__(self, name: str, where: str = "") -> ArraySpec:
         """The spec of ``name``.
