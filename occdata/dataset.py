@@ -18,7 +18,7 @@ from occdata.classes import DATASET_CLASSES, DEFAULT_CLASSES, check_classes
 from occdata.errors import OccDataError
 from occdata.labels import LabelConfig, frustum_occupancy, make_image_labels
 from occdata.labels.image_content import full_extent, valid_cells, valid_pixels
-from occdata.relabel import frame_points
+from occdata.relabel import frame_points, image_points
 from occdata.store import Store
 from occdata.transforms import OBJECT_KEYS
 
@@ -212,6 +212,10 @@ class OccDataset(torch.utils.data.Dataset):
         wants_image_labels = "depth_index" in self.fields or "frustum_occupancy" in self.fields
         if "points" in self.fields or (geometric and (wants_image_labels or "voxel_occupancy" in self.fields)):
             sample["points"], sample["point_origins"] = frame_points(store, idx)
+            if geometric and wants_image_labels:
+                seen = image_points(store, idx, sample["points"])  # rolling shutter: where the image shows them
+                if seen is not None:
+                    sample["image_points"] = seen
         if wants_image_labels and not geometric:
             sample["depth_index"] = store.read(idx, f"labels/{self.label_set}/depth_index")
         if "voxel_occupancy" in self.fields:
@@ -229,7 +233,7 @@ class OccDataset(torch.utils.data.Dataset):
             # after the transforms, made once from the points with the final camera, image size and extent (a
             # transform recomputes a depth index it is given; not giving it one saves one per transform)
             sample["depth_index"] = make_image_labels(
-                sample["points"],
+                sample.get("image_points", sample["points"]),
                 sample["K"],
                 _image_size(sample),
                 sample["cam_to_frame"],
@@ -244,6 +248,7 @@ class OccDataset(torch.utils.data.Dataset):
             sample["frustum_occupancy"] = frustum_occupancy(sample["depth_index"], self.label_config.bins.num_bins)
         if "depth_index" not in self.fields:
             sample.pop("depth_index", None)
+        sample.pop("image_points", None)
         if "points" not in self.fields:
             sample.pop("points", None)
             sample.pop("point_origins", None)

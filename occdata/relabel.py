@@ -9,7 +9,10 @@ from __future__ import annotations
 import numpy as np
 
 from occdata.geometry.rigid import transform_points
-from occdata.labels import LabelConfig, make_labels
+from occdata.geometry.rolling_shutter import points_at_capture
+from occdata.labels.config import LabelConfig
+from occdata.labels.make import make_image_labels, ray_origins
+from occdata.labels.voxel_labels import voxel_occupancy
 from occdata.store import Store
 
 
@@ -67,9 +70,41 @@ def frame_points(store: Store, i: int) -> tuple[np.ndarray, np.ndarray]:
     return points, store.point_origins(i, raw)
 
 
-def stored_frame_labels(store: Store, i: int, config: LabelConfig) -> dict[str, np.ndarray]:
-    """Frame i's labels for ``config``: {"depth_index", "voxel_occupancy"} (see :func:`make_labels`)."""
-    points, origins = frame_points(store, i)
-    return make_labels(
-        points, origins, store.matrix("K", i), store.image_size(i), store.matrix("cam_to_frame", i), config
+def image_points(store: Store, i: int, points: np.ndarray) -> np.ndarray | None:
+    """Frame i's points where its image shows them, or None if the store has no rolling-shutter timing.
+
+    Parameters
+    ----------
+    points : (N, 3) float64, the frame's points in the sample frame (:func:`frame_points`).
+
+    Returns
+    -------
+    (M, 3) float64, sample frame: the points the camera saw (finite ``capture_time``), each displaced by the
+    camera's motion to its capture (:func:`occdata.geometry.rolling_shutter.points_at_capture`); the
+    depth-index map and the frustum are made from these (a static camera: the points themselves).
+    """
+    if "capture_time" not in store.arrays:
+        return None
+    t = store.read(i, "capture_time").astype(np.float64)
+    q = points_at_capture(
+        points,
+        t,
+        store.matrix("cam_to_frame", i)[:3, 3],
+        store.matrix("camera_velocity", i),
+        store.matrix("camera_angular_velocity", i),
     )
+    return q[np.isfinite(t)]
+
+
+def stored_frame_labels(store: Store, i: int, config: LabelConfig) -> dict[str, np.ndarray]:
+    """Frame i's labels for ``config``: {"depth_index", "voxel_occupancy"} (see :func:`make_labels`): the depth
+    index from the points where the image shows them (:func:`image_points`), the voxel grid from the points."""
+    points, origins = frame_points(store, i)
+    seen = image_points(store, i, points)
+    cam_to_frame = store.matrix("cam_to_frame", i)
+    return {
+        "depth_index": make_image_labels(
+            points if seen is None else seen, store.matrix("K", i), store.image_size(i), cam_to_frame, config
+        ),
+        "voxel_occupancy": voxel_occupancy(points, ray_origins(config, origins, cam_to_frame), config.grid),
+    }

@@ -10,7 +10,10 @@ out) of four stores:
 - ``waymo-v2``: the same simulated segments written as v2 Parquet.
 
 The record was made with the write pipeline of commit f31949c (three publish paths, three conversion loops)
-and is what the single write pipeline must reproduce: behaviour does not change. A deliberate change of what
+and the single write pipeline reproduced it exactly (commit 40d1606). Recorded again once, on purpose, when the
+Waymo stores gained the rolling shutter (``capture_time``, ``camera_velocity``, ``camera_angular_velocity``):
+the simulated frames have no readout timing, so every point and label digest stayed as it was and only those
+arrays, the frames table and the manifest changed. A deliberate change of what
 a store holds (a new column, another codec) records the digests again: ``OCCDATA_RECORD_GOLDEN=1 pytest
 tests/test_store_golden.py``, and the commit says why.
 """
@@ -23,10 +26,10 @@ import shutil
 from pathlib import Path
 
 import pytest
-import waymo_sim as ws
 from store_hash import diff_digests, store_digests
 
 from occdata.cli.main import main
+from occdata.synth import waymo as ws
 
 GOLDEN = Path(__file__).parent / "golden" / "store_digests.json"
 T0 = 1_553_735_853_462_203

@@ -37,6 +37,7 @@ from zarr.codecs import BloscCodec, BytesCodec, TransposeCodec
 from occdata.classes import WAYMO_CLASS_OF_TYPE as CLASS_OF_TYPE
 from occdata.geometry import box_corners, boxes_to_kitti, points_in_boxes, transform_points, wrap_angle
 from occdata.geometry.camera import affine_intrinsics, crop_resize_affine
+from occdata.geometry.rolling_shutter import points_at_capture
 from occdata.labels import LabelConfig, voxel_occupancy
 from occdata.labels.make import make_image_labels, ray_origins
 from occdata.store import ArraySpec
@@ -64,6 +65,7 @@ from .points import (
     select_points,
     selection_mask,
 )
+from .rolling_shutter import ShutterMotion, shutter_motion, vehicle_points
 from .schema import LASER_NAME_OF
 
 __all__ = [
@@ -131,6 +133,10 @@ class RecordOptions:
         the ego motion between the LiDAR timestamp and the exposure (~0.5 m at 10-15 m/s) is in
         ``cam_to_frame`` and ``lidar_to_frame``, so the depth labels land where the image shows the surface.
         False: the calibration's extrinsic as it is.
+    rolling_shutter : True (default): the image labels are made from each point where the rolling-shutter
+        camera saw it, at its own capture time (:mod:`.rolling_shutter`; stored as ``capture_time`` and the
+        camera's motion); False: the camera as a global shutter at its pose timestamp (the points as they
+        are). Needs ``camera_at_exposure`` (the reference pose of the readout).
     """
 
     image_scale: float = 0.5
@@ -143,6 +149,7 @@ class RecordOptions:
     camera_margin: float = CAMERA_WINDOW_MARGIN
     points: str = "camera"
     camera_at_exposure: bool = True
+    rolling_shutter: bool = True
 
     def __post_init__(self):
         s = float(self.image_scale)
@@ -174,6 +181,12 @@ class RecordOptions:
         if self.points not in SELECTIONS:
             raise ValueError(f"points must be one of {', '.join(SELECTIONS)}, got {self.points!r}")
         object.__setattr__(self, "camera_at_exposure", bool(self.camera_at_exposure))
+        object.__setattr__(self, "rolling_shutter", bool(self.rolling_shutter))
+        if self.rolling_shutter and not self.camera_at_exposure:
+            raise ValueError(
+                "rolling_shutter needs camera_at_exposure (the readout is timed from the picture's pose); "
+                "use rolling_shutter=False with camera_at_exposure=False"
+            )
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self) | {"returns": list(self.returns)}
@@ -207,6 +220,11 @@ The price is at reading: transposing back is a strided copy, so a grid reads slo
 store serves fewer samples/s (benchmarks/loader_waymo.py). Chosen for the store's goal of 150 KiB a frame
 beside the image, which continuous intensities (their mantissas are noise to a compressor) would take over
 with the previous grids (the figures: benchmarks/README.md; schemas/README.md, "Waymo: bytes per frame")."""
+
+
+CAPTURE_TIME_CODEC = (BytesCodec(), BloscCodec(cname="zstd", clevel=5, shuffle="shuffle"))
+"""``capture_time``: float32 seconds, smooth along the scan and NaN runs outside the camera: byte-shuffled
+zstd-5."""
 
 
 def points_codec(point_quantum: float) -> tuple:
@@ -244,6 +262,7 @@ def store_specs(options: RecordOptions | None = None) -> tuple[ArraySpec, ...]:
     return (
         ArraySpec("points", "ragged", np.float32, (None,), codecs=points_codec(options.point_quantum)),
         ArraySpec("labels/*/voxel_occupancy", "fixed", np.int8, (None, None, None), fill_value=-1, codecs=VOXELS_CODEC),
+        ArraySpec("capture_time", "ragged", np.float32, (), codecs=CAPTURE_TIME_CODEC),
     )
 
 
@@ -348,6 +367,7 @@ def record_labels(
     cam: FrontCamera,
     image_size: tuple[int, int],
     config: LabelConfig,
+    image_points: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """``make_labels`` of the stored points, given each kernel only the points that can change its result.
 
@@ -357,6 +377,9 @@ def record_labels(
     point_origins : (N, 3) float64 each point's LiDAR position, sample frame.
     flags : (N,) uint32 :func:`.points.point_flags` of the stored points; ``s`` the label set's bit index.
     cam, image_size : the stored image's camera and (H, W).
+    image_points : (N, 3) float64, each point where the image shows it (rolling shutter,
+        :func:`occdata.geometry.rolling_shutter.points_at_capture`; NaN rows: not seen): the depth index is
+        made from these; None: from ``points_frame``.
 
     Returns
     -------
@@ -371,10 +394,12 @@ def record_labels(
         return a if sel.all() else a[sel]  # "grid" stores nearly only grid points: no 8 MB copy then
 
     origins = ray_origins(config, subset(point_origins, grid_bit(s)), cam.cam_to_frame)
+    seen = points_frame if image_points is None else image_points
+    in_camera = subset(seen, camera_bit(s))
+    if image_points is not None:
+        in_camera = in_camera[np.isfinite(in_camera[:, 0])]
     return {
-        "depth_index": make_image_labels(
-            subset(points_frame, camera_bit(s)), cam.K, image_size, cam.cam_to_frame, config
-        ),
+        "depth_index": make_image_labels(in_camera, cam.K, image_size, cam.cam_to_frame, config),
         "voxel_occupancy": voxel_occupancy(subset(points_frame, grid_bit(s)), origins, config.grid),
     }
 
@@ -485,24 +510,32 @@ def frame_record(
         label_sets, cam.lidar_to_frame, origins, scaled.cam_to_frame, scaled.K, (height, width), options.camera_margin
     )
     flags = point_flags(xyzi, laser, geometry)
+    motion = shutter_motion(frame, cam, xyzi, (height, width), scaled.K, options.camera_margin, options.rolling_shutter)
+    flags = _with_seen_camera_bits(flags, xyzi, laser, motion, cam, geometry, len(label_sets))
+    capture = motion.capture_time
     # the labels see exactly the stored coordinates (what `occdata labels` and the dataset will read back):
     # points_frame is transform_points(lidar_to_frame, points[:, :3]), bit for bit. "camera" stores only the
     # camera window's points but makes the labels from every point that can change them, as "grid" does.
-    sel = select_points(xyzi, laser, flags, "grid" if options.points == "camera" else options.points, geometry)
+    selection = "grid" if options.points == "camera" else options.points
+    sel = select_points(xyzi, laser, flags, selection, geometry)
+    capture = capture[selection_mask(flags, selection, len(label_sets))]
+    image_points = _image_points(sel.points_frame, capture, cam, motion)
     points, laser, points_frame = sel.points, sel.laser, sel.points_frame
     if options.points == "camera":
         window = selection_mask(sel.flags, "camera", len(label_sets))
-        points, laser, points_frame = points[window], laser[window], points_frame[window]
+        points, laser, points_frame, capture = points[window], laser[window], points_frame[window], capture[window]
     if options.intensity_bits:
         round_mantissa(points[:, 3], options.intensity_bits)
 
-    arrays: dict[str, np.ndarray] = {"points": points, "laser": laser}
+    arrays: dict[str, np.ndarray] = {"points": points, "laser": laser, "capture_time": capture}
     if jpeg:
         arrays["image_bytes"] = _encode_jpeg(image, options.jpeg_quality, frame, bgr=True)
     else:
         arrays["image"] = np.ascontiguousarray(image)
     for s, (name, config) in enumerate(label_sets.items()):
-        labels = record_labels(sel.points_frame, sel.origins, sel.flags, s, scaled, (height, width), config)
+        labels = record_labels(
+            sel.points_frame, sel.origins, sel.flags, s, scaled, (height, width), config, image_points
+        )
         for key, value in labels.items():
             arrays[f"labels/{name}/{key}"] = value
 
@@ -530,6 +563,8 @@ def frame_record(
         "source_record": np.int32(frame.source.record or 0),
         "pose": np.asarray(frame.pose, dtype=np.float64),
         "vehicle_to_image_time": cam.vehicle_to_image_time,
+        "camera_velocity": motion.velocity,
+        "camera_angular_velocity": motion.angular_velocity,
         "image_scale": np.float64(options.image_scale),
         "point_quantum": np.float64(options.point_quantum),
         "point_selection": options.points,
@@ -551,3 +586,37 @@ def frame_record(
         "lidar_extrinsics": np.stack([frame.laser_calibrations[n].extrinsic for n in names]),
     }
     return {"frame": row, "calibration": calibration, "objects": objects, "arrays": arrays}
+
+
+def _image_points(points_frame: np.ndarray, capture: np.ndarray, cam: FrontCamera, motion: ShutterMotion) -> np.ndarray:
+    """The points where the image shows them (NaN rows: not seen), exactly as a reader makes them from the
+    stored ``points``, ``capture_time`` and camera motion (:func:`occdata.relabel.image_points`)."""
+    return points_at_capture(
+        points_frame, capture.astype(np.float64), cam.cam_to_frame[:3, 3], motion.velocity, motion.angular_velocity
+    )
+
+
+def _with_seen_camera_bits(
+    flags: np.ndarray,
+    xyzi: np.ndarray,
+    laser: np.ndarray,
+    motion: ShutterMotion,
+    cam: FrontCamera,
+    geometry: SelectionGeometry,
+    n_sets: int,
+) -> np.ndarray:
+    """``flags`` with the camera bits also of the points whose rolling-shutter position is in the camera window
+    (a point the readout moves into the window must be kept and labelled like one that is there)."""
+    moving = np.flatnonzero(np.isfinite(motion.capture_time) & (motion.capture_time != 0))
+    if not len(moving):
+        return flags
+    p = transform_points(cam.lidar_to_frame, xyzi[moving, :3].astype(np.float64))
+    q = points_at_capture(
+        p, motion.capture_time[moving].astype(np.float64), cam.cam_to_frame[:3, 3], motion.velocity,
+        motion.angular_velocity,
+    )  # fmt: skip
+    moved = np.concatenate([vehicle_points(q, cam.lidar_to_frame), xyzi[moving, 3:]], axis=1)
+    camera_bits = np.uint32(sum(camera_bit(s) for s in range(n_sets)))
+    out = flags.copy()
+    out[moving] |= point_flags(moved, laser[moving], geometry) & camera_bits
+    return out

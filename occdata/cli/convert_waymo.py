@@ -133,9 +133,16 @@ def add_parser(which) -> None:
     g.add_argument(
         "--camera-at-frame-time",
         action="store_true",
-        help="place the FRONT camera by its calibration alone; by default it is placed where it was at the "
-        "picture's timestamp (the ego motion since the LiDAR timestamp, ~0.5 m at 10-15 m/s, in cam_to_frame), "
-        "so that the depth labels land where the image shows the surface",
+        help="place the FRONT camera by its calibration alone, as a global shutter; by default it is placed "
+        "where it was at the picture's timestamp (the ego motion since the LiDAR timestamp, ~0.5 m at 10-15 "
+        "m/s, in cam_to_frame), so that the depth labels land where the image shows the surface",
+    )
+    g.add_argument(
+        "--global-shutter",
+        action="store_true",
+        help="make the depth labels with the camera at its pose timestamp for the whole image; by default each "
+        "point is placed where the rolling-shutter camera saw it, at its own capture time (the readout of "
+        "~44 ms moves points near the image's sides by ~30 px at 10 m and 15 m/s)",
     )
     g.add_argument(
         "--no-synced-boxes",
@@ -172,6 +179,7 @@ def run_waymo(args: argparse.Namespace) -> int:
             camera_margin=args.camera_margin,
             intensity_bits=args.intensity_bits,
             camera_at_exposure=not args.camera_at_frame_time,
+            rolling_shutter=not (args.global_shutter or args.camera_at_frame_time),
         )
     except ValueError as e:  # e.g. --jpeg-quality 0
         raise OccDataError(str(e)) from None

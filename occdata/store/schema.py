@@ -188,6 +188,12 @@ SCHEMA: dict = {
                         "vehicle_to_image_time": _col(
                             "float64[4,4]", "vehicle at LiDAR time -> vehicle at the FRONT exposure", False, "m"
                         ),
+                        "camera_velocity": _col(
+                            "float64[3]", "camera velocity at the image's reference time, sample frame", False, "m/s"
+                        ),
+                        "camera_angular_velocity": _col(
+                            "float64[3]", "camera angular velocity, sample frame (rolling shutter)", False, "rad/s"
+                        ),
                         "image_scale": _col("float64", "scale of the stored image against the camera's"),
                         "point_quantum": _col("float64", "rounding step of stored points, 0 = none", False, "m"),
                         "point_selection": _col(
@@ -263,6 +269,14 @@ SCHEMA: dict = {
             "dtype": "uint8",
             "rank": 1,
             "doc": "(N,) index of the LiDAR that measured each point (lidar_origins row)",
+        },
+        "capture_time": {
+            "kind": "ragged",
+            "dtype": "float32",
+            "rank": 1,
+            "unit": "s",
+            "doc": "(N,) when the rolling-shutter camera captured each point, after the image's reference time; "
+            "NaN: not seen (occdata.geometry.rolling_shutter)",
         },
         "labels/*/depth_index": {
             "kind": "fixed",

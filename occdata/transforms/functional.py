@@ -94,6 +94,7 @@ NON_OBJECT_KEYS = frozenset(
         "source_extent",
         "points",
         "point_origins",
+        "image_points",
         "depth_index",
         "frustum_occupancy",
         "voxel_occupancy",
@@ -228,7 +229,8 @@ def _require(sample: Mapping[str, Any], keys: tuple[str, ...], needed_for: str) 
 def recompute_image_labels(sample: Mapping[str, Any]) -> Sample:
     """Recompute ``depth_index`` and ``frustum_occupancy`` (whichever are present) from the sample's points.
 
-    Uses the sample's own ``points`` (sample frame), ``K``, image size, ``cam_to_frame`` and
+    Uses the sample's own ``points`` (sample frame; ``image_points`` instead where present: each point where a
+    rolling-shutter image shows it), ``K``, image size, ``cam_to_frame`` and
     ``source_extent`` (if present: points count only where the image shows the source image) with the stride
     and bins of ``label_config``: the labels of an augmented sample are those made afresh from it
     (CONVENTIONS, 'Invariants'). A warped or mirrored label map is not exact: a flip moves the cell
@@ -243,7 +245,8 @@ def recompute_image_labels(sample: Mapping[str, Any]) -> Sample:
         return out
     config = _label_config(sample, " and ".join(wanted))
     _require(sample, ("points", "cam_to_frame"), " and ".join(wanted))
-    points = np.asarray(sample["points"], dtype=np.float64)
+    # a rolling-shutter camera: the points where the image shows them (occdata.geometry.rolling_shutter)
+    points = np.asarray(sample.get("image_points", sample["points"]), dtype=np.float64)
     di = make_image_labels(
         points[:, :3], sample["K"], image_size(sample), sample["cam_to_frame"], config, sample.get("source_extent")
     )
@@ -364,7 +367,7 @@ def flip_sample_leaves(sample: Mapping[str, Any], recompute_voxels: bool = False
     for key in ("rotation_y", "alpha"):
         if key in sample:
             out[key] = wrap_angle(np.pi - np.asarray(sample[key], dtype=np.float64))
-    for key in ("points", "point_origins"):
+    for key in ("points", "point_origins", "image_points"):
         if key in sample:
             out[key] = _mirror_y(sample[key])
     if "voxel_occupancy" in sample:

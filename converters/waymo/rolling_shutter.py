@@ -1,0 +1,118 @@
+"""The FRONT camera's rolling shutter in a Waymo record: when the camera captured each point, and how it moved.
+
+Waymo's cameras read out column by column (the real FRONT camera LEFT_TO_RIGHT in ~44 ms), so the left edge of
+the image is captured ~22 ms before its centre and the right edge ~22 ms after; at 15 m/s a point 10 m ahead
+near a side lands ~30 px away from where a one-pose projection puts it. The record stores, beside the
+physical points (the LiDAR's own time, for the voxel grid):
+
+* ``capture_time`` (N,) float32: for each stored point seen by the camera, its capture time in seconds after
+  the image's ``pose_timestamp`` (the reference pose: the sample's ``K`` and ``cam_to_frame`` are the
+  camera's there), solved as the official camera model does (:mod:`.camera_model`); NaN for points the
+  camera does not see;
+* ``camera_velocity``, ``camera_angular_velocity`` (frames table, sample frame): the camera's motion, so
+  that :func:`occdata.geometry.rolling_shutter.points_at_capture` places each point where the image shows it
+  (what the depth-index map and the frustum are made from, at conversion, by ``occdata labels`` and after
+  an augmentation alike).
+
+A static vehicle, an image without shutter timing (``camera_trigger_time`` 0, as simulated frames without a
+readout) or ``RecordOptions(rolling_shutter=False)`` give capture times of 0: the points as they are, exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from occdata.geometry.rigid import invert, transform_points
+from occdata.geometry.rolling_shutter import camera_motion_in_frame
+
+from .camera_model import GLOBAL_SHUTTER, camera_model_inputs, capture_times, prepare_projection
+from .frame import WAYMO_CAM_TO_OPENCV, FrontCamera
+from .model import WaymoFrame
+
+CANDIDATE_MARGIN = 0.25
+"""Capture times are solved for the points in front of the camera whose one-pose projection falls within the
+camera window grown by this fraction of the image's width and height on each side: a point further out
+would need a rolling-shutter shift of more than a quarter image (less than ~1.3 m from the camera at
+15 m/s) to reach the window."""
+
+
+@dataclass(frozen=True)
+class ShutterMotion:
+    """What a record's rolling shutter needs: ``capture_time`` (N,) float32 (s after ``pose_timestamp``; NaN:
+    not seen) and the camera's velocity (m/s) and angular velocity (rad/s), (3,) float64 each, sample frame."""
+
+    capture_time: np.ndarray
+    velocity: np.ndarray
+    angular_velocity: np.ndarray
+
+
+def has_readout(frame: WaymoFrame, camera: int) -> bool:
+    """Whether the image of ``camera`` has the timing of a rolling-shutter readout (trigger and readout-done
+    times, a readout after the exposure) and a finite velocity; else the camera is treated as global."""
+    calib, image = frame.camera_calibrations[camera], frame.images[camera]
+    readout = image.camera_readout_done_time - image.camera_trigger_time - image.shutter
+    return (
+        int(calib.rolling_shutter_direction) not in (0, GLOBAL_SHUTTER)
+        and image.camera_trigger_time > 0
+        and readout > 0
+        and bool(np.all(np.isfinite(image.velocity)))
+    )
+
+
+def shutter_motion(
+    frame: WaymoFrame,
+    cam: FrontCamera,
+    points_vehicle: np.ndarray,
+    image_size: tuple[int, int],
+    K: np.ndarray,
+    window_margin: float,
+    rolling: bool = True,
+) -> ShutterMotion:
+    """Capture times of ``points_vehicle`` and the camera's motion, for :func:`points_at_capture`.
+
+    Parameters
+    ----------
+    frame : the decoded frame (its pose, the camera's calibration and image metadata).
+    cam : the camera at its exposure (``front_camera(..., at_exposure=True)``: the reference pose).
+    points_vehicle : (N, >=3) float32 or float64, vehicle frame at the frame's timestamp (the stored values).
+    image_size, K : (H, W) and intrinsics of the stored (undistorted, scaled) image.
+    window_margin : the camera window's margin (fraction of W and H, ``RecordOptions.camera_margin``).
+    rolling : False: the camera as a global shutter (capture times 0).
+
+    Returns
+    -------
+    :class:`ShutterMotion`; capture times are 0 for every candidate point when the camera is taken as global
+    (``rolling`` False, or :func:`has_readout` False), and the motion zero.
+    """
+    xyz = np.asarray(points_vehicle)[:, :3].astype(np.float64)
+    n = len(xyz)
+    p_cv = transform_points(cam.vehicle_to_cam, xyz)
+    H, W = image_size
+    grow = window_margin + CANDIDATE_MARGIN
+    z = p_cv[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = K[0, 0] * p_cv[:, 0] / z + K[0, 2]
+        v = K[1, 1] * p_cv[:, 1] / z + K[1, 2]
+    near = (np.abs(u - (W - 1) / 2) <= W * (0.5 + grow)) & (np.abs(v - (H - 1) / 2) <= H * (0.5 + grow))
+    candidate = (z > 0.1) & near
+    t = np.full(n, np.nan, dtype=np.float32)
+    zero = np.zeros(3)
+    if not (rolling and has_readout(frame, cam.name)):
+        t[candidate] = 0.0
+        return ShutterMotion(t, zero, zero.copy())
+    inputs = camera_model_inputs(frame.camera_calibrations[cam.name], frame.images[cam.name])
+    world = transform_points(np.asarray(frame.pose, dtype=np.float64), xyz[candidate])
+    t[candidate] = capture_times(world, **inputs).astype(np.float32)
+    model = prepare_projection(**inputs)
+    # the model's velocity is in the world frame, its angular velocity in the camera's axes (Waymo camera)
+    waymo_cam_to_frame = cam.cam_to_frame @ WAYMO_CAM_TO_OPENCV
+    R = waymo_cam_to_frame[:3, :3]
+    velocity, angular = camera_motion_in_frame(R, model.R0.T @ model.vel_cam, model.omega_cam)
+    return ShutterMotion(t, velocity, angular)
+
+
+def vehicle_points(points_frame: np.ndarray, lidar_to_frame: np.ndarray) -> np.ndarray:
+    """Sample-frame points back in the vehicle frame, float32 (what :func:`.points.point_flags` reads)."""
+    return transform_points(invert(lidar_to_frame), points_frame).astype(np.float32)
