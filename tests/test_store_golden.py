@@ -13,7 +13,8 @@ The record was made with the write pipeline of commit f31949c (three publish pat
 and the single write pipeline reproduced it exactly (commit 40d1606). Recorded again once, on purpose, when the
 Waymo stores gained the rolling shutter (``capture_time``, ``camera_velocity``, ``camera_angular_velocity``):
 the simulated frames have no readout timing, so every point and label digest stayed as it was and only those
-arrays, the frames table and the manifest changed. A deliberate change of what
+arrays, the frames table and the manifest changed; and once more when the boxes were placed where the
+rolling-shutter image shows them (only the real v1 frame has readout timing: only waymo-v1's objects table). A deliberate change of what
 a store holds (a new column, another codec) records the digests again: ``OCCDATA_RECORD_GOLDEN=1 pytest
 tests/test_store_golden.py``, and the commit says why.
 """

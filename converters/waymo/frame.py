@@ -28,6 +28,7 @@ Conventions (../shared/CONVENTIONS.md):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -168,7 +169,7 @@ def front_camera(
     the camera (``cam_to_frame`` is made from it as always); Waymo's ``camera_synced_box`` (the box moved by
     its own velocity to the capture time, still in the frame-time vehicle frame) then projects with the same
     matrices. False: the calibration's extrinsic as it is (the camera at the frame's timestamp). The rolling
-    shutter within the exposure is not modelled either way.
+    shutter within the exposure is :mod:`.rolling_shutter`'s (the camera placed here is its reference pose).
 
     Raises
     ------
@@ -472,7 +473,12 @@ class FrontLabels:
         )
 
 
-def front_labels(labels: Boxes3D, cam: FrontCamera, use_synced: bool = True) -> FrontLabels:
+def front_labels(
+    labels: Boxes3D,
+    cam: FrontCamera,
+    use_synced: bool = True,
+    as_seen: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> FrontLabels:
     """Convert a frame's laser labels for one camera: sample-frame boxes, 2D boxes, FOV, LEVELs, classes.
 
     Parameters
@@ -484,11 +490,16 @@ def front_labels(labels: Boxes3D, cam: FrontCamera, use_synced: bool = True) -> 
     use_synced
         Use ``camera_synced_box`` where present (the box moved to when the camera saw the object; Waymo's
         ground truth for camera-only detection).
+    as_seen
+        (M, 7) vehicle-frame boxes -> the same boxes where the image shows them (a rolling-shutter camera:
+        :func:`.rolling_shutter.boxes_as_seen`): what ``boxes_3d`` and the 2D boxes are made from;
+        ``boxes_vehicle`` stays the label as given. None: as they are.
     """
     boxes = np.asarray(labels.boxes, dtype=np.float64).reshape(-1, 7)
     synced = labels.has_synced if use_synced else np.zeros(len(boxes), dtype=bool)
     boxes = np.where(synced[:, None], labels.synced_boxes, boxes)
-    corners = box_corners(boxes)  # same layout in the vehicle frame: centre + Rz(heading) (+-l/2, +-w/2, +-h/2)
+    seen = as_seen(boxes) if as_seen is not None and len(boxes) else boxes
+    corners = box_corners(seen)  # same layout in the vehicle frame: centre + Rz(heading) (+-l/2, +-w/2, +-h/2)
     corners_cam = transform_points(cam.vehicle_to_cam, corners.reshape(-1, 3)).reshape(-1, 8, 3)
     b2d, in_fov = boxes_2d_from_corners(corners_cam, cam.K, cam.width, cam.height)
     n = np.asarray(labels.num_lidar_points, dtype=np.int64)
@@ -499,7 +510,7 @@ def front_labels(labels: Boxes3D, cam: FrontCamera, use_synced: bool = True) -> 
         class_names=tuple(CLASS_NAMES.get(int(t), "unknown") for t in types),
         boxes_vehicle=boxes,
         synced=synced,
-        boxes_3d=boxes_to_frame(boxes, cam.lidar_to_frame),
+        boxes_3d=boxes_to_frame(seen, cam.lidar_to_frame),
         boxes_2d=b2d,
         in_fov=in_fov,
         level=difficulty_levels(labels.detection_difficulty, n),

@@ -116,7 +116,8 @@ class CameraImage:
     pose : (4, 4) float64
         Vehicle -> world at ``pose_timestamp``.
     velocity : (6,) float64
-        v_x, v_y, v_z (m/s), w_x, w_y, w_z (rad/s) of the vehicle, in the world frame.
+        v_x, v_y, v_z (m/s, world frame), w_x, w_y, w_z (rad/s, vehicle frame: as the official camera model
+        reads them, ``camera_model.cc``) of the vehicle.
     pose_timestamp, camera_trigger_time, camera_readout_done_time : float
         Seconds (Unix time).
     shutter : float

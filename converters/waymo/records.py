@@ -65,7 +65,7 @@ from .points import (
     select_points,
     selection_mask,
 )
-from .rolling_shutter import ShutterMotion, shutter_motion, vehicle_points
+from .rolling_shutter import ShutterMotion, boxes_as_seen, shutter_motion, vehicle_points
 from .schema import LASER_NAME_OF
 
 __all__ = [
@@ -540,7 +540,12 @@ def frame_record(
             arrays[f"labels/{name}/{key}"] = value
 
     fid = frame_id_of(frame)
-    fl = front_labels(frame.laser_labels, scaled, use_synced=options.use_synced)
+    fl = front_labels(
+        frame.laser_labels,
+        scaled,
+        use_synced=options.use_synced,
+        as_seen=lambda boxes: boxes_as_seen(boxes, frame, cam, motion),
+    )
     objects = objects_columns(fl, scaled, points_frame, fid, frame)
     stats = frame.stats
     names = sorted(frame.laser_calibrations)

@@ -24,8 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from occdata.geometry.boxes import wrap_angle
 from occdata.geometry.rigid import invert, transform_points
-from occdata.geometry.rolling_shutter import camera_motion_in_frame
+from occdata.geometry.rolling_shutter import camera_motion_in_frame, points_at_capture
 
 from .camera_model import GLOBAL_SHUTTER, camera_model_inputs, capture_times, prepare_projection
 from .frame import WAYMO_CAM_TO_OPENCV, FrontCamera
@@ -46,6 +47,7 @@ class ShutterMotion:
     capture_time: np.ndarray
     velocity: np.ndarray
     angular_velocity: np.ndarray
+    inputs: dict | None = None  # the camera model's inputs; None: a global shutter
 
 
 def has_readout(frame: WaymoFrame, camera: int) -> bool:
@@ -110,7 +112,29 @@ def shutter_motion(
     waymo_cam_to_frame = cam.cam_to_frame @ WAYMO_CAM_TO_OPENCV
     R = waymo_cam_to_frame[:3, :3]
     velocity, angular = camera_motion_in_frame(R, model.R0.T @ model.vel_cam, model.omega_cam)
-    return ShutterMotion(t, velocity, angular)
+    return ShutterMotion(t, velocity, angular, inputs)
+
+
+def boxes_as_seen(boxes_vehicle: np.ndarray, frame: WaymoFrame, cam: FrontCamera, motion: ShutterMotion) -> np.ndarray:
+    """Boxes where the rolling-shutter image shows them, vehicle frame (M, 7): each box's centre displaced as a
+    point captured when the camera captured the centre (:func:`points_at_capture`), its heading turned by the
+    camera's yaw over that time; boxes the camera does not capture, and every box of a global shutter, stay.
+
+    Waymo's ``camera_synced_box`` already moved each box by its own velocity to the time its most visible
+    camera captured its centre; this adds the camera's own motion between the reference pose and that time.
+    """
+    boxes = np.array(boxes_vehicle, dtype=np.float64).reshape(-1, 7)
+    if motion.inputs is None or not len(boxes):
+        return boxes
+    world = transform_points(np.asarray(frame.pose, dtype=np.float64), boxes[:, :3])
+    t = capture_times(world, **motion.inputs)
+    seen = np.isfinite(t)
+    centres = transform_points(cam.lidar_to_frame, boxes[seen, :3])
+    moved = points_at_capture(centres, t[seen], cam.cam_to_frame[:3, 3], motion.velocity, motion.angular_velocity)
+    boxes[seen, :3] = transform_points(invert(cam.lidar_to_frame), moved)
+    yaw_rate = (cam.lidar_to_frame[:3, :3].T @ motion.angular_velocity)[2]  # about the vehicle's up axis
+    boxes[seen, 6] = wrap_angle(boxes[seen, 6] - t[seen] * yaw_rate)
+    return boxes
 
 
 def vehicle_points(points_frame: np.ndarray, lidar_to_frame: np.ndarray) -> np.ndarray:

@@ -53,9 +53,7 @@ def _col(type_: str, doc: str, required: bool = False, unit: str = "") -> dict:
 
 
 _BOOKKEEPING = {
-    "frame_index": _col(
-        "int64", "global frame index, 0 .. F-1 in store order (added by the store at commit)", True
-    ),
+    "frame_index": _col("int64", "global frame index, 0 .. F-1 in store order (added by the store at commit)", True),
     "part": _col("string", "name of the part holding the frame (added by the store)", True),
     "index_in_part": _col("int32", "the frame's index within its part (added by the store)", True),
 }
@@ -74,21 +72,13 @@ SCHEMA: dict = {
             "doc": "one row per frame, in frame_index order",
             "columns": {
                 **_BOOKKEEPING,
-                "frame_id": _col(
-                    "string", "the source's frame id (KITTI: '000123'; unique within a split)", True
-                ),
+                "frame_id": _col("string", "the source's frame id (KITTI: '000123'; unique within a split)", True),
                 "split": _col(
                     "string", "train, val, trainval, test, ... (the split the frame was converted for)", True
                 ),
-                "sequence": _col(
-                    "string", "sequence or segment name ('' for KITTI's object benchmark)", True
-                ),
-                "timestamp": _col(
-                    "int64", "capture time, -1 if unknown", True, "microseconds since the epoch"
-                ),
-                "image_height": _col(
-                    "int32", "true image height H (arrays are stored padded per part)", True, "px"
-                ),
+                "sequence": _col("string", "sequence or segment name ('' for KITTI's object benchmark)", True),
+                "timestamp": _col("int64", "capture time, -1 if unknown", True, "microseconds since the epoch"),
+                "image_height": _col("int32", "true image height H (arrays are stored padded per part)", True, "px"),
                 "image_width": _col("int32", "true image width W", True, "px"),
                 "K": _col("float64[3,3]", "intrinsics of the image camera (exact pinhole)", True, "px"),
                 "lidar_to_frame": _col(
@@ -113,13 +103,9 @@ SCHEMA: dict = {
             "columns": {
                 "frame_index": _col("int64", "the object's frame (added by the store at commit)", True),
                 "part": _BOOKKEEPING["part"],
-                "index_in_part": _col(
-                    "int32", "the object's frame's index within its part (added by the store)", True
-                ),
+                "index_in_part": _col("int32", "the object's frame's index within its part (added by the store)", True),
                 "frame_id": _col("string", "as in frames", True),
-                "class_name": _col(
-                    "string", "the source's class (KITTI type, e.g. Car, Pedestrian, DontCare)", True
-                ),
+                "class_name": _col("string", "the source's class (KITTI type, e.g. Car, Pedestrian, DontCare)", True),
                 "box_3d": _col(
                     "float64[7]",
                     "x, y, z (geometric centre), l, w, h, yaw in the sample frame; NaN for "
@@ -151,9 +137,7 @@ SCHEMA: dict = {
                     "columns": {
                         "P0": _col("float64[3,4]", "projection matrix of rectified camera 0", True, "px"),
                         "P1": _col("float64[3,4]", "projection matrix of rectified camera 1", True, "px"),
-                        "P2": _col(
-                            "float64[3,4]", "projection matrix of rectified camera 2 (image_2)", True, "px"
-                        ),
+                        "P2": _col("float64[3,4]", "projection matrix of rectified camera 2 (image_2)", True, "px"),
                         "P3": _col("float64[3,4]", "projection matrix of rectified camera 3", True, "px"),
                         "R0_rect": _col("float64[3,3]", "rectifying rotation of the reference camera", True),
                         "Tr_velo_to_cam": _col("float64[3,4]", "velodyne -> reference camera", True, "m"),
@@ -164,13 +148,9 @@ SCHEMA: dict = {
                         "truncation": _col("float32", "label_2 truncated, 0 .. 1", True),
                         "occlusion": _col("int8", "label_2 occluded: 0 visible .. 3 unknown", True),
                         "alpha": _col("float64", "label_2 observation angle", True, "rad"),
-                        "rotation_y": _col(
-                            "float64", "label_2 rotation_y about the camera y axis", True, "rad"
-                        ),
+                        "rotation_y": _col("float64", "label_2 rotation_y about the camera y axis", True, "rad"),
                         "dimensions_hwl": _col("float64[3]", "label_2 height, width, length", True, "m"),
-                        "location": _col(
-                            "float64[3]", "label_2 bottom centre, rectified reference camera", True, "m"
-                        ),
+                        "location": _col("float64[3]", "label_2 bottom centre, rectified reference camera", True, "m"),
                     }
                 },
             },
@@ -231,7 +211,13 @@ SCHEMA: dict = {
                         "object_id": _col("string", "the label's tracking id"),
                         "waymo_type": _col("int8", "label type: 1 vehicle, 2 pedestrian, 3 sign, 4 cyclist"),
                         "camera_synced": _col("bool", "box_3d is the camera-synced box"),
-                        "box_3d_vehicle": _col("float64[7]", "the label's box in the vehicle frame", False, "m, rad"),
+                        "box_3d_vehicle": _col(
+                            "float64[7]",
+                            "the label's box (camera-synced where given) in the vehicle frame, as Waymo gives it; "
+                            "box_3d is where the rolling-shutter image shows it",
+                            False,
+                            "m, rad",
+                        ),
                         "speed": _col("float64[3]", "the label's velocity", False, "m/s"),
                         "accel": _col("float64[3]", "the label's acceleration", False, "m/s^2"),
                     }
@@ -402,9 +388,7 @@ def conform_table(table: pa.Table, table_name: str, dataset: str, where: str) ->
         t = field.type
         if table.num_rows == 0:  # no values: the type of an empty column means nothing (np.array([]))
             target, meta = _empty_type(spec["type"])
-            table = table.set_column(
-                i, pa.field(field.name, target, metadata=meta), pa.array([], type=target)
-            )
+            table = table.set_column(i, pa.field(field.name, target, metadata=meta), pa.array([], type=target))
             continue
         count = None
         if shape is not None and shape[0] == -1 and pa.types.is_fixed_size_list(t):
@@ -421,11 +405,7 @@ def conform_table(table: pa.Table, table_name: str, dataset: str, where: str) ->
             or (
                 shape is not None
                 and (pa.types.is_fixed_size_list(t) or pa.types.is_list(t))
-                and (
-                    pa.types.is_fixed_size_list(target)
-                    and _list_size_ok(t, target)
-                    or pa.types.is_list(target)
-                )
+                and (pa.types.is_fixed_size_list(target) and _list_size_ok(t, target) or pa.types.is_list(target))
                 and (pa.types.is_integer(t.value_type) or pa.types.is_floating(t.value_type))
             )
         )
@@ -437,8 +417,7 @@ def conform_table(table: pa.Table, table_name: str, dataset: str, where: str) ->
             column = table.column(i).cast(target, safe=True)
         except (pa.ArrowInvalid, pa.ArrowNotImplementedError) as e:
             raise StoreError(
-                f"{where}: column {table_name}.{field.name} of type {t} cannot be stored as "
-                f"{spec['type']}: {e}"
+                f"{where}: column {table_name}.{field.name} of type {t} cannot be stored as {spec['type']}: {e}"
             ) from None
         meta = dict(field.metadata or {})
         if shape is not None and pa.types.is_fixed_size_list(target):
@@ -487,13 +466,9 @@ def check_table(
             continue
         field = schema.field(idx)
         if not _type_ok(field, spec["type"]):
-            problems.append(
-                f"column {name!r} is {spell(field)} ({field.type}), the schema says {spec['type']}"
-            )
+            problems.append(f"column {name!r} is {spell(field)} ({field.type}), the schema says {spec['type']}")
     if problems:
-        raise StoreError(
-            f"{where}: the {table_name} table does not match the store schema: " + "; ".join(problems)
-        )
+        raise StoreError(f"{where}: the {table_name} table does not match the store schema: " + "; ".join(problems))
 
 
 def check_arrays(arrays: Mapping[str, Mapping], where: str) -> None:
@@ -517,8 +492,7 @@ def check_arrays(arrays: Mapping[str, Mapping], where: str) -> None:
         want = (spec["kind"], spec["dtype"], spec["rank"])
         if got != want:
             problems.append(
-                f"array {name!r} is {got[0]} {got[1]} rank {got[2]}, the schema says "
-                f"{want[0]} {want[1]} rank {want[2]}"
+                f"array {name!r} is {got[0]} {got[1]} rank {got[2]}, the schema says {want[0]} {want[1]} rank {want[2]}"
             )
     if problems:
         raise StoreError(f"{where}: " + "; ".join(problems))
