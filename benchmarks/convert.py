@@ -111,8 +111,8 @@ def stage_profile(root: Path, repeat: int = 3) -> list[tuple[str, float]]:
     from occdata.converters.kitti.records import frame_record, keep_points, objects_columns
     from occdata.geometry import kitti_frame, transform_points
     from occdata.labels import LabelConfig
-    from occdata.labels.config import make_image_labels, ray_origins
-    from occdata.labels.voxel_occupancy import voxel_occupancy
+    from occdata.labels.make import make_image_labels, ray_origins
+    from occdata.labels.voxel_labels import voxel_occupancy
     from occdata.store import StoreWriter
 
     cfg = LabelConfig.paper_default("kitti")

@@ -8,9 +8,9 @@ Run from anywhere (a few minutes; most of it is simulating the frames)::
     python benchmarks/convert_waymo.py --segments 4 --frames 9 --workers 1 2 --v2
     python benchmarks/convert_waymo.py --point-quantum 0.001 --keep --tmp /some/scratch
 
-Data: one frame simulated at REAL sizes by ``tests/waymo_sim.py`` (TOP LiDAR 64 x 2650 with pixel poses and
+Data: one frame simulated at REAL sizes by :mod:`occdata.synth.waymo` (TOP LiDAR 64 x 2650 with pixel poses and
 an explicit inclination list, four 200 x 600 side LiDARs, two returns, camera projections, four laser
-labels) in the scene ``--scene`` names (``waymo_sim.PRESETS``, below), with the REAL FRONT JPEG of
+labels) in the scene ``--scene`` names (``occdata.synth.waymo.PRESETS``, below), with the REAL FRONT JPEG of
 ``../shared/data/waymo/v1/pvps_data_one_frame.tfrecord`` (1920 x 1280, 446 KB; the simulation's own image is
 a gradient that compresses unrealistically well) as every camera's image. It is repeated with new timestamps
 into ``--segments`` training segments of ``--frames`` frames and one validation segment of ``--val-frames``
@@ -59,24 +59,22 @@ from pathlib import Path
 
 import numpy as np
 
+from occdata.converters.waymo import frame as F
+from occdata.converters.waymo import points as P
+from occdata.converters.waymo import range_image as ri
+from occdata.converters.waymo import records as R
+from occdata.converters.waymo.convert import convert_waymo
+from occdata.converters.waymo.model import Source
+from occdata.converters.waymo.schema import LASER_NAME_OF
+from occdata.converters.waymo.tfrecord import read_record, scan_records, write_tfrecord
+from occdata.converters.waymo.v1 import frame_from_proto, parse_frame, read_v1_frames
+from occdata.geometry import transform_points
+from occdata.labels import LabelConfig, voxel_occupancy
+from occdata.labels.make import make_image_labels
+from occdata.store import StoreWriter
+from occdata.synth import waymo as ws
+
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "tests"))
-import waymo_sim as ws  # noqa: E402
-
-from occdata.converters.waymo import frame as F  # noqa: E402
-from occdata.converters.waymo import points as P  # noqa: E402
-from occdata.converters.waymo import range_image as ri  # noqa: E402
-from occdata.converters.waymo import records as R  # noqa: E402
-from occdata.converters.waymo.convert import convert_waymo  # noqa: E402
-from occdata.converters.waymo.model import Source  # noqa: E402
-from occdata.converters.waymo.schema import LASER_NAME_OF  # noqa: E402
-from occdata.converters.waymo.tfrecord import read_record, scan_records, write_tfrecord  # noqa: E402
-from occdata.converters.waymo.v1 import frame_from_proto, parse_frame, read_v1_frames  # noqa: E402
-from occdata.geometry import transform_points  # noqa: E402
-from occdata.labels import LabelConfig, voxel_occupancy  # noqa: E402
-from occdata.labels.config import make_image_labels  # noqa: E402
-from occdata.store import StoreWriter  # noqa: E402
-
 REAL_V1 = REPO.parent / "shared" / "data" / "waymo" / "v1" / "pvps_data_one_frame.tfrecord"
 PAPER_FRAMES = {"train (one third)": 53_000, "val (all)": 40_000}
 GOAL_HOURS = 3.0
@@ -110,7 +108,7 @@ def add_noise(sim, sigma: float, seed: int = 0) -> None:
 
 
 def make_frame(preset, noise: float = 0.0):
-    """One real-size simulated frame of ``preset`` (a ``waymo_sim.ScenePreset``), with the real FRONT JPEG as
+    """One real-size simulated frame of ``preset`` (an ``occdata.synth.waymo.ScenePreset``), with the real FRONT JPEG as
     every image; ``noise``: :func:`add_noise` on top."""
     t = time.perf_counter()
     sim = ws.simulate_frame(top_width=2650, side_shape=(200, 600), **preset.frame_kwargs())
@@ -279,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
         "--scene",
         choices=sorted(ws.PRESETS),
         default="realistic",
-        help="simulated scene (waymo_sim.PRESETS): realistic (default; real frames' point counts and range "
+        help="simulated scene (occdata.synth.waymo.PRESETS): realistic (default; real frames' point counts and range "
         "noise, issue #353) or dense (the tests' scene, exact ranges, ~75%% of side-LiDAR pixels returning)",
     )
     ap.add_argument(

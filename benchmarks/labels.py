@@ -78,7 +78,7 @@ def warm_up() -> tuple[float, str]:
     t = time.perf_counter()
     voxel_occupancy_with_stats(np.array([[1.5, 1.5, 1.5]]), np.zeros(3), grid)
     elapsed = time.perf_counter() - t
-    kernel = getattr(sys.modules.get("occdata.labels.voxel_occupancy"), "_occupancy_kernel", None)
+    kernel = getattr(sys.modules.get("occdata.labels.voxel_labels"), "_occupancy_kernel", None)
     stats = getattr(kernel, "stats", None)
     if stats is None:
         return elapsed, "compile or cache load"

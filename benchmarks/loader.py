@@ -69,9 +69,9 @@ from occdata.converters.kitti.records import keep_points, objects_columns  # noq
 from occdata.dataset import OccDataset, to_tensors  # noqa: E402
 from occdata.geometry import invert, kitti_frame, transform_points  # noqa: E402
 from occdata.labels import frustum_occupancy, voxel_occupancy  # noqa: E402
-from occdata.labels.make import make_image_labels, ray_origins  # noqa: E402
 from occdata.labels.frustum_torch import frustum_occupancy_batch  # noqa: E402
 from occdata.labels.image_content import full_extent  # noqa: E402
+from occdata.labels.make import make_image_labels, ray_origins  # noqa: E402
 from occdata.relabel import frame_points  # noqa: E402
 from occdata.transforms import Compose, RandomCropScale, RandomFlip  # noqa: E402
 from occdata.transforms.functional import affine_sample_leaves, flip_sample_leaves  # noqa: E402

@@ -35,7 +35,7 @@ of 64 frames converted and written by the workers), ``--frames 100 600 2000``::
 
 Waymo (``--waymo-frames 10 199 --waymo-only``, one validation segment = one part, realistic simulated frames of
 4.4 MB decoded each; 2026-12-13): the converting process peaks at 315 MB for 10 frames and 346 MB for 199,
-since parts are written frame by frame (``ScratchPartWriter``). Before that change the same conversion, run
+since parts are written frame by frame (``PartBuilder``). Before that change the same conversion, run
 in-process from the previous ``convert_segment`` (which kept the segment's records for one final write),
 peaked at 360 MB and 1,193 MB.
 
@@ -60,7 +60,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "tests"))  # waymo_sim (for --waymo-frames), proc_tree
+sys.path.insert(0, str(REPO / "tests"))  # proc_tree
 from proc_tree import descendants  # noqa: E402
 
 MB = 1 << 20
@@ -133,7 +133,8 @@ def waymo_root(work: Path, frames: int) -> Path:
     """A v1 Waymo root under ``work`` of ONE validation segment of ``frames`` frames (every frame is kept): one
     real-size frame of the realistic simulated scene (``benchmarks/convert_waymo.py``), repeated."""
     from convert_waymo import make_frame, write_root
-    from waymo_sim import PRESETS
+
+    from occdata.synth.waymo import PRESETS
 
     root = work / f"waymo-{frames}"
     meta = root / "synth.json"

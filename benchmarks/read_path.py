@@ -70,16 +70,6 @@ DROP_LIMIT = 0.05
 """The hand-written reader is kept only if OccDataset's samples/s drop by more than this without it."""
 
 
-def _simulator():
-    """The Waymo simulator: ``occdata.synth.waymo``, or ``tests/waymo_sim.py`` where it lived before."""
-    try:
-        from occdata.synth import waymo
-    except ImportError:
-        sys.path.insert(0, str(REPO / "tests"))
-        import waymo_sim as waymo
-    return waymo
-
-
 # ---------------------------------------------------------------------------------------------------------
 # the stores
 
@@ -97,8 +87,7 @@ def waymo_store(tmp: Path, frames: int) -> Path:
     """``occdata convert waymo`` of one validation segment of ``frames`` copies of one realistic frame."""
     from occdata.converters.waymo.tfrecord import write_tfrecord
     from occdata.converters.waymo.v1 import read_v1_frames
-
-    ws = _simulator()
+    from occdata.synth import waymo as ws
     t = time.perf_counter()
     sim = ws.simulate_frame(top_width=2650, side_shape=(200, 600), **ws.PRESETS["realistic"].frame_kwargs())
     if REAL_V1.is_file():  # the real FRONT JPEG: its decode is part of a sample's cost

@@ -76,6 +76,8 @@ class OccDataset(torch.utils.data.Dataset):
     fields : what to load (see ``ALL_FIELDS``; default ``DEFAULT_FIELDS``); a loader that does not ask for
         frustum occupancy does not pay for it.
     seed : augmentation seed.
+    cameras : the cameras whose samples are served (a Waymo store converted with ``--cameras``), e.g.
+        ``("FRONT",)``; default every sample. A camera the store does not hold is an error naming those it has.
 
     Augmentations are new in every epoch under any sampler. ``dataset[i]`` (a plain index: ``shuffle=True``,
     ``RandomSampler``, ``DistributedSampler``) draws from a generator of this process seeded from
@@ -108,6 +110,7 @@ class OccDataset(torch.utils.data.Dataset):
         label_set: str | None = None,
         fields: Sequence[str] = DEFAULT_FIELDS,
         seed: int = 0,
+        cameras: Sequence[str] | None = None,
     ):
         self.root = os.fspath(root)
         unknown = set(fields) - set(ALL_FIELDS)
@@ -125,6 +128,9 @@ class OccDataset(torch.utils.data.Dataset):
         self.classes = check_classes(classes, store_classes(store), self.root)
         self.split = split
         self._indices = split_rows(store, split)
+        self.cameras = None if cameras is None else tuple(cameras)
+        if self.cameras is not None:
+            self._indices = self._indices[camera_rows(store, self.cameras)[self._indices]]
         if len(self._indices) == 0:
             raise ValueError(f"{self.root}: the store holds no frame of split {split!r}")
         self.label_set = label_set or store.default_label_set
@@ -292,6 +298,26 @@ def split_rows(store: Store, split: str) -> np.ndarray:
     if not wanted:
         raise OccDataError(f"{store.root}: the store has no split {split!r} (it has: {', '.join(sorted(have))})")
     return np.asarray(store.frame_indices(wanted), dtype=np.int64)
+
+
+def camera_rows(store: Store, cameras: Sequence[str]) -> np.ndarray:
+    """(F,) bool: the store's rows whose sample is the image of one of ``cameras``.
+
+    A store without a ``camera`` column (KITTI; Waymo stores converted before cameras were selectable) holds
+    FRONT (Waymo) or the left colour camera (KITTI, ``image_2``) only: ``("FRONT",)`` selects all of a Waymo
+    store then. Raises OccDataError naming the cameras the store holds if one asked for is not among them.
+    """
+    if "camera" in store.frames.column_names:
+        held = np.asarray(store.column("camera")).astype(str)
+    else:
+        held = np.full(len(store), "FRONT" if store.dataset == "waymo" else "image_2")
+    have = sorted(set(held.tolist()))
+    unknown = [c for c in cameras if c not in have]
+    if unknown:
+        raise OccDataError(
+            f"{store.root}: no camera {', '.join(map(repr, unknown))} (the store holds {', '.join(have)})"
+        )
+    return np.isin(held, list(cameras))
 
 
 def store_classes(store: Store) -> tuple[str, ...]:
@@ -529,9 +555,7 @@ class EpochSampler(torch.utils.data.DistributedSampler):
             num_replicas = torch.distributed.get_world_size() if _distributed() else 1
         if rank is None:
             rank = torch.distributed.get_rank() if _distributed() else 0
-        super().__init__(
-            dataset, num_replicas=num_replicas, rank=rank, shuffle=shuffle, seed=seed, drop_last=drop_last
-        )
+        super().__init__(dataset, num_replicas=num_replicas, rank=rank, shuffle=shuffle, seed=seed, drop_last=drop_last)
 
     def __iter__(self) -> Iterator[tuple[int, int]]:
         n = len(self.dataset)

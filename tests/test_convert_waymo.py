@@ -1,9 +1,10 @@
 """``occdata convert waymo``: simulated v1 and v2 roots and the real v1 frame, read back through OccDataset.
 
 Geometry is checked against independent routes: 3D boxes projected with the sample's camera against the raw
-label projected with the raw calibration through the distortion model (``waymo_sim.project_to_camera``), then
-undistorted and scaled; labels against labels made afresh from the simulation's own hit points; the stored
-image against the raw image sampled where the distortion model says.
+label projected with the raw calibration through the distortion model
+(``occdata.synth.waymo.project_to_camera``), then undistorted and scaled; labels against labels made afresh
+from the simulation's own hit points; the stored image against the raw image sampled where the distortion
+model says.
 """
 
 from __future__ import annotations
@@ -15,7 +16,6 @@ import cv2
 import numpy as np
 import pyarrow as pa
 import pytest
-import waymo_sim as ws
 
 from occdata.cli.main import main
 from occdata.converters.waymo.convert import convert_waymo, plan_segments
@@ -27,6 +27,7 @@ from occdata.errors import InputError, OccDataError
 from occdata.geometry import invert, transform_points
 from occdata.labels import LabelConfig, make_labels
 from occdata.store import Store
+from occdata.synth import waymo as ws
 
 CLASSES = ("Vehicle", "Pedestrian", "Cyclist")
 T0 = 1_553_735_853_462_203
@@ -171,7 +172,7 @@ def test_image_and_K(serial, sims):
     assert tuple(sample["image_size"]) == (640, 960)
     np.testing.assert_allclose(sample["K"], _expected_K(ws.FRONT_INTRINSIC), atol=1e-9)
     # the stored image is the raw one sampled where the distortion model says: stored pixel -> ray ->
-    # vehicle point -> raw image (waymo_sim's own forward model), bilinear
+    # vehicle point -> raw image (the simulator's own forward model), bilinear
     raw = cv2.cvtColor(
         cv2.imdecode(np.frombuffer(sims[seg][0].front_jpeg, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB
     ).astype(np.float32)
@@ -223,8 +224,9 @@ def _project(sample_K, cam_to_frame, points_frame) -> np.ndarray:
     return uvw[:, :2] / uvw[:, 2:]
 
 
-def _check_boxes(sample, objects, raw_boxes: dict[str, np.ndarray], intrinsic, extrinsic) -> int:
-    """Sample boxes (dataset) against the raw labels through the raw calibration; returns boxes checked."""
+def _check_boxes(sample, objects, raw_boxes: dict[str, np.ndarray], intrinsic, extrinsic, atol: float = 1e-3) -> int:
+    """Sample boxes (dataset) against the raw labels through the raw calibration (a camera at one pose);
+    returns boxes checked. ``atol`` in pixels: what a rolling-shutter camera's turn may add."""
     keep = np.isin(objects["class_name"], CLASSES)
     ids = objects["object_id"][keep]
     assert len(ids) == len(sample["boxes_3d"])
@@ -236,7 +238,7 @@ def _check_boxes(sample, objects, raw_boxes: dict[str, np.ndarray], intrinsic, e
         want = _raw_route(raw[None, :3], intrinsic, extrinsic)
         if np.all(np.isfinite(want)):
             got = _project(sample["K"], sample["cam_to_frame"], box[None, :3])
-            np.testing.assert_allclose(got, want, atol=1e-3)
+            np.testing.assert_allclose(got, want, atol=atol)
         # corners: the sample frame tilts by the camera roll, so corners move by centimetres (CONVENTIONS)
         raw_corners = _corners(raw[None])[0]
         want = _raw_route(raw_corners, intrinsic, extrinsic)
@@ -246,11 +248,11 @@ def _check_boxes(sample, objects, raw_boxes: dict[str, np.ndarray], intrinsic, e
         assert np.abs(mine_vehicle - raw_corners).max() < 0.05
         depth = transform_points(invert(sample["cam_to_frame"]), mine)[:, 2]
         ok = np.isfinite(want[:, 0])
-        bound = 0.05 * sample["K"][0, 0] / depth[ok] + 1e-3
+        bound = 0.05 * sample["K"][0, 0] / depth[ok] + atol
         assert np.all(np.linalg.norm(got[ok] - want[ok], axis=1) < bound)
         # 2D box: the raw corners' extent in the stored image, exactly, when all eight are in view
         if ok.all():
-            np.testing.assert_allclose(sample["boxes_2d"][k], np.r_[want.min(0), want.max(0)], atol=1e-3)
+            np.testing.assert_allclose(sample["boxes_2d"][k], np.r_[want.min(0), want.max(0)], atol=atol)
         checked += 1
     return checked
 
@@ -308,7 +310,9 @@ def test_real_frame(serial, real_frame):
     # the dataset returns the Vehicle/Pedestrian boxes (signs left out), ones without points included
     assert len(sample["labels"]) == 8
     raw = {oid: lab.boxes[k] for oid, k in row.items()}  # this frame has no camera_synced_box
-    assert _check_boxes(sample, objects, raw, cal.intrinsic, cal.extrinsic) == 8
+    # the parked car's camera turns at 0.0034 rad/s during the 44 ms readout: the rolling shutter moves its
+    # boxes by < 0.1 px from a one-pose camera's (exact against the official model: test_waymo_rolling_shutter)
+    assert _check_boxes(sample, objects, raw, cal.intrinsic, cal.extrinsic, atol=0.1) == 8
 
 
 # ----------------------------------------------------------------------------------------------------------

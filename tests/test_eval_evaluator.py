@@ -181,7 +181,7 @@ def test_cli_prints_the_devkit_table_and_writes_json_and_plots(store_root, tmp_p
 
 @pytest.fixture(scope="module")
 def waymo_store(tmp_path_factory) -> Path:
-    import waymo_sim as ws
+    from occdata.synth import waymo as ws
 
     root = tmp_path_factory.mktemp("waymo_eval")
     segment, t0 = "2000000000000000001_000_000_020_000", 1_553_735_853_462_203
@@ -247,7 +247,7 @@ def test_waymo_objects_of_other_frames_and_cameras_are_reported(waymo_store, tmp
     ev.add_waymo_objects(tmp_path / "p.bin")
     report = ev.report()
     assert "1 of 3 val frames have predictions" in report
-    assert "1 predictions of other cameras than FRONT left out" in report
+    assert "1 predictions of cameras the store does not hold left out" in report
     assert "1 predicted frame ids are not in the split (e.g. other_segment/5)" in report
     (tmp_path / "bad.bin").write_bytes(b"\x0a\xff\xff")
     with pytest.raises(InputError, match=r"bad.bin: is not a serialized metrics_pb2.Objects"):

@@ -23,8 +23,8 @@ from pathlib import Path
 
 import pytest
 
-from occdata.pipeline.tasks import run_tasks
 from occdata.errors import StoreError
+from occdata.pipeline.tasks import run_tasks
 from occdata.store.lock import StoreLock
 
 HERE = Path(__file__).resolve().parent

@@ -14,7 +14,9 @@ and the single write pipeline reproduced it exactly (commit 40d1606). Recorded a
 Waymo stores gained the rolling shutter (``capture_time``, ``camera_velocity``, ``camera_angular_velocity``):
 the simulated frames have no readout timing, so every point and label digest stayed as it was and only those
 arrays, the frames table and the manifest changed; and once more when the boxes were placed where the
-rolling-shutter image shows them (only the real v1 frame has readout timing: only waymo-v1's objects table). A deliberate change of what
+rolling-shutter image shows them (only the real v1 frame has readout timing: only waymo-v1's objects table);
+and when samples got their camera (``--cameras``: the frames table's ``camera`` column and the options in
+the manifest; the ids of FRONT-only stores stay). A deliberate change of what
 a store holds (a new column, another codec) records the digests again: ``OCCDATA_RECORD_GOLDEN=1 pytest
 tests/test_store_golden.py``, and the commit says why.
 """

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import waymo_sim as ws
 
 from occdata.converters.waymo import frame as F
 from occdata.converters.waymo.model import Source
@@ -14,6 +13,7 @@ from occdata.converters.waymo.tfrecord import write_tfrecord
 from occdata.converters.waymo.v1 import frame_from_proto, parse_frame, read_v1_frames
 from occdata.errors import InputError
 from occdata.geometry import box_corners, invert, transform_points
+from occdata.synth import waymo as ws
 
 
 @pytest.fixture(scope="module")

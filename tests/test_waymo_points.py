@@ -6,7 +6,6 @@ import zlib
 
 import numpy as np
 import pytest
-import waymo_sim as ws
 
 from occdata.converters.waymo import frame as F
 from occdata.converters.waymo import points as P
@@ -18,6 +17,7 @@ from occdata.converters.waymo.v1 import frame_from_proto, parse_frame
 from occdata.geometry import transform_points
 from occdata.labels import LabelConfig, make_labels
 from occdata.labels.voxel_grid import VoxelGrid
+from occdata.synth import waymo as ws
 
 
 def _frame(**kw):

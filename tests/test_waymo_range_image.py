@@ -6,7 +6,6 @@ import zlib
 
 import numpy as np
 import pytest
-import waymo_sim as ws
 
 from occdata.converters.waymo import range_image as ri
 from occdata.converters.waymo import schema
@@ -15,6 +14,7 @@ from occdata.converters.waymo.model import LaserCalibration, Source
 from occdata.converters.waymo.tfrecord import write_tfrecord
 from occdata.converters.waymo.v1 import frame_from_proto, parse_frame, read_v1_frames
 from occdata.errors import InputError
+from occdata.synth import waymo as ws
 
 TOL = 1e-4  # metres
 

@@ -6,13 +6,13 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-import waymo_sim as ws
 
 from occdata.converters.waymo import v2_parquet as v2
 from occdata.converters.waymo.frame import lidar_points
 from occdata.converters.waymo.model import Source
 from occdata.converters.waymo.v1 import frame_from_proto, parse_frame
 from occdata.errors import InputError
+from occdata.synth import waymo as ws
 
 SEGMENT = "10023947602400723454_1120_000_1140_000"
 

@@ -56,7 +56,7 @@ from occdata.progress import progress_bar
 from occdata.store import PartBuilder, StoreWriter
 
 from .model import Source, WaymoFrame
-from .records import RecordOptions, SegmentContext, conversion_key, frame_id_of, frame_record, store_specs
+from .records import RecordOptions, SegmentContext, conversion_key, frame_record, sample_id, store_specs
 from .tfrecord import read_record, scan_records
 from .v1 import frame_from_proto, parse_frame
 from .v2_parquet import V2Segment, component_path, detect_format, list_segments, split_dirs, v1_files
@@ -289,7 +289,9 @@ def convert_segment(
 
     def frames():
         for index, build in _segment_frames(task, options.returns):
-            yield _frame_job(task, index, build, label_sets, context, source_file, conversion)
+            decoded = _Decoded(build)  # one decode for every camera's sample of the frame
+            for camera in options.cameras:
+                yield _frame_job(task, index, decoded, label_sets, context, source_file, conversion, camera)
 
     whole: list[tuple] = []
 
@@ -313,13 +315,32 @@ def convert_segment(
     return out
 
 
-def _frame_job(task, index, build, label_sets, context, source_file, conversion) -> FrameJob:
+class _Decoded:
+    """A frame decoded on first use, then shared by the samples of its cameras (a bad frame fails each)."""
+
+    def __init__(self, build: Callable[[], WaymoFrame]):
+        self.build, self.frame, self.error = build, None, None
+
+    def __call__(self) -> WaymoFrame:
+        if self.error is not None:
+            raise self.error
+        if self.frame is None:
+            try:
+                self.frame = self.build()
+            except InputError as e:
+                self.error = e
+                raise
+        return self.frame
+
+
+def _frame_job(task, index, decoded, label_sets, context, source_file, conversion, camera) -> FrameJob:
     seen = {"frame_id": ""}
+    cameras = context.options.cameras
 
     def make():
-        frame = build()
-        seen["frame_id"] = frame_id_of(frame)
-        return frame_record(frame, task.split, index, label_sets, context, source_file, conversion)
+        frame = decoded()
+        seen["frame_id"] = sample_id(frame, camera, cameras)
+        return frame_record(frame, task.split, index, label_sets, context, source_file, conversion, camera)
 
     def bad(e: InputError) -> BadFrame:
         err = _error(task, e, index)
@@ -434,9 +455,8 @@ def convert_waymo(
             report.seconds = time.perf_counter() - t0
             return report  # a finished store: nothing to write, nothing to commit
         jobs = [(t, options, label_sets, os.fspath(store_root), skip_bad, keys[t.split]) for t in todo]
-        with progress_bar(
-            total=sum(t.n_kept for t in todo), unit="frame", desc="convert waymo", enabled=progress
-        ) as bar:
+        total = sum(t.n_kept for t in todo) * len(options.cameras)  # one sample per camera and frame
+        with progress_bar(total=total, unit="sample", desc="convert waymo", enabled=progress) as bar:
             run_parts(
                 writer,
                 convert_segment,
@@ -465,7 +485,7 @@ def convert_waymo(
                     "val": int(val_sample_interval),
                     "test": int(val_sample_interval),
                 },
-                "camera": "FRONT",
+                "cameras": list(options.cameras),
                 "image_format": options.image_format,
             },
         )

@@ -478,6 +478,7 @@ def front_labels(
     cam: FrontCamera,
     use_synced: bool = True,
     as_seen: Callable[[np.ndarray], np.ndarray] | None = None,
+    image_time: float = 0.0,
 ) -> FrontLabels:
     """Convert a frame's laser labels for one camera: sample-frame boxes, 2D boxes, FOV, LEVELs, classes.
 
@@ -494,10 +495,30 @@ def front_labels(
         (M, 7) vehicle-frame boxes -> the same boxes where the image shows them (a rolling-shutter camera:
         :func:`.rolling_shutter.boxes_as_seen`): what ``boxes_3d`` and the 2D boxes are made from;
         ``boxes_vehicle`` stays the label as given. None: as they are.
+    image_time
+        Seconds from the frame's timestamp to this camera's ``pose_timestamp``.
+
+    Waymo syncs a box to its most visible camera only (``camera_synced_box``: the box moved by its own velocity
+    to when that camera saw it). For this camera a box is that synced box when this camera is its most
+    visible one (or none is named); a box synced to another camera is the laser box moved by its speed over
+    ``image_time`` instead (the box's own motion until this camera's exposure); a box Waymo did not sync is
+    the laser box.
     """
     boxes = np.asarray(labels.boxes, dtype=np.float64).reshape(-1, 7)
-    synced = labels.has_synced if use_synced else np.zeros(len(boxes), dtype=bool)
-    boxes = np.where(synced[:, None], labels.synced_boxes, boxes)
+    has = labels.has_synced if use_synced else np.zeros(len(boxes), dtype=bool)
+    most = np.asarray(labels.most_visible_camera, dtype=np.int64).reshape(-1)
+    here = has & ((most == cam.name) | (most == 0)) if len(most) == len(boxes) else has
+    speed = np.asarray(labels.speed, dtype=np.float64).reshape(-1, 3)
+    moving = has & ~here
+    if len(speed) == len(boxes):
+        moving &= np.all(np.isfinite(speed), axis=1)
+    else:
+        moving[:] = False
+    synced = here | moving
+    boxes = np.where(here[:, None], labels.synced_boxes, boxes)
+    if moving.any():
+        boxes = boxes.copy()
+        boxes[moving, :3] += speed[moving] * float(image_time)
     seen = as_seen(boxes) if as_seen is not None and len(boxes) else boxes
     corners = box_corners(seen)  # same layout in the vehicle frame: centre + Rz(heading) (+-l/2, +-w/2, +-h/2)
     corners_cam = transform_points(cam.vehicle_to_cam, corners.reshape(-1, 3)).reshape(-1, 8, 3)

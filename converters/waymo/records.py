@@ -91,6 +91,10 @@ UNKNOWN_OCCLUSION = -1
 """Waymo labels carry no occlusion level: the ``occlusion`` column is -1 for every object."""
 
 
+CAMERAS = ("FRONT", "FRONT_LEFT", "FRONT_RIGHT", "SIDE_LEFT", "SIDE_RIGHT")
+"""The five cameras, in Waymo's ``CameraName`` order."""
+
+
 @dataclass(frozen=True)
 class RecordOptions:
     """How a frame is turned into a record.
@@ -133,6 +137,9 @@ class RecordOptions:
         the ego motion between the LiDAR timestamp and the exposure (~0.5 m at 10-15 m/s) is in
         ``cam_to_frame`` and ``lidar_to_frame``, so the depth labels land where the image shows the surface.
         False: the calibration's extrinsic as it is.
+    cameras : the cameras whose images become samples, in Waymo's order (default FRONT only, the paper's):
+        any of :data:`CAMERAS`. Each camera's image is a sample of its own (:func:`sample_id`), with its own
+        undistortion, rolling shutter, sample frame, labels and the boxes that reach into it.
     rolling_shutter : True (default): the image labels are made from each point where the rolling-shutter
         camera saw it, at its own capture time (:mod:`.rolling_shutter`; stored as ``capture_time`` and the
         camera's motion); False: the camera as a global shutter at its pose timestamp (the points as they
@@ -150,6 +157,7 @@ class RecordOptions:
     points: str = "camera"
     camera_at_exposure: bool = True
     rolling_shutter: bool = True
+    cameras: tuple[str, ...] = ("FRONT",)
 
     def __post_init__(self):
         s = float(self.image_scale)
@@ -182,6 +190,11 @@ class RecordOptions:
             raise ValueError(f"points must be one of {', '.join(SELECTIONS)}, got {self.points!r}")
         object.__setattr__(self, "camera_at_exposure", bool(self.camera_at_exposure))
         object.__setattr__(self, "rolling_shutter", bool(self.rolling_shutter))
+        names = (self.cameras,) if isinstance(self.cameras, str) else tuple(self.cameras)
+        unknown = [c for c in names if c not in CAMERAS]
+        if not names or unknown:
+            raise ValueError(f"cameras must be a non-empty list of {', '.join(CAMERAS)}, got {list(names)!r}")
+        object.__setattr__(self, "cameras", tuple(c for c in CAMERAS if c in names))  # Waymo's order
         if self.rolling_shutter and not self.camera_at_exposure:
             raise ValueError(
                 "rolling_shutter needs camera_at_exposure (the readout is timed from the picture's pose); "
@@ -189,7 +202,7 @@ class RecordOptions:
             )
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self) | {"returns": list(self.returns)}
+        return dataclasses.asdict(self) | {"returns": list(self.returns), "cameras": list(self.cameras)}
 
 
 POINTS_CODEC_EXACT = (
@@ -288,6 +301,13 @@ def conversion_key(options: RecordOptions, label_sets: dict[str, LabelConfig], s
 def frame_id_of(frame: WaymoFrame) -> str:
     """The dataset's own id of a frame: ``<segment>/<timestamp_micros>``."""
     return f"{frame.segment}/{int(frame.timestamp_micros)}"
+
+
+def sample_id(frame: WaymoFrame, camera: str, cameras: tuple[str, ...]) -> str:
+    """A sample's ``frame_id``: the frame's id for a FRONT-only store (as stores always had), else
+    ``<segment>/<timestamp_micros>/<CAMERA>``."""
+    fid = frame_id_of(frame)
+    return fid if cameras == ("FRONT",) else f"{fid}/{camera}"
 
 
 def scaled_camera(cam: FrontCamera, scale: float) -> tuple[FrontCamera, int]:
@@ -474,8 +494,10 @@ def frame_record(
     context: SegmentContext,
     source_file: str = "",
     conversion: str = "",
+    camera: str = "FRONT",
 ) -> dict:
-    """Convert one decoded frame (LiDAR decoded, camera projections not needed) into a store FrameRecord.
+    """Convert one camera's image of one decoded frame (LiDAR decoded, camera projections not needed) into a
+    store FrameRecord (a sample).
 
     Parameters
     ----------
@@ -486,6 +508,7 @@ def frame_record(
     context : the segment's shared state (undistortion maps) and the :class:`RecordOptions`.
     source_file : the file name recorded in the frames table.
     conversion : the :func:`conversion_key`, recorded so that a resumed run can check a reused part.
+    camera : which camera's image (one of :data:`CAMERAS`).
 
     Returns
     -------
@@ -498,7 +521,7 @@ def frame_record(
         another size than its calibration, range images inconsistent with their calibration.
     """
     options = context.options
-    cam = front_camera(frame, at_exposure=options.camera_at_exposure)
+    cam = front_camera(frame, camera, at_exposure=options.camera_at_exposure)
     jpeg = options.image_format == "jpeg"
     image, scaled = context.image(frame, cam, rgb=not jpeg)  # JPEG: decoded, remapped, encoded in BGR
     height, width = image.shape[:2]
@@ -539,18 +562,20 @@ def frame_record(
         for key, value in labels.items():
             arrays[f"labels/{name}/{key}"] = value
 
-    fid = frame_id_of(frame)
+    fid = sample_id(frame, camera, options.cameras)
     fl = front_labels(
         frame.laser_labels,
         scaled,
         use_synced=options.use_synced,
         as_seen=lambda boxes: boxes_as_seen(boxes, frame, cam, motion),
+        image_time=frame.images[cam.name].pose_timestamp - frame.timestamp_micros * 1e-6,
     )
     objects = objects_columns(fl, scaled, points_frame, fid, frame)
     stats = frame.stats
     names = sorted(frame.laser_calibrations)
     row = {
         "frame_id": fid,
+        "camera": camera,
         "split": split,
         "sequence": frame.segment,
         "timestamp": np.int64(frame.timestamp_micros),

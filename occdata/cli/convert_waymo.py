@@ -9,15 +9,17 @@ from occdata.cli.convert_common import add_common, print_report
 from occdata.cli.label_options import label_config_from_args
 
 DESCRIPTION = """\
-Convert a Waymo Open Dataset root into STORE, for the FRONT camera: v1 (training/, validation/, testing/ of
-segment-*.tfrecord files) or v2 ({split}/{component}/{segment}.parquet), detected from the files. One part
-per segment, so an interrupted run resumes at the next unfinished segment. Per frame: the undistorted FRONT
-image (scaled by --image-scale, K scaled exactly), the points of the five LiDARs (vehicle frame, the TOP
-LiDAR's pixel poses applied) in front of the sample frame's origin, the label set, and the laser boxes of
-Vehicle, Pedestrian, Cyclist and Sign that reach into the image (difficulty = Waymo LEVEL 1 / 2).
+Convert a Waymo Open Dataset root into STORE, for the FRONT camera (or any of the five, --cameras): v1
+(training/, validation/, testing/ of segment-*.tfrecord files) or v2 ({split}/{component}/{segment}.parquet),
+detected from the files. One part per segment, so an interrupted run resumes at the next unfinished segment.
+Per frame and camera, a sample: the undistorted image (scaled by --image-scale, K scaled exactly), the points
+of the five LiDARs (vehicle frame, the TOP LiDAR's pixel poses applied) in front of the sample frame's
+origin, the label set (depth labels where the rolling-shutter camera saw each point), and the laser boxes
+of Vehicle, Pedestrian, Cyclist and Sign that reach into the image (difficulty = Waymo LEVEL 1 / 2).
 
   occdata convert waymo WAYMO_ROOT STORE --one-third             the paper's training set + full validation
   occdata convert waymo WAYMO_ROOT STORE --one-third --workers 2
+  occdata convert waymo WAYMO_ROOT STORE --cameras all              a sample per camera image
   occdata convert waymo WAYMO_ROOT STORE --dask local --workers 8
   occdata convert waymo WAYMO_ROOT STORE --dask tcp://scheduler:8786   (workers must see STORE's folder)
 
@@ -32,6 +34,19 @@ def _positive_int(text: str) -> int:
     return n
 
 
+def _cameras(text: str) -> tuple[str, ...]:
+    from occdata.converters.waymo.records import CAMERAS
+
+    names = CAMERAS if text.strip().lower() == "all" else tuple(n.strip().upper() for n in text.split(",") if n.strip())
+    unknown = [n for n in names if n not in CAMERAS]
+    if not names or unknown:
+        raise argparse.ArgumentTypeError(
+            f"unknown camera {', '.join(unknown) or repr(text)}: give all, or a comma-separated list of "
+            + ", ".join(CAMERAS)
+        )
+    return names
+
+
 def _scale(text: str) -> float:
     s = float(text)
     if not (0.0 < s <= 1.0):
@@ -43,7 +58,7 @@ def add_parser(which) -> None:
     """Add ``waymo`` to the ``convert`` subparsers ``which``."""
     w = which.add_parser(
         "waymo",
-        help="the Waymo Open Dataset (v1 TFRecords or v2 Parquet), FRONT camera",
+        help="the Waymo Open Dataset (v1 TFRecords or v2 Parquet), FRONT camera or all five",
         description=DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -138,6 +153,15 @@ def add_parser(which) -> None:
         "m/s, in cam_to_frame), so that the depth labels land where the image shows the surface",
     )
     g.add_argument(
+        "--cameras",
+        type=_cameras,
+        default=("FRONT",),
+        metavar="LIST",
+        help="the cameras whose images become samples: FRONT (default, the paper's), all, or a comma-separated "
+        "list of FRONT, FRONT_LEFT, FRONT_RIGHT, SIDE_LEFT, SIDE_RIGHT; each image is a sample of its own, "
+        "frame_id <segment>/<timestamp>/<CAMERA> (FRONT-only stores keep <segment>/<timestamp>)",
+    )
+    g.add_argument(
         "--global-shutter",
         action="store_true",
         help="make the depth labels with the camera at its pose timestamp for the whole image; by default each "
@@ -180,6 +204,7 @@ def run_waymo(args: argparse.Namespace) -> int:
             intensity_bits=args.intensity_bits,
             camera_at_exposure=not args.camera_at_frame_time,
             rolling_shutter=not (args.global_shutter or args.camera_at_frame_time),
+            cameras=args.cameras,
         )
     except ValueError as e:  # e.g. --jpeg-quality 0
         raise OccDataError(str(e)) from None

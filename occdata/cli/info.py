@@ -111,6 +111,9 @@ def describe(store: Store) -> str:
         lines.append(f"source     {extra['source']}")
     splits = ", ".join(f"{k} {v}" for k, v in sorted(m.get("splits", {}).items()))
     lines.append(f"frames     {len(store)}: {splits}")
+    if "camera" in store.frames.column_names and len(store):
+        names, counts = np.unique(np.asarray(store.column("camera")).astype(str), return_counts=True)
+        lines.append("cameras    " + ", ".join(f"{n} {c}" for n, c in zip(names, counts, strict=True)))
     if extra.get("splits"):  # the split rule a KITTI conversion used
         lines.append(f"splits     {extra['splits']}")
     if store.objects.num_rows:

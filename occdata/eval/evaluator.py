@@ -25,7 +25,7 @@ from occdata.eval.kitti import KittiCurves, kitti_ap, kitti_pr_curves, observati
 from occdata.eval.kitti_files import read_kitti_folder, write_kitti_folder
 from occdata.eval.let import LET_IOU, evaluate_let
 from occdata.eval.waymo import WAYMO_IOU, WaymoFrame, evaluate_waymo
-from occdata.eval.waymo_files import TYPE_OF_CLASS, read_waymo_objects, write_waymo_objects
+from occdata.eval.waymo_files import CAMERA_NUMBERS, TYPE_OF_CLASS, read_waymo_objects, write_waymo_objects
 from occdata.geometry.boxes import boxes_to_kitti, check_boxes, kitti_to_boxes, transform_boxes
 from occdata.geometry.frame import KittiCalibration, kitti_frame
 from occdata.geometry.rigid import invert
@@ -176,16 +176,31 @@ class Evaluator:
         return kitti_frame(KittiCalibration(**{k: calib[k] for k in _CALIBRATION_KEYS})).rect_to_frame
 
     def add_waymo_objects(self, path: str | Path) -> None:
-        """Add the predictions of a Waymo ``metrics_pb2.Objects`` file (boxes in the vehicle frame). Objects of
-        another camera than the store's (FRONT) are left out and counted in :meth:`report`."""
+        """Add the predictions of a Waymo ``metrics_pb2.Objects`` file (boxes in the vehicle frame).
+
+        A FRONT-only store takes the objects of FRONT (or of no named camera); a store of several cameras
+        (frame ids ``<context>/<timestamp>/<CAMERA>``) gives each object to the sample of its ``camera_name``.
+        Objects of a camera the store does not hold are left out and counted in :meth:`report`."""
         self._require_waymo()
+        by_camera = any(f.count("/") == 2 for f in self._row_of)
         for frame_id, p in read_waymo_objects(path).items():
-            if frame_id not in self._row_of:
+            cameras = np.unique(p["camera_name"]) if by_camera else [_FRONT]
+            matched = False
+            for camera in cameras:
+                fid = f"{frame_id}/{_CAMERA_OF.get(int(camera), camera)}" if by_camera else frame_id
+                mine = p["camera_name"] == camera
+                if not by_camera:
+                    mine |= p["camera_name"] == 0
+                if fid not in self._row_of:
+                    if frame_id in self._row_of or any(f.startswith(f"{frame_id}/") for f in self._row_of):
+                        self.other_camera += int(mine.sum())
+                        matched = True
+                    continue
+                matched = True
+                self.other_camera += 0 if by_camera else int((~mine).sum())
+                self.predictions[fid] = {key: p[key][mine] for key in ("boxes", "types", "scores")}
+            if not matched:
                 self.unmatched.append(frame_id)
-                continue
-            mine = (p["camera_name"] == 0) | (p["camera_name"] == _FRONT)
-            self.other_camera += int((~mine).sum())
-            self.predictions[frame_id] = {key: p[key][mine] for key in ("boxes", "types", "scores")}
 
     def write_waymo_objects(self, path: str | Path) -> None:
         """Write the predictions as one Waymo ``metrics_pb2.Objects`` file (the submission format)."""
@@ -303,7 +318,7 @@ class Evaluator:
         """One line on what was matched: predictions of unknown frames and frames without predictions."""
         parts = [f"{len(self.predictions)} of {len(self._row_of)} {self.split} frames have predictions"]
         if self.other_camera:
-            parts.append(f"{self.other_camera} predictions of other cameras than FRONT left out")
+            parts.append(f"{self.other_camera} predictions of cameras the store does not hold left out")
         if self.unmatched:
             ex = ", ".join(sorted(set(self.unmatched))[:_EXAMPLES])
             parts.append(f"{len(set(self.unmatched))} predicted frame ids are not in the split (e.g. {ex}): not scored")
@@ -352,6 +367,7 @@ class Evaluator:
 
 
 _FRONT = 1  # CameraName.FRONT
+_CAMERA_OF = {number: name for name, number in CAMERA_NUMBERS.items()}
 
 
 def _waymo_types(names: np.ndarray) -> np.ndarray:

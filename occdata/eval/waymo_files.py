@@ -30,9 +30,29 @@ def _schema():
     return schema
 
 
+CAMERA_NUMBERS = {"FRONT": 1, "FRONT_LEFT": 2, "FRONT_RIGHT": 3, "SIDE_LEFT": 4, "SIDE_RIGHT": 5}
+"""``CameraName`` numbers of the five cameras (the last part of a multi-camera store's frame ids)."""
+
+
 def frame_key(context_name: str, timestamp_micros: int) -> str:
-    """The store's frame id of a Waymo frame."""
+    """The store's frame id of a Waymo frame (of its FRONT sample in a FRONT-only store)."""
     return f"{context_name}/{int(timestamp_micros)}"
+
+
+def split_frame_id(frame_id: str) -> tuple[str, int, int]:
+    """``(context_name, frame_timestamp_micros, camera_name)`` of a store's frame id: ``<context>/<timestamp>``
+    (camera 0: not named) or ``<context>/<timestamp>/<CAMERA>`` (a store of several cameras).
+
+    Raises
+    ------
+    OccDataError
+        Not of either form.
+    """
+    parts = str(frame_id).split("/")
+    camera = CAMERA_NUMBERS.get(parts[-1], -1) if len(parts) == 3 else 0
+    if len(parts) not in (2, 3) or not parts[0] or not parts[1].isdigit() or camera < 0:
+        raise OccDataError(f"frame id {frame_id!r} is not <context_name>/<frame_timestamp_micros>[/<CAMERA>]")
+    return parts[0], int(parts[1]), camera
 
 
 def read_waymo_objects(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
@@ -90,25 +110,24 @@ def read_waymo_objects(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
 
 
 def write_waymo_objects(path: str | Path, frames: Mapping[str, Mapping[str, np.ndarray]], camera_name: int = 1) -> None:
-    """Write predictions by frame id (``"<context>/<timestamp>"``: ``boxes`` (D, 7) vehicle frame, ``types``
-    (D,) ``Label.Type``, ``scores`` (D,)) as one ``Objects`` file, whole or not at all.
+    """Write predictions by frame id (``"<context>/<timestamp>[/<CAMERA>]"``: ``boxes`` (D, 7) vehicle frame,
+    ``types`` (D,) ``Label.Type``, ``scores`` (D,)) as one ``Objects`` file, whole or not at all.
 
-    ``camera_name`` is set on every object (1, FRONT, by default; 0 leaves it unset). Scores are stored as
-    float32, as the format holds them.
+    ``camera_name`` is set on every object: the frame id's camera, else ``camera_name`` (1, FRONT, by
+    default; 0 leaves it unset). Scores are stored as float32, as the format holds them.
     """
     schema = _schema()
     message = schema.Objects()
     for key, f in frames.items():
-        context, _, stamp = str(key).rpartition("/")
-        if not context or not stamp.isdigit():
-            raise OccDataError(f"frame id {key!r} is not <context_name>/<frame_timestamp_micros>")
+        context, stamp, named = split_frame_id(key)
+        camera = named or camera_name
         boxes = np.asarray(f["boxes"], dtype=np.float64).reshape(-1, 7)
         for box, kind, score in zip(boxes, np.asarray(f["types"]).reshape(-1), np.asarray(f["scores"]).reshape(-1),
                                     strict=True):  # fmt: skip
             o = message.objects.add()
             o.context_name, o.frame_timestamp_micros, o.score = context, int(stamp), float(score)
-            if camera_name:
-                o.camera_name = int(camera_name)
+            if camera:
+                o.camera_name = int(camera)
             o.object.type = int(kind)
             b = o.object.box
             b.center_x, b.center_y, b.center_z, b.length, b.width, b.height, b.heading = (float(v) for v in box)

@@ -156,10 +156,11 @@ SCHEMA: dict = {
             },
         },
         "waymo": {
-            "doc": "Waymo Open Dataset, FRONT camera (v1 TFRecords or v2 Parquet)",
+            "doc": "Waymo Open Dataset, one sample per camera image (FRONT by default; v1 TFRecords or v2 Parquet)",
             "tables": {
                 "frames": {
                     "columns": {
+                        "camera": _col("string", "the camera whose image the sample is: FRONT, FRONT_LEFT, ..."),
                         "num_points_raw": _col("int64", "points of the five LiDARs before RecordOptions.points picks"),
                         "frame_in_segment": _col("int32", "the frame's index in its segment (before sampling)"),
                         "source_file": _col("string", "TFRecord or Parquet file name"),

@@ -4,7 +4,8 @@ No real Waymo range image is available here, so the LiDAR code is tested on fram
 truth is known: a ground plane and a few boxes, in the vehicle frame at the frame's timestamp. Each LiDAR's
 beams are cast into it from where the sensor is (for the TOP LiDAR: where it is at the instant of each column,
 the vehicle moving and turning during the 0.1 s spin), the hit distances are stored as range images exactly as
-the format stores them, and the tests check that the conversion recovers the hit points.
+the format stores them, and the tests check that the conversion recovers the hit points. The benchmarks
+simulate their Waymo frames here too (at real sizes).
 
 The defaults give that scene as the tests know it (noise-free ranges, every side-LiDAR pixel that meets a
 surface returns). :data:`PRESETS` names two settings of the knobs that change this (``simulate_frame``'s
@@ -19,6 +20,9 @@ elementary rotations, not from that module's helpers.
 
 Calibrations are those of the real FRONT camera and the 5 real LiDARs of the segment
 1024360143612057520_3580_000_3600_000 (shared/data/waymo/v1/pvps_data_one_frame.tfrecord), rounded.
+
+Needs protobuf (the ``waymo`` extra): this module imports the project's v1 Frame schema
+(:mod:`occdata.converters.waymo.schema`) when it is imported; ``import occdata.synth`` alone does not.
 """
 
 from __future__ import annotations
@@ -703,9 +707,7 @@ def _write(root: Path, component: str, segment: str, columns: dict, types: dict)
     path = root / component / f"{segment}.parquet"
     path.parent.mkdir(parents=True, exist_ok=True)
     schema_ = pa.schema([(k, types[k]) for k in columns])
-    pq.write_table(
-        pa.table({k: pa.array(v, type=types[k]) for k, v in columns.items()}, schema=schema_), path
-    )
+    pq.write_table(pa.table({k: pa.array(v, type=types[k]) for k, v in columns.items()}, schema=schema_), path)
     return path
 
 
@@ -858,17 +860,11 @@ def write_v2(root: str | Path, frames: list[SimFrame], camera_name_as_string: bo
             box[f"{B}num_top_lidar_points_in_box"].append(lab.num_top_lidar_points_in_box)
             box[f"{B}difficulty_level.detection"].append(lab.detection_difficulty_level)
             box[f"{B}difficulty_level.tracking"].append(lab.tracking_difficulty_level)
-    ri_types = {
-        k: (pa.list_(pa.float32()) if k.endswith("values") else _SHAPE3) for k in lidar if k.startswith("[")
-    }
+    ri_types = {k: (pa.list_(pa.float32()) if k.endswith("values") else _SHAPE3) for k in lidar if k.startswith("[")}
     _write(root, "lidar", seg, lidar, laser_types | ri_types)
-    pj_types = {
-        k: (pa.list_(pa.float32()) if k.endswith("values") else _SHAPE3) for k in proj if k.startswith("[")
-    }
+    pj_types = {k: (pa.list_(pa.float32()) if k.endswith("values") else _SHAPE3) for k in proj if k.startswith("[")}
     _write(root, "lidar_camera_projection", seg, proj, laser_types | pj_types)
-    ps_types = {
-        k: (pa.list_(pa.float32()) if k.endswith("values") else _SHAPE3) for k in pose if k.startswith("[")
-    }
+    ps_types = {k: (pa.list_(pa.float32()) if k.endswith("values") else _SHAPE3) for k in pose if k.startswith("[")}
     _write(root, "lidar_pose", seg, pose, laser_types | ps_types)
     _write(
         root,

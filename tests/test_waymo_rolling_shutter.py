@@ -1,0 +1,173 @@
+"""The FRONT camera's rolling shutter in the stored image labels (issue 14), on simulated frames with motion.
+
+The simulated frames (``occdata.synth.waymo``) get the real FRONT camera's timing (LEFT_TO_RIGHT readout:
+trigger to readout done 46.5 ms, exposure 2.6 ms) and a velocity of 15 m/s forward with a yaw rate of 0.3
+rad/s. The expected labels are made from the official model's projections: each stored point's world
+position projected by ``camera_model.world_to_image`` (the official ``WorldToImage``, checked against the op
+itself in benchmarks/camera_model_reference.py), undistorted to its ray, and placed at its depth at capture
+time; the depth-index kernel then bins them as it bins any point. A second conversion with
+``--global-shutter`` gives the labels of a one-pose camera.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from occdata.cli.main import main
+from occdata.converters.waymo import camera_model as cm
+from occdata.converters.waymo.v1 import read_v1_frames
+from occdata.dataset import OccDataset
+from occdata.geometry import transform_points
+from occdata.labels.depth_index import depth_index_map
+from occdata.relabel import stored_frame_labels
+from occdata.store import Store
+from occdata.synth import waymo as ws
+from occdata.transforms import RandomFlip
+
+SEGMENT = "9000000000000000001_000_000_020_000"
+T0 = 1_553_735_853_462_203
+SPEED, YAW_RATE = 15.0, 0.3
+TRIGGER_BEFORE, READOUT_DONE_AFTER, SHUTTER = 0.0245, 0.022, 0.0026  # s around pose_timestamp: 46.5 ms
+
+
+def _moving(sim: ws.SimFrame, speed: float, yaw_rate: float) -> ws.SimFrame:
+    """The sim frame's images with rolling-shutter timing and the vehicle's velocity (world) and yaw rate."""
+    R = sim.frame_pose[:3, :3]
+    for im in sim.frame.images:
+        v = R[:, 0] * speed  # forward, in the world frame
+        im.velocity.v_x, im.velocity.v_y, im.velocity.v_z = (float(x) for x in v)
+        im.velocity.w_x, im.velocity.w_y, im.velocity.w_z = 0.0, 0.0, float(yaw_rate)  # vehicle frame
+        im.shutter = SHUTTER
+        im.camera_trigger_time = im.pose_timestamp - TRIGGER_BEFORE
+        im.camera_readout_done_time = im.pose_timestamp + READOUT_DONE_AFTER
+    return sim
+
+
+def _root(tmp, speed: float, yaw_rate: float):
+    sims = [
+        _moving(
+            ws.simulate_frame(top_width=600, side_shape=(12, 40), segment=SEGMENT, timestamp_micros=T0 + 100_000 * k),
+            speed,
+            yaw_rate,
+        )
+        for k in range(2)
+    ]
+    root = tmp / "root"
+    (root / "validation").mkdir(parents=True)
+    ws.write_v1(root / "validation" / f"segment-{SEGMENT}_with_camera_labels.tfrecord", sims)
+    return root
+
+
+@pytest.fixture(scope="module")
+def stores(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("rolling")
+    out = {}
+    for name, speed, yaw in (("moving", SPEED, YAW_RATE), ("static", 0.0, 0.0)):
+        root = _root(tmp / name, speed, yaw)
+        for shutter in ("rolling", "global"):
+            store = tmp / name / shutter
+            extra = ["--global-shutter"] if shutter == "global" else []
+            assert main(["convert", "waymo", str(root), str(store), "--points", "all", "--no-progress", *extra]) == 0
+            out[(name, shutter)] = store
+        out[(name, "root")] = root
+    return out
+
+
+def _official_depth_index(store: Store, i: int, frame) -> np.ndarray:
+    """The depth index made from the official model's projections of frame i's stored points."""
+    calib, image = frame.camera_calibrations[1], frame.images[1]
+    inputs = cm.camera_model_inputs(calib, image)
+    points = store.read(i, "points")[:, :3].astype(np.float64)
+    world = transform_points(np.asarray(frame.pose), points)
+    uv = cm.world_to_image(world, **inputs, check_visible=False)
+    q, _t, _ok = cm.camera_points_at_capture(world, **inputs, check_visible=False)
+    seen = (uv[:, 2] > 0) & np.isfinite(q[:, 0])
+    u_n, v_n = cm.image_to_direction(inputs["intrinsic"], uv[seen, 0], uv[seen, 1])
+    depth = q[seen, 0]  # Waymo camera x: the depth at capture time
+    points_cv = np.stack([u_n * depth, v_n * depth, depth], axis=1)  # OpenCV: x right, y down, z forward
+    config = store.label_sets[store.default_label_set]
+    return depth_index_map(points_cv, store.matrix("K", i), store.image_size(i), config.stride, config.bins)
+
+
+def test_stored_labels_are_those_of_the_official_projections(stores):
+    store = Store(stores[("moving", "rolling")])
+    frames = list(read_v1_frames(next((stores[("moving", "root")] / "validation").glob("*.tfrecord"))))
+    assert len(store) == len(frames) == 2
+    for i, frame in enumerate(frames):
+        stored = store.label(i, "depth_index")
+        official = _official_depth_index(store, i, frame)
+        assert (stored >= 0).sum() > 500
+        assert np.array_equal(stored, official), f"frame {i}: {(stored != official).sum()} cells differ"
+
+
+def test_labels_differ_from_the_global_shutter_near_the_sides(stores):
+    rolling, glob = Store(stores[("moving", "rolling")]), Store(stores[("moving", "global")])
+    for i in range(len(rolling)):
+        a, b = rolling.label(i, "depth_index"), glob.label(i, "depth_index")
+        assert a.shape == b.shape
+        differ, labelled = a != b, (a >= 0) | (b >= 0)
+        assert differ.sum() > 0.05 * labelled.sum(), (differ.sum(), labelled.sum())
+        W = a.shape[1]
+        q = W // 4
+
+        def share(cols: slice) -> float:
+            return differ[:, cols].sum() / max(1, labelled[:, cols].sum())
+
+        middle = share(slice(q + q // 2, W - q - q // 2))  # the yaw rate moves the centre too, less
+        assert share(slice(0, q)) > middle + 0.2 and share(slice(W - q, W)) > middle + 0.2
+        # the voxel grid keeps the physical points: the same in both
+        assert np.array_equal(rolling.label(i, "voxel_occupancy"), glob.label(i, "voxel_occupancy"))
+
+
+def test_a_static_vehicle_gives_the_global_shutter_labels_exactly(stores):
+    rolling, glob = Store(stores[("static", "rolling")]), Store(stores[("static", "global")])
+    for i in range(len(rolling)):
+        assert np.array_equal(rolling.label(i, "depth_index"), glob.label(i, "depth_index"))
+        t = rolling.read(i, "capture_time")
+        seen = t[np.isfinite(t)]
+        # the readout spans the image (~44 ms; the camera window beyond the image extrapolates it)
+        assert len(seen) > 500 and seen.min() < -0.015 and seen.max() > 0.015 and np.all(np.abs(seen) < 0.1)
+        assert np.array_equal(rolling.matrix("camera_velocity", i), np.zeros(3))
+    # the global-shutter store records no motion: its capture times are 0 where the camera looks
+    t = glob.read(0, "capture_time")
+    assert np.all(t[np.isfinite(t)] == 0)
+
+
+def test_relabel_and_the_dataset_make_the_stored_labels_again(stores):
+    store = Store(stores[("moving", "rolling")])
+    config = store.label_sets[store.default_label_set]
+    for i in range(len(store)):
+        assert np.array_equal(stored_frame_labels(store, i, config)["depth_index"], store.label(i, "depth_index"))
+    # the geometric path (a transform that does nothing): the labels made again from the image points
+    ds = OccDataset(store.root, split="val", fields=("depth_index",), transforms=RandomFlip(p=0.0))
+    plain = OccDataset(store.root, split="val", fields=("depth_index",))
+    for i in range(len(ds)):
+        assert np.array_equal(np.asarray(ds[i]["depth_index"]), np.asarray(plain[i]["depth_index"]))
+    # a flip mirrors the image points with the points: twice is the identity
+    flipped = OccDataset(store.root, split="val", fields=("depth_index",), transforms=RandomFlip(p=1.0))
+    a = np.asarray(flipped[0]["depth_index"])
+    assert a.shape == np.asarray(plain[0]["depth_index"]).shape and (a >= 0).sum() > 500
+
+
+def test_box_centres_project_where_the_official_model_sees_them(stores):
+    """A box's centre in the store projects, with the sample's K, to the official model's projection of the
+    (camera-synced) box centre: the camera's motion up to the centre's capture time is in the stored box."""
+    for name in ("moving", "static"):
+        store = Store(stores[(name, "rolling")])
+        frames = list(read_v1_frames(next((stores[(name, "root")] / "validation").glob("*.tfrecord"))))
+        checked = 0
+        for i, frame in enumerate(frames):
+            inputs = cm.camera_model_inputs(frame.camera_calibrations[1], frame.images[1])
+            obj = store.objects_of(i)
+            centres_vehicle = np.asarray(obj["box_3d_vehicle"])[:, :3]  # Waymo's (synced) box, as given
+            uv = cm.world_to_image(transform_points(np.asarray(frame.pose), centres_vehicle), **inputs)
+            ok = uv[:, 2] > 0
+            u_n, v_n = cm.image_to_direction(inputs["intrinsic"], uv[ok, 0], uv[ok, 1])
+            K = store.matrix("K", i)
+            official = np.stack([K[0, 0] * u_n + K[0, 2], K[1, 1] * v_n + K[1, 2]], axis=1)
+            centre_cam = transform_points(np.linalg.inv(store.matrix("cam_to_frame", i)), obj["box_3d"][ok, :3])
+            stored = centre_cam[:, :2] / centre_cam[:, 2:3] @ K[:2, :2].T + K[:2, 2]
+            np.testing.assert_allclose(stored, official, atol=1e-3)
+            checked += int(ok.sum())
+        assert checked >= 2
