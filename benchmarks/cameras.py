@@ -1,0 +1,91 @@
+"""Benchmark: what each camera's sample costs a Waymo conversion (``--cameras``), and the paper's set with five.
+
+Run (about a minute; most of it simulating the frame)::
+
+    python benchmarks/cameras.py [--repeat 3]
+
+Data: one frame simulated at REAL sizes in the ``realistic`` scene (:mod:`occdata.synth.waymo`; ~165k
+first-return points), its two cameras (FRONT, FRONT_LEFT: the simulation's) given the real FRONT JPEG of
+``../shared/data/waymo/v1/pvps_data_one_frame.tfrecord`` (1920 x 1280) and the real readout timing at 15 m/s.
+``frame_record`` is timed per camera (one sample; the frame decoded once before), best of ``--repeat``, and
+each sample's arrays are encoded with their specs' codecs (bytes a sample). The projection to the paper's set
+(one third of training, ~53,000 frames, + validation, ~40,000) with all five cameras takes the FRONT_LEFT
+sample's cost for each of the four others, scaled by pixels for the side cameras (1920 x 886), and adds one
+frame decode per frame; the machine's 2 cores run two segments at once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from occdata.converters.waymo.records import RecordOptions, SegmentContext, frame_record, store_specs
+from occdata.converters.waymo.v1 import frame_from_proto, parse_frame, read_v1_frames
+from occdata.converters.waymo.model import Source
+from occdata.labels.config import LabelConfig
+from occdata.store.shards import encode_chunk
+from occdata.store.specs import SpecTable
+from occdata.synth import waymo as ws
+
+REAL_V1 = Path(__file__).resolve().parents[2] / "shared" / "data" / "waymo" / "v1" / "pvps_data_one_frame.tfrecord"
+FRAMES = 53_000 + 40_000
+SIDE_PIXELS = (1920 * 886) / (1920 * 1280)
+
+
+def simulated():
+    sim = ws.simulate_frame(top_width=2650, side_shape=(200, 600), **ws.PRESETS["realistic"].frame_kwargs())
+    real_jpeg = next(iter(read_v1_frames(REAL_V1))).images[1].jpeg if REAL_V1.is_file() else None
+    R = sim.frame_pose[:3, :3]
+    for im in sim.frame.images:
+        if real_jpeg is not None:
+            im.image = real_jpeg
+        im.velocity.v_x, im.velocity.v_y, im.velocity.v_z = (float(x) for x in R[:, 0] * 15.0)
+        im.shutter = 0.0026
+        im.camera_trigger_time = im.pose_timestamp - 0.0245
+        im.camera_readout_done_time = im.pose_timestamp + 0.022
+    data = sim.frame.SerializeToString()
+    t = time.perf_counter()
+    frame = frame_from_proto(parse_frame(data, Source("bench", 0)), Source("bench", 0), camera_projections=False)
+    return frame, time.perf_counter() - t
+
+
+def sample_bytes(record: dict, options: RecordOptions) -> int:
+    specs = SpecTable(store_specs(options))
+    total = 0
+    for name, a in record["arrays"].items():
+        spec = specs(name)
+        total += len(encode_chunk(a.reshape((1, *a.shape)) if spec.kind == "fixed" else a, spec.codecs))
+    return total
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    frame, decode = simulated()
+    sets = {"default": LabelConfig.paper_default("waymo")}
+    options = RecordOptions(cameras=("FRONT", "FRONT_LEFT"))
+    context = SegmentContext(options)
+    best, size = {}, {}
+    for camera in options.cameras:
+        frame_record(frame, "val", 0, sets, context, camera=camera)  # warm-up: kernels, undistortion maps
+        times = []
+        for _ in range(args.repeat):
+            t = time.perf_counter()
+            record = frame_record(frame, "val", 0, sets, context, camera=camera)
+            times.append(time.perf_counter() - t)
+        best[camera], size[camera] = min(times), sample_bytes(record, options)
+        print(f"{camera:>10}: {1e3 * best[camera]:6.0f} ms a sample, {size[camera] / 1024:6.1f} KiB a sample")
+    print(f"frame decode (range images, once per frame): {1e3 * decode:.0f} ms")
+    front = decode + best["FRONT"]
+    five = decode + best["FRONT"] + best["FRONT_LEFT"] * (2 + 2 * SIDE_PIXELS)
+    for name, per_frame in (("FRONT only", front), ("all five cameras", five)):
+        hours = FRAMES * per_frame / 2 / 3600  # two segments at once on 2 cores
+        print(f"{name:>17}: {1e3 * per_frame:5.0f} ms a frame -> {hours:4.1f} h for {FRAMES} frames on 2 cores")
+    kib = (size["FRONT"] + size["FRONT_LEFT"] * (2 + 2 * SIDE_PIXELS)) / 1024
+    print(f"bytes a frame, five cameras: {kib:.0f} KiB ({FRAMES * kib / 2**20:.0f} GiB for the set)")
+
+
+if __name__ == "__main__":
+    main()
