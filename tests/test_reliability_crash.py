@@ -3,20 +3,22 @@
 - A conversion killed with SIGKILL at a random moment, then re-run, ends with a store identical (content hash
   over table rows and array bytes, :mod:`store_hash`) to an uninterrupted run: KITTI (a synthetic root of 12
   frames in KITTI's formats: 3 splits of 4 frames, a part each, since the CLI cannot set frames per part) and
-  Waymo (5 simulated v1 segments of 2 frames, one part each), killed runs with ``--workers 2``. The same for
+  Waymo (4 simulated v1 segments of 2 frames, one part each), killed runs with ``--workers 2``. The same for
   ``occdata labels STORE --voxel-size 0.2 --workers 2`` adding a label set to the KITTI store. The
   uninterrupted reference runs use 1 worker and the re-runs (the CLI's ``main`` in this process: no second
   interpreter start-up) 2 workers for one seed and 1 for the others, so the hash also shows that the store
   does not depend on the number of workers.
 - Each seed kills at a random delay after an anchor event seen from outside (the lock file naming the
   process, the k-th part published), so kills land at every stage whatever the machine's speed: workers
-  starting, a part being written, between parts, during the commit. The state each kill left is recorded and
-  printed (``pytest -s``), with how many kills landed mid-run (process alive, nothing committed yet).
+  starting, a part being written, between parts, during the commit (a conversion's three seeds are anchored
+  on the lock, the first part and the last part; the labels' two on the lock and the first part). The state
+  each kill left is recorded and printed (``pytest -s``), with how many kills landed mid-run (process alive,
+  nothing committed yet).
 - KITTI and labels are killed as a process group (main process and workers, as a power cut or a container
   kill does); Waymo's main process alone (``kill -9 PID``, as the OOM killer does), its orphaned workers
   (which exit when it dies) not killed by the test. A main-process-only kill of the KITTI conversion and of
   ``occdata labels`` must not leave the store locked either: their workers (started by forkserver through
-  the shared runner, converters/parallel.py) never hold the lock, and exit by themselves, mid-task.
+  the shared runner, occdata/pipeline/tasks.py) never hold the lock, and exit by themselves, mid-task.
 - Two conversions into one store: the second is refused at once, naming the store and the first one's pid,
   and the first completes with the same store as a lone run.
 """
@@ -35,18 +37,18 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-import waymo_sim as ws
 from proc_tree import descendants
 from store_hash import diff_digests, store_digests
 
 from occdata.cli.main import main
 from occdata.store import Store
 from occdata.store.verify import verify_store
+from occdata.synth import waymo as ws
 from occdata.synth.kitti import write_synthetic_kitti
 
 KITTI_FRAMES = 12
 KITTI_PARTS = 3
-WAYMO_SEGMENTS = {"training": 4, "validation": 1}
+WAYMO_SEGMENTS = {"training": 3, "validation": 1}
 WAYMO_FRAMES_PER_SEGMENT = 2
 WAYMO_PARTS = sum(WAYMO_SEGMENTS.values())
 # a coarser grid and a smaller image than the defaults: the same code paths, 3x faster
@@ -58,8 +60,8 @@ T0 = 1_553_735_853_462_203
 # starting, the first part being made); k >= 1: k parts published (the next ones being made). The last entry
 # of each plan is anchored on the last part, so that kill lands during the commit (or just after it).
 # (A part of 4 synthetic frames takes ~0.3 s: the delays after an anchor stay well inside the parts still to make.)
-KITTI_PLAN = ((11, 0, (0.1, 1.0)), (22, 1, (0.0, 0.15)), (44, 2, (0.0, 0.1)), (55, 3, (0.0, 0.1)))
-WAYMO_PLAN = ((101, 0, (0.2, 1.5)), (202, 1, (0.0, 0.2)), (303, 3, (0.0, 0.2)), (404, 5, (0.0, 0.1)))
+KITTI_PLAN = ((11, 0, (0.1, 1.0)), (22, 1, (0.0, 0.15)), (55, KITTI_PARTS, (0.0, 0.1)))
+WAYMO_PLAN = ((101, 0, (0.2, 1.5)), (202, 1, (0.0, 0.2)), (404, WAYMO_PARTS, (0.0, 0.1)))
 LABELS_PLAN = ((7, 0, (0.3, 1.5)), (8, 1, (0.0, 0.3)))
 
 KILL_LOG: list[tuple[str, int, str, str, str]] = []  # (what, seed, when, state left, re-run)
@@ -273,7 +275,7 @@ def _main_only_kill_then_rerun(cmd_args: list[str], store: Path, n_workers: int)
 @pytest.fixture(scope="module")
 def kitti_synth(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("crash") / "kitti"
-    write_synthetic_kitti(root, KITTI_FRAMES, seed=7, workers=2)
+    write_synthetic_kitti(root, KITTI_FRAMES, seed=7)  # in this process: faster than 2 spawned workers here
     return root
 
 

@@ -1,7 +1,7 @@
 """A dask.distributed Waymo conversion survives a worker killed in the middle of a task.
 
-The test starts a ``LocalCluster`` of 2 worker processes (1 thread each, under nannies) and runs
-``occdata convert waymo ROOT STORE --dask ADDRESS`` (the CLI's ``main``, in this process) on 4 simulated v1
+The tests share a ``LocalCluster`` of 2 worker processes (1 thread each, under nannies) and run
+``occdata convert waymo ROOT STORE --dask ADDRESS`` (the CLI's ``main``, in this process) on 3 simulated v1
 segments of 2 frames (one part each). The first attempt of one segment is held, on whichever worker runs it,
 right after it has written its whole scratch part and before the task returns: the worker's
 ``occdata.store.parts.PartBuilder.finish`` is wrapped (through ``client.run``) to create a marker file with
@@ -12,9 +12,10 @@ not a task error) on the other worker or on the one its nanny restarts.
 Checked: the conversion exits 0; the segment's published part was written by another process than the
 killed one (the retry's, not the orphan); no scratch folder is left; verify finds nothing; the store's
 content hash (:mod:`store_hash`) equals a serial ``--workers 1`` run's; the nanny brought the cluster back
-to 2 workers, without the killed pid. And with the scheduler allowing no worker death per task
-(``distributed.scheduler.allowed-failures: 0``) the same kill fails the conversion with a sentence naming the
-task (exit 1, no traceback, nothing committed), and the next run completes with the same store.
+to 2 workers, without the killed pid. And with the scheduler allowing no worker death per task (its
+``allowed_failures``, which ``distributed.scheduler.allowed-failures`` sets when a scheduler starts, set to 0 on
+the running scheduler for that test) the same kill fails the conversion with a sentence naming the task (exit
+1, no traceback, nothing committed), and the next run completes with the same store.
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ import threading
 import time
 from pathlib import Path
 
-import dask
 import distributed
 import pytest
 from store_hash import diff_digests, store_digests
@@ -36,7 +36,7 @@ from occdata.cli.main import main
 from occdata.store.verify import verify_store
 from occdata.synth import waymo as ws
 
-SEGMENTS = 4
+SEGMENTS = 3
 FRAMES_PER_SEGMENT = 2
 OPTIONS = ["--voxel-size", "0.4", "--image-scale", "0.25"]
 T0 = 1_553_735_853_462_203
@@ -69,6 +69,29 @@ def reference(waymo_root, tmp_path_factory) -> dict:
     store = tmp_path_factory.mktemp("dask-ref") / "serial"
     assert main(["convert", "waymo", str(waymo_root), str(store), "--workers", "1", "--no-progress", *OPTIONS]) == 0
     return store_digests(store)
+
+
+@pytest.fixture(scope="module")
+def local_cluster():
+    """(cluster, client): 2 worker processes of 1 thread each, under nannies, for the tests of this module (each
+    waits for its 2 workers first: a worker a test killed is restarted by its nanny)."""
+    cluster = distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=50
+    )
+    client = distributed.Client(cluster)
+    try:
+        yield cluster, client
+    finally:
+        client.close()
+        cluster.close()
+
+
+def _set_allowed_failures(dask_scheduler, n: int) -> int:
+    """Run on the scheduler (client.run_on_scheduler): set how many worker deaths a task survives; returns the
+    previous value."""
+    old = dask_scheduler.allowed_failures  # an AttributeError here, if distributed renames it, fails the test
+    dask_scheduler.allowed_failures = n
+    return old
 
 
 def _hold_first_attempt(part: str, marker: str, hold_s: float) -> int:
@@ -135,50 +158,42 @@ def _convert_killing_the_held_attempt(waymo_root: Path, store: Path, marker: Pat
     return rc, seconds, killed, pids
 
 
-def test_a_worker_killed_mid_task_gives_the_same_store(waymo_root, reference, tmp_path):
+def test_a_worker_killed_mid_task_gives_the_same_store(waymo_root, reference, local_cluster, tmp_path):
     store = tmp_path / "dask"
-    cluster = distributed.LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=50
+    cluster, client = local_cluster
+    client.wait_for_workers(2, timeout=30)
+    rc, seconds, killed, _ = _convert_killing_the_held_attempt(
+        waymo_root, store, tmp_path / "held.json", client, cluster.scheduler_address
     )
-    client = distributed.Client(cluster)
-    try:
-        rc, seconds, killed, _ = _convert_killing_the_held_attempt(
-            waymo_root, store, tmp_path / "held.json", client, cluster.scheduler_address
-        )
-        assert rc == 0
-        # the published part is the retry's, written by another process than the killed one
-        part_json = next(store.glob(f"gen-*/parts/{VICTIM}/part.json"))
-        writer_pid = json.loads(part_json.read_text())["created"]["pid"]
-        assert writer_pid != killed["pid"], "the killed attempt's part was adopted"
-        assert not Path(killed["scratch"]).exists(), "the killed attempt's scratch part was left behind"
-        assert not _scratch_left(store), _scratch_left(store)
-        assert verify_store(store) == []
-        got = store_digests(store)
-        assert got == reference, diff_digests(got, reference)
-        # the nanny restarted the killed worker: 2 workers again, the killed one not among them
-        client.wait_for_workers(2, timeout=30)
-        now = client.run(os.getpid)
-        assert len(now) == 2 and killed["pid"] not in now.values(), (now, killed)
-        print(
-            f"dask: worker pid {killed['pid']} SIGKILLed mid-task ({VICTIM}, its scratch part written), the task "
-            f"re-run by pid {writer_pid}; conversion {seconds:.1f} s, store equal to the serial run's"
-        )
-    finally:
-        client.close()
-        cluster.close()
+    assert rc == 0
+    # the published part is the retry's, written by another process than the killed one
+    part_json = next(store.glob(f"gen-*/parts/{VICTIM}/part.json"))
+    writer_pid = json.loads(part_json.read_text())["created"]["pid"]
+    assert writer_pid != killed["pid"], "the killed attempt's part was adopted"
+    assert not Path(killed["scratch"]).exists(), "the killed attempt's scratch part was left behind"
+    assert not _scratch_left(store), _scratch_left(store)
+    assert verify_store(store) == []
+    got = store_digests(store)
+    assert got == reference, diff_digests(got, reference)
+    # the nanny restarted the killed worker: 2 workers again, the killed one not among them
+    client.wait_for_workers(2, timeout=30)
+    now = client.run(os.getpid)
+    assert len(now) == 2 and killed["pid"] not in now.values(), (now, killed)
+    print(
+        f"dask: worker pid {killed['pid']} SIGKILLed mid-task ({VICTIM}, its scratch part written), the task "
+        f"re-run by pid {writer_pid}; conversion {seconds:.1f} s, store equal to the serial run's"
+    )
 
 
 def test_a_task_that_kills_every_worker_allowed_fails_clearly_and_the_rerun_completes(
-    waymo_root, reference, tmp_path, capsys
+    waymo_root, reference, local_cluster, tmp_path, capsys
 ):
     """With the scheduler allowing no worker death per task, the same kill fails the conversion: exit 1, a
     sentence naming the segment's task (no traceback), nothing committed; the next run completes."""
     store = tmp_path / "dask"
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
-        cluster = distributed.LocalCluster(
-            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=50
-        )
-    client = distributed.Client(cluster)
+    cluster, client = local_cluster
+    client.wait_for_workers(2, timeout=30)
+    old = client.run_on_scheduler(_set_allowed_failures, n=0)
     try:
         capsys.readouterr()
         rc, _, killed, _ = _convert_killing_the_held_attempt(
@@ -199,5 +214,4 @@ def test_a_task_that_kills_every_worker_allowed_fails_clearly_and_the_rerun_comp
         got = store_digests(store)
         assert got == reference, diff_digests(got, reference)
     finally:
-        client.close()
-        cluster.close()
+        client.run_on_scheduler(_set_allowed_failures, n=old)

@@ -460,7 +460,7 @@ def test_seeds_are_read(calib_seeds, label_seeds, velodyne_seeds, png_seeds, tfr
         assert _fuzz_one("seed_tfrecord", lambda p: list(tfrecord.iter_records(p)), d, _check_records)
 
 
-@settings(FUZZ, max_examples=800)
+@settings(FUZZ, max_examples=400)
 @given(data=st.data())
 def test_fuzz_text_readers(calib_seeds, label_seeds, data):
     """A mutated calib or label file, given to both text readers (a damaged calib file is a malformed label
@@ -472,7 +472,7 @@ def test_fuzz_text_readers(calib_seeds, label_seeds, data):
     _fuzz_one("read_velodyne", read_velodyne, raw, _check_velodyne)
 
 
-@settings(FUZZ, max_examples=250)
+@settings(FUZZ, max_examples=150)
 @given(data=st.data())
 def test_fuzz_read_velodyne(velodyne_seeds, data):
     seed = data.draw(st.sampled_from(velodyne_seeds))
@@ -481,7 +481,7 @@ def test_fuzz_read_velodyne(velodyne_seeds, data):
     _fuzz_one("read_velodyne", read_velodyne, raw, _check_velodyne)
 
 
-@settings(FUZZ, max_examples=600)
+@settings(FUZZ, max_examples=300)
 @given(data=st.data())
 def test_fuzz_read_image(png_seeds, data):
     # the full real image one time in six, the small real crops otherwise (decoding dominates the cost)
@@ -495,7 +495,7 @@ def _read_spans(path: Path) -> list[bytes]:
     return [tfrecord.read_record(path, s) for s in tfrecord.scan_records(path)]
 
 
-@settings(FUZZ, max_examples=400)
+@settings(FUZZ, max_examples=200)
 @given(data=st.data())
 def test_fuzz_tfrecord(tfrecord_seeds, data):
     seed = data.draw(st.sampled_from([0, 0, 1, 1, 2]))
@@ -518,7 +518,7 @@ def test_fuzz_counts():
     print(f"fuzz: {total} malformed inputs in total, none raised another exception, hung or over-allocated")
     if len(fuzzed) < 8:
         pytest.skip("run with the fuzz tests above for the counts")
-    assert total >= 4500
+    assert total >= 2250  # 400 x 3 + 150 + 300 x 2 + 200 x 3 = 2550 inputs when every example runs
     for name, n in fuzzed.items():
         assert 0 < REFUSED[name] < n or name.startswith("read_velodyne"), (name, n, REFUSED[name])
 

@@ -21,6 +21,7 @@ Properties:
 from __future__ import annotations
 
 import hashlib
+import shutil
 import subprocess
 import sys
 import time
@@ -31,7 +32,6 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from occdata.cli.main import main
 from occdata.dataset import OccDataset
 from occdata.store import Store
 from occdata.store.verify import verify_store
@@ -86,9 +86,11 @@ def _epoch(loader, tag: str) -> list[tuple[str, int, str, dict]]:
 
 
 @pytest.fixture(scope="module")
-def store(kitti_root, tmp_path_factory) -> Path:
+def store(kitti_sample_store, tmp_path_factory) -> Path:
+    """A copy of the converted real sample (the test adds a label set to it)."""
     root = tmp_path_factory.mktemp("readers") / "real"
-    assert main(["convert", "kitti", str(kitti_root), str(root), "--no-progress"]) == 0
+    shutil.copytree(kitti_sample_store, root, symlinks=True)
+    assert verify_store(root, deep=False) == []
     return root
 
 

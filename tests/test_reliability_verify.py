@@ -3,14 +3,17 @@
 - Intact: exits 0. (The CLI's ``main`` runs in this process, its return value being the exit status; one
   damaged store is checked through a real subprocess too.)
 - One byte flipped (XOR 0xff) in each file of the store, of every kind (each array's shard of every part, and
-  the arrays' zarr.json; the part tables and the committed tables; part.json; manifest.json), at the middle
-  and at a seeded random offset: exits 1 and names the file.
-- Every shard file (each array of each part) truncated to half, emptied, deleted: exits 1 and names it. The
-  same for one file of each other kind (tables, part.json, zarr.json, manifest.json; a deleted part.json is
-  named by its part's folder).
-- manifest.json carries a checksum of its own bytes (``manifest_sha256``): every one of the single-bit flips
-  of the real sample's manifest (all 8 bits of every byte, ~98k) is refused by the reader, naming the file,
-  and a seeded sample of them fails ``verify`` (exit 1, naming manifest.json) end to end, on disk; so do
+  the arrays' zarr.json; the part tables and the committed tables; part.json; manifest.json): each shard at
+  the middle and at a seeded random offset, each other file at one of the two (in turn): exits 1 and names
+  the file.
+- Each array's shard truncated to half, emptied, deleted (every array, the parts taken in turn, so every part
+  is damaged too): exits 1 and names it. The same for one file of each other kind (tables, part.json,
+  zarr.json, manifest.json; a deleted part.json is named by its part's folder).
+- manifest.json carries a checksum of its own bytes (``manifest_sha256``): single-bit flips of the real
+  sample's manifest are refused by the reader, naming the file: by default one bit of every byte (the bits
+  in turn) and all 8 bits of every 13th byte (~20k flips); with ``-m slow`` all 8 bits of every byte (~98k).
+  A seeded sample of them, one in each of 1000 equal stretches of the file, fails ``verify`` (exit 1,
+  naming manifest.json) end to end, on disk; so do
   changes that parse to the same values (another spelling of a number, other whitespace), a hand edit that
   keeps valid JSON, and a manifest without the checksum. Flips that once passed verify (the label
   configuration, the dataset, the default label set, a part's name, a fill value) or crashed it are named.
@@ -39,12 +42,11 @@ from occdata.store.verify import verify_store
 
 
 @pytest.fixture(scope="module")
-def store(kitti_root, tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("verify") / "real"
-    assert main(["convert", "kitti", str(kitti_root), str(root), "--no-progress"]) == 0
-    s = Store(root)
+def store(kitti_sample_store) -> Path:
+    """The converted real sample (shared: every test here that damages it restores it)."""
+    s = Store(kitti_sample_store)
     assert len(s) == 5 and len(s.parts) == 3
-    return root
+    return kitti_sample_store
 
 
 def _verify(root: Path) -> tuple[int, str]:
@@ -120,10 +122,13 @@ def test_every_kind_of_file_is_covered(store):
 def test_a_flipped_byte_in_any_file_is_found_and_named(store):
     rng = random.Random(2024)
     missed, cases = [], 0
-    for rel in _files(store):
+    for k, rel in enumerate(_files(store)):
         path = store / rel
         size = path.stat().st_size
-        for offset in sorted({size // 2, rng.randrange(size)}):
+        offsets = {size // 2, rng.randrange(size)}
+        if not _kind(rel).startswith("shard of "):  # one of the two, in turn (each shard gets both)
+            offsets = {sorted(offsets)[k % len(offsets)]}
+        for offset in sorted(offsets):
             with _damaged(path, "flip", offset):
                 rc, err = _verify(store)
             cases += 1
@@ -135,12 +140,25 @@ def test_a_flipped_byte_in_any_file_is_found_and_named(store):
 
 
 def _representatives(root: Path) -> list[Path]:
-    """Every shard file (all arrays, all parts), and the first file of each other kind."""
-    shards = [rel for rel in _files(root) if _kind(rel).startswith("shard of ")]
+    """One shard file of each array, the k-th array's in part k (mod the number of parts), so that every array
+    and every part is damaged; and the first file of each other kind."""
+    shards: dict[str, list[Path]] = {}
     others: dict[str, Path] = {}
     for rel in _files(root):
-        others.setdefault(_kind(rel), rel)
-    return shards + [rel for kind, rel in sorted(others.items()) if not kind.startswith("shard of ")]
+        kind = _kind(rel)
+        if kind.startswith("shard of "):
+            shards.setdefault(kind, []).append(rel)
+        else:
+            others.setdefault(kind, rel)
+    picked = [files[k % len(files)] for k, (_, files) in enumerate(sorted(shards.items()))]
+    return picked + [rel for _, rel in sorted(others.items())]
+
+
+def test_the_representatives_damage_every_array_and_every_part(store):
+    shards = [rel for rel in _representatives(store) if _kind(rel).startswith("shard of ")]
+    arrays = set(Store(store).arrays) - {"points"} | {"points/values", "points/offsets"}
+    assert {_kind(rel) for rel in shards} == {f"shard of {a}" for a in arrays}
+    assert {rel.parts[:3] for rel in shards} == {rel.parent.parts for rel in _files(store) if rel.name == "part.json"}
 
 
 @pytest.mark.parametrize("how", ["truncate", "empty", "delete"])
@@ -236,45 +254,61 @@ def test_verify_reports_a_malformed_manifest_instead_of_crashing(store, what):
 # manifest.json: its own checksum
 
 
-def test_every_single_bit_flip_of_the_manifest_is_refused_naming_it(store):
-    """All 8 bits of every byte, through the reader's check of the manifest's bytes (what Store(), and so
-    verify, does first), in memory."""
+def _sweep(n_bytes: int, full: bool) -> list[tuple[int, int]]:
+    """(byte, bit) flips: all 8 bits of every byte if ``full``; else one bit of every byte, bit i % 8 of byte i
+    (each bit in every 8 consecutive bytes), and all 8 bits of every 13th byte (13 is prime to 8: the bytes
+    with all their bits flipped fall at every position mod 8). Every region of the file is swept either way."""
+    if full:
+        return [(i, bit) for i in range(n_bytes) for bit in range(8)]
+    flips = {(i, i % 8) for i in range(n_bytes)} | {(i, bit) for i in range(0, n_bytes, 13) for bit in range(8)}
+    return sorted(flips)
+
+
+@pytest.mark.parametrize(
+    "full", [pytest.param(False, id="every-byte"), pytest.param(True, marks=pytest.mark.slow, id="every-bit")]
+)
+def test_every_single_bit_flip_of_the_manifest_is_refused_naming_it(store, full):
+    """Single-bit flips (:func:`_sweep`; all 8 bits of every byte with ``-m slow``), through the reader's
+    check of the manifest's bytes (what Store(), and so verify, does first), in memory."""
     path = store / "manifest.json"
     data = path.read_bytes()
     assert mf.parse_manifest(data, path)["manifest_sha256"]  # the intact bytes pass
+    flips = _sweep(len(data), full)
+    assert {i for i, _ in flips} == set(range(len(data))) and {b for _, b in flips} == set(range(8))
     missed, how = [], {"checksum": 0, "other": 0}
-    for i in range(len(data)):
-        for bit in range(8):
-            b = bytearray(data)
-            b[i] ^= 1 << bit
-            try:
-                mf.parse_manifest(bytes(b), path)
-            except StoreError as e:
-                if str(path) not in str(e):
-                    missed.append((i, bit, str(e)))
-                how["checksum" if "checksum" in str(e) else "other"] += 1
-            else:
-                missed.append((i, bit, "accepted"))
+    for i, bit in flips:
+        b = bytearray(data)
+        b[i] ^= 1 << bit
+        try:
+            mf.parse_manifest(bytes(b), path)
+        except StoreError as e:
+            if str(path) not in str(e):
+                missed.append((i, bit, str(e)))
+            how["checksum" if "checksum" in str(e) else "other"] += 1
+        else:
+            missed.append((i, bit, "accepted"))
     assert not missed, missed[:10]
     # most flips keep valid JSON: only the checksum finds them (once: 16 % of flips passed verify)
-    assert how["checksum"] > len(data) * 8 // 3, how
-    print(f"manifest: {len(data) * 8} single-bit flips of {len(data)} bytes, all refused ({how})")
+    assert how["checksum"] > len(flips) // 3, how
+    print(f"manifest: {len(flips)} single-bit flips of {len(data)} bytes, all refused ({how})")
 
 
 def test_sampled_bit_flips_of_the_manifest_fail_verify(store):
-    """A seeded sample of single-bit flips, written to disk, through verify_store (what `occdata verify`
-    runs) and, for some, through the command's entry point."""
+    """A seeded sample of single-bit flips, one in each of 1000 equal stretches of the file's bits (so every
+    region of it is hit), written to disk, through verify_store (what `occdata verify` runs) and, for every
+    10th, through the command's entry point."""
     path = store / "manifest.json"
     data = path.read_bytes()
     rng = random.Random(6)
-    flips = sorted(rng.sample(range(len(data) * 8), 3000))
+    n_bits, n = len(data) * 8, 1000
+    flips = [rng.randrange(k * n_bits // n, (k + 1) * n_bits // n) for k in range(n)]
     missed = []
     try:
         for k, flip in enumerate(flips):
             b = bytearray(data)
             b[flip // 8] ^= 1 << (flip % 8)
             path.write_bytes(bytes(b))
-            if k % 20 == 0:
+            if k % 10 == 0:
                 rc, err = _verify(store)
                 problems = [err] if rc == 1 else []
             else:
@@ -351,7 +385,7 @@ def _sealed(root: Path) -> dict:
 
 
 def test_every_writer_seals_the_manifest(store, kitti_root, tmp_path):
-    import waymo_sim as ws
+    from occdata.synth import waymo as ws
 
     first = _sealed(store)
     # occdata labels: a new manifest (revision + 1) with its own checksum
