@@ -20,9 +20,9 @@ import argparse
 import time
 from pathlib import Path
 
+from occdata.converters.waymo.model import Source
 from occdata.converters.waymo.records import RecordOptions, SegmentContext, frame_record, store_specs
 from occdata.converters.waymo.v1 import frame_from_proto, parse_frame, read_v1_frames
-from occdata.converters.waymo.model import Source
 from occdata.labels.config import LabelConfig
 from occdata.store.shards import encode_chunk
 from occdata.store.specs import SpecTable

@@ -192,8 +192,7 @@ def main(argv: list[str] | None = None) -> int:
         "--frames",
         type=int,
         default=400,
-        help="real frames, repeated (default 400: enough that the workers' start-up, ~2 s, is not the figure; "
-        "0: none)",
+        help="real frames, repeated (default 400: enough that the workers' start-up, ~2 s, is not the figure; 0: none)",
     )
     ap.add_argument("--synth-frames", type=int, default=120, help="synthetic frames (default 120; 0: none)")
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="worker counts (default 1 2)")

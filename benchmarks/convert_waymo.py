@@ -268,9 +268,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--point-quantum", type=float, default=0.004, help="RecordOptions.point_quantum, metres (default: the CLI's)"
     )
-    ap.add_argument(
-        "--points", choices=P.SELECTIONS, default="camera", help="RecordOptions.points (default camera)"
-    )
+    ap.add_argument("--points", choices=P.SELECTIONS, default="camera", help="RecordOptions.points (default camera)")
     ap.add_argument("--intensity-bits", type=int, default=7, help="RecordOptions.intensity_bits (default 7)")
     ap.add_argument("--camera-margin", type=float, default=0.5, help="RecordOptions.camera_margin (default 0.5)")
     ap.add_argument(

@@ -35,8 +35,12 @@ CAM_TO_FRAME = np.array([[0.0, 0.0, 1.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0
 CLASSES = ["Car", "Pedestrian", "Cyclist", "Van", "Truck", "Person_sitting", "DontCare"]
 CLASS_P = [0.60, 0.12, 0.05, 0.06, 0.02, 0.01, 0.14]
 SIZES = {  # mean (l, w, h), metres
-    "Car": (3.9, 1.6, 1.5), "Pedestrian": (0.8, 0.6, 1.75), "Cyclist": (1.75, 0.6, 1.7),
-    "Van": (5.0, 1.9, 2.2), "Truck": (10.0, 2.6, 3.3), "Person_sitting": (0.8, 0.6, 1.3),
+    "Car": (3.9, 1.6, 1.5),
+    "Pedestrian": (0.8, 0.6, 1.75),
+    "Cyclist": (1.75, 0.6, 1.7),
+    "Van": (5.0, 1.9, 2.2),
+    "Truck": (10.0, 2.6, 3.3),
+    "Person_sitting": (0.8, 0.6, 1.3),
     "DontCare": (4.0, 2.0, 1.5),
 }
 
@@ -65,20 +69,25 @@ def make_set(n_frames: int, n_gt: float, n_pred: float, seed: int) -> tuple[list
         b3 = _boxes(rng, names, dist)
         trunc = np.where(rng.random(g) < 0.8, 0.0, np.round(rng.uniform(0, 0.8, g), 2))
         occ = rng.choice(4, size=g, p=[0.5, 0.3, 0.15, 0.05])
-        gts.append({"names": names, "truncation": trunc.astype(np.float32), "occlusion": occ.astype(np.int8),
-                    "boxes_3d": b3})
+        gts.append(
+            {"names": names, "truncation": trunc.astype(np.float32), "occlusion": occ.astype(np.int8), "boxes_3d": b3}
+        )
         # true detections: 1-3 noisy copies of each real object
         real = np.flatnonzero(names != "DontCare")
         copies = rng.integers(1, 4, size=len(real))
         src = np.repeat(real, copies)
         scale = 0.02 + dist[src] / 70.0 * 0.08
         noise = rng.normal(size=(len(src), 7)) * np.column_stack(
-            [scale * 4, scale * 2, scale, scale, scale, scale, 0.1 + scale])
+            [scale * 4, scale * 2, scale, scale, scale, scale, 0.1 + scale]
+        )
         det = b3[src] + noise
         det[:, 3:6] = np.abs(det[:, 3:6])
         err = np.linalg.norm(noise[:, :2], axis=1)
-        det_names = np.where(np.isin(names[src], ["Van", "Truck"]), "Car",
-                             np.where(names[src] == "Person_sitting", "Pedestrian", names[src]))
+        det_names = np.where(
+            np.isin(names[src], ["Van", "Truck"]),
+            "Car",
+            np.where(names[src] == "Person_sitting", "Pedestrian", names[src]),
+        )
         score = np.clip(np.exp(-err) * rng.uniform(0.5, 1.0, len(src)), 0.01, 0.99)
         # false positives fill up to about n_pred
         n_fp = max(0, rng.poisson(n_pred) - len(src))
@@ -86,15 +95,24 @@ def make_set(n_frames: int, n_gt: float, n_pred: float, seed: int) -> tuple[list
         fp = _boxes(rng, fp_names, np.clip(rng.gamma(3.0, 9.0, size=n_fp), 3.0, 80.0))
         fp_score = rng.uniform(0.01, 0.5, n_fp) ** 2
         b3d = np.concatenate([det, fp])
-        dts.append({"names": np.concatenate([det_names, fp_names]), "boxes_3d": b3d,
-                    "scores": np.concatenate([score, fp_score]).astype(np.float32)})
+        dts.append(
+            {
+                "names": np.concatenate([det_names, fp_names]),
+                "boxes_3d": b3d,
+                "scores": np.concatenate([score, fp_score]).astype(np.float32),
+            }
+        )
     # projections and observation angles of every box at once (per frame, the set takes long to draw)
     for frames in (gts, dts):
         boxes = np.concatenate([f["boxes_3d"] for f in frames])
-        b2 = np.split(project_boxes_2d(boxes, K, CAM_TO_FRAME, IMAGE_SIZE).astype(np.float32),
-                      np.cumsum([len(f["boxes_3d"]) for f in frames])[:-1])
-        alpha = np.split(observation_angle(boxes, rect_to_frame).astype(np.float32),
-                         np.cumsum([len(f["boxes_3d"]) for f in frames])[:-1])
+        b2 = np.split(
+            project_boxes_2d(boxes, K, CAM_TO_FRAME, IMAGE_SIZE).astype(np.float32),
+            np.cumsum([len(f["boxes_3d"]) for f in frames])[:-1],
+        )
+        alpha = np.split(
+            observation_angle(boxes, rect_to_frame).astype(np.float32),
+            np.cumsum([len(f["boxes_3d"]) for f in frames])[:-1],
+        )
         for f, b, a in zip(frames, b2, alpha, strict=True):
             f["boxes_2d"], f["alpha"], f["boxes_3d"] = b, a, f["boxes_3d"].astype(np.float32)
     return gts, dts
@@ -118,8 +136,10 @@ def main(argv: list[str] | None = None) -> None:
     make_s = time.perf_counter() - t
     n_gt = sum(len(g["names"]) for g in gt)
     n_dt = sum(len(d["names"]) for d in dt)
-    print(f"set: {args.frames} frames, {n_gt} labelled objects ({n_gt / args.frames:.1f} a frame), "
-          f"{n_dt} detections ({n_dt / args.frames:.1f} a frame); drawn in {make_s:.1f} s")
+    print(
+        f"set: {args.frames} frames, {n_gt} labelled objects ({n_gt / args.frames:.1f} a frame), "
+        f"{n_dt} detections ({n_dt / args.frames:.1f} a frame); drawn in {make_s:.1f} s"
+    )
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     print(f"cores available to the process: {cores}; load average {os.getloadavg()[0]:.2f}")
 
@@ -144,8 +164,10 @@ def main(argv: list[str] | None = None) -> None:
         vals = [r[s] for r in rows]
         print(f"{s:<12}" + "".join(f"{v:>9.3f}s" for v in vals) + f"{statistics.median(vals):>9.3f}s")
     car = result["Car"]["strict"]
-    print(f"\nCar 3D AP_R40 @0.7 (e/m/h): {', '.join(f'{v:.2f}' for v in car['3d']['AP_R40'])}; "
-          f"bbox {', '.join(f'{v:.2f}' for v in car['bbox']['AP_R40'])}")
+    print(
+        f"\nCar 3D AP_R40 @0.7 (e/m/h): {', '.join(f'{v:.2f}' for v in car['3d']['AP_R40'])}; "
+        f"bbox {', '.join(f'{v:.2f}' for v in car['bbox']['AP_R40'])}"
+    )
     if args.print_result:
         print(format_kitti(result))
 

@@ -146,9 +146,7 @@ def waymo_root(work: Path, frames: int) -> Path:
     return root / "v1"
 
 
-def measure_conversion(
-    root: Path, store: Path, workers: int, interval: float = 0.02, dataset: str = "kitti"
-) -> dict:
+def measure_conversion(root: Path, store: Path, workers: int, interval: float = 0.02, dataset: str = "kitti") -> dict:
     """Run the CLI conversion; sample the RSS of its process tree until it exits."""
     shutil.rmtree(store, ignore_errors=True)
     cmd = [sys.executable, "-m", "occdata", "convert", dataset, str(root), str(store), "--workers", str(workers),
@@ -268,7 +266,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--work", type=Path, default=None, help="folder for the roots and stores (default: a temp dir)")
     ap.add_argument("--keep", action="store_true", help="keep the roots and stores")
     ap.add_argument(
-        "--waymo-frames", type=int, nargs="*", default=[], metavar="N",
+        "--waymo-frames",
+        type=int,
+        nargs="*",
+        default=[],
+        metavar="N",
         help="also convert one Waymo segment of N simulated real-size frames for each N (e.g. 20 100): a segment "
         "is one part, written frame by frame, so a worker's peak should not grow with N",
     )

@@ -35,9 +35,7 @@ class NumpyStats(NamedTuple):
     n_steps: int
 
 
-def _clip_to_box(
-    o: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def _clip_to_box(o: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The interval (t0, t1) of o + t d, t in (0, 1), in the open box lo < x < hi (empty if t0 >= t1)."""
     t0 = np.zeros(len(o))
     t1 = np.ones(len(o))
@@ -142,9 +140,7 @@ def voxel_occupancy_numpy(
     return out.reshape(tuple(int(v) for v in n_axis)), NumpyStats(n_dropped, n_rays, n_steps)
 
 
-def depth_bin_numpy(
-    depth: np.ndarray, mode: str, num_bins: int, depth_min: float, depth_max: float
-) -> np.ndarray:
+def depth_bin_numpy(depth: np.ndarray, mode: str, num_bins: int, depth_min: float, depth_max: float) -> np.ndarray:
     """CaDDN's UD / LID / SID bin of each depth (floor of the formula), -1 outside [0, D) or non-finite."""
     d = np.asarray(depth, dtype=np.float64)
     n, lo, hi = int(num_bins), float(depth_min), float(depth_max)

@@ -88,6 +88,7 @@ def waymo_store(tmp: Path, frames: int) -> Path:
     from occdata.converters.waymo.tfrecord import write_tfrecord
     from occdata.converters.waymo.v1 import read_v1_frames
     from occdata.synth import waymo as ws
+
     t = time.perf_counter()
     sim = ws.simulate_frame(top_width=2650, side_shape=(200, 600), **ws.PRESETS["realistic"].frame_kwargs())
     if REAL_V1.is_file():  # the real FRONT JPEG: its decode is part of a sample's cost

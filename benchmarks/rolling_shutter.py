@@ -21,9 +21,9 @@ import time
 
 import numpy as np
 
+from occdata.converters.waymo.model import Source
 from occdata.converters.waymo.records import CAPTURE_TIME_CODEC, RecordOptions, SegmentContext, frame_record
 from occdata.converters.waymo.v1 import frame_from_proto, parse_frame
-from occdata.converters.waymo.model import Source
 from occdata.labels.config import LabelConfig
 from occdata.store.shards import encode_chunk
 from occdata.synth import waymo as ws

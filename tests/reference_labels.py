@@ -205,9 +205,7 @@ def ref_depth_bins(depths, mode: str, num_bins: int, depth_min: float, depth_max
     k = np.floor(c)
     out = np.where(np.isfinite(c) & (k >= 0) & (k < n), k, -1).astype(np.int64)
     with np.errstate(invalid="ignore"):
-        near = (
-            ~np.isfinite(c) | (np.abs(c - np.rint(c)) < 1e-6) | (np.abs(flat) > 1e12) | (np.abs(flat) < 1e-12)
-        )
+        near = ~np.isfinite(c) | (np.abs(c - np.rint(c)) < 1e-6) | (np.abs(flat) > 1e12) | (np.abs(flat) < 1e-12)
     for i in np.flatnonzero(near):
         out[i] = ref_depth_bin(float(flat[i]), mode, n, lo, hi)
     return out.reshape(d.shape)

@@ -250,8 +250,15 @@ def test_summary_of_a_large_subset_is_a_few_lines():
          "reason": str(InputError(f"/data/kitti/training/image_2/{i:06d}.png", "the file does not exist"))}
         for i in range(14991)
     ]  # fmt: skip
-    skipped.append({"split": "test", "frame_id": "000004", "reason": str(
-        InputError("/data/kitti/testing/calib/000004.txt", "P2 must have 12 values, found 3", line=3))})
+    skipped.append(
+        {
+            "split": "test",
+            "frame_id": "000004",
+            "reason": str(
+                InputError("/data/kitti/testing/calib/000004.txt", "P2 must have 12 values, found 3", line=3)
+            ),
+        }
+    )
     skipped.append({"split": "val", "segment": "segment-1", "frame_index": 7, "frame_id": "",
                     "reason": "segment-1.tfrecord: a record fails its CRC check"})  # fmt: skip
     lines = summarize_skipped(skipped)
@@ -360,9 +367,7 @@ def test_readable_names_are_deterministic_valid_and_unique():
 
 def _bash(command: str) -> subprocess.CompletedProcess:
     env = {**os.environ, "PATH": f"{OCCDATA.parent}{os.pathsep}{os.environ.get('PATH', '')}"}
-    return subprocess.run(
-        ["bash", "-c", command], capture_output=True, text=True, env=env, timeout=300, check=False
-    )
+    return subprocess.run(["bash", "-c", command], capture_output=True, text=True, env=env, timeout=300, check=False)
 
 
 def test_info_into_a_reader_that_closes_early_ends_quietly(demo_store):
@@ -371,7 +376,7 @@ def test_info_into_a_reader_that_closes_early_ends_quietly(demo_store):
     assert r.returncode == 0 and r.stdout == f"store      {demo_store}\n"
     assert r.stderr == "", r.stderr
     # a reader gone before anything is written: the write fails, quietly, with the status of SIGPIPE
-    r = _bash(f"occdata info {demo_store} | true; echo \"occdata: ${{PIPESTATUS[0]}}\"")
+    r = _bash(f'occdata info {demo_store} | true; echo "occdata: ${{PIPESTATUS[0]}}"')
     assert r.stderr == "", r.stderr
     assert r.stdout == "occdata: 141\n"
 
@@ -386,4 +391,3 @@ def test_a_broken_pipe_that_is_not_stdout_is_not_hidden(demo_store):
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=False)
     assert r.returncode == 1 and "BrokenPipeError" in r.stderr and "a worker pipe" in r.stderr
-

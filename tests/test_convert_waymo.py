@@ -776,9 +776,7 @@ def test_camera_at_its_exposure_pose(tmp_path):
     for i in range(2):
         moved = sa.matrix("vehicle_to_image_time", i)
         assert np.abs(moved[:3, 3]).max() > 0.4  # ~0.5 m of ego motion
-        vehicle_to_cam = {
-            s: invert(s.matrix("cam_to_frame", i)) @ s.matrix("lidar_to_frame", i) for s in (sa, sb)
-        }
+        vehicle_to_cam = {s: invert(s.matrix("cam_to_frame", i)) @ s.matrix("lidar_to_frame", i) for s in (sa, sb)}
         np.testing.assert_allclose(vehicle_to_cam[sa], WAYMO_CAM_TO_OPENCV @ invert(extrinsic) @ moved, atol=1e-9)
         np.testing.assert_allclose(vehicle_to_cam[sb], WAYMO_CAM_TO_OPENCV @ invert(extrinsic), atol=1e-9)
     assert not np.array_equal(sa.label(0, "depth_index"), sb.label(0, "depth_index"))

@@ -56,7 +56,14 @@ CASES = [
     ("flip+crop", 3),
 ]
 PER_OBJECT = (
-    "boxes_3d", "boxes_2d", "labels", "difficulty", "truncation", "occlusion", "alpha", "rotation_y",
+    "boxes_3d",
+    "boxes_2d",
+    "labels",
+    "difficulty",
+    "truncation",
+    "occlusion",
+    "alpha",
+    "rotation_y",
 )
 CASE_IDS = [f"{a}-seed{s}" for a, s in CASES]
 FRAMES = [("trainval", i) for i in range(4)] + [("test", 0)]
@@ -342,8 +349,12 @@ def test_image_is_the_original_png_mirrored_or_warped(store_root, kitti_root, au
     else:
         source = original[:, ::-1] if "flip" in aug else original
         expected = cv2.warpAffine(
-            np.ascontiguousarray(source), A[:2], OUT_SIZE[::-1], flags=cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_CONSTANT, borderValue=0,
+            np.ascontiguousarray(source),
+            A[:2],
+            OUT_SIZE[::-1],
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0,
         )
     assert s["image"].dtype == np.uint8
     assert tuple(s["image_size"]) == s["image"].shape[:2]

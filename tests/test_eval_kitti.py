@@ -32,8 +32,14 @@ from occdata.geometry import KittiCalibration, box_corners, kitti_frame, kitti_t
 # A KITTI calibration whose rectified camera is the velodyne's axes permuted, no offsets: rect_to_frame maps
 # the camera (x right, y down, z forward) to the sample frame (x = z_cam, y = -x_cam, z = -y_cam).
 _P = np.hstack([np.eye(3), np.zeros((3, 1))])
-_CALIB = KittiCalibration(P0=_P, P1=_P, P2=_P, P3=_P, R0_rect=np.eye(3),
-                          Tr_velo_to_cam=np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0]]))
+_CALIB = KittiCalibration(
+    P0=_P,
+    P1=_P,
+    P2=_P,
+    P3=_P,
+    R0_rect=np.eye(3),
+    Tr_velo_to_cam=np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0]]),
+)
 RECT_TO_FRAME = kitti_frame(_CALIB).rect_to_frame
 
 
@@ -53,28 +59,44 @@ MM_GT = dict(
     truncation=np.array([0.0, 0.0, 0.0, -1.0, -1.0, -1.0, -1.0]),
     occlusion=np.array([0, 0, 3, -1, -1, -1, -1]),
     alpha=np.array([-1.57, 1.85, -1.65, -10.0, -10.0, -10.0, -10.0]),
-    boxes_2d=np.array([[674.9179, 165.48549, 693.23694, 193.42134],
-                       [676.21954, 165.70988, 691.63745, 193.83748],
-                       [389.4093, 182.48041, 421.49072, 202.13422],
-                       [232.0577, 186.16724, 301.94623, 217.4024],
-                       [758.6537, 172.98509, 816.32434, 212.76743],
-                       [532.37, 176.35, 542.68, 185.27],
-                       [559.62, 175.83, 575.4, 183.15]]),
+    boxes_2d=np.array(
+        [
+            [674.9179, 165.48549, 693.23694, 193.42134],
+            [676.21954, 165.70988, 691.63745, 193.83748],
+            [389.4093, 182.48041, 421.49072, 202.13422],
+            [232.0577, 186.16724, 301.94623, 217.4024],
+            [758.6537, 172.98509, 816.32434, 212.76743],
+            [532.37, 176.35, 542.68, 185.27],
+            [559.62, 175.83, 575.4, 183.15],
+        ]
+    ),
     boxes_3d=_camera_boxes(
         [[0.47, 1.49, 69.44], [-16.53, 2.39, 58.49], [4.59, 1.32, 45.84]] + [[-1000.0] * 3] * 4,
         [[12.34, 2.85, 2.63], [3.69, 1.67, 1.87], [2.02, 1.86, 0.6]] + [[-1.0] * 3] * 4,
-        [-1.56, 1.57, -1.55, -10.0, -10.0, -10.0, -10.0]),
+        [-1.56, 1.57, -1.55, -10.0, -10.0, -10.0, -10.0],
+    ),
 )
 MM_DT = dict(
     names=np.array(["Pedestrian", "Cyclist", "Car", "Car", "Car"]),
     alpha=np.array([1.0744612, 1.2775835, 1.82563, 2.1145396, -1.7676563]),
     boxes_2d=MM_GT["boxes_2d"][:5].copy(),
     boxes_3d=_camera_boxes(
-        [[4.6671643, 1.285098, 45.836895], [4.658241, 1.3088846, 45.85148], [-16.598526, 2.298814, 58.618088],
-         [-18.629122, 2.2990575, 39.305355], [7.0964046, 1.5178275, 29.32426]],
-        [[1.4441837, 1.7450154, 0.53160036], [1.6501029, 1.7540325, 0.5162356], [3.9313498, 1.4899347, 1.5655756],
-         [4.0111866, 1.5350999, 1.585221], [3.7337692, 1.5117968, 1.5515774]],
-        [1.174933, 1.3778262, 1.550529, 1.6742425, -1.5330327]),
+        [
+            [4.6671643, 1.285098, 45.836895],
+            [4.658241, 1.3088846, 45.85148],
+            [-16.598526, 2.298814, 58.618088],
+            [-18.629122, 2.2990575, 39.305355],
+            [7.0964046, 1.5178275, 29.32426],
+        ],
+        [
+            [1.4441837, 1.7450154, 0.53160036],
+            [1.6501029, 1.7540325, 0.5162356],
+            [3.9313498, 1.4899347, 1.5655756],
+            [4.0111866, 1.5350999, 1.585221],
+            [3.7337692, 1.5117968, 1.5515774],
+        ],
+        [1.174933, 1.3778262, 1.550529, 1.6742425, -1.5330327],
+    ),
     scores=np.array([0.18151495, 0.57920843, 0.27795696, 0.23100418, 0.21541929]),
 )
 # expected [class (Pedestrian, Cyclist, Car), difficulty, overlap set] (test_do_eval)
@@ -82,9 +104,11 @@ _R11 = [[0.0, 0.0], [9.09090909, 9.09090909], [9.09090909, 9.09090909]]
 MM_EXPECTED = {
     ("bbox", "AP_R11"): [_R11, _R11, _R11],
     ("bbox", "AP_R40"): [[[0.0, 0.0]] * 3, [[0.0, 0.0]] * 3, [[0.0, 0.0], [2.5, 2.5], [2.5, 2.5]]],
-    ("aos", "AP_R11"): [[[0.0, 0.0], [0.55020816] * 2, [0.55020816] * 2],
-                        [[0.0, 0.0], [8.36633862] * 2, [8.36633862] * 2],
-                        [[0.0, 0.0], [8.63476893] * 2, [8.63476893] * 2]],
+    ("aos", "AP_R11"): [
+        [[0.0, 0.0], [0.55020816] * 2, [0.55020816] * 2],
+        [[0.0, 0.0], [8.36633862] * 2, [8.36633862] * 2],
+        [[0.0, 0.0], [8.63476893] * 2, [8.63476893] * 2],
+    ],
     ("aos", "AP_R40"): [[[0.0, 0.0]] * 3, [[0.0, 0.0]] * 3, [[0.0, 0.0], [1.58140643] * 2, [1.58140643] * 2]],
     **{(m, ap): [[[0.0, 0.0]] * 3] * 3 for m in ("bev", "3d") for ap in ("AP_R11", "AP_R40")},
 }
@@ -102,8 +126,9 @@ def test_mmdetection3d_vector():
         got = [[[result[c][s][metric][ap][d] for s in ("strict", "loose")] for d in range(3)] for c in MM_CLASSES]
         np.testing.assert_allclose(got, expected, rtol=0, atol=1e-7, err_msg=f"{metric} {ap}")
     # test_kitti_eval: "Overall" is the mean over the three classes, strict set
-    overall = {ap: np.mean([result[c]["strict"]["bbox"][ap] for c in MM_CLASSES], axis=0)
-               for ap in ("AP_R11", "AP_R40")}
+    overall = {
+        ap: np.mean([result[c]["strict"]["bbox"][ap] for c in MM_CLASSES], axis=0) for ap in ("AP_R11", "AP_R40")
+    }
     np.testing.assert_allclose(overall["AP_R11"][1:], [9.090909090909092] * 2, rtol=1e-12)
     np.testing.assert_allclose(overall["AP_R40"][1:], [0.8333333333333334] * 2, rtol=1e-12)
     # JSON-ready, with exactly the keys
@@ -132,8 +157,12 @@ def test_overlaps_equal_the_devkit_camera_formulas():
     for i in range(n):
         for j in range(n):
             # the port's BEV rectangle in (x, z), mirrored to (x, -z) to be counter-clockwise (rotated_iou doc)
-            inter = float(ref_intersection((loc[i, 0], -loc[i, 2], lhw[i, 0], lhw[i, 2], ry[i]),
-                                           (loc[j, 0], -loc[j, 2], lhw[j, 0], lhw[j, 2], ry[j])))
+            inter = float(
+                ref_intersection(
+                    (loc[i, 0], -loc[i, 2], lhw[i, 0], lhw[i, 2], ry[i]),
+                    (loc[j, 0], -loc[j, 2], lhw[j, 0], lhw[j, 2], ry[j]),
+                )
+            )
             area_i, area_j = lhw[i, 0] * lhw[i, 2], lhw[j, 0] * lhw[j, 2]
             assert bev[i, j] == pytest.approx(inter / (area_i + area_j - inter) if inter else 0.0, abs=1e-12)
             iw = min(loc[i, 1], loc[j, 1]) - max(loc[i, 1] - lhw[i, 1], loc[j, 1] - lhw[j, 1])
@@ -146,16 +175,26 @@ def test_format_like_the_devkit():
     text = format_kitti(kitti_evaluate([MM_GT], [MM_DT], MM_CLASSES))
     lines = text.splitlines()
     i = lines.index("Car AP_R40@0.70, 0.70, 0.70:")
-    assert lines[i + 1:i + 5] == ["bbox AP:0.0000, 2.5000, 2.5000", "bev  AP:0.0000, 0.0000, 0.0000",
-                                  "3d   AP:0.0000, 0.0000, 0.0000", "aos  AP:0.00, 1.58, 1.58"]
+    assert lines[i + 1 : i + 5] == [
+        "bbox AP:0.0000, 2.5000, 2.5000",
+        "bev  AP:0.0000, 0.0000, 0.0000",
+        "3d   AP:0.0000, 0.0000, 0.0000",
+        "aos  AP:0.00, 1.58, 1.58",
+    ]
     assert "Car AP_R11@0.70, 0.50, 0.50:" in lines and "Pedestrian AP_R40@0.50, 0.25, 0.25:" in lines
     assert lines[lines.index("Cyclist AP_R11@0.50, 0.50, 0.50:") + 1] == "bbox AP:0.0000, 9.0909, 9.0909"
 
 
 # --- a scene of N well-separated objects -----------------------------------------------------------------
 
-SIZES = {"Car": (4.0, 1.8, 1.5), "Van": (4.0, 1.8, 1.5), "Truck": (4.0, 1.8, 1.5),
-         "Pedestrian": (0.8, 0.6, 1.7), "Person_sitting": (0.8, 0.6, 1.7), "Cyclist": (1.8, 0.6, 1.7)}
+SIZES = {
+    "Car": (4.0, 1.8, 1.5),
+    "Van": (4.0, 1.8, 1.5),
+    "Truck": (4.0, 1.8, 1.5),
+    "Pedestrian": (0.8, 0.6, 1.7),
+    "Person_sitting": (0.8, 0.6, 1.7),
+    "Cyclist": (1.8, 0.6, 1.7),
+}
 
 
 def _empty_gt():
@@ -172,9 +211,15 @@ def _add(frame, **row):
 
 
 def _arrays(frames):
-    return [{k: np.array(v, dtype=None if k == "names" else np.float64).reshape((len(v),) + {
-        "boxes_2d": (4,), "boxes_3d": (7,), "ignore_boxes_2d": (4,)}.get(k, ())) for k, v in f.items()}
-        for f in frames]
+    return [
+        {
+            k: np.array(v, dtype=None if k == "names" else np.float64).reshape(
+                (len(v),) + {"boxes_2d": (4,), "boxes_3d": (7,), "ignore_boxes_2d": (4,)}.get(k, ())
+            )
+            for k, v in f.items()
+        }
+        for f in frames
+    ]
 
 
 def scene(n: int, cls: str = "Car", per_frame: int = 9):
@@ -216,10 +261,23 @@ def test_ground_truth_as_detections_scores_100():
         gts += g
         dts += d
     # neighbours and DontCare rows also given back (as their own class): they change nothing
-    _add(gts[0], names="Van", boxes_2d=[30.0, 250.0, 130.0, 310.0], truncation=0.0, occlusion=0,
-         boxes_3d=[40.0, 0.0, 0.75, 4.0, 1.8, 1.5, 0.0], alpha=0.0)
-    _add(dts[0], names="Van", boxes_2d=[30.0, 250.0, 130.0, 310.0], boxes_3d=[40.0, 0.0, 0.75, 4.0, 1.8, 1.5, 0.0],
-         alpha=0.0, scores=100.0)
+    _add(
+        gts[0],
+        names="Van",
+        boxes_2d=[30.0, 250.0, 130.0, 310.0],
+        truncation=0.0,
+        occlusion=0,
+        boxes_3d=[40.0, 0.0, 0.75, 4.0, 1.8, 1.5, 0.0],
+        alpha=0.0,
+    )
+    _add(
+        dts[0],
+        names="Van",
+        boxes_2d=[30.0, 250.0, 130.0, 310.0],
+        boxes_3d=[40.0, 0.0, 0.75, 4.0, 1.8, 1.5, 0.0],
+        alpha=0.0,
+        scores=100.0,
+    )
     for d in dts:
         d["scores"] = [100.0] * len(d["scores"])
     result = kitti_evaluate(_arrays(gts), _arrays(dts), ("Car", "Pedestrian", "Cyclist", "Van", "Truck"))
@@ -265,8 +323,14 @@ def test_one_false_positive():
     # Below every true positive (score 0.5): never above a threshold, AP 100.
     for score, expected in ((101.0, 4100.0 / 42), (0.5, 100.0)):
         g, d = scene(41)
-        _add(d[0], names="Car", boxes_2d=[30.0, 300.0, 130.0, 360.0], boxes_3d=[60.0, 20.0, 0.75, 4.0, 1.8, 1.5, 0.0],
-             alpha=0.0, scores=score)
+        _add(
+            d[0],
+            names="Car",
+            boxes_2d=[30.0, 300.0, 130.0, 360.0],
+            boxes_3d=[60.0, 20.0, 0.75, 4.0, 1.8, 1.5, 0.0],
+            alpha=0.0,
+            scores=score,
+        )
         _all_metrics_equal(_eval(g, d), "Car", expected, expected)
 
 
@@ -300,8 +364,9 @@ def test_one_shifted_detection():
     box = d[0]["boxes_3d"][5]
     box[0] += math.cos(box[6])
     box[1] += math.sin(box[6])
-    assert bev_iou(np.array([box])[:, [0, 1, 3, 4, 6]], np.array(g[0]["boxes_3d"][5:6])[:, [0, 1, 3, 4, 6]])[0, 0] == \
-        pytest.approx(0.6)
+    assert bev_iou(np.array([box])[:, [0, 1, 3, 4, 6]], np.array(g[0]["boxes_3d"][5:6])[:, [0, 1, 3, 4, 6]])[
+        0, 0
+    ] == pytest.approx(0.6)
     result = _eval(g, d)
     for m in ("bev", "3d"):
         r40, r11 = _ap(result, "Car", "strict", m)
@@ -506,8 +571,10 @@ def ref_curves(gts, dts, cls, metric, min_ov, diff):
             hard = oc > _MAX_OCC[diff] or tr > _MAX_TR[diff] or b[3] - b[1] <= _MIN_H[diff]
             ig.append(0 if kind == 1 and not hard else 1 if kind == 0 or kind == 1 else -1)
             n_valid += ig[-1] == 0
-        idt = [1 if abs(b[3] - b[1]) < _MIN_H[diff] else 0 if name.lower() == cls else -1
-               for name, b in zip(d["names"], d["boxes_2d"], strict=True)]
+        idt = [
+            1 if abs(b[3] - b[1]) < _MIN_H[diff] else 0 if name.lower() == cls else -1
+            for name, b in zip(d["names"], d["boxes_2d"], strict=True)
+        ]
         if metric == "bbox":
             ov = _ref_image_overlap(d["boxes_2d"], g["boxes_2d"])
         elif metric == "bev":
@@ -591,8 +658,15 @@ def random_set(seed: int, n_frames: int = 12):
             box3 = [rng.uniform(5, 40), rng.uniform(-10, 10), h / 2, l, w, h, rng.uniform(-np.pi, np.pi)]
             x1, y1 = rng.uniform(0, 1100), rng.uniform(100, 250)
             box2 = [x1, y1, x1 + rng.uniform(10, 120), y1 + float(rng.choice([20.0, 25.0, 30.0, 40.0, 45.0, 70.0]))]
-            _add(g, names=name, boxes_2d=box2, truncation=float(rng.choice([0.0, 0.15, 0.2, 0.3, 0.45, 0.6])),
-                 occlusion=int(rng.integers(0, 4)), boxes_3d=box3, alpha=rng.uniform(-np.pi, np.pi))
+            _add(
+                g,
+                names=name,
+                boxes_2d=box2,
+                truncation=float(rng.choice([0.0, 0.15, 0.2, 0.3, 0.45, 0.6])),
+                occlusion=int(rng.integers(0, 4)),
+                boxes_3d=box3,
+                alpha=rng.uniform(-np.pi, np.pi),
+            )
             if name == "DontCare":
                 continue
             for _ in range(rng.integers(0, 3)):  # noisy copies, some with another class
@@ -600,14 +674,24 @@ def random_set(seed: int, n_frames: int = 12):
                 b3 = np.array(box3) + rng.normal(0, 1, 7) * [0.3, 0.2, 0.1, 0.2, 0.1, 0.1, 0.2]
                 b3[3:6] = np.abs(b3[3:6])
                 b2 = np.array(box2) + rng.normal(0, 6, 4)
-                _add(d, names=det_name, boxes_2d=b2.tolist(), boxes_3d=b3.tolist(), alpha=rng.uniform(-np.pi, np.pi),
-                     scores=float(np.round(rng.uniform(0, 1), 1)))  # rounded: ties
+                _add(
+                    d,
+                    names=det_name,
+                    boxes_2d=b2.tolist(),
+                    boxes_3d=b3.tolist(),
+                    alpha=rng.uniform(-np.pi, np.pi),
+                    scores=float(np.round(rng.uniform(0, 1), 1)),
+                )  # rounded: ties
         for _ in range(rng.integers(0, 4)):  # false positives
             x1, y1 = rng.uniform(0, 1100), rng.uniform(100, 250)
-            _add(d, names=str(rng.choice(["Car", "Pedestrian", "Cyclist"])),
-                 boxes_2d=[x1, y1, x1 + 60, y1 + float(rng.choice([20.0, 30.0, 50.0]))],
-                 boxes_3d=[rng.uniform(5, 40), rng.uniform(-10, 10), 0.8, 4.0, 1.8, 1.5, 0.0],
-                 alpha=0.0, scores=float(np.round(rng.uniform(0, 1), 1)))
+            _add(
+                d,
+                names=str(rng.choice(["Car", "Pedestrian", "Cyclist"])),
+                boxes_2d=[x1, y1, x1 + 60, y1 + float(rng.choice([20.0, 30.0, 50.0]))],
+                boxes_3d=[rng.uniform(5, 40), rng.uniform(-10, 10), 0.8, 4.0, 1.8, 1.5, 0.0],
+                alpha=0.0,
+                scores=float(np.round(rng.uniform(0, 1), 1)),
+            )
         gts.append(g)
         dts.append(d)
     return _arrays(gts), _arrays(dts)
@@ -706,9 +790,13 @@ def test_image_box_overlap_criteria():
 def test_project_boxes_2d():
     K = np.array([[720.0, 0.0, 610.0], [0.0, 720.0, 175.0], [0.0, 0.0, 1.0]])
     cam_to_frame = kitti_frame(_CALIB).cam_to_frame
-    boxes = np.array([[20.0, 1.0, -0.8, 4.0, 1.8, 1.5, 0.3],  # in front
-                      [1.0, 0.0, 0.0, 4.0, 1.8, 1.5, 0.0],  # through the camera plane
-                      [-10.0, 0.0, 0.0, 4.0, 1.8, 1.5, 0.0]])  # behind
+    boxes = np.array(
+        [
+            [20.0, 1.0, -0.8, 4.0, 1.8, 1.5, 0.3],  # in front
+            [1.0, 0.0, 0.0, 4.0, 1.8, 1.5, 0.0],  # through the camera plane
+            [-10.0, 0.0, 0.0, 4.0, 1.8, 1.5, 0.0],
+        ]
+    )  # behind
     out = project_boxes_2d(boxes, K, cam_to_frame, (375, 1242))
     corners = box_corners(boxes[:1])[0]
     uv, _ = project(np.linalg.solve(cam_to_frame, np.c_[corners, np.ones(8)].T).T[:, :3], K)
@@ -720,8 +808,12 @@ def test_project_boxes_2d():
 def test_observation_angle_matches_label_2():
     # KITTI training/label_2/000006.txt (the demo sample): alpha, location, rotation_y of its four cars; the
     # labels round to 0.01 (alpha, rotation_y) and 0.01 m, so they agree to about 0.015 rad
-    rows = [(-1.55, (-2.72, 0.82, 48.22), -1.62), (-1.21, (-2.61, 1.13, 31.73), -1.30),
-            (0.15, (-12.54, 1.64, 19.72), -0.42), (2.05, (-12.66, 1.13, 38.44), 1.73)]
+    rows = [
+        (-1.55, (-2.72, 0.82, 48.22), -1.62),
+        (-1.21, (-2.61, 1.13, 31.73), -1.30),
+        (0.15, (-12.54, 1.64, 19.72), -0.42),
+        (2.05, (-12.66, 1.13, 38.44), 1.73),
+    ]
     loc = np.array([r[1] for r in rows])
     boxes = kitti_to_boxes(loc, np.tile([1.5, 1.6, 3.9], (4, 1)), np.array([r[2] for r in rows]), RECT_TO_FRAME)
     np.testing.assert_allclose(observation_angle(boxes, RECT_TO_FRAME), [r[0] for r in rows], atol=0.02)

@@ -205,10 +205,7 @@ def test_flipped_boxes(samples, frame_id):
     _, _, ry_f = boxes_to_kitti(flipped, s.frame.rect_to_frame)
     assert np.max(np.abs(wrap_angle(ry_f - (np.pi - s.labels["rotation_y"])))) < 1e-12
     back = flip_boxes_3d(flipped)
-    assert (
-        np.allclose(back[:, :6], boxes[:, :6])
-        and np.max(np.abs(wrap_angle(back[:, 6] - boxes[:, 6]))) < 1e-12
-    )
+    assert np.allclose(back[:, :6], boxes[:, :6]) and np.max(np.abs(wrap_angle(back[:, 6] - boxes[:, 6]))) < 1e-12
 
 
 @pytest.mark.parametrize("frame_id", KITTI_FRAMES)
@@ -272,9 +269,7 @@ def test_resize_keeps_pixel_centres(scale):
     A = crop_resize_affine(0, 0, scale)
     u = np.array([[-0.5, -0.5], [w - 0.5, w - 0.5], [10.0, 3.0]])
     got = affine_points_2d(u, A)
-    assert np.allclose(
-        got, [[-0.5, -0.5], [scale * w - 0.5] * 2, scale * (u[2] + 0.5) - 0.5], rtol=0, atol=1e-12
-    )
+    assert np.allclose(got, [[-0.5, -0.5], [scale * w - 0.5] * 2, scale * (u[2] + 0.5) - 0.5], rtol=0, atol=1e-12)
     if scale == 2.0:
         assert got[2].tolist() == [20.5, 6.5]
 

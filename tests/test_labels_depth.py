@@ -72,9 +72,7 @@ def test_index_matches_exact_formula(bins, seed, extra):
     """
     rng = np.random.default_rng(seed)
     lo, hi = bins.depth_min, bins.depth_max
-    d = np.concatenate(
-        [rng.uniform(lo - 0.3 * (hi - lo) - 1, hi + 0.3 * (hi - lo), 200), np.array(extra, float)]
-    )
+    d = np.concatenate([rng.uniform(lo - 0.3 * (hi - lo) - 1, hi + 0.3 * (hi - lo), 200), np.array(extra, float)])
     got = bins.index(d)
     want = ref_depth_bins(d, bins.mode, bins.num_bins, lo, hi)
     assert got.dtype == np.int64 and got.shape == d.shape
@@ -274,9 +272,7 @@ def test_random_depth_index_map_matches_reference(cam, bins, stride, seed, n):
     bad = rng.random(n) < 0.03
     pts[bad, rng.integers(0, 3, n)[bad]] = rng.choice([np.nan, np.inf, -np.inf], n)[bad]
     got = depth_index_map(pts, K, (h, w), stride, bins)
-    want = ref_depth_index_map(
-        pts, K, (h, w), stride, bins.mode, bins.num_bins, bins.depth_min, bins.depth_max
-    )
+    want = ref_depth_index_map(pts, K, (h, w), stride, bins.mode, bins.num_bins, bins.depth_min, bins.depth_max)
     assert got.dtype == np.int16 and got.shape == ((h + stride - 1) // stride, (w + stride - 1) // stride)
     assert np.array_equal(got, want)
 

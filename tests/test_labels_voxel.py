@@ -362,10 +362,7 @@ def test_point_on_range_max_exact_grid(axis):
     origin[axis] = grid.range_min[axis] - 1.0
     got, stats = voxel_occupancy_with_stats(p[None], origin, grid)
     assert np.count_nonzero(got == OCCUPIED) == 0
-    line = [
-        slice(None) if a == axis else int(np.floor((base[a] - grid.origin[a]) / grid.size[a]))
-        for a in range(3)
-    ]
+    line = [slice(None) if a == axis else int(np.floor((base[a] - grid.origin[a]) / grid.size[a])) for a in range(3)]
     assert np.all(got[tuple(line)] == FREE)
     assert np.count_nonzero(got == FREE) == grid.shape[axis]
     assert stats.n_rays_in_grid == 1 and stats.n_steps == grid.shape[axis]
@@ -426,9 +423,7 @@ def test_point_with_non_finite_origin_contributes_nothing(shared):
     origins = np.array([np.nan, 0.0, 0.0]) if shared else np.array([[np.nan, 0.0, 0.0], [0.0, np.inf, 0.0]])
     got, stats = voxel_occupancy_with_stats(pts, origins, G4)
     assert stats.n_dropped == 2
-    assert np.all(got == UNKNOWN), (
-        f"voxels {np.argwhere(got == OCCUPIED).tolist()} occupied by dropped points"
-    )
+    assert np.all(got == UNKNOWN), f"voxels {np.argwhere(got == OCCUPIED).tolist()} occupied by dropped points"
 
 
 def test_inputs_are_not_modified_and_dtypes_accepted():

@@ -46,9 +46,7 @@ def _surface_distance(points: np.ndarray, box: np.ndarray) -> np.ndarray:
 def test_layout_and_files_parse(synth_root):
     frames = find_frames(synth_root)
     assert {k: len(v) for k, v in frames.items()} == {"train": 1, "val": 1, "trainval": 2, "test": 1}
-    assert [e.frame_id for e in frames["train"]] == ["000000"] and [e.frame_id for e in frames["val"]] == [
-        "000001"
-    ]
+    assert [e.frame_id for e in frames["train"]] == ["000000"] and [e.frame_id for e in frames["val"]] == ["000001"]
     for entry in frames["trainval"] + frames["test"]:
         calib = read_calib(entry.calib)
         assert abs(calib.P2[0, 0] - 721.5) < 10 and abs(calib.P2[0, 2] - 609.6) < 10

@@ -105,11 +105,7 @@ def build_sample(root: Path, frame_id: str, config: LabelConfig = CONFIG) -> tup
     ignore = np.array([[float(v) for v in r[4:8]] for r in rows if r[0] == "DontCare"]).reshape(-1, 4)
     truncation, occlusion, alpha, bbox = num[:, 0], num[:, 1].astype(np.int64), num[:, 2], num[:, 3:7]
     hwl, location, rotation_y = num[:, 7:10], num[:, 10:13], num[:, 13]
-    velo = (
-        np.fromfile(base / "velodyne" / f"{frame_id}.bin", dtype="<f4")
-        .reshape(-1, 4)[:, :3]
-        .astype(np.float64)
-    )
+    velo = np.fromfile(base / "velodyne" / f"{frame_id}.bin", dtype="<f4").reshape(-1, 4)[:, :3].astype(np.float64)
     image = cv2.cvtColor(cv2.imread(str(base / "image_2" / f"{frame_id}.png")), cv2.COLOR_BGR2RGB)
     points = transform_points(frame.lidar_to_frame, velo)
     di = make_image_labels(points, frame.K, image.shape[:2], frame.cam_to_frame, config)
@@ -135,9 +131,7 @@ def build_sample(root: Path, frame_id: str, config: LabelConfig = CONFIG) -> tup
         "voxel_occupancy": voxel_occupancy(points, origins, config.grid),
         "label_config": config,
     }
-    raw = Raw(
-        image, calib.P2, velo, bbox, alpha, rotation_y, kitti_corners_rect(location, hwl, rotation_y), ignore
-    )
+    raw = Raw(image, calib.P2, velo, bbox, alpha, rotation_y, kitti_corners_rect(location, hwl, rotation_y), ignore)
     return sample, raw
 
 
@@ -292,9 +286,7 @@ def test_flip_of_an_asymmetric_grid_is_recomputed(kitti):
     np.testing.assert_array_equal(out["voxel_occupancy"], fresh)
     assert not np.array_equal(out["voxel_occupancy"], s["voxel_occupancy"][:, ::-1])  # reversal is wrong here
     # the image labels follow the same config
-    di = make_image_labels(
-        transform_points(L, raw.velo), out["K"], out["image"].shape[:2], s["cam_to_frame"], config
-    )
+    di = make_image_labels(transform_points(L, raw.velo), out["K"], out["image"].shape[:2], s["cam_to_frame"], config)
     np.testing.assert_array_equal(out["depth_index"], di)
 
 
@@ -374,18 +366,14 @@ def test_affine_object_filter_properties(cu, cv, width, h_out, w_out, boxes, min
     }
     A = crop_scale_matrix((cu, cv), width, (h_out, w_out))
     # the window's horizontal extent maps onto the output's outer pixel edges, its centre to the centre
-    np.testing.assert_allclose(
-        A[0, 0] * np.array([cu - width / 2, cu + width / 2]) + A[0, 2], [-0.5, w_out - 0.5]
-    )
+    np.testing.assert_allclose(A[0, 0] * np.array([cu - width / 2, cu + width / 2]) + A[0, 2], [-0.5, w_out - 0.5])
     np.testing.assert_allclose(A[:2] @ [cu, cv, 1.0], [(w_out - 1) / 2, (h_out - 1) / 2], atol=1e-9)
     out = affine_sample_leaves(sample, A, (h_out, w_out), min_visible=min_visible)
     kept = out["labels"]
     assert out["image"].shape == (h_out, w_out, 3) and len(out["boxes_2d"]) == len(kept)
     ob = out["boxes_2d"]
     assert np.all(ob[:, 2] > ob[:, 0]) and np.all(ob[:, 3] > ob[:, 1])
-    assert (
-        np.all(ob >= -0.5) and np.all(ob[:, [0, 2]] <= w_out - 0.5) and np.all(ob[:, [1, 3]] <= h_out - 0.5)
-    )
+    assert np.all(ob >= -0.5) and np.all(ob[:, [0, 2]] <= w_out - 0.5) and np.all(ob[:, [1, 3]] <= h_out - 0.5)
     assert np.all(out["visible_fraction"] >= min_visible) and np.all(out["visible_fraction"] <= 1.0 + 1e-12)
     # a dropped object is one without visible area, or below the threshold
     full = np.concatenate([apply_pixel_map(A, b[:, :2]), apply_pixel_map(A, b[:, 2:])], axis=1)
@@ -405,9 +393,7 @@ def test_flip_of_2d_boxes_and_angles(kitti, frame_id):
     out = RandomFlip(p=1.0)(sample, rng(0))
     w = raw.image.shape[1]
     b = raw.bbox
-    np.testing.assert_array_equal(
-        out["boxes_2d"], np.stack([w - 1 - b[:, 2], b[:, 1], w - 1 - b[:, 0], b[:, 3]], 1)
-    )
+    np.testing.assert_array_equal(out["boxes_2d"], np.stack([w - 1 - b[:, 2], b[:, 1], w - 1 - b[:, 0], b[:, 3]], 1))
     g = raw.ignore
     expected_ignore = np.stack([w - 1 - g[:, 2], g[:, 1], w - 1 - g[:, 0], g[:, 3]], 1)
     np.testing.assert_array_equal(out["ignore_boxes_2d"], expected_ignore)

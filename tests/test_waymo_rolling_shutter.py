@@ -111,7 +111,7 @@ def test_labels_differ_from_the_global_shutter_near_the_sides(stores):
         W = a.shape[1]
         q = W // 4
 
-        def share(cols: slice) -> float:
+        def share(cols: slice, differ=differ, labelled=labelled) -> float:
             return differ[:, cols].sum() / max(1, labelled[:, cols].sum())
 
         middle = share(slice(q + q // 2, W - q - q // 2))  # the yaw rate moves the centre too, less

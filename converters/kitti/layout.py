@@ -147,9 +147,7 @@ class KittiLayout:
     def __post_init__(self):
         object.__setattr__(self, "root", Path(self.root))
         if not self.root.is_dir():
-            raise InputError(
-                self.root, "is not a folder: expected a KITTI root with training/ and/or testing/"
-            )
+            raise InputError(self.root, "is not a folder: expected a KITTI root with training/ and/or testing/")
         if self.lists is not None:
             lists = Path(self.lists)
             object.__setattr__(self, "lists", lists)
@@ -246,9 +244,7 @@ class KittiLayout:
         _check_split(split)
         folder = self.folder(split)
         if not folder.is_dir():
-            raise InputError(
-                folder, f"is missing: the {split} split needs it (available: {self.available_splits()})"
-            )
+            raise InputError(folder, f"is missing: the {split} split needs it (available: {self.available_splits()})")
 
 
 @dataclass(frozen=True)
@@ -554,9 +550,7 @@ def _parse_ids(text: str, where: str | Path) -> list[str]:
         if not _ID.match(frame_id):
             raise InputError(where, f"expected a six-digit frame id, got {frame_id[:40]!r}", line=lineno)
         if frame_id in seen:
-            raise InputError(
-                where, f"frame {frame_id} is listed twice (first on line {seen[frame_id]})", line=lineno
-            )
+            raise InputError(where, f"frame {frame_id} is listed twice (first on line {seen[frame_id]})", line=lineno)
         seen[frame_id] = lineno
         ids.append(frame_id)
     return ids

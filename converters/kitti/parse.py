@@ -164,9 +164,7 @@ def read_calib(path: str | Path) -> KittiCalibration:
     return KittiCalibration(**{k: found[k][0] for k in CALIB_KEYS})
 
 
-def write_calib(
-    path: str | Path, calib: KittiCalibration, extra: Mapping[str, np.ndarray] | None = None
-) -> None:
+def write_calib(path: str | Path, calib: KittiCalibration, extra: Mapping[str, np.ndarray] | None = None) -> None:
     """Write a calibration in KITTI's exact text format (``KEY: `` then values in ``%.12e``).
 
     Parameters
@@ -252,9 +250,7 @@ class KittiObjects:
             a = getattr(self, name)
             want = (m,) if width is None else (m, width)
             if np.shape(a) != want:
-                raise ValueError(
-                    f"KittiObjects.{name} must have shape {want} for {m} objects, got {np.shape(a)}"
-                )
+                raise ValueError(f"KittiObjects.{name} must have shape {want} for {m} objects, got {np.shape(a)}")
 
     def __len__(self) -> int:
         return len(self.type)
@@ -337,9 +333,7 @@ def read_labels(path: str | Path) -> KittiObjects:
         if occ is None:
             raise InputError(path, f"occluded must be an integer, got {_excerpt(fields[2])}", line=lineno)
         if not -1 <= occ <= 3:
-            raise InputError(
-                path, f"occluded must be 0, 1, 2, 3 (or -1 for DontCare), got {occ}", line=lineno
-            )
+            raise InputError(path, f"occluded must be 0, 1, 2, 3 (or -1 for DontCare), got {occ}", line=lineno)
         row = []
         for i in [1, *range(3, len(fields))]:
             v = _parse_float(fields[i])
@@ -477,9 +471,7 @@ def read_image(path: str | Path) -> np.ndarray:
     _check_png(path, data)
     width, height = struct.unpack(">II", data[16:24])
     if width * height > MAX_IMAGE_PIXELS:
-        raise InputError(
-            path, f"declares a {width} x {height} image, more than the {MAX_IMAGE_PIXELS} pixels accepted"
-        )
+        raise InputError(path, f"declares a {width} x {height} image, more than the {MAX_IMAGE_PIXELS} pixels accepted")
     try:
         image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
     except cv2.error as e:

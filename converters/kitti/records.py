@@ -85,9 +85,7 @@ def objects_columns(
     }
 
 
-def frame_record(
-    entry: KittiEntry, label_sets: dict[str, LabelConfig], image_format: str = "raw"
-) -> dict:
+def frame_record(entry: KittiEntry, label_sets: dict[str, LabelConfig], image_format: str = "raw") -> dict:
     """Read and convert one KITTI frame.
 
     Parameters

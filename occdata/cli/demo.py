@@ -142,8 +142,7 @@ def run(args: argparse.Namespace) -> int:
     print(
         "voxel states in the last batch: "
         + ", ".join(
-            f"{name} {np.mean(occ == v) * 100:.1f}%"
-            for name, v in (("occupied", 1), ("free", 0), ("unknown", -1))
+            f"{name} {np.mean(occ == v) * 100:.1f}%" for name, v in (("occupied", 1), ("free", 0), ("unknown", -1))
         )
     )
     return 0

@@ -28,8 +28,7 @@ def add_label_options(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=None,
         metavar="M",
-        help="voxel edge in metres; with the default grid, its extent is rounded up to whole voxels "
-        "(y kept symmetric)",
+        help="voxel edge in metres; with the default grid, its extent is rounded up to whole voxels (y kept symmetric)",
     )
     g.add_argument(
         "--grid",
@@ -42,12 +41,8 @@ def add_label_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--depth-mode", choices=("UD", "LID", "SID"), default=None, help="depth discretisation")
     g.add_argument("--num-bins", type=int, default=None, metavar="D", help="number of depth bins")
     g.add_argument("--depth-min", type=float, default=None, metavar="M", help="nearest depth of the bins")
-    g.add_argument(
-        "--depth-max", type=float, default=None, metavar="M", help="far end of the bins (exclusive)"
-    )
-    g.add_argument(
-        "--stride", type=int, default=None, metavar="S", help="feature stride of the depth-index map"
-    )
+    g.add_argument("--depth-max", type=float, default=None, metavar="M", help="far end of the bins (exclusive)")
+    g.add_argument("--stride", type=int, default=None, metavar="S", help="feature stride of the depth-index map")
     g.add_argument(
         "--ray-origin",
         choices=("lidar", "camera"),

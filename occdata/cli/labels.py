@@ -53,9 +53,7 @@ def run(args: argparse.Namespace) -> int:
     if reason is not None:
         raise StoreError(f"{args.store}: cannot make label set {name!r} exactly from the stored points: {reason}")
     compute = functools.partial(_compute, config=config)
-    with progress_bar(
-        total=len(store), unit="frame", desc=f"labels {name}", enabled=not args.no_progress
-    ) as bar:
+    with progress_bar(total=len(store), unit="frame", desc=f"labels {name}", enabled=not args.no_progress) as bar:
         added = add_label_set(store, name, config, compute, workers=args.workers, progress=bar.update)
     verb = "added" if added else "already there"
     print(f"{args.store}: label set {name!r} {verb}: {describe_config(config)}")

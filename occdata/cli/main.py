@@ -78,9 +78,7 @@ def _run(argv: list[str] | None) -> int:
         print(f"occdata {args.command}: error: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print(
-            f"occdata {args.command}: interrupted; finished work is kept, re-run to resume", file=sys.stderr
-        )
+        print(f"occdata {args.command}: interrupted; finished work is kept, re-run to resume", file=sys.stderr)
         return 130
 
 

@@ -30,8 +30,7 @@ def add_parser(sub) -> None:
     p.add_argument(
         "frame",
         metavar="FRAME",
-        help="the dataset's frame id (KITTI: 000123; Waymo: "
-        "<segment>/<timestamp>) or #N for the store's N-th frame",
+        help="the dataset's frame id (KITTI: 000123; Waymo: <segment>/<timestamp>) or #N for the store's N-th frame",
     )
     p.add_argument("out", metavar="OUT.png")
     p.add_argument("--split", default=None, help="the split, where a frame id is in several (KITTI 000000)")

@@ -39,9 +39,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         metavar="T",
         help="frames that go to testing/ (default N // 3)",
     )
-    kitti.add_argument(
-        "--workers", type=int, default=1, metavar="W", help="processes generating frames (default 1)"
-    )
+    kitti.add_argument("--workers", type=int, default=1, metavar="W", help="processes generating frames (default 1)")
     kitti.add_argument("--overwrite", action="store_true", help="write into an existing KITTI layout")
     kitti.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     return parser

@@ -30,9 +30,7 @@ def run(args: argparse.Namespace) -> int:
             total = len(Store(args.store))
         except Exception:  # verify_store reports why it cannot be opened
             total = 0
-    with progress_bar(
-        total=total, unit="frame", desc="verify", enabled=not (args.no_progress or args.quick)
-    ) as bar:
+    with progress_bar(total=total, unit="frame", desc="verify", enabled=not (args.no_progress or args.quick)) as bar:
         problems = verify_store(args.store, deep=not args.quick, progress=bar.update)
     if problems:
         for p in problems:

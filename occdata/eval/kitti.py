@@ -131,8 +131,11 @@ def _widen(x: np.ndarray) -> np.ndarray:
 
 def _field(frame: Mapping, key: str, where: str, shape_tail: tuple[int, ...], n: int | None) -> np.ndarray:
     if key not in frame:
-        extra = " (give the projections of the 3D boxes: occdata.eval.kitti.project_boxes_2d)" \
-            if key == "boxes_2d" and where.startswith("detections") else ""
+        extra = (
+            " (give the projections of the 3D boxes: occdata.eval.kitti.project_boxes_2d)"
+            if key == "boxes_2d" and where.startswith("detections")
+            else ""
+        )
         raise ValueError(f"{where}: missing key {key!r}{extra}")
     arr = np.asarray(frame[key])
     if arr.size == 0:
@@ -276,11 +279,27 @@ def _pack(gt: Sequence[Mapping], dt: Sequence[Mapping]) -> _Packed:
         dc_box2d=np.ascontiguousarray(_widen(_cat(dc, (4,)))),
     )
     for what, off, fields in (
-        ("ground truth", gt_off, (("boxes_2d", packed.gt_box2d), ("truncation", packed.gt_trunc),
-                                  ("occlusion", packed.gt_occ), ("boxes_3d", packed.gt_box3d),
-                                  ("alpha", packed.gt_alpha))),
-        ("detections", dt_off, (("boxes_2d", packed.dt_box2d), ("boxes_3d", packed.dt_box3d),
-                                ("scores", packed.dt_score), ("alpha", packed.dt_alpha))),
+        (
+            "ground truth",
+            gt_off,
+            (
+                ("boxes_2d", packed.gt_box2d),
+                ("truncation", packed.gt_trunc),
+                ("occlusion", packed.gt_occ),
+                ("boxes_3d", packed.gt_box3d),
+                ("alpha", packed.gt_alpha),
+            ),
+        ),
+        (
+            "detections",
+            dt_off,
+            (
+                ("boxes_2d", packed.dt_box2d),
+                ("boxes_3d", packed.dt_box3d),
+                ("scores", packed.dt_score),
+                ("alpha", packed.dt_alpha),
+            ),
+        ),
         ("DontCare regions", dc_off, (("boxes_2d", packed.dc_box2d),)),
     ):
         for key, arr in fields:
@@ -346,8 +365,9 @@ def image_box_overlap(a: np.ndarray, b: np.ndarray, criterion: int = -1) -> np.n
 
 
 @numba.njit(cache=True)
-def _all_overlaps(gt_off, dt_off, ov_off, dc_off, dcov_off, g2d, d2d, g3d, d3d, dc2d,
-                  out2d, outbev, out3d, outdc):  # pragma: no cover - compiled
+def _all_overlaps(
+    gt_off, dt_off, ov_off, dc_off, dcov_off, g2d, d2d, g3d, d3d, dc2d, out2d, outbev, out3d, outdc
+):  # pragma: no cover - compiled
     """Per frame, (D, G) bbox IoU, BEV IoU and 3D IoU, and (D, R) detection-over-DontCare (criterion 0)."""
     buf = np.empty((6, 64))
     for f in range(gt_off.shape[0] - 1):
@@ -364,8 +384,19 @@ def _all_overlaps(gt_off, dt_off, ov_off, dc_off, dcov_off, g2d, d2d, g3d, d3d, 
                 gi = g0 + i
                 k = base + j * ng + i
                 out2d[k] = _image_overlap(d2d, dj, g2d, gi, -1)
-                inter = rect_intersection(d3d[dj, 0], d3d[dj, 1], d3d[dj, 3], d3d[dj, 4], d3d[dj, 6],
-                                          g3d[gi, 0], g3d[gi, 1], g3d[gi, 3], g3d[gi, 4], g3d[gi, 6], buf)
+                inter = rect_intersection(
+                    d3d[dj, 0],
+                    d3d[dj, 1],
+                    d3d[dj, 3],
+                    d3d[dj, 4],
+                    d3d[dj, 6],
+                    g3d[gi, 0],
+                    g3d[gi, 1],
+                    g3d[gi, 3],
+                    g3d[gi, 4],
+                    g3d[gi, 6],
+                    buf,
+                )
                 if inter > 0.0:
                     area_g = abs(g3d[gi, 3] * g3d[gi, 4])
                     outbev[k] = inter / (area_d + area_g - inter)
@@ -442,8 +473,26 @@ def _thresholds(scores, num_gt):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def _frame_counts(n_g, n_d, rel_g, rel_d, cand_off, cand, cand_ov, dc_hit, assigned, g0, d0, ign_gt, ign_dt,
-                  scores, gt_alpha, dt_alpha, compute_aos, thresh):  # pragma: no cover - compiled
+def _frame_counts(
+    n_g,
+    n_d,
+    rel_g,
+    rel_d,
+    cand_off,
+    cand,
+    cand_ov,
+    dc_hit,
+    assigned,
+    g0,
+    d0,
+    ign_gt,
+    ign_dt,
+    scores,
+    gt_alpha,
+    dt_alpha,
+    compute_aos,
+    thresh,
+):  # pragma: no cover - compiled
     """compute_statistics_jit(compute_fp=True) of one frame at one threshold: (tp, fp, fn, similarity).
 
     ``cand[cand_off[ii]:cand_off[ii + 1]]`` are the detections (positions in ``rel_d``, in order) overlapping
@@ -498,8 +547,25 @@ def _frame_counts(n_g, n_d, rel_g, rel_d, cand_off, cand, cand_ov, dc_hit, assig
 
 
 @numba.njit(cache=True)
-def _pr_counts(gt_off, dt_off, ov_off, ov, dc_off, dcov_off, dcov, use_dc, ign_gt, ign_dt, scores,
-               gt_alpha, dt_alpha, compute_aos, min_overlap, thresholds, pr):  # pragma: no cover - compiled
+def _pr_counts(
+    gt_off,
+    dt_off,
+    ov_off,
+    ov,
+    dc_off,
+    dcov_off,
+    dcov,
+    use_dc,
+    ign_gt,
+    ign_dt,
+    scores,
+    gt_alpha,
+    dt_alpha,
+    compute_aos,
+    min_overlap,
+    thresholds,
+    pr,
+):  # pragma: no cover - compiled
     """The devkit's second pass (compute_fp=True) at every threshold: pr[t] += (tp, fp, fn, similarity).
 
     Only the frame's rows that the devkit does not skip (ignored != -1) are visited, in their order, so the
@@ -581,9 +647,26 @@ def _pr_counts(gt_off, dt_off, ov_off, ov, dc_off, dcov_off, dcov, use_dc, ign_g
             # same set, hence the same matching as at the previous threshold.
             if n_active != prev_active:
                 prev_active = n_active
-                tp, fp, fn, sim = _frame_counts(n_g, n_d, rel_g, rel_d, cand_off, cand, cand_ov, dc_hit,
-                                                assigned, g0, d0, ign_gt, ign_dt, scores, gt_alpha, dt_alpha,
-                                                compute_aos, thresh)
+                tp, fp, fn, sim = _frame_counts(
+                    n_g,
+                    n_d,
+                    rel_g,
+                    rel_d,
+                    cand_off,
+                    cand,
+                    cand_ov,
+                    dc_hit,
+                    assigned,
+                    g0,
+                    d0,
+                    ign_gt,
+                    ign_dt,
+                    scores,
+                    gt_alpha,
+                    dt_alpha,
+                    compute_aos,
+                    thresh,
+                )
             pr[t, 0] += tp
             pr[t, 1] += fp
             pr[t, 2] += fn
@@ -670,13 +753,17 @@ def _resolve_classes(classes: Sequence[str], min_overlaps: Mapping | None) -> tu
     for cls in classes:
         key = str(cls).lower()
         if key == "dontcare" or key not in table:
-            raise ValueError(f"unknown KITTI class {cls!r}: known {sorted(v[0] for v in table.values())} "
-                             "(give min_overlaps for another)")
+            raise ValueError(
+                f"unknown KITTI class {cls!r}: known {sorted(v[0] for v in table.values())} "
+                "(give min_overlaps for another)"
+            )
         name, ov = table[key]
         ov = np.asarray(ov, dtype=np.float64)
         if ov.shape != (2, 3) or not np.all((ov >= 0) & (ov <= 1)):
-            raise ValueError(f"min_overlaps of {name} must be ((bbox, bev, 3d) strict, (bbox, bev, 3d) loose) "
-                             f"in [0, 1], got {ov.tolist()}")
+            raise ValueError(
+                f"min_overlaps of {name} must be ((bbox, bev, 3d) strict, (bbox, bev, 3d) loose) "
+                f"in [0, 1], got {ov.tolist()}"
+            )
         if name in names:
             raise ValueError(f"class {name} is listed twice")
         names.append(name)
@@ -729,8 +816,22 @@ def kitti_pr_curves(
     dcov_off = _offsets((c_n * d_n).tolist())
     ov = {m: np.zeros(ov_off[-1]) for m in METRICS}
     dcov = np.zeros(dcov_off[-1])
-    _all_overlaps(p.gt_off, p.dt_off, ov_off, p.dc_off, dcov_off, p.gt_box2d, p.dt_box2d, p.gt_box3d,
-                  p.dt_box3d, p.dc_box2d, ov["bbox"], ov["bev"], ov["3d"], dcov)
+    _all_overlaps(
+        p.gt_off,
+        p.dt_off,
+        ov_off,
+        p.dc_off,
+        dcov_off,
+        p.gt_box2d,
+        p.dt_box2d,
+        p.gt_box3d,
+        p.dt_box3d,
+        p.dc_box2d,
+        ov["bbox"],
+        ov["bev"],
+        ov["3d"],
+        dcov,
+    )
     t2 = time.perf_counter()
 
     n_c = len(names)
@@ -772,8 +873,25 @@ def kitti_pr_curves(
                     th = th[:N_SAMPLE_PTS]  # cannot exceed 41 (the port would fail on an index past 40)
                     pr = np.zeros((len(th), 4))
                     if len(th):
-                        _pr_counts(p.gt_off, p.dt_off, ov_off, ov[m], p.dc_off, dcov_off, dcov, m == "bbox",
-                                   ign_gt, ign_dt, p.dt_score, p.gt_alpha, dt_alpha, aos_here, min_ov, th, pr)
+                        _pr_counts(
+                            p.gt_off,
+                            p.dt_off,
+                            ov_off,
+                            ov[m],
+                            p.dc_off,
+                            dcov_off,
+                            dcov,
+                            m == "bbox",
+                            ign_gt,
+                            ign_dt,
+                            p.dt_score,
+                            p.gt_alpha,
+                            dt_alpha,
+                            aos_here,
+                            min_ov,
+                            th,
+                            pr,
+                        )
                     t_stats += time.perf_counter() - ts
                     n = len(th)
                     tp, fp, fn = pr[:, 0], pr[:, 1], pr[:, 2]
@@ -791,8 +909,7 @@ def kitti_pr_curves(
                         _max_to_right(o, n)
     t3 = time.perf_counter()
     if timings is not None:
-        timings.update(pack=t1 - t0, iou=t2 - t1, statistics=t_stats, curves=(t3 - t2) - t_stats,
-                       frames=float(n_f))
+        timings.update(pack=t1 - t0, iou=t2 - t1, statistics=t_stats, curves=(t3 - t2) - t_stats, frames=float(n_f))
     return KittiCurves(tuple(names), mo, precision, recall, measured, thresholds, orientation, num_valid)
 
 
@@ -825,14 +942,18 @@ def kitti_ap(curves: KittiCurves) -> dict:
             entry = {}
             for m in METRICS:
                 prec = curves.precision[m][c, :, k]
-                entry[m] = {"AP_R40": [_ap_r40(prec[d]) for d in range(3)],
-                            "AP_R11": [_ap_r11(prec[d]) for d in range(3)]}
+                entry[m] = {
+                    "AP_R40": [_ap_r40(prec[d]) for d in range(3)],
+                    "AP_R11": [_ap_r11(prec[d]) for d in range(3)],
+                }
             if curves.orientation is None:
                 entry["aos"] = {"AP_R40": [None] * 3, "AP_R11": [None] * 3}
             else:
                 o = curves.orientation[c, :, k]
-                entry["aos"] = {"AP_R40": [_ap_r40(o[d]) for d in range(3)],
-                                "AP_R11": [_ap_r11(o[d]) for d in range(3)]}
+                entry["aos"] = {
+                    "AP_R40": [_ap_r40(o[d]) for d in range(3)],
+                    "AP_R11": [_ap_r11(o[d]) for d in range(3)],
+                }
             out[name][s] = entry
     return out
 
@@ -889,8 +1010,7 @@ def format_kitti(result: Mapping, min_overlaps: Mapping[str, Sequence[Sequence[f
 
 # --- helpers for detections that lack 2D boxes or alpha ----------------------------------------------------
 
-_EDGES = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4],
-                   [0, 4], [1, 5], [2, 6], [3, 7]])
+_EDGES = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5], [2, 6], [3, 7]])
 
 
 def project_boxes_2d(

@@ -146,8 +146,9 @@ def _bev_matrix(a, b, criterion, out):  # pragma: no cover - compiled
     for i in range(a.shape[0]):
         area_a = abs(a[i, 2] * a[i, 3])
         for j in range(b.shape[0]):
-            inter = rect_intersection(a[i, 0], a[i, 1], a[i, 2], a[i, 3], a[i, 4],
-                                      b[j, 0], b[j, 1], b[j, 2], b[j, 3], b[j, 4], buf)
+            inter = rect_intersection(
+                a[i, 0], a[i, 1], a[i, 2], a[i, 3], a[i, 4], b[j, 0], b[j, 1], b[j, 2], b[j, 3], b[j, 4], buf
+            )
             out[i, j] = _ratio(inter, area_a, abs(b[j, 2] * b[j, 3]), criterion)
 
 
@@ -167,8 +168,10 @@ def box3d_overlap(a, i, b, j, criterion, buf):  # pragma: no cover - compiled
     ih = vertical_overlap(a[i, 2], a[i, 5], b[j, 2], b[j, 5])
     if ih <= 0.0:
         return 0.0
-    inter = rect_intersection(a[i, 0], a[i, 1], a[i, 3], a[i, 4], a[i, 6],
-                              b[j, 0], b[j, 1], b[j, 3], b[j, 4], b[j, 6], buf) * ih
+    inter = (
+        rect_intersection(a[i, 0], a[i, 1], a[i, 3], a[i, 4], a[i, 6], b[j, 0], b[j, 1], b[j, 3], b[j, 4], b[j, 6], buf)
+        * ih
+    )
     vol_a = abs(a[i, 3] * a[i, 4] * a[i, 5])
     vol_b = abs(b[j, 3] * b[j, 4] * b[j, 5])
     return _ratio(inter, vol_a, vol_b, criterion)

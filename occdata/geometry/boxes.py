@@ -115,9 +115,7 @@ def boxes_to_kitti(boxes: np.ndarray, rect_to_frame: np.ndarray) -> tuple[np.nda
     return loc, b[:, [5, 4, 3]].copy(), ry
 
 
-def kitti_corners_rect(
-    location: np.ndarray, dimensions_hwl: np.ndarray, rotation_y: np.ndarray
-) -> np.ndarray:
+def kitti_corners_rect(location: np.ndarray, dimensions_hwl: np.ndarray, rotation_y: np.ndarray) -> np.ndarray:
     """Corners of KITTI boxes computed directly in the rectified camera, as KITTI's devkit does: (M, 8, 3).
 
     Independent of the sample frame; tests compare it with :func:`box_corners` mapped back to the camera.

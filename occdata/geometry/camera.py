@@ -137,9 +137,7 @@ def crop_resize_affine(x0: float, y0: float, scale: float) -> np.ndarray:
     if not (scale > 0 and math.isfinite(scale)):
         raise ValueError(f"scale must be a positive finite number, got {scale!r}")
     s = float(scale)
-    return np.array(
-        [[s, 0.0, s * (0.5 - x0) - 0.5], [0.0, s, s * (0.5 - y0) - 0.5], [0.0, 0.0, 1.0]], dtype=np.float64
-    )
+    return np.array([[s, 0.0, s * (0.5 - x0) - 0.5], [0.0, s, s * (0.5 - y0) - 0.5], [0.0, 0.0, 1.0]], dtype=np.float64)
 
 
 def affine_intrinsics(K: np.ndarray, A: np.ndarray) -> np.ndarray:

@@ -125,9 +125,7 @@ def publish_dir(staging: str | Path, final: str | Path, durable: bool = True) ->
     if durable:
         fsync_tree(staging)
     if final.exists():
-        raise StoreError(
-            f"cannot publish {final}: it exists already (published before, or by another writer)"
-        )
+        raise StoreError(f"cannot publish {final}: it exists already (published before, or by another writer)")
     try:
         os.rename(staging, final)  # a directory onto an existing non-empty one fails: never replaces
     except OSError as e:

@@ -80,15 +80,11 @@ class Store:
             info = m["tables"][name]
             t = read_table(self.root / info["path"])
             if t.num_rows != info["rows"]:
-                raise StoreError(
-                    f"{self.root / info['path']}: {t.num_rows} rows, the manifest says {info['rows']}"
-                )
+                raise StoreError(f"{self.root / info['path']}: {t.num_rows} rows, the manifest says {info['rows']}")
             check_table(t, name, self.dataset, str(self.root / info["path"]))
             tables[name] = t
         if tables["frames"].num_rows != n:
-            raise StoreError(
-                f"{self.root}: the frames table has {tables['frames'].num_rows} rows for {n} frames"
-            )
+            raise StoreError(f"{self.root}: the frames table has {tables['frames'].num_rows} rows for {n} frames")
         self._tables = tables
         self._columns: dict[str, dict[str, np.ndarray]] = {name: {} for name in tables}
         fi = self.column("frame_index", "objects")
@@ -248,9 +244,7 @@ class Store:
 
     def _reader(self, part: int, name: str) -> FixedReader | RaggedReader:
         if name not in self._array_names:
-            raise KeyError(
-                f"{self.root} has no array {name!r} (arrays: {', '.join(sorted(self._array_names))})"
-            )
+            raise KeyError(f"{self.root} has no array {name!r} (arrays: {', '.join(sorted(self._array_names))})")
         r = open_reader(self._part_dirs[part].joinpath(*name.split("/")))
         self._readers[(part, name)] = r
         return r
@@ -340,9 +334,7 @@ class Store:
         if len(origins) == 1:
             return origins[0].copy()
         if "laser" not in self._array_names:
-            raise KeyError(
-                f"{self.root}: frame {i} has {len(origins)} LiDARs but the store has no 'laser' array"
-            )
+            raise KeyError(f"{self.root}: frame {i} has {len(origins)} LiDARs but the store has no 'laser' array")
         laser = self.read(i, "laser")
         if points is not None and len(points) != len(laser):
             raise ValueError(f"frame {i}: {len(points)} points but {len(laser)} laser indices")

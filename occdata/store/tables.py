@@ -96,9 +96,7 @@ def table_from_rows(rows: Sequence[Mapping], where: str) -> pa.Table:
         if list(r.keys()) != keys and set(r.keys()) != set(keys):
             missing = sorted(set(keys) - set(r)) or None
             extra = sorted(set(r) - set(keys)) or None
-            raise StoreError(
-                f"{where}: row {k} has other columns than row 0 (missing {missing}, extra {extra})"
-            )
+            raise StoreError(f"{where}: row {k} has other columns than row 0 (missing {missing}, extra {extra})")
     arrays, fields = [], []
     for name in keys:
         arr, field = column_from_values(name, [r[name] for r in rows], where)
@@ -118,9 +116,7 @@ def table_from_columns(columns: Mapping | pa.Table | None, where: str) -> pa.Tab
     if isinstance(columns, pa.Table):
         return columns
     if not isinstance(columns, Mapping):
-        raise StoreError(
-            f"{where}: objects must be a dict of columns or a pyarrow Table, got {type(columns).__name__}"
-        )
+        raise StoreError(f"{where}: objects must be a dict of columns or a pyarrow Table, got {type(columns).__name__}")
     arrays, fields, lengths = [], [], {}
     for name, col in columns.items():
         if isinstance(col, np.ndarray) and col.ndim >= 2:

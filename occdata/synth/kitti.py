@@ -122,9 +122,7 @@ def lidar_directions(azimuth_offset: float = 0.0, azimuth_steps: int = AZIMUTH_S
     incl = np.deg2rad(np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-8.83, -24.8, 32)]))
     az = azimuth_offset + np.arange(azimuth_steps) * (2 * np.pi / azimuth_steps)
     ce, se = np.cos(incl)[:, None], np.sin(incl)[:, None]
-    d = np.stack(
-        [ce * np.cos(az)[None], ce * np.sin(az)[None], np.broadcast_to(se, (len(incl), len(az)))], axis=-1
-    )
+    d = np.stack([ce * np.cos(az)[None], ce * np.sin(az)[None], np.broadcast_to(se, (len(incl), len(az)))], axis=-1)
     return d.reshape(-1, 3)
 
 
@@ -464,9 +462,7 @@ def _render(o, M, H, W, ground_z, walls, boxes, box_bbox, wall_colour, box_colou
             for m in range(boxes.shape[0]):
                 if box_bbox[m, 0] <= u <= box_bbox[m, 2] and box_bbox[m, 1] <= v <= box_bbox[m, 3]:
                     candidates |= 1 << m
-            t, sid, nx, ny, nz, mask = _cast_one(
-                o[0], o[1], o[2], dx, dy, dz, ground_z, walls, boxes, candidates
-            )
+            t, sid, nx, ny, nz, mask = _cast_one(o[0], o[1], o[2], dx, dy, dz, ground_z, walls, boxes, candidates)
             ids[r, cidx] = sid
             for m in range(boxes.shape[0]):
                 if (mask >> m) & 1:
@@ -601,9 +597,7 @@ def generate_frame(index: int, seed: int = 0, image_size: tuple[int, int] = IMAG
     clipped[:, [0, 2]] = np.clip(raw_bbox[:, [0, 2]], 0, W - 1)
     clipped[:, [1, 3]] = np.clip(raw_bbox[:, [1, 3]], 0, H - 1)
     raw_area = (raw_bbox[:, 2] - raw_bbox[:, 0]) * (raw_bbox[:, 3] - raw_bbox[:, 1])
-    clip_area = np.clip(clipped[:, 2] - clipped[:, 0], 0, None) * np.clip(
-        clipped[:, 3] - clipped[:, 1], 0, None
-    )
+    clip_area = np.clip(clipped[:, 2] - clipped[:, 0], 0, None) * np.clip(clipped[:, 3] - clipped[:, 1], 0, None)
     truncation = np.clip(1.0 - clip_area / np.maximum(raw_area, 1e-9), 0.0, 1.0)
     # outward rounding to KITTI's 2 decimals: the written box contains the clipped corners exactly
     bbox = np.concatenate([np.floor(clipped[:, :2] * 100) / 100, np.ceil(clipped[:, 2:] * 100) / 100], axis=1)
@@ -622,9 +616,7 @@ def generate_frame(index: int, seed: int = 0, image_size: tuple[int, int] = IMAG
         loc = scene.location[m]
         ry = scene.rotation_y[m]
         alpha = float(np.clip(round(float(wrap_angle(ry - math.atan2(loc[0], loc[2]))), 2), -3.14, 3.14))
-        rows.append(
-            (scene.classes[m], round(float(truncation[m]), 2), occ, alpha, bbox[m], scene.hwl[m], loc, ry)
-        )
+        rows.append((scene.classes[m], round(float(truncation[m]), 2), occ, alpha, bbox[m], scene.hwl[m], loc, ry))
     if rows:
         cols = list(zip(*rows, strict=True))
         labels = KittiObjects.from_columns(*cols)
@@ -786,9 +778,7 @@ def write_synthetic_kitti(
         raise OccDataError(f"workers must be at least 1, got {workers}")
     root = Path(out_dir)
     if not overwrite and ((root / "training").exists() or (root / "testing").exists()):
-        raise OccDataError(
-            f"{root} already holds a KITTI layout; pass overwrite=True (--overwrite) to replace it"
-        )
+        raise OccDataError(f"{root} already holds a KITTI layout; pass overwrite=True (--overwrite) to replace it")
     n_train = frames - test_frames
     for folder, subs, count in (
         ("training", ("image_2", "velodyne", "calib", "label_2"), n_train),

@@ -211,9 +211,7 @@ def filter_objects(sample: Mapping[str, Any], keep: np.ndarray) -> Sample:
 def _label_config(sample: Mapping[str, Any], needed_for: str) -> LabelConfig:
     config = sample.get("label_config")
     if not isinstance(config, LabelConfig):
-        raise ValueError(
-            f"{needed_for} must be recomputed, which needs sample['label_config'] (a LabelConfig)"
-        )
+        raise ValueError(f"{needed_for} must be recomputed, which needs sample['label_config'] (a LabelConfig)")
     return config
 
 
@@ -374,9 +372,7 @@ def flip_sample_leaves(sample: Mapping[str, Any], recompute_voxels: bool = False
         config = _label_config(sample, "voxel_occupancy")
         vox = np.asarray(sample["voxel_occupancy"])
         if vox.shape != config.grid.shape:
-            raise ValueError(
-                f"voxel_occupancy has shape {vox.shape}, the label_config grid {config.grid.shape}"
-            )
+            raise ValueError(f"voxel_occupancy has shape {vox.shape}, the label_config grid {config.grid.shape}")
         if config.grid.is_y_symmetric() and not recompute_voxels:
             # Voxel iy covers [ymin + iy s, ymin + (iy+1) s); with ymin = -ymax its mirror is voxel Y-1-iy.
             out["voxel_occupancy"] = np.ascontiguousarray(vox[:, ::-1, :])
@@ -403,9 +399,7 @@ def check_affine(A: np.ndarray) -> np.ndarray:
     return A
 
 
-def crop_scale_matrix(
-    centre: tuple[float, float], crop_width: float, out_size: tuple[int, int]
-) -> np.ndarray:
+def crop_scale_matrix(centre: tuple[float, float], crop_width: float, out_size: tuple[int, int]) -> np.ndarray:
     """The pixel map of a crop centred at ``centre`` and ``crop_width`` wide, rescaled to ``out_size``.
 
     Parameters

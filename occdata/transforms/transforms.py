@@ -175,9 +175,7 @@ class RandomCropScale(Transform):
         min_visible: float = DEFAULT_MIN_VISIBLE,
     ):
         if not (0.0 <= float(scale) < 1.0):
-            raise ValueError(
-                f"scale must lie in [0, 1) so that the crop keeps a positive size, got {scale!r}"
-            )
+            raise ValueError(f"scale must lie in [0, 1) so that the crop keeps a positive size, got {scale!r}")
         if not (float(shift) >= 0.0 and np.isfinite(shift)):
             raise ValueError(f"shift must be a finite non-negative number, got {shift!r}")
         self.scale = float(scale)

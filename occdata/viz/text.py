@@ -42,9 +42,7 @@ def text_width(text: str, scale: float = SCALE) -> int:
     return cv2.getTextSize(text, FONT, scale, 1)[0][0]
 
 
-def put_text(
-    image: np.ndarray, text: str, org: tuple[int, int], colour: RGB = TEXT_RGB, scale: float = SCALE
-) -> None:
+def put_text(image: np.ndarray, text: str, org: tuple[int, int], colour: RGB = TEXT_RGB, scale: float = SCALE) -> None:
     """Write ``text`` in place with its baseline's left end at ``org`` (x, y) px."""
     cv2.putText(image, text, (int(org[0]), int(org[1])), FONT, scale, colour, 1, cv2.LINE_AA)
 
