@@ -556,10 +556,7 @@ def capture_times(points_world: np.ndarray, *camera, exact: bool = False, **came
     *camera, **camera_kw
         As :func:`world_to_image`.
     exact : bool
-        False (default): the op's solve (4 Newton steps at most with its approximate derivative, stopping at
-        ``|f| <= 1e-5`` s), so the result is the op's. True: Newton with the true derivative to ``|f| <= 1e-12``
-        s (20 steps at most; invalid, as diverged, if ``|f| > 1e-9`` s then), the model's exact fixed point:
-        differs from the op for points within a few metres of a moving camera (module docstring).
+        As :func:`world_to_image`.
 
     Returns
     -------
@@ -591,10 +588,7 @@ def camera_points_at_capture(
     check_visible : bool
         As :func:`world_to_image`, for ``ok``.
     exact : bool
-        False (default): the op's solve (4 Newton steps at most with its approximate derivative, stopping at
-        ``|f| <= 1e-5`` s), so the result is the op's. True: Newton with the true derivative to ``|f| <= 1e-12``
-        s (20 steps at most; invalid, as diverged, if ``|f| > 1e-9`` s then), the model's exact fixed point:
-        differs from the op for points within a few metres of a moving camera (module docstring).
+        As :func:`world_to_image`.
 
     Returns
     -------
