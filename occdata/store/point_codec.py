@@ -29,8 +29,8 @@ Its zarr.json entry (inside ``sharding_indexed``, before ``bytes`` and ``blosc``
 
 The class is registered with zarr when this module is imported, which ``import occdata.store`` does, so that
 ``zarr.open_array`` reads such arrays back as float32. The kernels are numba-compiled on first use (numba is
-imported then, not with ``occdata.store``; single pass, no GIL):
-about 0.8 ms to encode and 0.55 ms to decode 100k (N, 4) points here, against 5-6 ms each in numpy.
+imported then, not with ``occdata.store``; single pass, no GIL; several times numpy's speed:
+benchmarks/README.md, "Codec choices").
 """
 
 from __future__ import annotations

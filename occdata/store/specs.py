@@ -42,26 +42,21 @@ _JSON_KEYS = ("cname", "clevel", "shuffle", "typesize", "blocksize", "quantum", 
 UNCOMPRESSED = (BytesCodec(),)
 """The chunk's bytes as they are (already-compressed bytes such as PNG)."""
 
-# The settings chosen with benchmarks/store_codecs.py on real KITTI frames (figures in schemas/README.md):
-# among the Blosc zstd settings whose single-threaded decode is within 1.2x of the fastest, the smallest.
-# Then the conversion's encode time (benchmarks/convert.py, 'write_part') moved KITTI's points (DEFAULT_SPECS):
-# (N, 4) float32 shuffled by 16-byte rows at zstd 1 are 3 % smaller than zstd 5 by 4-byte items and encode in
-# 3.3 ms instead of 6.4. Voxel grids stay at zstd 5: level 4 encodes in 13 ms instead of 23 but takes busy frames
-# over the goal of 100 KB a grid. Larger Blosc blocks do better: zstd 5 in 1 MiB blocks is smaller on voxel grids
-# (8 real frames: mean 73.1 KiB, largest 124.6, against 74.7 and 127.8 with Blosc's own blocks) and encodes in
-# 13.7 ms instead of 21.5, decoding in 1.09 ms instead of 1.18. (zstd 3 in 256 KiB blocks encodes in 4.3 ms but
-# is 3 % larger, which takes the busiest frames of the sample over 100 KB.) A BloscCodec without a typesize
-# shuffles by the dtype's item size.
+# The settings chosen with benchmarks/store_codecs.py on real KITTI frames (figures in schemas/README.md and
+# benchmarks/README.md, "Codec choices"): among the Blosc zstd settings whose single-threaded decode is within
+# 1.2x of the fastest, the smallest; then the conversion's encode time decided KITTI's points (zstd 1 by
+# 16-byte rows), voxel grids stay at zstd 5 (the goal of 100 KB a grid), in 1 MiB Blosc blocks (smaller and
+# faster). A BloscCodec without a typesize shuffles by the dtype's item size.
 CODEC_INTEGERS = (BytesCodec(), BloscCodec(cname="zstd", clevel=5, shuffle="noshuffle"))  # depth_index, laser, offsets
 CODEC_VOXELS = (BytesCodec(), BloscCodec(cname="zstd", clevel=5, shuffle="noshuffle", blocksize=1 << 20))
-# KITTI's (N, 4) float32 points in 256 KiB blocks: 4 % smaller again, decoded in 0.68 ms instead of 1.22.
+# KITTI's (N, 4) float32 points in 256 KiB blocks: smaller again and faster to decode
 CODEC_KITTI_POINTS = (
     BytesCodec(),
     BloscCodec(cname="zstd", clevel=1, shuffle="shuffle", typesize=16, blocksize=1 << 18),
 )
 CODEC_FLOATS = (BytesCodec(), BloscCodec(cname="zstd", clevel=5, shuffle="shuffle"))  # points
-# image: lz4, not zstd: decoding is the loader's limit (benchmarks/loader.py, 'decode floor'); lz4 decodes a
-# KITTI image in 0.2-0.3 ms instead of 1.5-2.9 ms and encodes in 1.2 ms instead of 6-7 ms, for 1.3x the bytes.
+# image: lz4, not zstd: decoding is the loader's limit (benchmarks/loader.py, 'decode floor'); lz4 decodes and
+# encodes several times faster, for somewhat more bytes
 CODEC_PIXELS = (BytesCodec(), BloscCodec(cname="lz4", clevel=5, shuffle="noshuffle"))
 
 DEFAULT_CHUNK_ROWS = 1 << 16
@@ -359,7 +354,7 @@ def default_codecs(kind: str, dtype: np.dtype, inner_shape: tuple) -> tuple:
 DEFAULT_SPECS: tuple[ArraySpec, ...] = (
     ArraySpec("image", "fixed", np.uint8, (None, None, 3), fill_value=0),
     ArraySpec("image_bytes", "ragged", np.uint8, (), codecs=UNCOMPRESSED, chunk_rows=1 << 18),
-    # 2^14 rows (256 KiB) a chunk: a frame's ~60k points then decode ~1.1x their rows, not ~2x (loader: 2.9 -> 1.9 ms)
+    # 2^14 rows (256 KiB) a chunk: a frame's ~60k points then decode little more than their own rows
     ArraySpec("points", "ragged", np.float32, (None,), codecs=CODEC_KITTI_POINTS, chunk_rows=1 << 14),
     ArraySpec("laser", "ragged", np.uint8, ()),
     ArraySpec("labels/*/depth_index", "fixed", np.int16, (None, None), fill_value=-1),
