@@ -57,6 +57,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 __all__ = [
@@ -454,6 +455,47 @@ def _residual(model: CameraModel, p: np.ndarray, t_h: np.ndarray, jacobian: bool
     return q, behind, res, jac
 
 
+@numba.njit(cache=True, nogil=True)
+def _newton_kernel(p, R0, c0, vel, S, W, horizontal, k, offset, threshold, iterations, t_h, behind):  # pragma: no cover
+    """The op's Newton solve (:func:`_residual`'s reduced form), point by point: what :func:`_solve` does with
+    arrays, in one pass without temporaries. Fills ``t_h`` and ``behind``; returns the residuals."""
+    n = p.shape[0]
+    residual = np.empty(n)
+    a0 = -(R0[0, 0] * vel[0] + R0[1, 0] * vel[1] + R0[2, 0] * vel[2])  # -(R0^T v)
+    a1 = -(R0[0, 1] * vel[0] + R0[1, 1] * vel[1] + R0[2, 1] * vel[2])
+    a2 = -(R0[0, 2] * vel[0] + R0[1, 2] * vel[1] + R0[2, 2] * vel[2])
+    b0 = -(S[0, 0] * vel[0] + S[0, 1] * vel[1] + S[0, 2] * vel[2])  # -(S v)
+    b1 = -(S[1, 0] * vel[0] + S[1, 1] * vel[1] + S[1, 2] * vel[2])
+    b2 = -(S[2, 0] * vel[0] + S[2, 1] * vel[1] + S[2, 2] * vel[2])
+    for i in range(n):
+        t = 0.0
+        r = 2.0 * threshold
+        behind[i] = False
+        for _ in range(iterations):
+            if abs(r) <= threshold:
+                break
+            d0 = p[i, 0] - (c0[0] + t * vel[0])
+            d1 = p[i, 1] - (c0[1] + t * vel[1])
+            d2 = p[i, 2] - (c0[2] + t * vel[2])
+            q0 = d0 * R0[0, 0] + d1 * R0[1, 0] + d2 * R0[2, 0] + t * (d0 * S[0, 0] + d1 * S[0, 1] + d2 * S[0, 2])
+            q1 = d0 * R0[0, 1] + d1 * R0[1, 1] + d2 * R0[2, 1] + t * (d0 * S[1, 0] + d1 * S[1, 1] + d2 * S[1, 2])
+            q2 = d0 * R0[0, 2] + d1 * R0[1, 2] + d2 * R0[2, 2] + t * (d0 * S[2, 0] + d1 * S[2, 1] + d2 * S[2, 2])
+            if not q0 > 0.0:
+                behind[i] = True
+                break
+            sn = -(q1 if horizontal else q2) / q0
+            r = t - sn * k + offset
+            j0 = a0 + t * b0 - (q0 * W[0, 0] + q1 * W[0, 1] + q2 * W[0, 2])
+            j1 = a1 + t * b1 - (q0 * W[1, 0] + q1 * W[1, 1] + q2 * W[1, 2])
+            j2 = a2 + t * b2 - (q0 * W[2, 0] + q1 * W[2, 1] + q2 * W[2, 2])
+            comp = j1 if horizontal else j2
+            jac = 1.0 - k / q0 * (sn * j0 - comp)
+            t = t - r / jac
+        t_h[i] = t
+        residual[i] = r
+    return residual
+
+
 @dataclass(frozen=True)
 class _Solution:
     t_h: np.ndarray  # (N,) seconds after pose_timestamp, NaN where invalid before the projection
@@ -461,7 +503,9 @@ class _Solution:
     uv: np.ndarray  # (N, 3) the op's output with check_image_bounds = check_visible
 
 
-def _solve(model: CameraModel, points_world: np.ndarray, check_visible: bool, exact: bool = False) -> _Solution:
+def _solve(
+    model: CameraModel, points_world: np.ndarray, check_visible: bool, exact: bool = False, project: bool = True
+) -> _Solution:
     p = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
     n = len(p)
     t_h = np.zeros(n)
@@ -477,6 +521,15 @@ def _solve(model: CameraModel, points_world: np.ndarray, check_visible: bool, ex
     residual = np.full(n, 2.0 * threshold)
     alive = np.ones(n, dtype=bool)
     behind_any = np.zeros(n, dtype=bool)
+    if not exact:  # the op's solve, compiled (the same operations; the array version below for exact=True)
+        residual = _newton_kernel(
+            np.ascontiguousarray(p), model.R0, model.c0, np.asarray(model.vel_cam, dtype=np.float64),
+            np.ascontiguousarray(model.skew_omega_dcm), np.ascontiguousarray(_skew(model.omega_cam)),
+            bool(model.horizontal), float(model.readout_time_factor), float(model.t_pose_offset),
+            float(threshold), int(iterations), t_h, behind_any,
+        )  # fmt: skip
+        alive &= ~behind_any
+        iterations = 0
     for _ in range(iterations):
         idx = np.flatnonzero(alive & (np.abs(residual) > threshold))
         if len(idx) == 0:
@@ -497,7 +550,7 @@ def _solve(model: CameraModel, points_world: np.ndarray, check_visible: bool, ex
     idx, qa = idx[~behind], qa[~behind]
     q[idx] = qa
     out[behind_any, :2] = -1.0
-    if len(idx):
+    if len(idx) and project:  # capture_times needs no pixel
         u_d, v_d, ok = direction_to_image(
             model.intrinsic, model.width, model.height, -qa[:, 1] / qa[:, 0], -qa[:, 2] / qa[:, 0]
         )
@@ -564,7 +617,7 @@ def capture_times(points_world: np.ndarray, *camera, exact: bool = False, **came
         Seconds after ``pose_timestamp`` (``t_h``); 0 for GLOBAL_SHUTTER; NaN where the op gives no projection
         (behind the camera, diverged). Absolute time: ``pose_timestamp + t_h``.
     """
-    return _solve(_model(camera, camera_kw), points_world, False, exact).t_h
+    return _solve(_model(camera, camera_kw), points_world, False, exact, project=False).t_h
 
 
 def camera_points_at_capture(
