@@ -7,7 +7,8 @@ Run (about a minute; most of it simulating the frame)::
 Data: one frame simulated at REAL sizes in the ``realistic`` scene (:mod:`occdata.synth.waymo`; ~165k
 first-return points), its two cameras (FRONT, FRONT_LEFT: the simulation's) given the real FRONT JPEG of
 ``../shared/data/waymo/v1/pvps_data_one_frame.tfrecord`` (1920 x 1280) and the real readout timing at 15 m/s.
-``frame_record`` is timed per camera (one sample; the frame decoded once before), best of ``--repeat``, and
+``frame_record`` is timed per camera (one sample; the frame decoded and its points made once before, as a
+conversion shares them between a frame's cameras), best of ``--repeat``, and
 each sample's arrays are encoded with their specs' codecs (bytes a sample). The projection to the paper's set
 (one third of training, ~53,000 frames, + validation, ~40,000) with all five cameras takes the FRONT_LEFT
 sample's cost for each of the four others, scaled by pixels for the side cameras (1920 x 886), and adds one
@@ -77,9 +78,17 @@ def main() -> None:
             times.append(time.perf_counter() - t)
         best[camera], size[camera] = min(times), sample_bytes(record, options)
         print(f"{camera:>10}: {1e3 * best[camera]:6.0f} ms a sample, {size[camera] / 1024:6.1f} KiB a sample")
-    print(f"frame decode (range images, once per frame): {1e3 * decode:.0f} ms")
-    front = decode + best["FRONT"]
-    five = decode + best["FRONT"] + best["FRONT_LEFT"] * (2 + 2 * SIDE_PIXELS)
+    # the samples above reuse the frame's points (SegmentContext.points); a frame makes them once
+    from occdata.converters.waymo.points import frame_points
+    from occdata.converters.waymo.records import front_camera, lidar_origins
+
+    _, row_of = lidar_origins(frame, front_camera(frame).lidar_to_frame)
+    t = time.perf_counter()
+    frame_points(frame, options.returns, row_of, options.point_quantum)
+    points = time.perf_counter() - t
+    print(f"frame decode (range images) {1e3 * decode:.0f} ms, its points {1e3 * points:.0f} ms: once per frame")
+    front = decode + points + best["FRONT"]
+    five = decode + points + best["FRONT"] + best["FRONT_LEFT"] * (2 + 2 * SIDE_PIXELS)
     for name, per_frame in (("FRONT only", front), ("all five cameras", five)):
         hours = FRAMES * per_frame / 2 / 3600  # two segments at once on 2 cores
         print(f"{name:>17}: {1e3 * per_frame:5.0f} ms a frame -> {hours:4.1f} h for {FRAMES} frames on 2 cores")

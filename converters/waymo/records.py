@@ -331,7 +331,8 @@ def scaled_camera(cam: FrontCamera, scale: float) -> tuple[FrontCamera, int]:
 
 
 class SegmentContext:
-    """What the frames of one segment share: the undistortion maps of the FRONT camera, by calibration.
+    """What the frames of one segment share: the undistortion maps of each camera, by calibration, and the
+    last frame's LiDAR points (every camera's sample of a frame has the same).
 
     The maps are costly to make (benchmarks/README.md); a segment has one calibration, so they are made once.
     """
@@ -339,6 +340,15 @@ class SegmentContext:
     def __init__(self, options: RecordOptions):
         self.options = options
         self._maps: dict[bytes, tuple[tuple[np.ndarray, np.ndarray], int]] = {}
+        self._points: tuple[object, tuple, tuple[np.ndarray, np.ndarray]] | None = None
+
+    def points(self, frame: WaymoFrame, row_of: dict[int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`.points.frame_points` of ``frame`` (vehicle frame, the stored values), made once per frame for
+        all its cameras. The arrays are shared: do not modify them."""
+        key = (tuple(sorted(row_of.items())), self.options.returns, self.options.point_quantum)
+        if self._points is None or self._points[0] is not frame or self._points[1] != key:
+            self._points = (frame, key, frame_points(frame, self.options.returns, row_of, self.options.point_quantum))
+        return self._points[2]
 
     def camera(self, cam: FrontCamera) -> tuple[FrontCamera, tuple[np.ndarray, np.ndarray], int]:
         """The stored image's camera, its undistortion maps (fixed point, ``cv2.CV_16SC2``) and halvings."""
@@ -527,7 +537,7 @@ def frame_record(
     height, width = image.shape[:2]
     origins, row_of = lidar_origins(frame, cam.lidar_to_frame)
 
-    xyzi, laser = frame_points(frame, options.returns, row_of, options.point_quantum)
+    xyzi, laser = context.points(frame, row_of)
     n_raw = len(xyzi)
     geometry = SelectionGeometry.of(
         label_sets, cam.lidar_to_frame, origins, scaled.cam_to_frame, scaled.K, (height, width), options.camera_margin
