@@ -21,8 +21,10 @@ import argparse
 import time
 from pathlib import Path
 
+import numpy as np
+
 from occdata.converters.waymo.model import Source
-from occdata.converters.waymo.records import RecordOptions, SegmentContext, frame_record, store_specs
+from occdata.converters.waymo.records import CAMERAS, RecordOptions, SegmentContext, frame_record, store_specs
 from occdata.converters.waymo.v1 import frame_from_proto, parse_frame, read_v1_frames
 from occdata.labels.config import LabelConfig
 from occdata.store.shards import encode_chunk
@@ -60,10 +62,80 @@ def sample_bytes(record: dict, options: RecordOptions) -> int:
     return total
 
 
+def _rz(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+
+
+def five_camera_frame(frame_proto, real_jpeg: bytes):
+    """The simulated Frame with the three cameras it lacks: FRONT_RIGHT (FRONT_LEFT mirrored), SIDE_LEFT and
+    SIDE_RIGHT (turned by +-90 degrees, 1920 x 886: the real FRONT JPEG's top rows)."""
+    import cv2
+
+    calibs = {c.name: c for c in frame_proto.context.camera_calibrations}
+    images = {im.name: im for im in frame_proto.images}
+    left = calibs[2]
+    E = np.array(left.extrinsic.transform).reshape(4, 4)
+    bgr = cv2.imdecode(np.frombuffer(real_jpeg, np.uint8), cv2.IMREAD_COLOR)
+    side_jpeg = cv2.imencode(".jpg", bgr[:886], [cv2.IMWRITE_JPEG_QUALITY, 95])[1].tobytes()
+    theta = np.arctan2(E[1, 0], E[0, 0])  # FRONT_LEFT's yaw (~44 degrees)
+    for name, turn, height in ((3, -2 * theta, 1280), (4, np.pi / 2 - theta, 886), (5, -np.pi / 2 - theta, 886)):
+        c = frame_proto.context.camera_calibrations.add()
+        c.CopyFrom(left)
+        c.name = name
+        c.extrinsic.transform[:] = (_rz(turn) @ E).reshape(-1).tolist()
+        c.height = height
+        im = frame_proto.images.add()
+        im.CopyFrom(images[2])
+        im.name = name
+        im.image = real_jpeg if height == 1280 else side_jpeg
+    return frame_proto
+
+
+def end_to_end(frames: int) -> None:
+    """Convert one validation segment of ``frames`` copies of the five-camera frame with --cameras FRONT and
+    --cameras all (one worker, the same run, alternating twice): seconds of CPU a frame and the ratio."""
+    import tempfile
+
+    from occdata.converters.waymo.convert import convert_waymo
+    from occdata.converters.waymo.tfrecord import write_tfrecord
+
+    sim = ws.simulate_frame(top_width=2650, side_shape=(200, 600), **ws.PRESETS["realistic"].frame_kwargs())
+    real_jpeg = next(iter(read_v1_frames(REAL_V1))).images[1].jpeg
+    for im in sim.frame.images:
+        im.image = real_jpeg
+    proto = five_camera_frame(sim.frame, real_jpeg)
+    tmp = Path(tempfile.mkdtemp(prefix="occdata-bench-cameras-"))
+    seg = "5000000000000000001_000_000_020_000"
+    copies = []
+    for k in range(frames):
+        f = type(proto)()
+        f.CopyFrom(proto)
+        f.context.name, f.timestamp_micros = seg, 1_553_735_853_462_203 + 100_000 * k
+        copies.append(f.SerializeToString())
+    (tmp / "root" / "validation").mkdir(parents=True)
+    write_tfrecord(tmp / "root" / "validation" / f"segment-{seg}_with_camera_labels.tfrecord", copies)
+    cpu: dict[str, list[float]] = {"FRONT": [], "all": []}
+    for rep in range(2):
+        for which, cams in (("FRONT", ("FRONT",)), ("all", None)):
+            options = RecordOptions(cameras=cams) if cams else RecordOptions(cameras=CAMERAS)
+            store = tmp / f"{which}-{rep}"
+            report = convert_waymo(tmp / "root", store, options=options, progress=False, overwrite=True)
+            seg_cpu = sum(p["cpu_seconds"] for p in report.segments)
+            cpu[which].append(seg_cpu / frames)
+    front, five = min(cpu["FRONT"]), min(cpu["all"])
+    print(f"end to end, {frames} frames, one worker: FRONT {1e3 * front:.0f} ms of CPU a frame, five cameras "
+          f"{1e3 * five:.0f} ms: x{five / front:.2f}; paper's set on 2 cores: {FRAMES * front / 2 / 3600:.1f} h "
+          f"and {FRAMES * five / 2 / 3600:.1f} h")  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--end-to-end", type=int, default=0, metavar="N", help="also convert N frames of five cameras")
     args = ap.parse_args()
+    if args.end_to_end:
+        end_to_end(args.end_to_end)
     frame, decode = simulated()
     sets = {"default": LabelConfig.paper_default("waymo")}
     options = RecordOptions(cameras=("FRONT", "FRONT_LEFT"))
