@@ -544,15 +544,16 @@ def frame_record(
     )
     flags = point_flags(xyzi, laser, geometry)
     motion = shutter_motion(frame, cam, xyzi, (height, width), scaled.K, options.camera_margin, options.rolling_shutter)
-    flags = _with_seen_camera_bits(flags, xyzi, laser, motion, cam, geometry, len(label_sets))
-    capture = motion.capture_time
     # the labels see exactly the stored coordinates (what `occdata labels` and the dataset will read back):
-    # points_frame is transform_points(lidar_to_frame, points[:, :3]), bit for bit. "camera" stores only the
-    # camera window's points but makes the labels from every point that can change them, as "grid" does.
+    # points_frame is transform_points(lidar_to_frame, points[:, :3]), bit for bit, and so are the points where
+    # the image shows them, made once here for the flags and the labels. "camera" stores only the camera
+    # window's points but makes the labels from every point that can change them, as "grid" does.
+    seen = _seen_points(xyzi, cam, motion)
+    flags = _with_seen_camera_bits(flags, xyzi, laser, seen, motion, cam, geometry, len(label_sets))
     selection = "grid" if options.points == "camera" else options.points
     sel = select_points(xyzi, laser, flags, selection, geometry)
-    capture = capture[selection_mask(flags, selection, len(label_sets))]
-    image_points = _image_points(sel.points_frame, capture, cam, motion)
+    kept = selection_mask(flags, selection, len(label_sets))
+    capture, image_points = motion.capture_time[kept], seen[kept]
     points, laser, points_frame = sel.points, sel.laser, sel.points_frame
     if options.points == "camera":
         window = selection_mask(sel.flags, "camera", len(label_sets))
@@ -628,34 +629,37 @@ def frame_record(
     return {"frame": row, "calibration": calibration, "objects": objects, "arrays": arrays}
 
 
-def _image_points(points_frame: np.ndarray, capture: np.ndarray, cam: FrontCamera, motion: ShutterMotion) -> np.ndarray:
-    """The points where the image shows them (NaN rows: not seen), exactly as a reader makes them from the
-    stored ``points``, ``capture_time`` and camera motion (:func:`occdata.relabel.image_points`)."""
-    return points_at_capture(
-        points_frame, capture.astype(np.float64), cam.cam_to_frame[:3, 3], motion.velocity, motion.angular_velocity
+def _seen_points(xyzi: np.ndarray, cam: FrontCamera, motion: ShutterMotion) -> np.ndarray:
+    """(N, 3) each point where the image shows it, sample frame (NaN rows: not seen), exactly as a reader makes
+    them from the stored ``points``, ``capture_time`` and camera motion (:func:`occdata.relabel.image_points`)."""
+    out = np.full((len(xyzi), 3), np.nan)
+    idx = np.flatnonzero(np.isfinite(motion.capture_time))
+    out[idx] = points_at_capture(
+        transform_points(cam.lidar_to_frame, xyzi[idx, :3]),
+        motion.capture_time[idx].astype(np.float64),
+        cam.cam_to_frame[:3, 3],
+        motion.velocity,
+        motion.angular_velocity,
     )
+    return out
 
 
 def _with_seen_camera_bits(
     flags: np.ndarray,
     xyzi: np.ndarray,
     laser: np.ndarray,
+    seen: np.ndarray,
     motion: ShutterMotion,
     cam: FrontCamera,
     geometry: SelectionGeometry,
     n_sets: int,
 ) -> np.ndarray:
-    """``flags`` with the camera bits also of the points whose rolling-shutter position is in the camera window
-    (a point the readout moves into the window must be kept and labelled like one that is there)."""
+    """``flags`` with the camera bits also of the points whose rolling-shutter position ``seen`` is in the camera
+    window (a point the readout moves into the window must be kept and labelled like one that is there)."""
     moving = np.flatnonzero(np.isfinite(motion.capture_time) & (motion.capture_time != 0))
     if not len(moving):
         return flags
-    p = transform_points(cam.lidar_to_frame, xyzi[moving, :3].astype(np.float64))
-    q = points_at_capture(
-        p, motion.capture_time[moving].astype(np.float64), cam.cam_to_frame[:3, 3], motion.velocity,
-        motion.angular_velocity,
-    )  # fmt: skip
-    moved = np.concatenate([vehicle_points(q, cam.lidar_to_frame), xyzi[moving, 3:]], axis=1)
+    moved = np.concatenate([vehicle_points(seen[moving], cam.lidar_to_frame), xyzi[moving, 3:]], axis=1)
     camera_bits = np.uint32(sum(camera_bit(s) for s in range(n_sets)))
     out = flags.copy()
     out[moving] |= point_flags(moved, laser[moving], geometry) & camera_bits
