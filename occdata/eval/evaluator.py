@@ -183,24 +183,23 @@ class Evaluator:
         Objects of a camera the store does not hold are left out and counted in :meth:`report`."""
         self._require_waymo()
         by_camera = any(f.count("/") == 2 for f in self._row_of)
+        frames = {f.rsplit("/", 1)[0] for f in self._row_of} if by_camera else self._row_of
         for frame_id, p in read_waymo_objects(path).items():
-            cameras = np.unique(p["camera_name"]) if by_camera else [_FRONT]
-            matched = False
-            for camera in cameras:
-                fid = f"{frame_id}/{_CAMERA_OF.get(int(camera), camera)}" if by_camera else frame_id
-                mine = p["camera_name"] == camera
-                if not by_camera:
-                    mine |= p["camera_name"] == 0
-                if fid not in self._row_of:
-                    if frame_id in self._row_of or any(f.startswith(f"{frame_id}/") for f in self._row_of):
-                        self.other_camera += int(mine.sum())
-                        matched = True
-                    continue
-                matched = True
-                self.other_camera += 0 if by_camera else int((~mine).sum())
-                self.predictions[fid] = {key: p[key][mine] for key in ("boxes", "types", "scores")}
-            if not matched:
+            if frame_id not in frames:
                 self.unmatched.append(frame_id)
+                continue
+            if not by_camera:
+                mine = (p["camera_name"] == 0) | (p["camera_name"] == _FRONT)
+                self.other_camera += int((~mine).sum())
+                self.predictions[frame_id] = {key: p[key][mine] for key in ("boxes", "types", "scores")}
+                continue
+            for camera in np.unique(p["camera_name"]):
+                mine = p["camera_name"] == camera
+                fid = f"{frame_id}/{_CAMERA_OF.get(int(camera), '')}"
+                if fid in self._row_of:
+                    self.predictions[fid] = {key: p[key][mine] for key in ("boxes", "types", "scores")}
+                else:  # a camera the store does not hold, or none named
+                    self.other_camera += int(mine.sum())
 
     def write_waymo_objects(self, path: str | Path) -> None:
         """Write the predictions as one Waymo ``metrics_pb2.Objects`` file (the submission format)."""
