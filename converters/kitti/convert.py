@@ -37,8 +37,8 @@ from occdata.pipeline.loop import (
     check_committed,
     fill_part,
     run_parts,
+    unpublished_parts,
 )
-from occdata.pipeline.loop import plan_parts as plan_todo
 from occdata.progress import progress_bar
 from occdata.store import PartBuilder, StoreWriter
 
@@ -169,10 +169,10 @@ def convert_kitti(
             {"image_format": (image_format, "the store holds images as {held!r}, not {asked!r} as asked now")},
         )
 
-        def check_reused(name: str, job: tuple[str, list[KittiEntry]]) -> None:
-            _check_reused_part(writer, name, job[1], label_set, config, image_format)
+        def check_reused(name: str, items: list[KittiEntry]) -> None:
+            _check_reused_part(writer, name, items, label_set, config, image_format)
 
-        todo = plan_todo(writer, [(name, (name, items)) for name, items in parts], report, check_reused)
+        todo = unpublished_parts(writer, parts, report, check_reused)
         if todo is None:
             return report  # a finished store: nothing to write, nothing to commit
         store = os.path.abspath(writer.root)  # tasks may run in other processes

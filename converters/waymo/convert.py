@@ -49,8 +49,8 @@ from occdata.pipeline.loop import (
     PartResult,
     check_committed,
     fill_part,
-    plan_parts,
     run_parts,
+    unpublished_parts,
 )
 from occdata.progress import progress_bar
 from occdata.store import PartBuilder, StoreWriter
@@ -448,12 +448,13 @@ def convert_waymo(
             config,
             {"options": (options.to_dict(), "the store was converted with {held}, not {asked} as asked now")},
         )
-        todo = plan_parts(
+        pending = unpublished_parts(
             writer, [(t.part, t) for t in tasks], report, lambda _name, t: _check_reused_part(writer, t, keys[t.split])
         )
-        if todo is None:
+        if pending is None:
             report.seconds = time.perf_counter() - t0
             return report  # a finished store: nothing to write, nothing to commit
+        todo = [t for _, t in pending]
         jobs = [(t, options, label_sets, os.fspath(store_root), skip_bad, keys[t.split]) for t in todo]
         total = sum(t.n_kept for t in todo) * len(options.cameras)  # one sample per camera and frame
         with progress_bar(total=total, unit="sample", desc="convert waymo", enabled=progress) as bar:

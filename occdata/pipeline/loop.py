@@ -2,7 +2,7 @@
 
 Every job that makes a store's content goes through the same steps:
 
-1. *plan*: the caller lists its parts; :func:`plan_parts` keeps those not published yet (a resumed run) and
+1. *plan*: the caller lists its parts; :func:`unpublished_parts` keeps those not published yet (a resumed run) and
    checks each one reused with the caller's ``check_reused``; a finished store has nothing to do;
 2. *make a part*, in a task of the runner (:func:`occdata.pipeline.tasks.run_tasks`: this process, worker
    processes or dask): :func:`fill_part` turns the part's frames into records one at a time and adds them to
@@ -35,9 +35,9 @@ __all__ = [
     "PartResult",
     "check_committed",
     "fill_part",
-    "plan_parts",
     "refuse_other_config",
     "run_parts",
+    "unpublished_parts",
 ]
 
 
@@ -237,29 +237,30 @@ def check_committed(
             raise OccDataError(f"{where}: {sentence.format(held=held, asked=asked)}; use --overwrite to replace it")
 
 
-def plan_parts(
+def unpublished_parts(
     writer: StoreWriter,
-    jobs: Sequence[tuple[str, Any]],
+    parts: Sequence[tuple[str, Any]],
     report: ConvertReport,
     check_reused: Callable[[str, Any], None] | None = None,
-) -> list[Any] | None:
-    """The jobs whose parts are not published yet; None when the store is finished (nothing to do).
+) -> list[tuple[str, Any]] | None:
+    """The ``(part name, job)`` pairs of ``parts`` not published yet, in plan order; None when the store is
+    finished (nothing to do).
 
     Parameters
     ----------
-    jobs : (part name, the caller's job) in plan order.
+    parts : (part name, the caller's job) in plan order.
     report : counts the parts reused.
-    check_reused : called for each published part with its job; raises if it does not hold what this run
-        would write into it.
+    check_reused : called with the name and job of each published part; raises if it does not hold what this
+        run would write into it.
     """
     todo = []
-    for name, job in jobs:
+    for name, job in parts:
         if writer.has_part(name):
             if check_reused is not None:
                 check_reused(name, job)
             report.parts_reused += 1
         else:
-            todo.append(job)
+            todo.append((name, job))
     if not todo and writer.is_committed():
         return None
     return todo
