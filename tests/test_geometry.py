@@ -306,3 +306,25 @@ def test_project_behind_camera_reports_negative_depth():
     """project() returns depth = z, so callers can drop z <= 0."""
     uv, depth = project(np.array([[1.0, 2.0, -4.0], [1.0, 2.0, 4.0]]), np.eye(3))
     assert depth.tolist() == [-4.0, 4.0] and uv[1].tolist() == [0.25, 0.5]
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_points_at_capture_is_the_formula_bit_for_bit(dtype):
+    """The compiled points_at_capture gives numpy's ``p - tu - t * cross(w, p - c - tu)`` bit for bit (a reader
+    and the converter must make the same labels), NaN rows for NaN times, ``p`` itself for ``t = 0``."""
+    from occdata.geometry.rolling_shutter import points_at_capture
+
+    rng = np.random.default_rng(7)
+    p = (rng.normal(size=(5000, 3)) * 30).astype(dtype)
+    t = (rng.normal(size=5000) * 0.03).astype(dtype)
+    t[1::7], t[2::7] = np.nan, 0.0
+    c, u, w = rng.normal(size=3), rng.normal(size=3) * 15, rng.normal(size=3) * 0.5
+    P, T = p.astype(np.float64), t.astype(np.float64).reshape(-1, 1)
+    tu = T * u[None]
+    expected = P - tu - T * np.cross(w[None, :], P - c[None] - tu)
+    got = points_at_capture(p, t, c, u, w)
+    assert got.dtype == np.float64 and np.array_equal(got, expected, equal_nan=True)
+    assert np.isnan(got[1::7]).all()
+    assert np.array_equal(got[2::7], P[2::7])  # t = 0: the point itself
+    with pytest.raises(ValueError, match="one time per point"):
+        points_at_capture(p, t[:-1], c, u, w)

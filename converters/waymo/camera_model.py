@@ -456,9 +456,13 @@ def _residual(model: CameraModel, p: np.ndarray, t_h: np.ndarray, jacobian: bool
 
 
 @numba.njit(cache=True, nogil=True)
-def _newton_kernel(p, R0, c0, vel, S, W, horizontal, k, offset, threshold, iterations, t_h, behind):  # pragma: no cover
+def _newton_kernel(
+    p, R0, c0, vel, S, W, horizontal, k, offset, threshold, iterations, max_final, t_h, behind, valid
+):  # pragma: no cover
     """The op's Newton solve (:func:`_residual`'s reduced form), point by point: what :func:`_solve` does with
-    arrays, in one pass without temporaries. Fills ``t_h`` and ``behind``; returns the residuals."""
+    arrays, in one pass without temporaries. Fills ``t_h``, ``behind`` (at a Newton step) and ``valid`` (not
+    behind, converged to ``max_final``, and in front of the camera at the solution: what :func:`capture_times`
+    needs, without a second pass in numpy); returns the residuals."""
     n = p.shape[0]
     residual = np.empty(n)
     a0 = -(R0[0, 0] * vel[0] + R0[1, 0] * vel[1] + R0[2, 0] * vel[2])  # -(R0^T v)
@@ -493,6 +497,13 @@ def _newton_kernel(p, R0, c0, vel, S, W, horizontal, k, offset, threshold, itera
             t = t - r / jac
         t_h[i] = t
         residual[i] = r
+        valid[i] = False
+        if not behind[i] and abs(r) <= max_final:
+            d0 = p[i, 0] - (c0[0] + t * vel[0])
+            d1 = p[i, 1] - (c0[1] + t * vel[1])
+            d2 = p[i, 2] - (c0[2] + t * vel[2])
+            q0 = d0 * R0[0, 0] + d1 * R0[1, 0] + d2 * R0[2, 0] + t * (d0 * S[0, 0] + d1 * S[0, 1] + d2 * S[0, 2])
+            valid[i] = q0 > 0.0
     return residual
 
 
@@ -522,12 +533,15 @@ def _solve(
     alive = np.ones(n, dtype=bool)
     behind_any = np.zeros(n, dtype=bool)
     if not exact:  # the op's solve, compiled (the same operations; the array version below for exact=True)
+        valid = np.empty(n, dtype=np.bool_)
         residual = _newton_kernel(
             np.ascontiguousarray(p), model.R0, model.c0, np.asarray(model.vel_cam, dtype=np.float64),
             np.ascontiguousarray(model.skew_omega_dcm), np.ascontiguousarray(_skew(model.omega_cam)),
             bool(model.horizontal), float(model.readout_time_factor), float(model.t_pose_offset),
-            float(threshold), int(iterations), t_h, behind_any,
+            float(threshold), int(iterations), _MAX_FINAL_RESIDUAL, t_h, behind_any, valid,
         )  # fmt: skip
+        if not project:  # capture_times: the kernel has decided validity; no camera-frame point is needed
+            return _Solution(np.where(valid, t_h, np.nan), q, out)
         alive &= ~behind_any
         iterations = 0
     for _ in range(iterations):

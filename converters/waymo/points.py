@@ -342,7 +342,7 @@ def _segment_meets_box(o0, o1, o2, p0, p1, p2, b, s):  # pragma: no cover - comp
 
 
 @numba.njit(cache=True, nogil=True)
-def _flags_kernel(xyz, laser, L, origins, cam_o, C, K, window, box, from_cam, dlo, dhi, out):  # pragma: no cover
+def _flags_kernel(xyz, laser, L, origins, cam_o, C, K, window, box, from_cam, dlo, dhi, camera_only, out):  # pragma: no cover
     n = xyz.shape[0]
     S = box.shape[0]
     fx, fy, cx, cy, skew = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
@@ -371,15 +371,16 @@ def _flags_kernel(xyz, laser, L, origins, cam_o, C, K, window, box, from_cam, dl
             else:
                 row = laser[k]
                 o0, o1, o2 = origins[row, 0], origins[row, 1], origins[row, 2]
-            hit = _segment_meets_box(o0, o1, o2, p0, p1, p2, box, s)
-            if hit:
+            if not camera_only and _segment_meets_box(o0, o1, o2, p0, p1, p2, box, s):
                 f |= np.uint32(1) << np.uint32(1 + 2 * s)
             if in_window and dlo[s] <= zc <= dhi[s]:
                 f |= np.uint32(1) << np.uint32(2 + 2 * s)
         out[k] = f
 
 
-def point_flags(points: np.ndarray, laser: np.ndarray, geometry: SelectionGeometry) -> np.ndarray:
+def point_flags(
+    points: np.ndarray, laser: np.ndarray, geometry: SelectionGeometry, camera_only: bool = False
+) -> np.ndarray:
     """Per point, which label sets it can change (bit flags).
 
     Parameters
@@ -387,6 +388,7 @@ def point_flags(points: np.ndarray, laser: np.ndarray, geometry: SelectionGeomet
     points : (N, >=3) float32, x, y, z in the vehicle frame (the stored values).
     laser : (N,) uint8, the row of ``geometry.lidar_origins`` of each point.
     geometry : the record's :class:`SelectionGeometry`.
+    camera_only : only the :data:`FINITE` and camera bits (no grid test: the costlier half).
 
     Returns
     -------
@@ -411,6 +413,7 @@ def point_flags(points: np.ndarray, laser: np.ndarray, geometry: SelectionGeomet
         g.ray_from_camera,
         g.depth_lo,
         g.depth_hi,
+        bool(camera_only),
         out,
     )
     return out

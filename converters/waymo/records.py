@@ -632,16 +632,14 @@ def frame_record(
 def _seen_points(xyzi: np.ndarray, cam: FrontCamera, motion: ShutterMotion) -> np.ndarray:
     """(N, 3) each point where the image shows it, sample frame (NaN rows: not seen), exactly as a reader makes
     them from the stored ``points``, ``capture_time`` and camera motion (:func:`occdata.relabel.image_points`)."""
-    out = np.full((len(xyzi), 3), np.nan)
-    idx = np.flatnonzero(np.isfinite(motion.capture_time))
-    out[idx] = points_at_capture(
-        transform_points(cam.lidar_to_frame, xyzi[idx, :3]),
-        motion.capture_time[idx].astype(np.float64),
+    # every row at once: a NaN capture time makes its row NaN, and the finite rows are the same floats
+    return points_at_capture(
+        transform_points(cam.lidar_to_frame, xyzi[:, :3]),
+        motion.capture_time,
         cam.cam_to_frame[:3, 3],
         motion.velocity,
         motion.angular_velocity,
     )
-    return out
 
 
 def _with_seen_camera_bits(
@@ -662,5 +660,5 @@ def _with_seen_camera_bits(
     moved = np.concatenate([vehicle_points(seen[moving], cam.lidar_to_frame), xyzi[moving, 3:]], axis=1)
     camera_bits = np.uint32(sum(camera_bit(s) for s in range(n_sets)))
     out = flags.copy()
-    out[moving] |= point_flags(moved, laser[moving], geometry) & camera_bits
+    out[moving] |= point_flags(moved, laser[moving], geometry, camera_only=True) & camera_bits
     return out

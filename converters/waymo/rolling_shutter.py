@@ -22,13 +22,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from occdata.geometry.boxes import wrap_angle
 from occdata.geometry.rigid import invert, transform_points
 from occdata.geometry.rolling_shutter import camera_motion_in_frame, points_at_capture
 
-from .camera_model import GLOBAL_SHUTTER, camera_model_inputs, capture_times, prepare_projection
+from .camera_model import GLOBAL_SHUTTER, CameraModel, camera_model_inputs, capture_times, prepare_projection
 from .frame import WAYMO_CAM_TO_OPENCV, FrontCamera
 from .model import WaymoFrame
 
@@ -39,6 +40,23 @@ would need a rolling-shutter shift of more than a quarter image (less than ~1.3 
 15 m/s) to reach the window."""
 
 
+@numba.njit(cache=True, nogil=True)
+def _candidate_kernel(p, T, K, width, height, grow, out):  # pragma: no cover - compiled
+    """``out[k]``: point k (vehicle frame; float32 or float64) is in front of the camera (depth > 0.1 m) and
+    its one-pose projection within the window grown by ``grow`` of the image's size on each side. One pass,
+    no (N, 3) temporaries: it runs on every point of a frame for each camera."""
+    cu, cv, hu, hv = (width - 1.0) / 2.0, (height - 1.0) / 2.0, width * (0.5 + grow), height * (0.5 + grow)
+    for k in range(p.shape[0]):
+        x, y, z = np.float64(p[k, 0]), np.float64(p[k, 1]), np.float64(p[k, 2])
+        zc = T[2, 0] * x + T[2, 1] * y + T[2, 2] * z + T[2, 3]
+        if not zc > 0.1:
+            out[k] = False
+            continue
+        u = K[0, 0] * (T[0, 0] * x + T[0, 1] * y + T[0, 2] * z + T[0, 3]) / zc + K[0, 2]
+        v = K[1, 1] * (T[1, 0] * x + T[1, 1] * y + T[1, 2] * z + T[1, 3]) / zc + K[1, 2]
+        out[k] = abs(u - cu) <= hu and abs(v - cv) <= hv
+
+
 @dataclass(frozen=True)
 class ShutterMotion:
     """What a record's rolling shutter needs: ``capture_time`` (N,) float32 (s after ``pose_timestamp``; NaN:
@@ -47,7 +65,7 @@ class ShutterMotion:
     capture_time: np.ndarray
     velocity: np.ndarray
     angular_velocity: np.ndarray
-    inputs: dict | None = None  # the camera model's inputs; None: a global shutter
+    model: CameraModel | None = None  # the camera model of the image; None: a global shutter
 
 
 def has_readout(frame: WaymoFrame, camera: int) -> bool:
@@ -88,31 +106,27 @@ def shutter_motion(
     :class:`ShutterMotion`; capture times are 0 for every candidate point when the camera is taken as global
     (``rolling`` False, or :func:`has_readout` False), and the motion zero.
     """
-    xyz = np.asarray(points_vehicle)[:, :3].astype(np.float64)
+    xyz = np.asarray(points_vehicle)[:, :3]
     n = len(xyz)
-    p_cv = transform_points(cam.vehicle_to_cam, xyz)
     H, W = image_size
-    grow = window_margin + CANDIDATE_MARGIN
-    z = p_cv[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = K[0, 0] * p_cv[:, 0] / z + K[0, 2]
-        v = K[1, 1] * p_cv[:, 1] / z + K[1, 2]
-    near = (np.abs(u - (W - 1) / 2) <= W * (0.5 + grow)) & (np.abs(v - (H - 1) / 2) <= H * (0.5 + grow))
-    candidate = (z > 0.1) & near
+    candidate = np.empty(n, dtype=np.bool_)
+    _candidate_kernel(
+        xyz, np.ascontiguousarray(cam.vehicle_to_cam, dtype=np.float64), np.asarray(K, dtype=np.float64),
+        float(W), float(H), float(window_margin + CANDIDATE_MARGIN), candidate,
+    )  # fmt: skip
     t = np.full(n, np.nan, dtype=np.float32)
     zero = np.zeros(3)
     if not (rolling and has_readout(frame, cam.name)):
         t[candidate] = 0.0
         return ShutterMotion(t, zero, zero.copy())
-    inputs = camera_model_inputs(frame.camera_calibrations[cam.name], frame.images[cam.name])
+    model = prepare_projection(**camera_model_inputs(frame.camera_calibrations[cam.name], frame.images[cam.name]))
     world = transform_points(np.asarray(frame.pose, dtype=np.float64), xyz[candidate])
-    t[candidate] = capture_times(world, **inputs).astype(np.float32)
-    model = prepare_projection(**inputs)
+    t[candidate] = capture_times(world, model).astype(np.float32)
     # the model's velocity is in the world frame, its angular velocity in the camera's axes (Waymo camera)
     waymo_cam_to_frame = cam.cam_to_frame @ WAYMO_CAM_TO_OPENCV
     R = waymo_cam_to_frame[:3, :3]
     velocity, angular = camera_motion_in_frame(R, model.R0.T @ model.vel_cam, model.omega_cam)
-    return ShutterMotion(t, velocity, angular, inputs)
+    return ShutterMotion(t, velocity, angular, model)
 
 
 def boxes_as_seen(boxes_vehicle: np.ndarray, frame: WaymoFrame, cam: FrontCamera, motion: ShutterMotion) -> np.ndarray:
@@ -124,10 +138,10 @@ def boxes_as_seen(boxes_vehicle: np.ndarray, frame: WaymoFrame, cam: FrontCamera
     camera captured its centre; this adds the camera's own motion between the reference pose and that time.
     """
     boxes = np.array(boxes_vehicle, dtype=np.float64).reshape(-1, 7)
-    if motion.inputs is None or not len(boxes):
+    if motion.model is None or not len(boxes):
         return boxes
     world = transform_points(np.asarray(frame.pose, dtype=np.float64), boxes[:, :3])
-    t = capture_times(world, **motion.inputs)
+    t = capture_times(world, motion.model)
     seen = np.isfinite(t)
     centres = transform_points(cam.lidar_to_frame, boxes[seen, :3])
     moved = points_at_capture(centres, t[seen], cam.cam_to_frame[:3, 3], motion.velocity, motion.angular_velocity)

@@ -16,6 +16,7 @@ commute with the augmentations as those made from ``p`` do.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 
@@ -45,13 +46,37 @@ def points_at_capture(
     (N, 3) float64, sample frame, metres: ``p - t u - t w x (p - c - t u)``, written so that ``t = 0`` or a
     camera at rest gives ``p`` bit for bit.
     """
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    t = np.asarray(capture_time, dtype=np.float64).reshape(-1, 1)
-    c = np.asarray(camera_centre, dtype=np.float64).reshape(1, 3)
-    u = np.asarray(velocity, dtype=np.float64).reshape(1, 3)
-    w = np.asarray(angular_velocity, dtype=np.float64).reshape(3)
-    tu = t * u
-    return p - tu - t * np.cross(w[None, :], p - c - tu)
+    p = np.asarray(points).reshape(-1, 3)
+    if p.dtype not in (np.float32, np.float64):
+        p = p.astype(np.float64)
+    t = np.asarray(capture_time).reshape(-1)
+    if len(t) != len(p):
+        raise ValueError(f"capture_time must have one time per point ({len(p)}), got {len(t)}")
+    out = np.empty((len(p), 3), dtype=np.float64)
+    _points_at_capture_kernel(
+        p,
+        t,
+        np.asarray(camera_centre, dtype=np.float64).reshape(3),
+        np.asarray(velocity, dtype=np.float64).reshape(3),
+        np.asarray(angular_velocity, dtype=np.float64).reshape(3),
+        out,
+    )
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _points_at_capture_kernel(p, t, c, u, w, out):  # pragma: no cover - compiled
+    # One pass instead of numpy's (N, 3) temporaries (it runs on every seen point of a sample, for each of five
+    # cameras); the operations and their order are numpy's ``p - tu - t * np.cross(w, p - c - tu)``, which
+    # the tests keep as the reference, bit for bit (no fused multiply-add without fastmath).
+    for k in range(p.shape[0]):
+        tk = np.float64(t[k])
+        p0, p1, p2 = np.float64(p[k, 0]), np.float64(p[k, 1]), np.float64(p[k, 2])
+        tu0, tu1, tu2 = tk * u[0], tk * u[1], tk * u[2]
+        b0, b1, b2 = p0 - c[0] - tu0, p1 - c[1] - tu1, p2 - c[2] - tu2
+        out[k, 0] = p0 - tu0 - tk * (w[1] * b2 - w[2] * b1)
+        out[k, 1] = p1 - tu1 - tk * (w[2] * b0 - w[0] * b2)
+        out[k, 2] = p2 - tu2 - tk * (w[0] * b1 - w[1] * b0)
 
 
 def camera_motion_in_frame(
