@@ -342,7 +342,9 @@ def _segment_meets_box(o0, o1, o2, p0, p1, p2, b, s):  # pragma: no cover - comp
 
 
 @numba.njit(cache=True, nogil=True)
-def _flags_kernel(xyz, laser, L, origins, cam_o, C, K, window, box, from_cam, dlo, dhi, camera_only, out):  # pragma: no cover
+def _flags_kernel(
+    xyz, laser, L, origins, cam_o, C, K, window, box, from_cam, dlo, dhi, camera_only, out
+):  # pragma: no cover
     n = xyz.shape[0]
     S = box.shape[0]
     fx, fy, cx, cy, skew = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
