@@ -7,6 +7,9 @@ differ), and each FRONT_LEFT sample has that camera's own K, sample frame, label
 
 from __future__ import annotations
 
+import contextlib
+import io
+
 import numpy as np
 import pytest
 
@@ -32,8 +35,14 @@ def stores(tmp_path_factory):
     ws.write_v1(tmp / "root" / "validation" / f"segment-{SEGMENT}_with_camera_labels.tfrecord", sims)
     both, front = tmp / "both", tmp / "front"
     args = ["convert", "waymo", str(tmp / "root"), "--points", "all", "--no-progress"]
-    assert main([*args[:3], str(both), *args[3:], "--cameras", "FRONT,FRONT_LEFT"]) == 0
-    assert main([*args[:3], str(front), *args[3:]]) == 0
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main([*args[:3], str(both), *args[3:], "--cameras", "FRONT,FRONT_LEFT"]) == 0
+        assert main([*args[:3], str(front), *args[3:]]) == 0
+    both_line, front_line = out.getvalue().splitlines()
+    # a store of several cameras counts samples (camera images), a FRONT-only store frames
+    assert "4 samples written" in both_line and "samples/s" in both_line, both_line
+    assert "2 frames written" in front_line, front_line
     return Store(both), Store(front), sims
 
 

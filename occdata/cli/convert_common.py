@@ -24,12 +24,14 @@ def add_common(p: argparse.ArgumentParser) -> None:
     add_label_options(p)
 
 
-def print_report(store: str, report, seconds: float) -> None:
-    """One line of what a conversion did, then the skipped frames counted by reason (:func:`summarize_skipped`)."""
+def print_report(store: str, report, seconds: float, unit: str = "frames") -> None:
+    """One line of what a conversion did, then the skipped frames counted by reason (:func:`summarize_skipped`).
+
+    ``unit``: what a store row is ("frames"; "samples" for a store of several cameras' images of a frame)."""
     rate = report.frames_written / seconds if seconds > 0 else 0.0
     print(
-        f"{store}: {report.frames_written} frames written in {report.parts_written} parts "
-        f"({rate:.1f} frames/s), {report.parts_reused} parts already done, {len(report.skipped)} skipped"
+        f"{store}: {report.frames_written} {unit} written in {report.parts_written} parts "
+        f"({rate:.1f} {unit}/s), {report.parts_reused} parts already done, {len(report.skipped)} skipped"
     )
     summary = summarize_skipped(report.skipped)
     if summary:

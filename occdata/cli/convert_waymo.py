@@ -225,5 +225,6 @@ def run_waymo(args: argparse.Namespace) -> int:
         skip_bad=args.skip_bad,
         progress=not args.no_progress,
     )
-    print_report(args.store, report, time.perf_counter() - t0)
+    unit = "frames" if args.cameras == ("FRONT",) else "samples"  # a sample per camera image
+    print_report(args.store, report, time.perf_counter() - t0, unit)
     return 0
