@@ -421,7 +421,8 @@ def record_labels(
 
     def subset(a: np.ndarray, bit: int) -> np.ndarray:
         sel = (flags & np.uint32(bit)) != 0
-        return a if sel.all() else a[sel]  # "grid" stores nearly only grid points: no 8 MB copy then
+        # "grid" stores nearly only grid points: no 8 MB copy then; np.compress: ~7x a[sel] on (N, 3) rows
+        return a if sel.all() else np.compress(sel, a, axis=0)
 
     origins = ray_origins(config, subset(point_origins, grid_bit(s)), cam.cam_to_frame)
     seen = points_frame if image_points is None else image_points
@@ -553,11 +554,12 @@ def frame_record(
     selection = "grid" if options.points == "camera" else options.points
     sel = select_points(xyzi, laser, flags, selection, geometry)
     kept = selection_mask(flags, selection, len(label_sets))
-    capture, image_points = motion.capture_time[kept], seen[kept]
+    capture, image_points = motion.capture_time[kept], np.compress(kept, seen, axis=0)
     points, laser, points_frame = sel.points, sel.laser, sel.points_frame
     if options.points == "camera":
         window = selection_mask(sel.flags, "camera", len(label_sets))
-        points, laser, points_frame, capture = points[window], laser[window], points_frame[window], capture[window]
+        points, points_frame = np.compress(window, points, axis=0), np.compress(window, points_frame, axis=0)
+        laser, capture = laser[window], capture[window]
     if options.intensity_bits:
         round_mantissa(points[:, 3], options.intensity_bits)
 
@@ -657,7 +659,7 @@ def _with_seen_camera_bits(
     moving = np.flatnonzero(np.isfinite(motion.capture_time) & (motion.capture_time != 0))
     if not len(moving):
         return flags
-    moved = np.concatenate([vehicle_points(seen[moving], cam.lidar_to_frame), xyzi[moving, 3:]], axis=1)
+    moved = np.concatenate([vehicle_points(seen.take(moving, axis=0), cam.lidar_to_frame), xyzi[moving, 3:]], axis=1)
     camera_bits = np.uint32(sum(camera_bit(s) for s in range(n_sets)))
     out = flags.copy()
     out[moving] |= point_flags(moved, laser[moving], geometry, camera_only=True) & camera_bits

@@ -120,7 +120,7 @@ def shutter_motion(
         t[candidate] = 0.0
         return ShutterMotion(t, zero, zero.copy())
     model = prepare_projection(**camera_model_inputs(frame.camera_calibrations[cam.name], frame.images[cam.name]))
-    world = transform_points(np.asarray(frame.pose, dtype=np.float64), xyz[candidate])
+    world = transform_points(np.asarray(frame.pose, dtype=np.float64), np.compress(candidate, xyz, axis=0))
     t[candidate] = capture_times(world, model).astype(np.float32)
     # the model's velocity is in the world frame, its angular velocity in the camera's axes (Waymo camera)
     waymo_cam_to_frame = cam.cam_to_frame @ WAYMO_CAM_TO_OPENCV
