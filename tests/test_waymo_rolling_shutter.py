@@ -16,6 +16,7 @@ import pytest
 
 from occdata.cli.main import main
 from occdata.converters.waymo import camera_model as cm
+from occdata.converters.waymo.rolling_shutter import CAPTURE_TIME_QUANTUM
 from occdata.converters.waymo.v1 import read_v1_frames
 from occdata.dataset import OccDataset
 from occdata.geometry import transform_points
@@ -99,6 +100,15 @@ def test_stored_labels_are_those_of_the_official_projections(stores):
         official = _official_depth_index(store, i, frame)
         assert (stored >= 0).sum() > 500
         assert np.array_equal(stored, official), f"frame {i}: {(stored != official).sum()} cells differ"
+        # the stored times are the solved ones rounded to the quantum (the labels above are made from them)
+        t = store.read(i, "capture_time").astype(np.float64)
+        seen = np.isfinite(t)
+        assert seen.sum() > 500 and np.array_equal(
+            t[seen] / CAPTURE_TIME_QUANTUM, np.round(t[seen] / CAPTURE_TIME_QUANTUM)
+        )
+        world = transform_points(np.asarray(frame.pose), store.read(i, "points")[seen, :3].astype(np.float64))
+        solved = cm.capture_times(world, **cm.camera_model_inputs(frame.camera_calibrations[1], frame.images[1]))
+        assert np.abs(t[seen] - solved).max() <= CAPTURE_TIME_QUANTUM / 2
 
 
 def test_labels_differ_from_the_global_shutter_near_the_sides(stores):

@@ -236,7 +236,8 @@ with the previous grids (the figures: benchmarks/README.md; schemas/README.md, "
 
 
 CAPTURE_TIME_CODEC = (BytesCodec(), BloscCodec(cname="zstd", clevel=5, shuffle="shuffle"))
-"""``capture_time``: float32 seconds, smooth along the scan and NaN runs outside the camera: byte-shuffled
+"""``capture_time``: float32 seconds in multiples of 2^-22 s, smooth along the scan and NaN runs outside the
+camera: byte-shuffled
 zstd-5."""
 
 

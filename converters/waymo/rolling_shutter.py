@@ -7,8 +7,8 @@ physical points (the LiDAR's own time, for the voxel grid):
 
 * ``capture_time`` (N,) float32: for each stored point seen by the camera, its capture time in seconds after
   the image's ``pose_timestamp`` (the reference pose: the sample's ``K`` and ``cam_to_frame`` are the
-  camera's there), solved as the official camera model does (:mod:`.camera_model`); NaN for points the
-  camera does not see;
+  camera's there), solved as the official camera model does (:mod:`.camera_model`) and rounded to
+  :data:`CAPTURE_TIME_QUANTUM`; NaN for points the camera does not see;
 * ``camera_velocity``, ``camera_angular_velocity`` (frames table, sample frame): the camera's motion, so
   that :func:`occdata.geometry.rolling_shutter.points_at_capture` places each point where the image shows it
   (what the depth-index map and the frustum are made from, at conversion, by ``occdata labels`` and after
@@ -38,6 +38,14 @@ CANDIDATE_MARGIN = 0.25
 camera window grown by this fraction of the image's width and height on each side: a point further out
 would need a rolling-shutter shift of more than a quarter image (less than ~1.3 m from the camera at
 15 m/s) to reach the window."""
+
+
+CAPTURE_TIME_QUANTUM = 2.0**-22
+"""Seconds (0.24 us) to which stored capture times are rounded, before the labels are made from them (so a
+reader makes the same labels from the stored values). The official op's own Newton solve stops at 1e-5 s;
+0.12 us at most moves a point 2 um at 15 m/s: no depth-index cell of a real-size frame's five cameras changes
+(~50,000 labelled), while the float32 bits below the quantum, noise to a compressor, cost ~1 byte a point
+(benchmarks/README.md, rolling_shutter.py)."""
 
 
 @numba.njit(cache=True, nogil=True)
@@ -121,7 +129,8 @@ def shutter_motion(
         return ShutterMotion(t, zero, zero.copy())
     model = prepare_projection(**camera_model_inputs(frame.camera_calibrations[cam.name], frame.images[cam.name]))
     world = transform_points(np.asarray(frame.pose, dtype=np.float64), np.compress(candidate, xyz, axis=0))
-    t[candidate] = capture_times(world, model).astype(np.float32)
+    q = CAPTURE_TIME_QUANTUM
+    t[candidate] = (np.round(capture_times(world, model) / q) * q).astype(np.float32)  # exact in float32
     # the model's velocity is in the world frame, its angular velocity in the camera's axes (Waymo camera)
     waymo_cam_to_frame = cam.cam_to_frame @ WAYMO_CAM_TO_OPENCV
     R = waymo_cam_to_frame[:3, :3]

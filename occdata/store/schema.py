@@ -262,8 +262,8 @@ SCHEMA: dict = {
             "dtype": "float32",
             "rank": 1,
             "unit": "s",
-            "doc": "(N,) when the rolling-shutter camera captured each point, after the image's reference time; "
-            "NaN: not seen (occdata.geometry.rolling_shutter)",
+            "doc": "(N,) when the rolling-shutter camera captured each point, after the image's reference time, "
+            "in multiples of 2^-22 s; NaN: not seen (occdata.geometry.rolling_shutter)",
         },
         "labels/*/depth_index": {
             "kind": "fixed",
