@@ -36,25 +36,13 @@ FRAMES = 53_000 + 40_000
 SIDE_PIXELS = (1920 * 886) / (1920 * 1280)
 
 
-def with_readout(frame_proto, frame_pose: np.ndarray):
-    """Every image of the Frame proto moving at 15 m/s along the vehicle's x with the real FRONT camera's
-    readout timing (exposure 2.6 ms, trigger to readout done 46.5 ms): the rolling shutter is modelled."""
-    R = frame_pose[:3, :3]
-    for im in frame_proto.images:
-        im.velocity.v_x, im.velocity.v_y, im.velocity.v_z = (float(x) for x in R[:, 0] * 15.0)
-        im.shutter = 0.0026
-        im.camera_trigger_time = im.pose_timestamp - 0.0245
-        im.camera_readout_done_time = im.pose_timestamp + 0.022
-    return frame_proto
-
-
 def simulated():
     sim = ws.simulate_frame(top_width=2650, side_shape=(200, 600), **ws.PRESETS["realistic"].frame_kwargs())
     real_jpeg = next(iter(read_v1_frames(REAL_V1))).images[1].jpeg if REAL_V1.is_file() else None
     for im in sim.frame.images:
         if real_jpeg is not None:
             im.image = real_jpeg
-    data = with_readout(sim.frame, sim.frame_pose).SerializeToString()
+    data = ws.with_readout(sim, 15.0).frame.SerializeToString()  # 15 m/s, every camera a rolling shutter
     t = time.perf_counter()
     frame = frame_from_proto(parse_frame(data, Source("bench", 0)), Source("bench", 0), camera_projections=False)
     return frame, time.perf_counter() - t
@@ -101,8 +89,8 @@ def five_camera_frame(frame_proto, real_jpeg: bytes):
 
 def end_to_end(frames: int) -> None:
     """Convert one validation segment of ``frames`` copies of the five-camera frame (moving, every camera a
-    rolling shutter: :func:`with_readout`) with --cameras FRONT and --cameras all (one worker, the same run,
-    alternating twice): seconds of CPU a frame and the ratio."""
+    rolling shutter: ``occdata.synth.waymo.with_readout``) with --cameras FRONT and --cameras all (one worker,
+    the same run, alternating twice): seconds of CPU a frame and the ratio."""
     import tempfile
 
     from occdata.converters.waymo.convert import convert_waymo
@@ -112,7 +100,7 @@ def end_to_end(frames: int) -> None:
     real_jpeg = next(iter(read_v1_frames(REAL_V1))).images[1].jpeg
     for im in sim.frame.images:
         im.image = real_jpeg
-    proto = with_readout(five_camera_frame(sim.frame, real_jpeg), sim.frame_pose)
+    proto = five_camera_frame(ws.with_readout(sim, 15.0).frame, real_jpeg)  # the cameras added share the timing
     tmp = Path(tempfile.mkdtemp(prefix="occdata-bench-cameras-"))
     seg = "5000000000000000001_000_000_020_000"
     copies = []

@@ -31,14 +31,7 @@ from occdata.synth import waymo as ws
 
 def moving_frame():
     sim = ws.simulate_frame(top_width=2650, side_shape=(200, 600), **ws.PRESETS["realistic"].frame_kwargs())
-    R = sim.frame_pose[:3, :3]
-    for im in sim.frame.images:
-        im.velocity.v_x, im.velocity.v_y, im.velocity.v_z = (float(x) for x in R[:, 0] * 15.0)
-        im.velocity.w_z = 0.3
-        im.shutter = 0.0026
-        im.camera_trigger_time = im.pose_timestamp - 0.0245
-        im.camera_readout_done_time = im.pose_timestamp + 0.022
-    data = sim.frame.SerializeToString()
+    data = ws.with_readout(sim, 15.0, 0.3).frame.SerializeToString()
     return frame_from_proto(parse_frame(data, Source("bench", 0)), Source("bench", 0), camera_projections=False)
 
 

@@ -16,6 +16,8 @@ import pytest
 
 from occdata.cli.main import main
 from occdata.converters.waymo import camera_model as cm
+from occdata.converters.waymo import frame as F
+from occdata.converters.waymo.range_image import point_camera_projection
 from occdata.converters.waymo.rolling_shutter import CAPTURE_TIME_QUANTUM
 from occdata.converters.waymo.v1 import read_v1_frames
 from occdata.dataset import OccDataset
@@ -29,25 +31,11 @@ from occdata.transforms import RandomFlip
 SEGMENT = "9000000000000000001_000_000_020_000"
 T0 = 1_553_735_853_462_203
 SPEED, YAW_RATE = 15.0, 0.3
-TRIGGER_BEFORE, READOUT_DONE_AFTER, SHUTTER = 0.0245, 0.022, 0.0026  # s around pose_timestamp: 46.5 ms
-
-
-def _moving(sim: ws.SimFrame, speed: float, yaw_rate: float) -> ws.SimFrame:
-    """The sim frame's images with rolling-shutter timing and the vehicle's velocity (world) and yaw rate."""
-    R = sim.frame_pose[:3, :3]
-    for im in sim.frame.images:
-        v = R[:, 0] * speed  # forward, in the world frame
-        im.velocity.v_x, im.velocity.v_y, im.velocity.v_z = (float(x) for x in v)
-        im.velocity.w_x, im.velocity.w_y, im.velocity.w_z = 0.0, 0.0, float(yaw_rate)  # vehicle frame
-        im.shutter = SHUTTER
-        im.camera_trigger_time = im.pose_timestamp - TRIGGER_BEFORE
-        im.camera_readout_done_time = im.pose_timestamp + READOUT_DONE_AFTER
-    return sim
 
 
 def _root(tmp, speed: float, yaw_rate: float):
     sims = [
-        _moving(
+        ws.with_readout(
             ws.simulate_frame(top_width=600, side_shape=(12, 40), segment=SEGMENT, timestamp_micros=T0 + 100_000 * k),
             speed,
             yaw_rate,
@@ -181,3 +169,24 @@ def test_box_centres_project_where_the_official_model_sees_them(stores):
             np.testing.assert_allclose(stored, official, atol=1e-3)
             checked += int(ok.sum())
         assert checked >= 2
+
+
+def test_the_simulated_camera_projections_are_the_rolling_shutter_model(stores):
+    """The simulator's camera-projection channels (``ws.with_readout``) are the official model's pixels, as the
+    dataset's are: the rolling-shutter projection of each LiDAR point lands in its stored pixel, while the
+    one-pose projection misses it by several pixels at the image's sides."""
+    root = stores[("moving", "root")]
+    frame = next(iter(read_v1_frames(next((root / "validation").glob("*.tfrecord")))))
+    pc = F.lidar_points(frame)
+    stored = point_camera_projection(pc.camera_projection, 1)  # the pixel's index = its floor coordinate
+    seen = np.isfinite(stored[:, 0])
+    assert seen.sum() > 1000
+    inputs = cm.camera_model_inputs(frame.camera_calibrations[1], frame.images[1])
+    world = transform_points(np.asarray(frame.pose), pc.xyz[seen].astype(np.float64))
+    rolling = cm.world_to_image(world, **inputs)
+    assert np.all(rolling[:, 2] > 0) and np.array_equal(np.floor(rolling[:, :2]), stored[seen])
+    one_pose = cm.world_to_image(world, **{**inputs, "rolling_shutter_direction": cm.GLOBAL_SHUTTER})
+    side = np.abs(stored[seen, 0] - inputs["width"] / 2) > 0.4 * inputs["width"]
+    near = np.linalg.norm(pc.xyz[seen], axis=1) < 25.0
+    miss = np.abs(one_pose[:, 0] - rolling[:, 0])
+    assert (side & near).sum() > 50 and np.median(miss[side & near]) > 3.0

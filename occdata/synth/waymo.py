@@ -363,16 +363,19 @@ def project_to_camera(points: np.ndarray, intrinsic, extrinsic: np.ndarray, size
 
 
 def _camera_projection(points: np.ndarray, cameras) -> np.ndarray:
-    """(H, W, 3) points -> (H, W, 6) int32 camera projection channels (first two cameras that see a point)."""
+    """(H, W, 3) points -> (H, W, 6) int32 camera projection channels (first two cameras that see a point).
+
+    ``cameras``: name -> (intrinsic, extrinsic) of a one-pose camera, or name -> a function of (N, 3) vehicle
+    points giving their (N, 2) RAW-image coordinates (NaN where the camera does not see them)."""
     H, W = points.shape[:2]
     flat = points.reshape(-1, 3)
     cp = np.zeros((H * W, 6), np.int32)
     filled = np.zeros(H * W, np.int32)
     valid = np.isfinite(flat[:, 0])
     for name in sorted(cameras):
-        intr, ext = cameras[name]
+        camera = cameras[name]
         uv = np.full((H * W, 2), np.nan)
-        uv[valid] = project_to_camera(flat[valid], intr, ext)
+        uv[valid] = camera(flat[valid]) if callable(camera) else project_to_camera(flat[valid], *camera)
         seen = np.isfinite(uv[:, 0]) & (filled < 2)
         for slot in (0, 1):
             sel = seen & (filled == slot)
@@ -540,7 +543,7 @@ def simulate_frame(
         Seconds from the frame timestamp to the cameras' exposure (0.0, default: at the frame timestamp). With
         ``motion``, the vehicle has moved by then (the pixel poses' motion model at that time): the images'
         ``pose`` and ``pose_timestamp`` say so, and the camera projections are those of the cameras at the
-        exposure (a global shutter: no rolling-shutter readout is simulated).
+        exposure (a global shutter; :func:`with_readout` makes them rolling shutters of a moving vehicle).
 
     At the defaults the output is that of the version without these knobs, bit for bit. ``PRESETS[name]
     .frame_kwargs()`` gives the scene and these keywords of a named setting.
@@ -637,6 +640,53 @@ def simulate_frame(
             _set_box(lab.camera_synced_box, np.add(b.center, b.synced_offset), b.size, b.heading)
             lab.most_visible_camera_name = "FRONT"
     return SimFrame(f, lasers, scene, frame_pose, cameras, jpeg)
+
+
+def with_readout(
+    sim: SimFrame,
+    speed: float,
+    yaw_rate: float = 0.0,
+    shutter: float = 0.0026,
+    trigger_before: float = 0.0245,
+    readout_done_after: float = 0.022,
+) -> SimFrame:
+    """The frame's cameras as rolling shutters of a vehicle moving at ``speed`` m/s along its heading, turning
+    at ``yaw_rate`` rad/s (the images' velocity: world frame, and vehicle frame for the angular part, as Waymo
+    stores them), with the real FRONT camera's timing (s around each image's ``pose_timestamp``: trigger
+    24.5 ms before, readout done 22 ms after, exposure 2.6 ms). Every LiDAR's camera-projection channels are
+    made again with the official rolling-shutter model (``converters/waymo/camera_model.py``, the op's
+    ``world_to_image``), as the dataset's own were. Modifies ``sim`` (its proto and its lasers) and returns it.
+    """
+    from occdata.converters.waymo import camera_model as cm  # the synthesiser's only use of the converter's model
+
+    calibs = {c.name: c for c in sim.frame.context.camera_calibrations}
+    projectors = {}
+    for im in sim.frame.images:
+        v = sim.frame_pose[:3, 0] * float(speed)  # forward, in the world frame
+        im.velocity.v_x, im.velocity.v_y, im.velocity.v_z = (float(x) for x in v)
+        im.velocity.w_x, im.velocity.w_y, im.velocity.w_z = 0.0, 0.0, float(yaw_rate)
+        im.shutter = float(shutter)
+        im.camera_trigger_time = im.pose_timestamp - float(trigger_before)
+        im.camera_readout_done_time = im.pose_timestamp + float(readout_done_after)
+        c = calibs[im.name]
+        model = cm.prepare_projection(
+            np.asarray(c.intrinsic), np.asarray(c.extrinsic.transform).reshape(4, 4), c.width, c.height,
+            c.rolling_shutter_direction, np.asarray(im.pose.transform).reshape(4, 4),
+            np.array([im.velocity.v_x, im.velocity.v_y, im.velocity.v_z, 0.0, 0.0, float(yaw_rate)]),
+            im.pose_timestamp, im.shutter, im.camera_trigger_time, im.camera_readout_done_time,
+        )  # fmt: skip
+
+        def project(points: np.ndarray, model=model) -> np.ndarray:
+            uvok = cm.world_to_image(points @ sim.frame_pose[:3, :3].T + sim.frame_pose[:3, 3], model)
+            return np.where(uvok[:, 2:] > 0, uvok[:, :2], np.nan)
+
+        projectors[im.name] = project
+    for laser in sim.frame.lasers:
+        truth = sim.lasers[laser.name]
+        truth.camera_projections = [_camera_projection(pts, projectors) for pts in truth.points]
+        for k, ri_msg in enumerate((laser.ri_return1, laser.ri_return2)):
+            ri_msg.camera_projection_compressed = _compressed_matrix(truth.camera_projections[k])
+    return sim
 
 
 def _compressed_matrix(a: np.ndarray) -> bytes:
