@@ -131,12 +131,19 @@ class PartBuilder:
         where: str,
         attrs: dict,
         durable: bool,
+        *,
+        dataset: str = "",
+        label_set_keys: Mapping[str, str] | None = None,
+        label_set_name: str = "",
+        config: LabelConfig | None = None,
+        frame_start: int = 0,
     ):
+        # the keywords are one kind's: a frames part's dataset and label-set keys, a label set's name,
+        # configuration and first frame (given by the constructor of that kind, :meth:`frames` / :meth:`label_set`)
         self.kind, self.folder, self.root, self.part_name = kind, folder, store_root, part_name
         self.where, self.durable = where, durable
-        self.dataset, self.label_set_name, self.config = "", "", None
-        self.label_set_keys: dict[str, str] = {}
-        self.frame_start = 0
+        self.dataset, self.label_set_keys = dataset, dict(label_set_keys or {})
+        self.label_set_name, self.config, self.frame_start = label_set_name, config, int(frame_start)
         self.frame_rows: list[Mapping] = []
         self.calib_rows: list[dict] = []
         self.object_tables: list[pa.Table] = []
@@ -190,10 +197,12 @@ class PartBuilder:
             )
         folder = root / staging_name(SCRATCH_PREFIX[len(STAGING_PREFIX) :] + part_name)
         attrs = {"part": part_name, "schema_version": mf.SCHEMA_VERSION}
-        b = cls(FRAMES, folder, root, part_name, SpecTable(specs), f"part {part_name!r}", attrs, durable)
-        b.dataset = dataset
-        b.label_set_keys = {name: config.key for name, config in (label_sets or {}).items()}
-        return b
+        keys = {name: config.key for name, config in (label_sets or {}).items()}
+        where = f"part {part_name!r}"
+        return cls(
+            FRAMES, folder, root, part_name, SpecTable(specs), where, attrs, durable,
+            dataset=dataset, label_set_keys=keys,
+        )  # fmt: skip
 
     @classmethod
     def label_set(
@@ -229,9 +238,10 @@ class PartBuilder:
         def lookup(array: str, at: str) -> ArraySpec:
             return table(prefix + array, at)
 
-        b = cls(LABEL_SET, folder, root, part_name, lookup, where, attrs, durable)
-        b.label_set_name, b.config, b.frame_start = name, config, int(frame_start)
-        return b
+        return cls(
+            LABEL_SET, folder, root, part_name, lookup, where, attrs, durable,
+            label_set_name=name, config=config, frame_start=frame_start,
+        )  # fmt: skip
 
     # ------------------------------------------------------------------ frames
 
