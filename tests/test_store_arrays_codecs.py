@@ -109,8 +109,9 @@ def test_the_stores_json_of_the_codecs_is_unchanged():
         "quantum": 0.00390625, "quantized_columns": 3,
     }  # fmt: skip
     assert waymo["labels/*/voxel_occupancy"] == {
-        "cname": "zstd", "clevel": 5, "shuffle": "bitshuffle", "blocksize": 1048576, "order": [0, 3, 1, 2],
+        "cname": "zstd", "clevel": 1, "shuffle": "bitshuffle", "blocksize": 1048576, "order": [0, 3, 1, 2],
     }  # fmt: skip
+    assert waymo["capture_time"] == {"cname": "zstd", "clevel": 2, "shuffle": "shuffle"}
     for spec in SPECS:
         assert ArraySpec.from_dict(spec.name, json.loads(json.dumps(spec.to_dict()))) == spec
     # the store's JSON of a chain gives the same zarr codecs back

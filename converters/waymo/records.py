@@ -223,22 +223,21 @@ coordinates up to 2^24 quanta (1024 m at 2^-14 m, 65 km at 2^-8 m) and refuses o
 VOXELS_CODEC = (
     TransposeCodec(order=(0, 3, 1, 2)),
     BytesCodec(),
-    BloscCodec(cname="zstd", clevel=5, shuffle="bitshuffle", blocksize=1 << 20),
+    BloscCodec(cname="zstd", clevel=1, shuffle="bitshuffle", blocksize=1 << 20),
 )
-"""The voxel grid stored as (Z, X, Y) (zarr's ``transpose`` codec), bit-shuffled, zstd-5 in 1 MiB blocks: on
+"""The voxel grid stored as (Z, X, Y) (zarr's ``transpose`` codec), bit-shuffled, zstd-1 in 1 MiB blocks: on
 realistic simulated frames (benchmarks/convert_waymo.py) smaller than (X, Y, Z) without shuffle at zstd-3 (the
 previous setting). With the bit shuffle the three values (-1, 0, 1 as int8) become bit planes of "known" and
 "occupied", and along Z (25 voxels) a column's planes are runs.
 The price is at reading: transposing back is a strided copy, so a grid reads slower and OccDataset on a Waymo
-store serves fewer samples/s (benchmarks/loader_waymo.py). Chosen for the store's goal of 150 KiB a frame
-beside the image, which continuous intensities (their mantissas are noise to a compressor) would take over
-with the previous grids (the figures: benchmarks/README.md; schemas/README.md, "Waymo: bytes per frame")."""
+store serves fewer samples/s (benchmarks/loader_waymo.py). zstd-1, not 5: a five-camera conversion encodes
+five grids a frame, and zstd-5 took 24 ms a grid against 10 for 8 % more bytes (~2.5 KiB, under 1 % of a
+sample; benchmarks/README.md, cameras.py)."""
 
 
-CAPTURE_TIME_CODEC = (BytesCodec(), BloscCodec(cname="zstd", clevel=5, shuffle="shuffle"))
+CAPTURE_TIME_CODEC = (BytesCodec(), BloscCodec(cname="zstd", clevel=2, shuffle="shuffle"))
 """``capture_time``: float32 seconds in multiples of 2^-22 s, smooth along the scan and NaN runs outside the
-camera: byte-shuffled
-zstd-5."""
+camera: byte-shuffled zstd-2 (zstd-5 is 9 % smaller and takes 6 ms a sample against 1)."""
 
 
 def points_codec(point_quantum: float) -> tuple:
