@@ -387,7 +387,8 @@ def point_flags(
 
     Parameters
     ----------
-    points : (N, >=3) float32, x, y, z in the vehicle frame (the stored values).
+    points : (N, >=3) float32, x, y, z in the vehicle frame (the stored values); float64 is taken as it is
+        (points already in the sample frame, with a ``geometry`` whose ``lidar_to_frame`` is the identity).
     laser : (N,) uint8, the row of ``geometry.lidar_origins`` of each point.
     geometry : the record's :class:`SelectionGeometry`.
     camera_only : only the :data:`FINITE` and camera bits (no grid test: the costlier half).
@@ -403,7 +404,8 @@ def point_flags(
     out = np.empty(len(points), dtype=np.uint32)
     g = geometry
     _flags_kernel(
-        np.ascontiguousarray(points, dtype=np.float32),  # (N, 4) as is: no copy of [:, :3]
+        # (N, 4) as is: no copy of [:, :3]
+        np.ascontiguousarray(points, dtype=np.float64 if points.dtype == np.float64 else np.float32),
         np.ascontiguousarray(laser),
         np.ascontiguousarray(g.lidar_to_frame),
         g.lidar_origins,

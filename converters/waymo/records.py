@@ -65,7 +65,7 @@ from .points import (
     select_points,
     selection_mask,
 )
-from .rolling_shutter import ShutterMotion, boxes_as_seen, shutter_motion, vehicle_points
+from .rolling_shutter import ShutterMotion, boxes_as_seen, shutter_motion
 from .schema import LASER_NAME_OF
 
 __all__ = [
@@ -550,7 +550,7 @@ def frame_record(
     # the image shows them, made once here for the flags and the labels. "camera" stores only the camera
     # window's points but makes the labels from every point that can change them, as "grid" does.
     seen = _seen_points(xyzi, cam, motion)
-    flags = _with_seen_camera_bits(flags, xyzi, laser, seen, motion, cam, geometry, len(label_sets))
+    flags = _with_seen_camera_bits(flags, laser, seen, motion, geometry, len(label_sets))
     selection = "grid" if options.points == "camera" else options.points
     sel = select_points(xyzi, laser, flags, selection, geometry)
     kept = selection_mask(flags, selection, len(label_sets))
@@ -646,11 +646,9 @@ def _seen_points(xyzi: np.ndarray, cam: FrontCamera, motion: ShutterMotion) -> n
 
 def _with_seen_camera_bits(
     flags: np.ndarray,
-    xyzi: np.ndarray,
     laser: np.ndarray,
     seen: np.ndarray,
     motion: ShutterMotion,
-    cam: FrontCamera,
     geometry: SelectionGeometry,
     n_sets: int,
 ) -> np.ndarray:
@@ -659,8 +657,9 @@ def _with_seen_camera_bits(
     moving = np.flatnonzero(np.isfinite(motion.capture_time) & (motion.capture_time != 0))
     if not len(moving):
         return flags
-    moved = np.concatenate([vehicle_points(seen.take(moving, axis=0), cam.lidar_to_frame), xyzi[moving, 3:]], axis=1)
+    # the seen points are in the sample frame already: tested there (the identity for lidar_to_frame)
+    in_frame = dataclasses.replace(geometry, lidar_to_frame=np.eye(4))
     camera_bits = np.uint32(sum(camera_bit(s) for s in range(n_sets)))
     out = flags.copy()
-    out[moving] |= point_flags(moved, laser[moving], geometry, camera_only=True) & camera_bits
+    out[moving] |= point_flags(seen.take(moving, axis=0), laser[moving], in_frame, camera_only=True) & camera_bits
     return out

@@ -158,8 +158,3 @@ def boxes_as_seen(boxes_vehicle: np.ndarray, frame: WaymoFrame, cam: FrontCamera
     yaw_rate = (cam.lidar_to_frame[:3, :3].T @ motion.angular_velocity)[2]  # about the vehicle's up axis
     boxes[seen, 6] = wrap_angle(boxes[seen, 6] - t[seen] * yaw_rate)
     return boxes
-
-
-def vehicle_points(points_frame: np.ndarray, lidar_to_frame: np.ndarray) -> np.ndarray:
-    """Sample-frame points back in the vehicle frame, float32 (what :func:`.points.point_flags` reads)."""
-    return transform_points(invert(lidar_to_frame), points_frame).astype(np.float32)

@@ -105,7 +105,9 @@ def _crossings_before(table, base, o, d, st, i, n, t1, lo, inv_vs):  # pragma: n
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _walk(flat, table, f, t, t1, tnx, tny, tnz, ox, oy, oz, dx, dy, dz, bx, by, bz, lx, ly, lz, dfx, dfy, dfz):  # noqa: PLR0913  # pragma: no cover - compiled
+def _walk(
+    flat, table, f, t, t1, tnx, tny, tnz, ox, oy, oz, dx, dy, dz, bx, by, bz, lx, ly, lz, dfx, dfy, dfz
+):  # pragma: no cover - compiled
     """The traversal of one segment whose crossing counts are known; number of voxels marked free.
 
     Same voxels, same choices and the same crossing parameters as the plain loop of :func:`_walk_exact`; the
@@ -190,55 +192,6 @@ def _walk_batch(flat, table, fp, ip, cnt):  # pragma: no cover - compiled
     return steps
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _walk_exact(flat, planes_x, planes_y, planes_z, f, t, t1, ix, iy, iz, stx, sty, stz, tnx, tny, tnz, ox, oy, oz, dx, dy, dz, nx, ny, nz, sx, sy):  # noqa: PLR0913  # pragma: no cover - compiled
-    """The plain traversal of one segment, for any coordinates; number of voxels marked free."""
-    steps = 0
-    # Crossing parameters are recomputed from the plane positions (not accumulated) so that rounding
-    # does not drift along long rays; a voxel is marked only if the segment spends t > 0 inside it.
-    while True:
-        if tnx <= tny and tnx <= tnz:
-            te = tnx if tnx < t1 else t1
-            if te > t:
-                flat[np.uint64(f)] = 0
-                steps += 1
-                t = te
-            if tnx >= t1:
-                break
-            ix += stx
-            if ix < 0 or ix >= nx:
-                break
-            f += stx * sx
-            tnx = (planes_x[np.uint64(ix + (stx > 0))] - ox) / dx
-        elif tny <= tnz:
-            te = tny if tny < t1 else t1
-            if te > t:
-                flat[np.uint64(f)] = 0
-                steps += 1
-                t = te
-            if tny >= t1:
-                break
-            iy += sty
-            if iy < 0 or iy >= ny:
-                break
-            f += sty * sy
-            tny = (planes_y[np.uint64(iy + (sty > 0))] - oy) / dy
-        else:
-            te = tnz if tnz < t1 else t1
-            if te > t:
-                flat[np.uint64(f)] = 0
-                steps += 1
-                t = te
-            if tnz >= t1:
-                break
-            iz += stz
-            if iz < 0 or iz >= nz:
-                break
-            f += stz
-            tnz = (planes_z[np.uint64(iz + (stz > 0))] - oz) / dz
-    return steps
-
-
 # error_model="numpy": no ZeroDivisionError test per division (every divisor here is non-zero by construction,
 # but for the unused crossing after next of an axis the segment does not cross);
 # indices are cast to unsigned so that numba emits no negative-index wraparound per store (benchmarks/README.md,
@@ -306,10 +259,49 @@ def _occupancy_kernel(points, origins, lo, hi, vs, shape, out):  # pragma: no co
             iz, stz, tnz = _axis_setup(oz, dz, t0, loz, vsz, nz)
             f = ix * sx + iy * sy + iz
             if not (safe_grid and max(abs(ox), abs(oy), abs(oz), abs(px), abs(py), abs(pz)) < _SAFE):
-                steps += _walk_exact(
-                    flat, planes_x, planes_y, planes_z, f, t0, t1, ix, iy, iz, stx, sty, stz, tnx, tny, tnz,
-                    ox, oy, oz, dx, dy, dz, nx, ny, nz, sx, sy,
-                )  # fmt: skip
+                t = t0
+                # Crossing parameters are recomputed from the plane positions (not accumulated) so that rounding
+                # does not drift along long rays; a voxel is marked only if the segment spends t > 0 inside it.
+                while True:
+                    if tnx <= tny and tnx <= tnz:
+                        te = tnx if tnx < t1 else t1
+                        if te > t:
+                            flat[np.uint64(f)] = 0
+                            steps += 1
+                            t = te
+                        if tnx >= t1:
+                            break
+                        ix += stx
+                        if ix < 0 or ix >= nx:
+                            break
+                        f += stx * sx
+                        tnx = (planes_x[np.uint64(ix + (stx > 0))] - ox) / dx
+                    elif tny <= tnz:
+                        te = tny if tny < t1 else t1
+                        if te > t:
+                            flat[np.uint64(f)] = 0
+                            steps += 1
+                            t = te
+                        if tny >= t1:
+                            break
+                        iy += sty
+                        if iy < 0 or iy >= ny:
+                            break
+                        f += sty * sy
+                        tny = (planes_y[np.uint64(iy + (sty > 0))] - oy) / dy
+                    else:
+                        te = tnz if tnz < t1 else t1
+                        if te > t:
+                            flat[np.uint64(f)] = 0
+                            steps += 1
+                            t = te
+                        if tnz >= t1:
+                            break
+                        iz += stz
+                        if iz < 0 or iz >= nz:
+                            break
+                        f += stz
+                        tnz = (planes_z[np.uint64(iz + (stz > 0))] - oz) / dz
                 continue
             bx = _plane_base(stx, ix, nx, x_up, x_down)
             by = _plane_base(sty, iy, ny, y_up, y_down)
