@@ -78,6 +78,7 @@ REPO = Path(__file__).resolve().parents[1]
 REAL_V1 = REPO.parent / "shared" / "data" / "waymo" / "v1" / "pvps_data_one_frame.tfrecord"
 PAPER_FRAMES = {"train (one third)": 53_000, "val (all)": 40_000}
 GOAL_HOURS = 3.0
+GOAL_HOURS_FIVE_CAMERAS = 8.0  # issue 14
 GOAL_BESIDE_IMAGE = 150 * 1024
 T0 = 1_553_735_853_462_203
 
@@ -107,9 +108,11 @@ def add_noise(sim, sigma: float, seed: int = 0) -> None:
         ret.range_image_compressed = ri.encode_matrix(img)
 
 
-def make_frame(preset, noise: float = 0.0):
+def make_frame(preset, noise: float = 0.0, speed: float = 0.0, five_cameras: bool = False):
     """One real-size simulated frame of ``preset`` (an ``occdata.synth.waymo.ScenePreset``), with the real FRONT JPEG as
-    every image; ``noise``: :func:`add_noise` on top."""
+    every image; ``noise``: :func:`add_noise` on top; ``speed`` > 0: moving at that speed with every camera a
+    rolling shutter (``ws.with_readout``); ``five_cameras``: the three cameras the simulation lacks added
+    (``cameras.five_camera_frame``: FRONT_RIGHT mirrored from FRONT_LEFT, the side cameras 1920 x 886)."""
     t = time.perf_counter()
     sim = ws.simulate_frame(top_width=2650, side_shape=(200, 600), **preset.frame_kwargs())
     if noise:
@@ -118,6 +121,12 @@ def make_frame(preset, noise: float = 0.0):
     jpeg = real.images[1].jpeg
     for im in sim.frame.images:
         im.image = jpeg
+    if speed:
+        ws.with_readout(sim, speed)
+    if five_cameras:
+        from cameras import five_camera_frame  # benchmarks/cameras.py, beside this script
+
+        five_camera_frame(sim.frame, jpeg)
     print(f"simulated one real-size frame in {time.perf_counter() - t:.1f} s")
     return sim
 
@@ -293,6 +302,21 @@ def main(argv: list[str] | None = None) -> int:
         help="after the simulation, add Gaussian range noise of M metres and continuous intensities to the first "
         "returns of the v1 records (on top of the scene's noise; default 0)",
     )
+    ap.add_argument(
+        "--cameras",
+        choices=("FRONT", "all"),
+        default="FRONT",
+        help="FRONT (default) or all: the frame given the three cameras the simulation lacks, converted with "
+        "--cameras all (a sample per camera; figures per frame)",
+    )
+    ap.add_argument(
+        "--speed",
+        type=float,
+        default=0.0,
+        metavar="M/S",
+        help="the vehicle's speed with every camera a rolling shutter (the real FRONT readout; default 0: "
+        "cameras without readout timing, a global shutter)",
+    )
     ap.add_argument("--v2", action="store_true", help="also convert the same frames written as v2 Parquet")
     ap.add_argument("--tmp", default=None, help="scratch folder (default: a temporary one)")
     ap.add_argument("--keep", action="store_true", help="keep the roots and stores")
@@ -303,7 +327,8 @@ def main(argv: list[str] | None = None) -> int:
     preset = ws.PRESETS[args.scene]
     if args.range_noise is not None:
         preset = dataclasses.replace(preset, range_noise=args.range_noise)
-    sim = make_frame(preset, args.noise)
+    five = args.cameras == "all"
+    sim = make_frame(preset, args.noise, args.speed, five)
     n_scene = print_scene(sim, preset, args.noise)
     print(f"record: {len(sim.frame.SerializeToString()) / 1e6:.2f} MB (the real FRONT JPEG as both images)")
 
@@ -313,8 +338,10 @@ def main(argv: list[str] | None = None) -> int:
         points=args.points,
         intensity_bits=args.intensity_bits,
         camera_margin=args.camera_margin,
+        cameras=R.CAMERAS if five else ("FRONT",),
     )
-    st = stages(sim, args.repeat, options)
+    n_cameras = len(options.cameras)
+    st = stages(sim, args.repeat, dataclasses.replace(options, cameras=("FRONT",)))  # the FRONT sample's stages
     n_raw, n_kept = st.pop("_points_raw"), st.pop("_points_kept")
     n_grid, n_camera = st.pop("_points_grid"), st.pop("_points_camera")
     per_laser = st.pop("_per_laser")
@@ -358,7 +385,7 @@ def main(argv: list[str] | None = None) -> int:
             tmp / "roots" / fmt, store, one_third=True, options=options, workers=workers, progress=False
         )
         dt = time.perf_counter() - t
-        assert report.frames_written == kept, report
+        assert report.frames_written == kept * n_cameras, report  # a store row per camera image
         # steady state: the tasks' own time, and without each worker process's first task when the process ran
         # more than one (that one also pays the imports and the compiled kernels' loading, ~0.8 s a process)
         seen, steady = set(), []
@@ -366,37 +393,43 @@ def main(argv: list[str] | None = None) -> int:
             if seg.get("pid") in seen or sum(x.get("pid") == seg.get("pid") for x in report.segments) == 1:
                 steady.append(seg)
             seen.add(seg.get("pid"))
-        frames = sum(x["n_frames"] for x in steady)
+        frames = sum(x["n_frames"] for x in steady) / n_cameras  # frames, whatever the cameras
         busy = sum(x["seconds"] for x in steady)
         cpu = sum(x["cpu_seconds"] for x in steady)
         per_worker = frames / busy
         rates[(fmt, workers)] = per_worker * min(workers, len(report.segments))
         cpu_rates[(fmt, workers)] = frames / cpu * min(workers, len(report.segments))
         print(
-            f"  {fmt} workers {workers}: {report.frames_written} frames in {dt:6.1f} s wall = "
-            f"{report.frames_written / dt:5.2f} frames/s (start-up included); in the tasks ({frames} frames, "
+            f"  {fmt} workers {workers}: {kept} frames ({n_cameras} camera(s)) in {dt:6.1f} s wall = "
+            f"{kept / dt:5.2f} frames/s (start-up included); in the tasks ({frames:.0f} frames, "
             f"steady state): {per_worker:5.2f} frames/s per worker ({1e3 / per_worker:.0f} ms a frame, "
             f"{1e3 * cpu / frames:.0f} ms of CPU)"
         )
 
     per_array, tables, frames = array_bytes(tmp / f"store-v1-{args.workers[0]}")
-    print(f"\n== stored bytes per frame ({frames} frames) ==")
+    per_array = {k: v * n_cameras for k, v in per_array.items()}  # per store row -> per frame
+    tables *= n_cameras
+    print(f"\n== stored bytes per frame ({frames // n_cameras} frames, {n_cameras} camera(s)) ==")
     beside = 0.0
     for name, b in per_array.items():
-        print(f"  {name:<34} {b / 1024:9.1f} KiB" + (f"  ({b / n_kept:.2f} B/point)" if name == "points" else ""))
+        per_point = f"  ({b / n_kept:.2f} B/point)" if name == "points" and n_cameras == 1 else ""
+        print(f"  {name:<34} {b / 1024:9.1f} KiB" + per_point)
         if name not in ("image", "image_bytes"):
             beside += b
     beside += tables
     print(f"  {'tables (parts, Parquet)':<34} {tables / 1024:9.1f} KiB")
     image = per_array.get("image_bytes", per_array.get("image", 0.0))
+    sample = beside / n_cameras  # the goal is a sample's (one camera's image)
     print(
-        f"  {'total':<34} {(beside + image) / 1024:9.1f} KiB; beside the image {beside / 1024:.1f} KiB "
-        f"(goal < {GOAL_BESIDE_IMAGE / 1024:.0f} KiB: {'met' if beside < GOAL_BESIDE_IMAGE else 'NOT met'})"
+        f"  {'total':<34} {(beside + image) / 1024:9.1f} KiB; beside the image {beside / 1024:.1f} KiB, "
+        f"{sample / 1024:.1f} KiB a sample (goal < {GOAL_BESIDE_IMAGE / 1024:.0f} KiB a sample: "
+        f"{'met' if sample < GOAL_BESIDE_IMAGE else 'NOT met'})"
     )
     no_points = beside - per_array.get("points", 0.0)
     print(f"  beside the image and the points: {no_points / 1024:.1f} KiB")
 
     total = sum(PAPER_FRAMES.values())
+    goal = GOAL_HOURS_FIVE_CAMERAS if five else GOAL_HOURS
     print(
         f"\n== projection to {' + '.join(f'{v:,} {k}' for k, v in PAPER_FRAMES.items())} = {total:,} frames "
         "(per-worker rate in the tasks x workers) =="
@@ -405,8 +438,8 @@ def main(argv: list[str] | None = None) -> int:
         hours = total / rate / 3600
         cpu_hours = total / cpu_rates[(fmt, workers)] / 3600
         print(
-            f"  {fmt} workers {workers}: {hours:5.2f} h (goal {GOAL_HOURS:.0f} h: "
-            f"{'met' if hours <= GOAL_HOURS else 'NOT met'}); from the CPU time, on {workers} core(s) nobody "
+            f"  {fmt} workers {workers}: {hours:5.2f} h (goal {goal:.0f} h: "
+            f"{'met' if hours <= goal else 'NOT met'}); from the CPU time, on {workers} core(s) nobody "
             f"else uses: {cpu_hours:5.2f} h"
         )
     print(
