@@ -12,8 +12,8 @@ def check_transform(T: np.ndarray, name: str = "transform") -> np.ndarray:
     if T.shape != (4, 4):
         raise ValueError(f"{name} must be a (4, 4) homogeneous matrix, got shape {T.shape}")
     # np.allclose(T[3], (0, 0, 0, 1)) written out: it runs on every transform of every sample (~0.3 ms a call)
-    last = T[3].tolist()
-    if not np.isfinite(T).all() or any(abs(a - b) > 1e-8 + 1e-5 * b for a, b in zip(last, (0.0, 0.0, 0.0, 1.0))):
+    off = [abs(a - b) > 1e-8 + 1e-5 * b for a, b in zip(T[3].tolist(), (0.0, 0.0, 0.0, 1.0), strict=True)]
+    if not np.isfinite(T).all() or any(off):
         raise ValueError(f"{name} must be finite with last row (0, 0, 0, 1)")
     return T
 
