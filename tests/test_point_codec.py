@@ -271,7 +271,7 @@ def test_shard_read_by_zarr_and_the_fast_reader_alike(tmp_path):
     assert [c["name"] for c in inner] == ["occdata.quantized_delta", "bytes", "blosc"]
     assert inner[0]["configuration"] == {"quantum": Q, "columns": 3} and meta["data_type"] == "float32"
     fast = open_array(path)
-    assert isinstance(fast, ShardedArray) and fast.quantized == (Q, 3)
+    assert isinstance(fast, ShardedArray) and fast.quantized == (Q, 3, False)
     assert_bits_equal(fast.rows(0, len(pts)), pts)
     assert_bits_equal(_zarr_read(path), pts)
     assert_bits_equal(ZarrArray(path).rows(0, len(pts)), pts)
@@ -373,3 +373,35 @@ def test_empty_points_part(tmp_path):
         w.commit({"default": CFG}, "default")
     s = Store(tmp_path / "s")
     assert s.read(0, "points").shape == (0, 4) and s.read(1, "points").dtype == np.float32
+
+
+def test_the_nan_code_keeps_quiet_nans_of_a_quantized_column(tmp_path):
+    """With ``nan`` (capture times: NaN where the camera does not see a point) the quiet NaN round-trips in a
+    quantized column, through the kernels, the store's JSON, the fast reader and zarr; other NaNs, and any NaN
+    without ``nan``, are refused naming the value; without NaNs the codes are those of the codec without it."""
+    q = 2.0**-22
+    t = (np.round(np.sin(np.linspace(-3, 3, 5000)) * 0.03 / q) * q).astype(np.float32)
+    t[100:900] = np.nan  # a run outside the camera
+    t[[0, 2000, 4999]] = np.nan
+    codes = pc.encode(t, q, 1, nan=True)
+    assert_bits_equal(pc.decode(codes, q, 1, nan=True), t)
+    assert bits(t)[100] == pc.QUIET_NAN_BITS
+    finite = t[np.isfinite(t)].copy()
+    np.testing.assert_array_equal(pc.encode(finite, q, 1, nan=True), pc.encode(finite, q, 1))
+    with pytest.raises(StoreError, match="row 0, column 0.*not finite"):
+        pc.encode(t, q, 1)  # the codec without nan refuses NaN as before
+    other = t.copy()
+    other.view(np.uint32)[7] = 0x7FC12345  # a NaN with a payload: not the quiet NaN the code stands for
+    with pytest.raises(StoreError, match="row 7, column 0.*NaN of bits 0x7fc12345"):
+        pc.encode(other, q, 1, nan=True)
+    assert pc.find_refused(other, q, 1, nan=True) is not None and pc.find_refused(t, q, 1, nan=True) is None
+    codec = QuantizedDeltaCodec(quantum=q, columns=1, nan=True)
+    assert codec.to_dict()["configuration"] == {"quantum": q, "columns": 1, "nan": True}
+    assert QuantizedDeltaCodec.from_dict(codec.to_dict()) == codec
+    chain = (codec, BytesCodec(), BloscCodec(cname="zstd", clevel=2, shuffle="shuffle"))
+    json_entry = codecs_to_json(chain, np.float32, (1 << 12,))
+    assert json_entry["quantized_nan"] is True and codecs_from_json(json_entry)[0] == codec
+    assert "x1-nan+" in describe_codecs(chain, np.float32, (1 << 12,))
+    path = _write(tmp_path, t, 1 << 12, chain)
+    assert_bits_equal(open_array(path).rows(0, len(t)), t)
+    assert_bits_equal(_zarr_read(path), t)

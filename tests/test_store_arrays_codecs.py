@@ -44,7 +44,15 @@ def _data(spec: ArraySpec, seed: int = 0) -> np.ndarray:
     if spec.kind == "fixed":
         row = tuple(min(d, 6) for d in row)
     a = rng.integers(-3, 4, size=(ROWS, *row)).cumsum(axis=0)
-    return a.astype(spec.dtype) if spec.dtype.kind != "b" else (a > 0)
+    if spec.dtype.kind == "b":
+        return a > 0
+    quantizer = next((c for c in spec.codecs if isinstance(c, QuantizedDeltaCodec)), None)
+    if quantizer is None:
+        return a.astype(spec.dtype)
+    a = (a * quantizer.quantum).astype(spec.dtype)  # multiples of the quantum, within its 2^24 quanta
+    if quantizer.nan:
+        a.reshape(ROWS, -1)[5::7, 0] = np.nan  # the quiet NaN it keeps
+    return a
 
 
 def _shard_file(array_dir: Path) -> bytes:
@@ -111,7 +119,10 @@ def test_the_stores_json_of_the_codecs_is_unchanged():
     assert waymo["labels/*/voxel_occupancy"] == {
         "cname": "zstd", "clevel": 1, "shuffle": "bitshuffle", "blocksize": 1048576, "order": [0, 3, 1, 2],
     }  # fmt: skip
-    assert waymo["capture_time"] == {"cname": "zstd", "clevel": 2, "shuffle": "shuffle"}
+    assert waymo["capture_time"] == {
+        "cname": "zstd", "clevel": 2, "shuffle": "shuffle", "quantum": 2**-22, "quantized_columns": 1,
+        "quantized_nan": True,
+    }  # fmt: skip
     for spec in SPECS:
         assert ArraySpec.from_dict(spec.name, json.loads(json.dumps(spec.to_dict()))) == spec
     # the store's JSON of a chain gives the same zarr codecs back

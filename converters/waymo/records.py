@@ -65,7 +65,7 @@ from .points import (
     select_points,
     selection_mask,
 )
-from .rolling_shutter import ShutterMotion, boxes_as_seen, shutter_motion
+from .rolling_shutter import CAPTURE_TIME_QUANTUM, ShutterMotion, boxes_as_seen, shutter_motion
 from .schema import LASER_NAME_OF
 
 __all__ = [
@@ -235,9 +235,15 @@ five grids a frame, and zstd-5 took 24 ms a grid against 10 for 8 % more bytes (
 sample; benchmarks/README.md, cameras.py)."""
 
 
-CAPTURE_TIME_CODEC = (BytesCodec(), BloscCodec(cname="zstd", clevel=2, shuffle="shuffle"))
-"""``capture_time``: float32 seconds in multiples of 2^-22 s, smooth along the scan and NaN runs outside the
-camera: byte-shuffled zstd-2 (zstd-5 is 9 % smaller and takes 6 ms a sample against 1)."""
+CAPTURE_TIME_CODEC = (
+    QuantizedDeltaCodec(quantum=CAPTURE_TIME_QUANTUM, columns=1, nan=True),
+    BytesCodec(),
+    BloscCodec(cname="zstd", clevel=2, shuffle="shuffle"),
+)
+"""``capture_time``: float32 seconds in multiples of 2^-22 s, smooth along the scan, NaN where the camera does
+not see a point: stored as zigzag differences of quanta along the scan (``occdata.quantized_delta`` with its
+NaN code), byte-shuffled zstd-2: 1.15 B a point against 1.66 as float32 (zstd-5 as float32: 1.62, and 6 ms a
+sample against 1; benchmarks/README.md, rolling_shutter.py)."""
 
 
 def points_codec(point_quantum: float) -> tuple:

@@ -21,11 +21,15 @@ the trailing dimensions; a 1-d chunk as (R, 1).
 The codec is LOSSLESS or refuses: a value of a quantized column that is not exactly m * q with m an integer
 <= 2^24 (off the grid, NaN, infinite, or too far) raises :class:`~occdata.errors.StoreError` naming the
 value, its row and column; nothing is ever rounded here. Every float32 bit pattern of the other columns
-round-trips (NaNs included).
+round-trips (NaNs included). With ``nan`` (``capture_time``: NaN where the camera does not see a point) the
+quiet NaN float32 makes for a missing value (``0x7FC00000``, numpy's ``np.float32("nan")``) is also taken in a
+quantized column, as the code ``c = 2^24 + 1`` that no quantity uses; other NaNs are still refused.
 
 Its zarr.json entry (inside ``sharding_indexed``, before ``bytes`` and ``blosc``)::
 
     {"name": "occdata.quantized_delta", "configuration": {"quantum": 0.00390625, "columns": 3}}
+
+and with NaNs ``{"quantum": 2.384185791015625e-07, "columns": 1, "nan": true}``.
 
 The class is registered with zarr when this module is imported, which ``import occdata.store`` does, so that
 ``zarr.open_array`` reads such arrays back as float32. The kernels are numba-compiled on first use (numba is
@@ -49,6 +53,9 @@ from occdata.errors import StoreError
 NAME = "occdata.quantized_delta"
 MAX_QUANTA = 1 << 24
 """The largest |x| / q stored: every integer up to 2^24 is exact in float32, so m * q is."""
+NAN_CODE = MAX_QUANTA + 1
+"""The code of the quiet NaN with ``nan`` (no value m <= 2^24 nor its complement ~m has it)."""
+QUIET_NAN_BITS = 0x7FC00000
 
 
 def check_quantum(quantum) -> float:
@@ -76,12 +83,18 @@ def _as_2d(a: np.ndarray) -> np.ndarray:
     return a.reshape(a.shape[0], math.prod(a.shape[1:])) if a.ndim != 1 else a.reshape(-1, 1)
 
 
-def _encode_kernel(x, bits, inv_q, q, n, out):  # pragma: no cover - compiled
+def _encode_kernel(x, bits, inv_q, q, n, nan, out):  # pragma: no cover - compiled
     """x (R, C) float32, bits its int32 view, out (R, C) int32; -1, or the flat index of a refused value."""
     R, C = x.shape
     for j in range(n):
         prev = np.int32(0)
         for i in range(R):
+            if nan and bits[i, j] == 0x7FC00000:
+                c = np.int32(16777217)  # NAN_CODE
+                d = c - prev
+                out[i, j] = (d << 1) ^ (d >> 31)
+                prev = c
+                continue
             a = abs(x[i, j])
             m = a * inv_q
             if not (m <= 16777216.0):  # also NaN
@@ -99,7 +112,7 @@ def _encode_kernel(x, bits, inv_q, q, n, out):  # pragma: no cover - compiled
     return -1
 
 
-def _decode_kernel(z, f, q, n):  # pragma: no cover - compiled
+def _decode_kernel(z, f, q, n, nan):  # pragma: no cover - compiled
     """In place: z (R, C) int32 codes, f the float32 view of the same memory."""
     R, C = z.shape
     for j in range(n):
@@ -107,14 +120,19 @@ def _decode_kernel(z, f, q, n):  # pragma: no cover - compiled
         for i in range(R):
             e = z[i, j]
             c += ((e >> 1) & np.int32(0x7FFFFFFF)) ^ -(e & np.int32(1))
+            if nan and c == 16777217:  # NAN_CODE
+                z[i, j] = np.int32(0x7FC00000)
+                continue
             f[i, j] = np.float32(c ^ (c >> 31)) * q
             z[i, j] |= c & np.int32(-2147483648)
 
 
-def _first_refused(x, inv_q, q, n):  # pragma: no cover - compiled
+def _first_refused(x, bits, inv_q, q, n, nan):  # pragma: no cover - compiled
     R, C = x.shape
     for i in range(R):
         for j in range(n):
+            if nan and bits[i, j] == 0x7FC00000:
+                continue
             a = abs(x[i, j])
             m = a * inv_q
             if not (m <= 16777216.0) or np.float32(np.int32(m)) * q != a:
@@ -135,12 +153,15 @@ def _jit(kernel):
     return compiled
 
 
-def _refusal(x2: np.ndarray, flat: int, quantum: float, where: str) -> StoreError:
+def _refusal(x2: np.ndarray, flat: int, quantum: float, where: str, nan: bool = False) -> StoreError:
     C = x2.shape[1]
     row, col = divmod(int(flat), C)
     v = float(x2[row, col])
     e = math.frexp(quantum)[1] - 1
-    if not math.isfinite(v):
+    if nan and math.isnan(v):
+        bits = int(x2.view(np.uint32)[row, col])
+        why = f"is a NaN of bits {bits:#010x}, not the quiet NaN {QUIET_NAN_BITS:#010x} the codec keeps"
+    elif not math.isfinite(v):
         why = "is not finite"
     elif abs(v) / quantum > MAX_QUANTA:
         why = f"is more than 2^24 quanta from 0 (|x| > {MAX_QUANTA * quantum:g})"
@@ -161,44 +182,47 @@ def _prepare(a: np.ndarray, columns: int) -> np.ndarray:
     return x2
 
 
-def find_refused(a: np.ndarray, quantum: float, columns: int, where: str = "") -> StoreError | None:
+def find_refused(a: np.ndarray, quantum: float, columns: int, where: str = "", nan: bool = False) -> StoreError | None:
     """The error :func:`encode` would raise for the float32 array ``a`` (rows along axis 0), or None."""
     x2 = _prepare(a, columns)
-    flat = _jit(_first_refused)(x2, np.float32(1.0 / quantum), np.float32(quantum), columns)
-    return None if flat < 0 else _refusal(x2, flat, quantum, where)
+    flat = _jit(_first_refused)(x2, x2.view(np.int32), np.float32(1.0 / quantum), np.float32(quantum), columns, nan)
+    return None if flat < 0 else _refusal(x2, flat, quantum, where, nan)
 
 
-def encode(a: np.ndarray, quantum: float, columns: int, where: str = "") -> np.ndarray:
+def encode(a: np.ndarray, quantum: float, columns: int, where: str = "", nan: bool = False) -> np.ndarray:
     """The int32 codes of the float32 array ``a`` (same shape; module docstring).
 
     Raises
     ------
     StoreError
-        A value of a quantized column is not exactly m * quantum with m <= 2^24 (naming ``where``, the value,
-        its row and column), or ``a`` is not float32 or has fewer than ``columns`` values a row.
+        A value of a quantized column is not exactly m * quantum with m <= 2^24 nor (``nan``) the quiet NaN
+        (naming ``where``, the value, its row and column), or ``a`` is not float32 or has fewer than
+        ``columns`` values a row.
     """
     x2 = _prepare(a, columns)
     out = np.empty(x2.shape, dtype="<i4")
-    flat = _jit(_encode_kernel)(x2, x2.view(np.int32), np.float32(1.0 / quantum), np.float32(quantum), columns, out)
+    flat = _jit(_encode_kernel)(
+        x2, x2.view(np.int32), np.float32(1.0 / quantum), np.float32(quantum), columns, bool(nan), out
+    )
     if flat >= 0:
-        raise _refusal(x2, flat, quantum, where)
+        raise _refusal(x2, flat, quantum, where, nan)
     return out.reshape(a.shape)
 
 
-def decode_into(codes: np.ndarray, quantum: float, columns: int) -> np.ndarray:
+def decode_into(codes: np.ndarray, quantum: float, columns: int, nan: bool = False) -> np.ndarray:
     """Decode the int32 ``codes`` IN PLACE (C-contiguous, writable); return the float32 view of them."""
     if codes.dtype != np.int32 or not codes.flags.c_contiguous or not codes.flags.writeable:
         raise ValueError("decode_into needs a writable C-contiguous int32 array")
     z2 = _as_2d(codes)
     if columns > z2.shape[1]:
         raise StoreError(f"{NAME}: {columns} quantized columns, but the rows have {z2.shape[1]} values")
-    _jit(_decode_kernel)(z2, z2.view(np.float32), np.float32(quantum), columns)
+    _jit(_decode_kernel)(z2, z2.view(np.float32), np.float32(quantum), columns, bool(nan))
     return codes.view(np.float32)
 
 
-def decode(codes: np.ndarray, quantum: float, columns: int) -> np.ndarray:
+def decode(codes: np.ndarray, quantum: float, columns: int, nan: bool = False) -> np.ndarray:
     """The float32 array whose :func:`encode` is ``codes`` (a new array)."""
-    return decode_into(np.array(codes, dtype="<i4", order="C"), quantum, columns)
+    return decode_into(np.array(codes, dtype="<i4", order="C"), quantum, columns, nan)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -213,10 +237,14 @@ class QuantizedDeltaCodec(ArrayArrayCodec):
 
     quantum: float
     columns: int
+    nan: bool = False
 
-    def __init__(self, *, quantum: float, columns: int) -> None:
+    def __init__(self, *, quantum: float, columns: int, nan: bool = False) -> None:
+        if not isinstance(nan, bool):
+            raise ValueError(f"nan must be true or false, got {nan!r}")
         object.__setattr__(self, "quantum", check_quantum(quantum))
         object.__setattr__(self, "columns", _check_columns(columns))
+        object.__setattr__(self, "nan", nan)
 
     @classmethod
     def from_dict(cls, data: Mapping) -> QuantizedDeltaCodec:
@@ -236,7 +264,8 @@ class QuantizedDeltaCodec(ArrayArrayCodec):
         return cls(**data["configuration"])
 
     def to_dict(self) -> dict:
-        return {"name": NAME, "configuration": {"quantum": self.quantum, "columns": self.columns}}
+        config = {"quantum": self.quantum, "columns": self.columns} | ({"nan": True} if self.nan else {})
+        return {"name": NAME, "configuration": config}  # without NaNs as before
 
     def validate(self, *, shape, dtype, chunk_grid) -> None:
         if dtype.to_native_dtype() != np.dtype(np.float32):
@@ -249,11 +278,11 @@ class QuantizedDeltaCodec(ArrayArrayCodec):
         return replace(chunk_spec, dtype=Int32(endianness="little"), fill_value=np.int32(0))
 
     def _encode_sync(self, chunk_array, chunk_spec):
-        codes = encode(chunk_array.as_numpy_array(), self.quantum, self.columns)
+        codes = encode(chunk_array.as_numpy_array(), self.quantum, self.columns, nan=self.nan)
         return chunk_spec.prototype.nd_buffer.from_numpy_array(codes)
 
     def _decode_sync(self, chunk_array, chunk_spec):
-        values = decode(chunk_array.as_numpy_array(), self.quantum, self.columns)
+        values = decode(chunk_array.as_numpy_array(), self.quantum, self.columns, self.nan)
         return chunk_spec.prototype.nd_buffer.from_numpy_array(values.reshape(chunk_spec.shape))
 
     async def _encode_single(self, chunk_array, chunk_spec):

@@ -145,7 +145,7 @@ class ChunkCodecs:
     Attributes
     ----------
     order : the chunk's axes as stored (``TransposeCodec``), ``()`` for none.
-    quantized : ``(quantum, columns)`` of ``QuantizedDeltaCodec``, None for none.
+    quantized : ``(quantum, columns, nan)`` of ``QuantizedDeltaCodec``, None for none.
     compressed : whether a ``BloscCodec`` runs.
     """
 
@@ -154,12 +154,12 @@ class ChunkCodecs:
         self.dtype = np.dtype(dtype).newbyteorder("<")
         self.filters = filters
         self.order: tuple[int, ...] = ()
-        self.quantized: tuple[float, int] | None = None
+        self.quantized: tuple[float, int, bool] | None = None
         for f in filters:
             if isinstance(f, TransposeCodec):
                 self.order = tuple(int(a) for a in _config(f)["order"])
             else:
-                self.quantized = (f.quantum, f.columns)
+                self.quantized = (f.quantum, f.columns, f.nan)
         self._blosc = None
         if compressors:
             from numcodecs.blosc import Blosc
@@ -201,7 +201,8 @@ class ChunkCodecs:
             if isinstance(f, TransposeCodec):
                 data = np.ascontiguousarray(data.transpose(self.order))
             else:
-                data = point_codec.encode(data, *self.quantized, where)
+                quantum, columns, nan = self.quantized
+                data = point_codec.encode(data, quantum, columns, where, nan)
         return data.tobytes() if self._blosc is None else bytes(self._blosc.encode(data))
 
     def decode(self, data: bytes, shape: Sequence[int], where) -> np.ndarray:
@@ -439,7 +440,7 @@ class ShardedArray:
         except ValueError as e:
             raise NotImplementedError(str(e)) from None
         self.order = self.codecs.order  # the chunk's axes as stored (zarr's transpose codec)
-        self.quantized = self.codecs.quantized  # (quantum, columns) of occdata.quantized_delta
+        self.quantized = self.codecs.quantized  # (quantum, columns, nan) of occdata.quantized_delta
         if self.quantized is not None:
             width = int(np.prod(chunk_shape[1:]))
             if self.dtype != np.float32 or self.quantized[1] > width:

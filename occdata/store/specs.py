@@ -15,7 +15,7 @@ zarr writes it into the array's ``zarr.json``: ``(BytesCodec(), BloscCodec(...))
 before ``bytes`` where one is wanted (``TransposeCodec``, or :class:`~occdata.store.point_codec.QuantizedDeltaCodec`
 for quantized points). The store's own JSON (``part.json``, the manifest, the arrays' attributes) describes them
 in its older form, ``{"cname", "clevel", "shuffle"[, "typesize", "blocksize", "quantum", "quantized_columns",
-"order"]}``: :func:`codecs_to_json` and :func:`codecs_from_json`.
+"quantized_nan", "order"]}``: :func:`codecs_to_json` and :func:`codecs_from_json`.
 
 The writer finds the spec of an array by name among the specs given to it, then :data:`DEFAULT_SPECS`; a
 label array ``labels/<set>/<name>`` matches a spec named ``labels/*/<name>``.
@@ -37,7 +37,9 @@ from occdata.store.shards import resolve_codecs, split_codecs
 
 KINDS = ("fixed", "ragged")
 SHUFFLES = ("noshuffle", "shuffle", "bitshuffle")
-_JSON_KEYS = ("cname", "clevel", "shuffle", "typesize", "blocksize", "quantum", "quantized_columns", "order")
+_JSON_KEYS = (
+    "cname", "clevel", "shuffle", "typesize", "blocksize", "quantum", "quantized_columns", "quantized_nan", "order",
+)  # fmt: skip
 
 UNCOMPRESSED = (BytesCodec(),)
 """The chunk's bytes as they are (already-compressed bytes such as PNG)."""
@@ -73,8 +75,9 @@ def codecs_from_json(d: dict | None) -> tuple:
         optionally ``"typesize"`` (bytes Blosc shuffles by; 0 or absent: the dtype's), ``"blocksize"`` (bytes
         Blosc compresses as one block; 0 or absent: Blosc's choice), ``"quantum"`` and ``"quantized_columns"``
         (``QuantizedDeltaCodec`` before ``bytes``: the first columns stored as differences of their number of
-        quanta, a power of two in metres), ``"order"`` (``TransposeCodec`` before ``bytes``: a permutation of a
-        chunk's axes, the leading frame or row axis included).
+        quanta, a power of two in metres; ``"quantized_nan": true`` to keep NaNs there), ``"order"``
+        (``TransposeCodec`` before ``bytes``: a permutation of a chunk's axes, the leading frame or row axis
+        included).
 
     Returns
     -------
@@ -112,7 +115,10 @@ def codecs_from_json(d: dict | None) -> tuple:
             raise ValueError(f"quantized_columns must be an integer >= 1 with a quantum (0 for neither), got {n!r}")
         if order:
             raise ValueError("a codec transposes (order) or quantizes rows (quantum), not both")
-        chain.append(QuantizedDeltaCodec(quantum=point_codec.check_quantum(quantum), columns=int(n)))
+        nan = d.get("quantized_nan", False)
+        if not isinstance(nan, bool):
+            raise ValueError(f"quantized_nan must be true or false, got {nan!r}")
+        chain.append(QuantizedDeltaCodec(quantum=point_codec.check_quantum(quantum), columns=int(n), nan=nan))
     blosc = BloscCodec(
         cname=d.get("cname", "zstd"),
         clevel=int(clevel),
@@ -151,6 +157,7 @@ def codecs_to_json(codecs: Sequence, dtype, chunk_shape: Sequence[int]) -> dict 
         ("blocksize", cfg.get("blocksize", 0)),
         ("quantum", 0.0 if q is None else q.quantum),
         ("quantized_columns", 0 if q is None else q.columns),
+        ("quantized_nan", q is not None and q.nan),
         ("order", order),
     )
     return d | {k: v for k, v in optional if v}  # stores written before: same JSON
@@ -165,7 +172,8 @@ def describe_codecs(codecs: Sequence, dtype, chunk_shape: Sequence[int]) -> str:
     name = f"blosc-{d['cname']}-{d['clevel']}-{d['shuffle']}" + (f"-{d['typesize']}" if "typesize" in d else "")
     name += f"-bs{d['blocksize']}" if "blocksize" in d else ""
     if "quantum" in d:
-        name = f"qdelta-2^{math.frexp(d['quantum'])[1] - 1}x{d['quantized_columns']}+{name}"
+        nan = "-nan" if d.get("quantized_nan") else ""
+        name = f"qdelta-2^{math.frexp(d['quantum'])[1] - 1}x{d['quantized_columns']}{nan}+{name}"
     if "order" in d:
         name = f"transpose{''.join(map(str, d['order']))}+{name}"
     return name
@@ -313,7 +321,7 @@ class ArraySpec:
                     f"{where}: array {self.name!r} has rows of {width} values, fewer than the "
                     f"{q.columns} columns its codec {point_codec.NAME} quantizes"
                 )
-            err = point_codec.find_refused(a, q.quantum, q.columns, f"{where}: array {self.name!r}")
+            err = point_codec.find_refused(a, q.quantum, q.columns, f"{where}: array {self.name!r}", q.nan)
             if err is not None:
                 raise err
         return a
