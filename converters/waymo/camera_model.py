@@ -514,6 +514,19 @@ class _Solution:
     uv: np.ndarray  # (N, 3) the op's output with check_image_bounds = check_visible
 
 
+def _compiled_newton(model: CameraModel, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_newton_kernel` on (N, 3) float64 world points: (t_h, behind, residual, valid), each (N,)."""
+    n = len(p)
+    t_h, behind, valid = np.zeros(n), np.zeros(n, dtype=np.bool_), np.empty(n, dtype=np.bool_)
+    residual = _newton_kernel(
+        np.ascontiguousarray(p), model.R0, model.c0, np.asarray(model.vel_cam, dtype=np.float64),
+        np.ascontiguousarray(model.skew_omega_dcm), np.ascontiguousarray(_skew(model.omega_cam)),
+        bool(model.horizontal), float(model.readout_time_factor), float(model.t_pose_offset),
+        _NEWTON_THRESHOLD, _NEWTON_ITERATIONS, _MAX_FINAL_RESIDUAL, t_h, behind, valid,
+    )  # fmt: skip
+    return t_h, behind, residual, valid
+
+
 def _solve(
     model: CameraModel, points_world: np.ndarray, check_visible: bool, exact: bool = False, project: bool = True
 ) -> _Solution:
@@ -533,15 +546,7 @@ def _solve(
     alive = np.ones(n, dtype=bool)
     behind_any = np.zeros(n, dtype=bool)
     if not exact:  # the op's solve, compiled (the same operations; the array version below for exact=True)
-        valid = np.empty(n, dtype=np.bool_)
-        residual = _newton_kernel(
-            np.ascontiguousarray(p), model.R0, model.c0, np.asarray(model.vel_cam, dtype=np.float64),
-            np.ascontiguousarray(model.skew_omega_dcm), np.ascontiguousarray(_skew(model.omega_cam)),
-            bool(model.horizontal), float(model.readout_time_factor), float(model.t_pose_offset),
-            float(threshold), int(iterations), _MAX_FINAL_RESIDUAL, t_h, behind_any, valid,
-        )  # fmt: skip
-        if not project:  # capture_times: the kernel has decided validity; no camera-frame point is needed
-            return _Solution(np.where(valid, t_h, np.nan), q, out)
+        t_h, behind_any, residual, _ = _compiled_newton(model, p)
         alive &= ~behind_any
         iterations = 0
     for _ in range(iterations):
@@ -631,7 +636,11 @@ def capture_times(points_world: np.ndarray, *camera, exact: bool = False, **came
         Seconds after ``pose_timestamp`` (``t_h``); 0 for GLOBAL_SHUTTER; NaN where the op gives no projection
         (behind the camera, diverged). Absolute time: ``pose_timestamp + t_h``.
     """
-    return _solve(_model(camera, camera_kw), points_world, False, exact, project=False).t_h
+    model = _model(camera, camera_kw)
+    if model.rolling and not exact:  # the kernel decides validity itself: no camera-frame point is made
+        t_h, _, _, valid = _compiled_newton(model, np.asarray(points_world, dtype=np.float64).reshape(-1, 3))
+        return np.where(valid, t_h, np.nan)
+    return _solve(model, points_world, False, exact, project=False).t_h
 
 
 def camera_points_at_capture(

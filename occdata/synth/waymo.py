@@ -658,6 +658,7 @@ def with_readout(
     ``world_to_image``), as the dataset's own were. Modifies ``sim`` (its proto and its lasers) and returns it.
     """
     from occdata.converters.waymo import camera_model as cm  # the synthesiser's only use of the converter's model
+    from occdata.geometry import transform_points
 
     calibs = {c.name: c for c in sim.frame.context.camera_calibrations}
     projectors = {}
@@ -677,7 +678,7 @@ def with_readout(
         )  # fmt: skip
 
         def project(points: np.ndarray, model=model) -> np.ndarray:
-            uvok = cm.world_to_image(points @ sim.frame_pose[:3, :3].T + sim.frame_pose[:3, 3], model)
+            uvok = cm.world_to_image(transform_points(sim.frame_pose, points), model)
             return np.where(uvok[:, 2:] > 0, uvok[:, :2], np.nan)
 
         projectors[im.name] = project
