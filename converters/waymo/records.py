@@ -425,19 +425,19 @@ def record_labels(
     nothing; they only cost the kernels time (the voxel traversal's clipping of ~200k segments that miss).
     """
 
-    def subset(a: np.ndarray, bit: int) -> np.ndarray:
-        sel = (flags & np.uint32(bit)) != 0
+    def subset(a: np.ndarray, sel: np.ndarray) -> np.ndarray:
         # "grid" stores nearly only grid points: no 8 MB copy then; np.compress: ~7x a[sel] on (N, 3) rows
         return a if sel.all() else np.compress(sel, a, axis=0)
 
-    origins = ray_origins(config, subset(point_origins, grid_bit(s)), cam.cam_to_frame)
+    in_grid = (flags & np.uint32(grid_bit(s))) != 0  # one mask for the points and their origins
+    origins = ray_origins(config, subset(point_origins, in_grid), cam.cam_to_frame)
     seen = points_frame if image_points is None else image_points
-    in_camera = subset(seen, camera_bit(s))
+    in_camera = subset(seen, (flags & np.uint32(camera_bit(s))) != 0)
     if image_points is not None:
         in_camera = in_camera[np.isfinite(in_camera[:, 0])]
     return {
         "depth_index": make_image_labels(in_camera, cam.K, image_size, cam.cam_to_frame, config),
-        "voxel_occupancy": voxel_occupancy(subset(points_frame, grid_bit(s)), origins, config.grid),
+        "voxel_occupancy": voxel_occupancy(subset(points_frame, in_grid), origins, config.grid),
     }
 
 
