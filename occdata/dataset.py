@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import inspect
 import os
+import sys
 from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
@@ -520,9 +521,9 @@ def _allocate(plan: dict[str, tuple[tuple[int, ...], torch.dtype]]) -> dict[str,
 class EpochSampler(torch.utils.data.DistributedSampler):
     """Yields ``(epoch, index)``: augmentations reproducible by seed and epoch, on one GPU or several.
 
-    Call ``set_epoch(e)`` before each epoch (as with DistributedSampler; Lightning does it by itself). The
-    dataset draws sample i of epoch e from ``default_rng([dataset seed, e, frame row])``, whatever the worker
-    layout or the number of processes, persistent workers included.
+    Call ``set_epoch(e)`` before each epoch (as with DistributedSampler; Lightning and Accelerate do it by
+    themselves). The dataset draws sample i of epoch e from ``default_rng([dataset seed, e, frame row])``,
+    whatever the worker layout or the number of processes, persistent workers included.
 
     The semantics of :class:`torch.utils.data.DistributedSampler`, of which this is a subclass (so that
     Lightning and others keep it instead of putting a sampler of their own in its place): the permutation of
@@ -531,14 +532,19 @@ class EpochSampler(torch.utils.data.DistributedSampler):
     rank r takes every ``num_replicas``-th index from position r: the ranks' shards are disjoint (but for the
     padding) and together make the epoch.
 
+    **The epoch is sharded once, whoever shards it.** Left unset, ``num_replicas`` and ``rank`` are read from
+    ``torch.distributed`` when the epoch is drawn (not when the sampler is made, which under Lightning comes
+    before the process group), and a loader prepared by Hugging Face Accelerate, which shards the batches
+    itself (``BatchSamplerShard``, or dispatched batches), gets the whole epoch on every rank for Accelerate
+    to shard. Given explicitly with more than one replica under such a loader, they would shard the epoch a
+    second time (each of N ranks seeing 1/N^2 of it): that is refused with an error.
+
     Parameters
     ----------
     dataset : OccDataset (any sized dataset that takes ``(epoch, index)`` items).
     shuffle : draw a new order each epoch.
     seed : the order's seed (the augmentations' is the dataset's).
-    num_replicas, rank : world size and this process's rank; default: from ``torch.distributed`` when it is
-        initialised, else 1 and 0. Under Hugging Face Accelerate, which shards every loader's batches itself
-        (``BatchSamplerShard``), pass ``num_replicas=1, rank=0``, or each rank would see a quarter of the epoch.
+    num_replicas, rank : world size and this process's rank; default: as above.
     drop_last : cut the epoch to a multiple of ``num_replicas`` instead of padding it.
     """
 
@@ -551,18 +557,100 @@ class EpochSampler(torch.utils.data.DistributedSampler):
         rank: int | None = None,
         drop_last: bool = False,
     ):
-        if num_replicas is None:
-            num_replicas = torch.distributed.get_world_size() if _distributed() else 1
-        if rank is None:
-            rank = torch.distributed.get_rank() if _distributed() else 0
-        super().__init__(dataset, num_replicas=num_replicas, rank=rank, shuffle=shuffle, seed=seed, drop_last=drop_last)
+        super().__init__(dataset, num_replicas=1, rank=0, shuffle=shuffle, seed=seed, drop_last=drop_last)
+        if (num_replicas is None) != (rank is None):
+            raise ValueError(
+                "EpochSampler: give both num_replicas and rank, or neither (then both are read from torch.distributed)"
+            )
+        if num_replicas is not None and not 0 <= rank < num_replicas:
+            raise ValueError(f"EpochSampler: rank {rank} is not in [0, num_replicas={num_replicas})")
+        self._given = None if num_replicas is None else (int(num_replicas), int(rank))
+
+    # DistributedSampler's attributes, as properties: they depend on who iterates, decided at that moment
+    @property
+    def num_replicas(self) -> int:
+        return self._shard()[0]
+
+    @num_replicas.setter
+    def num_replicas(self, value: int) -> None:  # DistributedSampler.__init__ sets it; the shard is decided later
+        pass
+
+    @property
+    def rank(self) -> int:
+        return self._shard()[1]
+
+    @rank.setter
+    def rank(self, value: int) -> None:
+        pass
+
+    @property
+    def num_samples(self) -> int:
+        n, replicas = len(self.dataset), self.num_replicas
+        return n // replicas if self.drop_last else -(-n // replicas)
+
+    @num_samples.setter
+    def num_samples(self, value: int) -> None:
+        pass
+
+    @property
+    def total_size(self) -> int:
+        return self.num_samples * self.num_replicas
+
+    @total_size.setter
+    def total_size(self, value: int) -> None:
+        pass
+
+    def _shard(self) -> tuple[int, int]:
+        """(num_replicas, rank) for the epoch being drawn now."""
+        given = getattr(self, "_given", None)
+        if _driven_by_accelerate():
+            if given is not None and given[0] > 1:
+                raise RuntimeError(
+                    f"EpochSampler(num_replicas={given[0]}, rank={given[1]}) shards the epoch by rank, and this "
+                    "loader was prepared by Accelerate, which shards its batches again: each rank would see "
+                    f"1/{given[0] ** 2} of the epoch. Leave num_replicas and rank unset (EpochSampler then gives "
+                    "Accelerate the whole epoch to shard)."
+                )
+            return 1, 0
+        if given is not None:
+            return given
+        if _distributed():
+            return torch.distributed.get_world_size(), torch.distributed.get_rank()
+        return 1, 0
+
+    def __len__(self) -> int:
+        return self.num_samples
 
     def __iter__(self) -> Iterator[tuple[int, int]]:
+        replicas, rank = self._shard()  # decided here, in the caller's frame, not lazily in the generator
+        return self._draw(replicas, rank)
+
+    def _draw(self, replicas: int, rank: int) -> Iterator[tuple[int, int]]:
         n = len(self.dataset)
+        total = (n // replicas if self.drop_last else -(-n // replicas)) * replicas
         order = np.random.default_rng([self.seed, self.epoch]).permutation(n) if self.shuffle else np.arange(n)
         if self.drop_last:
-            order = order[: self.total_size]
-        elif self.total_size > n:
-            order = np.concatenate([order, np.resize(order, self.total_size - n)])
-        for i in order[self.rank : self.total_size : self.num_replicas]:
+            order = order[:total]
+        elif total > n:
+            order = np.concatenate([order, np.resize(order, total - n)])
+        for i in order[rank:total:replicas]:
             yield (self.epoch, int(i))
+
+
+_ACCELERATE_LOADER_MODULE = "accelerate.data_loader"
+
+
+def _driven_by_accelerate() -> bool:
+    """True when a loader that Accelerate prepared is asking: one of the calling frames is in
+    ``accelerate.data_loader`` (its BatchSamplerShard, DataLoaderShard or DataLoaderDispatcher). Such a loader
+    shards (or dispatches) the batches itself, so the sampler must give it the whole epoch."""
+    if _ACCELERATE_LOADER_MODULE not in sys.modules:
+        return False
+    frame = inspect.currentframe()
+    for _ in range(32):  # a few frames up: BatchSampler.__iter__ / __len__, then Accelerate's wrapper
+        if frame is None:
+            return False
+        if frame.f_globals.get("__name__") == _ACCELERATE_LOADER_MODULE:
+            return True
+        frame = frame.f_back
+    return False

@@ -8,7 +8,7 @@ from collections.abc import Callable
 import torch
 
 
-def _free_port() -> int:
+def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -27,5 +27,5 @@ def run_ranks(fn: Callable, world: int, *args) -> None:
     fails. Forked, not spawned: a spawned rank imports torch and occdata again (~5 s each on this machine);
     the ranks run no OpenMP work, so forking after the parent's torch is safe here."""
     torch.multiprocessing.start_processes(
-        _rank_main, args=(world, _free_port(), fn, args), nprocs=world, join=True, start_method="fork"
+        _rank_main, args=(world, free_port(), fn, args), nprocs=world, join=True, start_method="fork"
     )
