@@ -268,7 +268,7 @@ def test_shard_read_by_zarr_and_the_fast_reader_alike(tmp_path):
     path = _write(tmp_path, pts, 1 << 10, fill=-0.5)
     meta = json.loads((path / "zarr.json").read_text())
     inner = meta["codecs"][0]["configuration"]["codecs"]
-    assert [c["name"] for c in inner] == ["occdata.quantized_delta", "bytes", "blosc"]
+    assert [c["name"] for c in inner] == ["occdata.quantized_delta", "bytes", "blosc", "crc32c"]
     assert inner[0]["configuration"] == {"quantum": Q, "columns": 3} and meta["data_type"] == "float32"
     fast = open_array(path)
     assert isinstance(fast, ShardedArray) and fast.quantized == (Q, 3, False)

@@ -78,6 +78,10 @@ class Store:
         tables = {}
         for name in mf.TABLE_FILES:
             info = m["tables"][name]
+            try:
+                _check_present(self.root / info["path"], info.get("bytes"))
+            except StoreError as e:
+                raise StoreError(f"{e}; `occdata verify {self.root}` lists every problem") from None
             t = read_table(self.root / info["path"])
             if t.num_rows != info["rows"]:
                 raise StoreError(f"{self.root / info['path']}: {t.num_rows} rows, the manifest says {info['rows']}")
@@ -92,6 +96,7 @@ class Store:
             raise StoreError(f"{self.root}: the objects table is not in frame order")
         self._object_offsets = np.searchsorted(fi, np.arange(n + 1)).astype(np.int64)
         self._readers: dict[tuple[int, str], FixedReader | RaggedReader] = {}
+        self._parts_present: set[int] = set()
         self._pid = os.getpid()
 
     def _set_labels(self, m: dict) -> None:
@@ -245,9 +250,22 @@ class Store:
     def _reader(self, part: int, name: str) -> FixedReader | RaggedReader:
         if name not in self._array_names:
             raise KeyError(f"{self.root} has no array {name!r} (arrays: {', '.join(sorted(self._array_names))})")
+        if part not in self._parts_present:
+            self._check_part_present(part)
         r = open_reader(self._part_dirs[part].joinpath(*name.split("/")))
         self._readers[(part, name)] = r
         return r
+
+    def _check_part_present(self, part: int) -> None:
+        """Every file the manifest lists for the part is there at its size (one ``stat`` a file, once a part and
+        process): a store copied with a file missing or cut short is refused by name on the part's first read,
+        never served as fill values. Contents are checked chunk by chunk on read (crc32c) and file by file by
+        :meth:`verify_files`."""
+        entry = self._manifest["parts"][part]
+        base = self.root / entry["path"]
+        for rel, d in entry["files"].items():
+            _check_present(base / rel, d.get("bytes"))
+        self._parts_present.add(part)
 
     def read(self, i: int, name: str, crop: bool = True) -> np.ndarray:
         """One frame's array.
@@ -269,9 +287,15 @@ class Store:
         j = self._index(i)
         part = int(self._frame_part[j])
         r = self._readers.get((part, name))
-        if r is None:
-            r = self._reader(part, name)
-        return r.read(int(self._frame_local[j]), crop)
+        try:
+            if r is None:
+                r = self._reader(part, name)
+            return r.read(int(self._frame_local[j]), crop)
+        except StoreError as e:
+            raise StoreError(
+                f"{e} [reading {name!r} of frame {self.frame_id(j)!r} (store row {j}, part "
+                f"{self._part_names[part]}); `occdata verify {self.root}` lists every problem]"
+            ) from None
 
     def shape(self, i: int, name: str) -> tuple[int, ...]:
         """The true shape of a frame's array (what :meth:`read` returns), without reading it."""
@@ -368,3 +392,15 @@ class Store:
 
     def __setstate__(self, state: dict) -> None:
         self.__init__(state["root"], manifest=state["manifest"])
+
+
+def _check_present(path: Path, size: int | None) -> None:
+    """Refuse a file the manifest lists that is absent or of another size than the manifest's."""
+    try:
+        got = path.stat().st_size
+    except FileNotFoundError:
+        raise StoreError(
+            f"{path}: missing; the manifest lists it (the store is incomplete: copied in part, or a file lost)"
+        ) from None
+    if size is not None and got != size:
+        raise StoreError(f"{path}: {got} bytes, the manifest says {size} (cut short or replaced)")

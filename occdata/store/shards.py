@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import zarr
 from zarr.abc.codec import ArrayArrayCodec, ArrayBytesCodec, BytesBytesCodec
-from zarr.codecs import BloscCodec, BytesCodec, ShardingCodec, TransposeCodec
+from zarr.codecs import BloscCodec, BytesCodec, Crc32cCodec, ShardingCodec, TransposeCodec
 from zarr.registry import get_codec_class
 
 from occdata.errors import StoreError
@@ -44,9 +44,21 @@ _CRC_BYTES = 4
 _SHUFFLE_CODE = {"noshuffle": 0, "shuffle": 1, "bitshuffle": 2}  # numcodecs' Blosc constants
 SUPPORTED_CODECS = (
     "zero or more of TransposeCodec and QuantizedDeltaCodec (each at most once), then BytesCodec (little "
-    "endian), then at most one BloscCodec"
+    "endian), then at most one BloscCodec, then at most one Crc32cCodec"
 )
 """The chains the shard writer and reader run (others: zarr reads them, the store's writer does not write them)."""
+
+CHUNK_CHECKSUM = Crc32cCodec()
+"""The last codec of every chunk the store writes: zarr's ``crc32c`` (4 bytes, the crc32c of the encoded chunk,
+little endian), checked on every read by this module's reader and by zarr's own. Arrays written before it
+have chains without it and are read without a check (``occdata verify`` checks their files' sha256)."""
+
+
+def with_checksum(codecs: Sequence | None) -> tuple:
+    """An array spec's chunk chain as the store writes it: ``codecs`` (``None``: raw bytes) ending in
+    :data:`CHUNK_CHECKSUM` (added unless the chain ends in a ``Crc32cCodec`` already)."""
+    chain = (BytesCodec(),) if codecs is None else tuple(codecs)
+    return chain if chain and isinstance(chain[-1], Crc32cCodec) else (*chain, CHUNK_CHECKSUM)
 
 
 def _crc32c(data: bytes) -> int:
@@ -81,13 +93,14 @@ def split_codecs(codecs: Sequence | None) -> tuple[tuple, BytesCodec, tuple]:
             f"codecs must be zarr codec objects in zarr's order (array -> array, bytes, bytes -> bytes): {chain!r}"
         )
     kinds = [type(c) for c in filters]
+    checks = 1 if compressors and type(compressors[-1]) is Crc32cCodec else 0
     if (
         any(t not in (TransposeCodec, QuantizedDeltaCodec) for t in kinds)
         or len(set(kinds)) != len(kinds)
         or type(serializer) is not BytesCodec
         or _config(serializer).get("endian", "little") != "little"
-        or len(compressors) > 1
-        or any(type(c) is not BloscCodec for c in compressors)
+        or len(compressors) - checks > 1
+        or any(type(c) is not BloscCodec for c in compressors[: len(compressors) - checks])
     ):
         raise ValueError(f"the store writes and reads {SUPPORTED_CODECS}; got {chain!r}")
     return filters, serializer, compressors
@@ -147,10 +160,13 @@ class ChunkCodecs:
     order : the chunk's axes as stored (``TransposeCodec``), ``()`` for none.
     quantized : ``(quantum, columns, nan)`` of ``QuantizedDeltaCodec``, None for none.
     compressed : whether a ``BloscCodec`` runs.
+    checksum : whether the chunk ends in a crc32c (``Crc32cCodec``), checked by :meth:`decode`.
     """
 
     def __init__(self, codecs: Sequence | None, dtype):
         filters, _, compressors = split_codecs(codecs)
+        self.checksum = bool(compressors) and isinstance(compressors[-1], Crc32cCodec)
+        compressors = compressors[:-1] if self.checksum else compressors
         self.dtype = np.dtype(dtype).newbyteorder("<")
         self.filters = filters
         self.order: tuple[int, ...] = ()
@@ -203,10 +219,19 @@ class ChunkCodecs:
             else:
                 quantum, columns, nan = self.quantized
                 data = point_codec.encode(data, quantum, columns, where, nan)
-        return data.tobytes() if self._blosc is None else bytes(self._blosc.encode(data))
+        out = data.tobytes() if self._blosc is None else bytes(self._blosc.encode(data))
+        return out + _crc32c(out).to_bytes(_CRC_BYTES, "little") if self.checksum else out
 
     def decode(self, data: bytes, shape: Sequence[int], where) -> np.ndarray:
-        """The chunk of ``shape`` whose encoded bytes are ``data`` (a new writable array)."""
+        """The chunk of ``shape`` whose encoded bytes are ``data`` (a new writable array).
+
+        Raises
+        ------
+        StoreError
+            The chunk fails its crc32c, does not decode, or holds the wrong number of bytes (naming ``where``).
+        """
+        if self.checksum:
+            data = check_crc32c(memoryview(data), where)
         stored, dtype = self.stored(shape)
         buf = np.empty(stored, dtype=dtype)
         if self._blosc is None:
@@ -229,14 +254,32 @@ class ChunkCodecs:
         return buf
 
 
+def check_crc32c(data: memoryview, where) -> memoryview:
+    """The chunk's bytes without their trailing crc32c, after checking it.
+
+    Raises
+    ------
+    StoreError
+        Shorter than a checksum, or the checksum differs: the file is damaged.
+    """
+    if len(data) < _CRC_BYTES:
+        raise StoreError(f"{where}: a chunk of {len(data)} bytes cannot hold its crc32c; the file is damaged")
+    body = data[:-_CRC_BYTES]
+    if _crc32c(body) != int.from_bytes(data[-_CRC_BYTES:], "little"):
+        raise StoreError(f"{where}: fails its crc32c check; the file is damaged")
+    return body
+
+
 def encode_chunk(chunk: np.ndarray, codecs: Sequence | None, where: str = "") -> bytes:
-    """Encode one chunk (full chunk shape, C order) as zarr does with ``codecs`` (an array spec's chain)."""
-    return ChunkCodecs(resolve_codecs(codecs, chunk.dtype, chunk.shape), chunk.dtype).encode(chunk, where)
+    """Encode one chunk (full chunk shape, C order) as the store writes it with ``codecs`` (an array spec's
+    chain, :func:`with_checksum`) and zarr reads it."""
+    chain = resolve_codecs(with_checksum(codecs), chunk.dtype, chunk.shape)
+    return ChunkCodecs(chain, chunk.dtype).encode(chunk, where)
 
 
 def decode_chunk(data: bytes, shape: tuple[int, ...], dtype: np.dtype, codecs: Sequence | None, where) -> np.ndarray:
     """The chunk that :func:`encode_chunk` encoded as ``data`` (a new writable array of ``shape``)."""
-    return ChunkCodecs(resolve_codecs(codecs, dtype, shape), dtype).decode(data, shape, where)
+    return ChunkCodecs(resolve_codecs(with_checksum(codecs), dtype, shape), dtype).decode(data, shape, where)
 
 
 def create_array(
@@ -258,13 +301,14 @@ def create_array(
     name : the array's path in the group.
     shape : full shape; chunks are (chunk_rows, *shape[1:]), the shard is (shard_rows, *shape[1:]).
     dtype, fill_value, attributes : as for ``zarr.create_array``.
-    codecs : a chunk's codec chain (zarr codec objects in encoding order; ``None``: raw bytes).
+    codecs : a chunk's codec chain (zarr codec objects in encoding order; ``None``: raw bytes), written with
+        :data:`CHUNK_CHECKSUM` at its end (:func:`with_checksum`).
 
     Returns
     -------
     The zarr ``Array``.
     """
-    filters, serializer, compressors = split_codecs(codecs)
+    filters, serializer, compressors = split_codecs(with_checksum(codecs))
     inner = tuple(max(1, int(s)) for s in shape[1:])
     return group.create_array(
         name,
@@ -295,8 +339,8 @@ class ShardWriter:
     def __init__(self, array_dir: str | Path, n_chunks: int | None, rank: int, codecs: Sequence | None):
         self.path = Path(array_dir, "c", *(["0"] * rank))
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        split_codecs(codecs)  # refuse a chain the writer does not run now, before any chunk
-        self.codecs = codecs
+        self.codecs = with_checksum(codecs)
+        split_codecs(self.codecs)  # refuse a chain the writer does not run now, before any chunk
         self._chain: ChunkCodecs | None = None  # resolved for the first chunk's dtype and shape
         self.n_chunks = n_chunks
         self._index: list[tuple[int, int]] = []
@@ -470,12 +514,19 @@ class ShardedArray:
         return index
 
     def chunks(self, first: int, last: int) -> list[np.ndarray]:
-        """Decoded chunks ``first .. last`` (inclusive), each of the full chunk shape, writable."""
+        """Decoded chunks ``first .. last`` (inclusive), each of the full chunk shape, writable.
+
+        Raises
+        ------
+        StoreError
+            The shard file is missing (a store copied without it: never served as fill values), its index or a
+            chunk fails its crc32c, or a chunk does not decode; the message names the file and the chunk.
+        """
         out = []
         try:
             fd = os.open(self.path, os.O_RDONLY)
         except FileNotFoundError:
-            return [np.full(self.chunk_shape, self.fill_value, dtype=self.dtype) for _ in range(first, last + 1)]
+            raise StoreError(f"{self.path}: missing (the array's data file: the store is incomplete)") from None
         try:
             index = self._index if self._index is not None else self._load_index(fd)
             for k in range(first, last + 1):
@@ -483,14 +534,18 @@ class ShardedArray:
                 if offset == EMPTY:
                     out.append(np.full(self.chunk_shape, self.fill_value, dtype=self.dtype))
                     continue
+                where = f"{self.path}: chunk {k}"
                 buf = np.empty(self._stored[0], dtype=self._stored[1])
                 if self.compressed:
-                    raw = os.pread(fd, int(nbytes), int(offset))
-                    _blosc_decode(raw, buf, self.path)
-                else:
+                    raw = memoryview(os.pread(fd, int(nbytes), int(offset)))
+                    _blosc_decode(check_crc32c(raw, where) if self.codecs.checksum else raw, buf, where)
+                else:  # read straight into the chunk's buffer, the checksum beside it
                     view = memoryview(buf.reshape(-1).view(np.uint8))
-                    if os.preadv(fd, [view], int(offset)) != buf.nbytes:
-                        raise StoreError(f"{self.path}: truncated chunk {k}")
+                    crc = bytearray(_CRC_BYTES if self.codecs.checksum else 0)
+                    if int(nbytes) != len(view) + len(crc) or os.preadv(fd, [view, crc], int(offset)) != nbytes:
+                        raise StoreError(f"{where}: truncated or of the wrong size; the file is damaged")
+                    if crc and _crc32c(view) != int.from_bytes(crc, "little"):
+                        raise StoreError(f"{where}: fails its crc32c check; the file is damaged")
                 out.append(self.codecs.undo_filters(buf))
         finally:
             os.close(fd)
