@@ -64,6 +64,13 @@ KITTI_PLAN = ((11, 0, (0.1, 1.0)), (22, 1, (0.0, 0.15)), (55, KITTI_PARTS, (0.0,
 WAYMO_PLAN = ((101, 0, (0.2, 1.5)), (202, 1, (0.0, 0.2)), (404, WAYMO_PARTS, (0.0, 0.1)))
 LABELS_PLAN = ((7, 0, (0.3, 1.5)), (8, 1, (0.0, 0.3)))
 
+
+def plans(plan: tuple) -> list:
+    """The default run kills once mid-run (after one part is published); the exhaustive tier (``pytest -m
+    slow``) every kill of the plan."""
+    return [pytest.param(plan[1:2], id="one-kill"), pytest.param(plan, id="every-kill", marks=pytest.mark.slow)]
+
+
 KILL_LOG: list[tuple[str, int, str, str, str]] = []  # (what, seed, when, state left, re-run)
 
 
@@ -292,7 +299,8 @@ def kitti_reference(kitti_synth, tmp_path_factory) -> tuple[Path, dict]:
     return store, store_digests(store)
 
 
-def test_kitti_sigkill_then_rerun_gives_the_same_store(kitti_synth, kitti_reference, tmp_path):
+@pytest.mark.parametrize("plan", plans(KITTI_PLAN))
+def test_kitti_sigkill_then_rerun_gives_the_same_store(kitti_synth, kitti_reference, tmp_path, plan):
     _store, reference = kitti_reference
     assert int(reference["frames"]) == KITTI_FRAMES
     _crash_and_resume(
@@ -300,7 +308,7 @@ def test_kitti_sigkill_then_rerun_gives_the_same_store(kitti_synth, kitti_refere
         lambda seed: tmp_path / f"kitti-{seed}",
         _kitti_args(kitti_synth),
         reference,
-        KITTI_PLAN,
+        plan,
         _published_parts,
         lambda s: _convert_state(s, KITTI_PARTS),
         group=True,
@@ -330,7 +338,8 @@ def _labels_args(store: Path) -> list[str]:
     return ["labels", str(store), *LABEL_OPTIONS, "--workers", "2", "--no-progress"]
 
 
-def test_labels_sigkill_then_rerun_gives_the_same_store(kitti_reference, labels_reference, tmp_path):
+@pytest.mark.parametrize("plan", plans(LABELS_PLAN))
+def test_labels_sigkill_then_rerun_gives_the_same_store(kitti_reference, labels_reference, tmp_path, plan):
     src, _ = kitti_reference
     _store, reference = labels_reference
 
@@ -344,7 +353,7 @@ def test_labels_sigkill_then_rerun_gives_the_same_store(kitti_reference, labels_
         make,
         _labels_args,
         reference,
-        LABELS_PLAN,
+        plan,
         _published_label_parts,
         lambda s: _labels_state(s, KITTI_PARTS, sets_before=1),
         group=True,
@@ -390,7 +399,8 @@ def waymo_reference(waymo_root, tmp_path_factory) -> tuple[Path, dict]:
     return store, store_digests(store)
 
 
-def test_waymo_sigkill_then_rerun_gives_the_same_store(waymo_root, waymo_reference, tmp_path):
+@pytest.mark.parametrize("plan", plans(WAYMO_PLAN))
+def test_waymo_sigkill_then_rerun_gives_the_same_store(waymo_root, waymo_reference, tmp_path, plan):
     _store, reference = waymo_reference
     assert int(reference["frames"]) == WAYMO_PARTS * WAYMO_FRAMES_PER_SEGMENT
     _crash_and_resume(
@@ -398,7 +408,7 @@ def test_waymo_sigkill_then_rerun_gives_the_same_store(waymo_root, waymo_referen
         lambda seed: tmp_path / f"waymo-{seed}",
         _waymo_args(waymo_root),
         reference,
-        WAYMO_PLAN,
+        plan,
         _published_parts,
         lambda s: _convert_state(s, WAYMO_PARTS),
         group=False,
