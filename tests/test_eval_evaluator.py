@@ -64,12 +64,41 @@ def test_malformed_prediction_files_name_file_and_line(tmp_path):
     label_only = REAL_LINES.splitlines()[0].rsplit(" ", 1)[0]
     with pytest.raises(InputError, match=r"000006.txt, line 2: has 15 columns.*adds the score"):
         parse_kitti_predictions("\n" + label_only + "\n", "000006.txt")
-    with pytest.raises(InputError, match=r"x.txt, line 1: holds a value that is not a number"):
-        parse_kitti_predictions(REAL_LINES.replace("0.93", "high", 1), "x.txt")
-    with pytest.raises(InputError, match="non-finite"):
+    # the field by name and position, and the value, as the converter's label_2 parser says it
+    lines = REAL_LINES.splitlines()
+    high = "\n".join([lines[0], lines[1].rsplit(" ", 1)[0] + " high", lines[2]])
+    with pytest.raises(InputError, match=r"^x.txt, line 2: score \(field 16\) is not a number: 'high'$"):
+        parse_kitti_predictions(high, "x.txt")
+    with pytest.raises(InputError, match=r"^x.txt, line 1: alpha \(field 4\) is not a number: 'banana'$"):
+        parse_kitti_predictions(REAL_LINES.replace("-1.55", "banana", 1), "x.txt")
+    with pytest.raises(InputError, match=r"^x.txt, line 1: score \(field 16\) is not finite: 'nan'$"):
         parse_kitti_predictions(REAL_LINES.replace("0.93", "nan", 1), "x.txt")
     with pytest.raises(InputError, match="holds no <frame_id>.txt"):
         read_kitti_folder(tmp_path)
+    # a byte that is not ASCII (the converter's parser refuses it in the same words): named with its line
+    (tmp_path / "000006.txt").write_bytes(REAL_LINES.encode().replace(b"Cyclist", b"Cycl\xefst"))
+    with pytest.raises(InputError, match=r"000006.txt, line 3: holds a non-ASCII byte"):
+        read_kitti_folder(tmp_path)
+
+
+def test_unknown_classes_are_refused_or_dropped_and_counted(store_root, tmp_path):
+    text = REAL_LINES.replace("Car", "Vehicle", 1).replace("Cyclist", "car")
+    with pytest.raises(InputError, match=r"^000006.txt, line 1: class 'Vehicle' is not a KITTI class \(known: Car, "
+                       r"Van, Truck, Pedestrian, Person_sitting, Cyclist, Tram, Misc, DontCare\); "
+                       r"--drop-unknown-classes"):  # fmt: skip
+        parse_kitti_predictions(text, "000006.txt")
+    (tmp_path / "pred").mkdir()
+    (tmp_path / "pred" / "000006.txt").write_text(text)
+    (tmp_path / "pred" / "000001.txt").write_text("Vehicle" + REAL_LINES.splitlines()[0][3:] + "\n")
+    ev = Evaluator(store_root, split="val")
+    with pytest.raises(InputError, match="000001.txt, line 1: class 'Vehicle'"):
+        ev.add_kitti_folder(tmp_path / "pred")
+    assert ev.predictions == {} and not ev.dropped  # nothing half-added
+    ev.add_kitti_folder(tmp_path / "pred", drop_unknown_classes=True)
+    assert ev.predictions["000006"]["names"].tolist() == ["Car"]  # the second line, scored as it is
+    assert len(ev.predictions["000001"]["names"]) == 0
+    assert ev.dropped == {"Vehicle": 2, "car": 1}
+    assert "3 prediction lines of unknown classes dropped (Vehicle: 2, car: 1)" in ev.report()
 
 
 def test_written_folder_scores_like_the_predictions_added(store_root, tmp_path):
@@ -166,7 +195,7 @@ def test_cli_prints_the_devkit_table_and_writes_json_and_plots(store_root, tmp_p
     result = json.loads((tmp_path / "r.json").read_text())
     assert result == json.loads(json.dumps(ev.compute()))
     assert set(result) == {"Car", "Pedestrian", "Cyclist"}
-    assert set(result["Car"]) == {"strict", "loose"}
+    assert set(result["Car"]) == {"num_gt", "strict", "loose"}
     assert set(result["Car"]["strict"]) == {"bbox", "bev", "3d", "aos"}
     assert set(result["Car"]["strict"]["3d"]) == {"AP_R40", "AP_R11"}
     assert len(result["Car"]["strict"]["3d"]["AP_R40"]) == 3

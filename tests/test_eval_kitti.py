@@ -17,8 +17,10 @@ import numpy as np
 import pytest
 
 from occdata.eval.kitti import (
+    DIFFICULTIES,
     MIN_OVERLAPS,
     format_kitti,
+    highest_ap,
     image_box_overlap,
     kitti_ap,
     kitti_evaluate,
@@ -135,7 +137,7 @@ def test_mmdetection3d_vector():
     assert json.loads(json.dumps(result)) == result
     assert set(result) == set(MM_CLASSES)
     for c in MM_CLASSES:
-        assert set(result[c]) == {"strict", "loose"}
+        assert set(result[c]) == {"num_gt", "strict", "loose"}
         assert set(result[c]["strict"]) == {"bbox", "bev", "3d", "aos"}
         assert set(result[c]["strict"]["3d"]) == {"AP_R40", "AP_R11"}
 
@@ -295,7 +297,30 @@ def test_few_ground_truth_boxes_cannot_reach_100():
     # sample), slot 40 empty: AP_R40 = 39/40 = 97.5, AP_R11 = 10/11.
     for n, r40, r11 in ((2, 2.5, 100.0 / 11), (40, 97.5, 1000.0 / 11), (41, 100.0, 100.0)):
         g, d = scene(n)
-        _all_metrics_equal(kitti_evaluate(_arrays(g), _arrays(d), ("Car",)), "Car", r40, r11)
+        result = kitti_evaluate(_arrays(g), _arrays(d), ("Car",))
+        _all_metrics_equal(result, "Car", r40, r11)
+        assert result["Car"]["num_gt"] == [n, n, n]
+        assert highest_ap(n) == pytest.approx((r40, r11), rel=1e-12)
+        note = [line for line in format_kitti(result).splitlines() if line.startswith(("note:", "  "))]
+        if n < 41:
+            assert note[0].startswith("note: Car has fewer than 41 valid ground-truth boxes at easy, moderate, hard")
+            assert note[1:] == [
+                f"  {d}: {n} boxes, AP_R40 at most {r40:.2f}, AP_R11 at most {r11:.2f}" for d in DIFFICULTIES
+            ]
+        else:
+            assert note == []
+
+
+def test_highest_ap_is_the_devkit_rule_in_closed_form():
+    # get_thresholds keeps one threshold per true positive while recall moves by more than 1/40 a box: n < 41
+    # boxes fill slots 0 .. n-1; from 41 on, all 41 slots
+    for n in range(0, 120):
+        slots = min(n, 41)
+        r40, r11 = highest_ap(n)
+        assert r40 == pytest.approx(max(slots - 1, 0) / 40 * 100, rel=1e-12, abs=1e-12), n
+        assert r11 == pytest.approx(-(-slots // 4) / 11 * 100, rel=1e-12, abs=1e-12), n
+    with pytest.raises(ValueError, match="num_gt"):
+        highest_ap(-1)
 
 
 # --- hand-derived cases on 41 cars ---------------------------------------------------------------------------

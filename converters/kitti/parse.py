@@ -30,6 +30,7 @@ import numpy as np
 from occdata.classes import KITTI_CLASSES
 from occdata.errors import InputError
 from occdata.geometry import KittiCalibration
+from occdata.kitti_text import excerpt, parse_float, parse_label_field, read_file_bytes, read_text_lines
 
 __all__ = [
     "CALIB_KEYS",
@@ -64,28 +65,7 @@ _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 # --------------------------------------------------------------------------------------------------------
-# I/O helpers: the only places that touch the file system
-
-
-def _read_bytes(path: Path) -> bytes:
-    try:
-        return path.read_bytes()
-    except FileNotFoundError:
-        raise InputError(path, "the file does not exist") from None
-    except IsADirectoryError:
-        raise InputError(path, "is a directory, not a file") from None
-    except OSError as e:
-        raise InputError(path, f"cannot be read: {e.strerror or e}") from None
-
-
-def _read_text_lines(path: Path) -> list[str]:
-    data = _read_bytes(path)
-    try:
-        text = data.decode("ascii")
-    except UnicodeDecodeError as e:
-        line = data[: e.start].count(b"\n") + 1
-        raise InputError(path, "holds a non-ASCII byte: it is not a KITTI text file", line=line) from None
-    return text.splitlines()
+# I/O helpers: the only places that touch the file system (reading: occdata.kitti_text)
 
 
 def _write_text(path: Path, text: str) -> None:
@@ -122,13 +102,13 @@ def read_calib(path: str | Path) -> KittiCalibration:
     """
     path = Path(path)
     found: dict[str, tuple[np.ndarray, int]] = {}
-    for lineno, raw in enumerate(_read_text_lines(path), start=1):
+    for lineno, raw in enumerate(read_text_lines(path), start=1):
         line = raw.strip()
         if not line:
             continue
         key, sep, rest = line.partition(":")
         if not sep:
-            raise InputError(path, f"expected 'KEY: values', got {_excerpt(line)}", line=lineno)
+            raise InputError(path, f"expected 'KEY: values', got {excerpt(line)}", line=lineno)
         key = _CALIB_ALIASES.get(key.strip(), key.strip())
         if key not in _CALIB_SHAPES:
             continue  # Tr_imu_to_velo, calib_time, ...: not needed here
@@ -141,9 +121,9 @@ def read_calib(path: str | Path) -> KittiCalibration:
             raise InputError(path, f"{key} must have {n} values, found {len(fields)}", line=lineno)
         values = np.empty(n, dtype=np.float64)
         for i, f in enumerate(fields):
-            v = _parse_float(f)
+            v = parse_float(f)
             if v is None:
-                raise InputError(path, f"value {i + 1} of {key} is not a number: {_excerpt(f)}", line=lineno)
+                raise InputError(path, f"value {i + 1} of {key} is not a number: {excerpt(f)}", line=lineno)
             if not math.isfinite(v):
                 raise InputError(path, f"value {i + 1} of {key} is not finite: {f}", line=lineno)
             values[i] = v
@@ -284,12 +264,6 @@ class KittiObjects:
         return KittiObjects(**{f: getattr(self, f)[index] for f in self.__dataclass_fields__})
 
 
-_LABEL_FIELD_NAMES = (
-    "type", "truncated", "occluded", "alpha", "x1", "y1", "x2", "y2", "h", "w", "l", "x", "y", "z",
-    "rotation_y", "score",
-)  # fmt: skip
-
-
 def read_labels(path: str | Path) -> KittiObjects:
     """Read a KITTI ``label_2/*.txt`` file (or a result file, whose lines carry a 16th field, the score).
 
@@ -315,7 +289,7 @@ def read_labels(path: str | Path) -> KittiObjects:
     types: list[str] = []
     floats: list[list[float]] = []
     occluded: list[int] = []
-    for lineno, raw in enumerate(_read_text_lines(path), start=1):
+    for lineno, raw in enumerate(read_text_lines(path), start=1):
         fields = raw.split()
         if not fields:
             continue
@@ -326,28 +300,15 @@ def read_labels(path: str | Path) -> KittiObjects:
         if fields[0] not in KITTI_CLASSES:
             raise InputError(
                 path,
-                f"unknown object type {_excerpt(fields[0])}; known: {', '.join(KITTI_CLASSES)}",
+                f"unknown object type {excerpt(fields[0])}; known: {', '.join(KITTI_CLASSES)}",
                 line=lineno,
             )
         occ = _parse_int(fields[2])
         if occ is None:
-            raise InputError(path, f"occluded must be an integer, got {_excerpt(fields[2])}", line=lineno)
+            raise InputError(path, f"occluded must be an integer, got {excerpt(fields[2])}", line=lineno)
         if not -1 <= occ <= 3:
             raise InputError(path, f"occluded must be 0, 1, 2, 3 (or -1 for DontCare), got {occ}", line=lineno)
-        row = []
-        for i in [1, *range(3, len(fields))]:
-            v = _parse_float(fields[i])
-            if v is None:
-                raise InputError(
-                    path,
-                    f"{_LABEL_FIELD_NAMES[i]} (field {i + 1}) is not a number: {_excerpt(fields[i])}",
-                    line=lineno,
-                )
-            if not math.isfinite(v):
-                raise InputError(
-                    path, f"{_LABEL_FIELD_NAMES[i]} (field {i + 1}) is not finite: {fields[i]}", line=lineno
-                )
-            row.append(v)
+        row = [parse_label_field(fields, i, path, lineno) for i in [1, *range(3, len(fields))]]
         if len(fields) == 15:
             row.append(math.nan)
         types.append(fields[0])
@@ -418,7 +379,7 @@ def read_velodyne(path: str | Path) -> np.ndarray:
         The file size is not a multiple of 16 bytes (4 float32 per point).
     """
     path = Path(path)
-    data = _read_bytes(path)
+    data = read_file_bytes(path)
     if len(data) % 16:
         raise InputError(
             path,
@@ -462,7 +423,7 @@ def read_image(path: str | Path) -> np.ndarray:
         The file is truncated, corrupt, or not an image.
     """
     path = Path(path)
-    data = _read_bytes(path)
+    data = read_file_bytes(path)
     if not data:
         raise InputError(path, "is empty (0 bytes): an interrupted copy, or a full disk?")
     if not data.startswith(_PNG_SIGNATURE):
@@ -540,24 +501,13 @@ def _check_png(path: Path, data: bytes) -> None:
 # number parsing
 
 
-def _parse_float(s: str) -> float | None:
-    try:
-        return float(s)
-    except ValueError:
-        return None
-
-
 def _parse_int(s: str) -> int | None:
     try:
         return int(s)
     except ValueError:
         pass
     # tolerate "2.0" from writers that print every field as a float, but never a fractional state
-    v = _parse_float(s)
+    v = parse_float(s)
     if v is not None and math.isfinite(v) and v.is_integer():
         return int(v)
     return None
-
-
-def _excerpt(s: str, n: int = 40) -> str:
-    return repr(s if len(s) <= n else s[:n] + "...")

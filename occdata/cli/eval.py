@@ -45,6 +45,13 @@ def add_parser(sub) -> None:
         metavar="[TYPE=]V",
         help="Waymo IoU thresholds: 0.5 for every type (the papers' second column), or VEHICLE=0.5; repeatable",
     )
+    p.add_argument(
+        "--drop-unknown-classes",
+        action="store_true",
+        help="leave out (and count) prediction lines of a class the metric does not know, instead of refusing "
+        "the file: KITTI names other than Car, Pedestrian, Cyclist, Van, Truck, Person_sitting, Tram, Misc, "
+        "DontCare (e.g. Vehicle, car); Waymo objects of TYPE_UNKNOWN or a number outside Label.Type",
+    )
     p.add_argument("--json", metavar="OUT.json", default=None, help="also write the result as JSON")
     p.add_argument(
         "--plots", metavar="DIR", default=None, help="write precision-recall curves, one PNG per class and metric"
@@ -59,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
 
     ev = Evaluator(args.store, split=args.split, metric=args.metric, iou=_iou(args.iou))
     waymo = ev.metric in ("waymo", "waymo-let")
-    (ev.add_waymo_objects if waymo else ev.add_kitti_folder)(args.predictions)
+    (ev.add_waymo_objects if waymo else ev.add_kitti_folder)(args.predictions, args.drop_unknown_classes)
     print(ev.report())
     if not ev.predictions:
         raise OccDataError(f"{args.predictions}: no prediction names a frame of split {args.split!r}")
@@ -128,30 +135,44 @@ def write_waymo_plots(curves: dict, result: dict, folder: Path) -> int:
 
 
 def write_kitti_plots(curves, result: dict, folder: Path) -> int:
-    """One PNG per class, overlap set and metric: the three difficulties' curves."""
+    """One PNG per class, overlap set and metric: the three difficulties' measured curves, and the 40 sampled
+    precisions AP_R40 averages as steps and dots (at recall i/40), with each difficulty's number of valid
+    ground-truth boxes and, under 41, the highest AP_R40 it can reach."""
     import numpy as np
 
-    from occdata.eval.kitti import OVERLAP_SETS
+    from occdata.eval.kitti import DIFFICULTIES, N_SAMPLE_PTS, OVERLAP_SETS, highest_ap
     from occdata.viz.pr_curves import pr_curve_figure
     from occdata.viz.text import write_png
 
     folder.mkdir(parents=True, exist_ok=True)
+    sample_recall = np.arange(1, N_SAMPLE_PTS) / (N_SAMPLE_PTS - 1.0)  # slots 1..40: what AP_R40 averages
     n = 0
     for c_index, cls in enumerate(curves.classes):
+        num_gt = result[cls]["num_gt"]
         for k, overlap_set in enumerate(OVERLAP_SETS):
             for metric in ("bbox", "bev", "3d", "aos"):
                 if metric == "aos" and curves.orientation is None:
                     continue
                 c = curves.curve(cls, overlap_set, metric)
                 ap = result[cls][overlap_set][metric]["AP_R40"]
-                labels = [f"{d}: AP_R40 {v:.2f}" for d, v in zip(("easy", "moderate", "hard"), ap, strict=True)]
+                labels = [
+                    f"{d}: AP_R40 {v:.2f} ({g} GT" + (f", max {highest_ap(g)[0]:.2f})" if g < N_SAMPLE_PTS else ")")
+                    for d, v, g in zip(DIFFICULTIES, ap, num_gt, strict=True)
+                ]
                 m = 0 if metric == "aos" else ("bbox", "bev", "3d").index(metric)  # AOS matches as bbox does
                 iou = float(curves.min_overlaps[k, m, c_index])
-                title = f"{cls} {metric} @ {iou:.2f} ({overlap_set})"
+                title = f"{cls} {metric} @ {iou:.2f} ({overlap_set}); dots: the 40 samples of AP_R40"
                 # only the slots that hold a threshold: the rest are the devkit's zero padding
                 valid = np.arange(c["recall"].shape[1])[None, :] < c["num_slots"][:, None]
                 recall = np.where(valid, c["recall"], np.nan)
-                picture = pr_curve_figure(recall, np.where(valid, c["precision"], np.nan), labels, title)
+                picture = pr_curve_figure(
+                    recall,
+                    np.where(valid, c["precision"], np.nan),
+                    labels,
+                    title,
+                    sample_recall=sample_recall,
+                    sample_precision=c["precision"][:, 1:],
+                )
                 write_png(folder / f"{cls}_{overlap_set}_{metric}.png", picture)
                 n += 1
     return n

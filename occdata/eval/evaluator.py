@@ -13,6 +13,7 @@ single-process result.
 from __future__ import annotations
 
 import os
+from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -92,6 +93,8 @@ class Evaluator:
         self.predictions: dict[str, dict[str, np.ndarray]] = {}
         self.unmatched: list[str] = []
         self.other_camera = 0
+        self.dropped: Counter = Counter()
+        """Prediction lines (KITTI) or objects (Waymo) of unknown classes left out, by class name."""
 
     # --- the store, reopened where needed (a pickled evaluator: DDP gather) ----------------------------------
 
@@ -175,16 +178,21 @@ class Evaluator:
         calib = self.store.calibration_of(row)
         return kitti_frame(KittiCalibration(**{k: calib[k] for k in _CALIBRATION_KEYS})).rect_to_frame
 
-    def add_waymo_objects(self, path: str | Path) -> None:
+    def add_waymo_objects(self, path: str | Path, drop_unknown_classes: bool = False) -> None:
         """Add the predictions of a Waymo ``metrics_pb2.Objects`` file (boxes in the vehicle frame).
 
-        A FRONT-only store takes the objects of FRONT (or of no named camera); a store of several cameras
-        (frame ids ``<context>/<timestamp>/<CAMERA>``) gives each object to the sample of its ``camera_name``.
-        Objects of a camera the store does not hold are left out and counted in :meth:`report`."""
+        An object of an unknown type (TYPE_UNKNOWN, or a number outside ``Label.Type``) is refused, or with
+        ``drop_unknown_classes`` left out and counted in :attr:`dropped`. A FRONT-only store takes the objects of
+        FRONT (or of no named camera); a store of several cameras (frame ids ``<context>/<timestamp>/<CAMERA>``)
+        gives each object to the sample of its ``camera_name``. Objects of a camera the store does not hold are
+        left out and counted in :meth:`report`."""
         self._require_waymo()
         by_camera = any(f.count("/") == 2 for f in self._row_of)
         frames = {f.rsplit("/", 1)[0] for f in self._row_of} if by_camera else self._row_of
-        for frame_id, p in read_waymo_objects(path).items():
+        dropped: Counter = Counter()
+        read = read_waymo_objects(path, drop_unknown_classes, dropped)
+        self.dropped.update(dropped)
+        for frame_id, p in read.items():
             if frame_id not in frames:
                 self.unmatched.append(frame_id)
                 continue
@@ -214,10 +222,17 @@ class Evaluator:
         if self.metric != metric:
             raise OccDataError(f"{metric} files need a {metric} evaluator; this one scores {self.metric}")
 
-    def add_kitti_folder(self, folder: str | Path) -> None:
-        """Add every ``<frame_id>.txt`` of a KITTI prediction folder (label_2 columns and the score)."""
+    def add_kitti_folder(self, folder: str | Path, drop_unknown_classes: bool = False) -> None:
+        """Add every ``<frame_id>.txt`` of a KITTI prediction folder (label_2 columns and the score).
+
+        A line of a class the devkit does not know (:data:`occdata.eval.kitti_files.KNOWN_CLASSES`) is refused,
+        or with ``drop_unknown_classes`` left out and counted in :attr:`dropped`. Nothing is added unless the
+        whole folder reads."""
         self._require("kitti")
-        for frame_id, p in read_kitti_folder(folder).items():
+        dropped: Counter = Counter()
+        read = read_kitti_folder(folder, drop_unknown_classes, dropped)
+        self.dropped.update(dropped)
+        for frame_id, p in read.items():
             if frame_id not in self._row_of:
                 self.unmatched.append(frame_id)
                 continue
@@ -258,6 +273,7 @@ class Evaluator:
         self.predictions.update(other.predictions)
         self.unmatched.extend(other.unmatched)
         self.other_camera += other.other_camera
+        self.dropped.update(other.dropped)
         return self
 
     def gather(self) -> Evaluator:
@@ -268,12 +284,13 @@ class Evaluator:
         if not (dist.is_available() and dist.is_initialized()):
             return self
         states: list = [None] * dist.get_world_size()
-        dist.all_gather_object(states, (self.predictions, self.unmatched, self.other_camera))
-        self.predictions, self.unmatched, self.other_camera = {}, [], 0
-        for predictions, unmatched, other_camera in states:
+        dist.all_gather_object(states, (self.predictions, self.unmatched, self.other_camera, self.dropped))
+        self.predictions, self.unmatched, self.other_camera, self.dropped = {}, [], 0, Counter()
+        for predictions, unmatched, other_camera, dropped in states:
             self.predictions.update(predictions)
             self.unmatched.extend(unmatched)
             self.other_camera += other_camera
+            self.dropped.update(dropped)
         return self
 
     # --- scoring -----------------------------------------------------------------------------------------
@@ -316,6 +333,10 @@ class Evaluator:
     def report(self) -> str:
         """One line on what was matched: predictions of unknown frames and frames without predictions."""
         parts = [f"{len(self.predictions)} of {len(self._row_of)} {self.split} frames have predictions"]
+        if self.dropped:
+            what = "objects of unknown types" if self._waymo else "lines of unknown classes"
+            names = ", ".join(f"{name}: {count}" for name, count in sorted(self.dropped.items()))
+            parts.append(f"{self.dropped.total()} prediction {what} dropped ({names})")
         if self.other_camera:
             parts.append(f"{self.other_camera} predictions of cameras the store does not hold left out")
         if self.unmatched:

@@ -66,9 +66,11 @@ __all__ = [
     "DIFFICULTIES",
     "METRICS",
     "MIN_OVERLAPS",
+    "N_SAMPLE_PTS",
     "OVERLAP_SETS",
     "KittiCurves",
     "format_kitti",
+    "highest_ap",
     "image_box_overlap",
     "kitti_ap",
     "kitti_evaluate",
@@ -927,17 +929,41 @@ def _ap_r40(prec: np.ndarray) -> float:
     return float(s / 40 * 100)
 
 
+def highest_ap(num_gt: int) -> tuple[float, float]:
+    """The highest AP_R40 and AP_R11 (percent) a class can reach with ``num_gt`` valid ground-truth boxes.
+
+    The devkit's get_thresholds picks one score threshold per true positive, at most 41, and precision slot i
+    belongs to the i-th threshold: with n < 41 boxes only slots 0 .. n-1 can hold a precision, the rest are
+    0, so AP_R40 (slots 1..40) is at most (n - 1) / 40 and AP_R11 (slots 0, 4, .., 40) at most ceil(n / 4) / 11.
+    Computed here by the rule itself on a perfect detection (n true positives, no false positive: precision 1
+    at each threshold), with the sums the AP uses; a run of fewer true positives has fewer thresholds.
+
+    Returns
+    -------
+    (AP_R40, AP_R11), Python floats; (100.0, 100.0) from 41 boxes on, (0.0, 0.0) for none.
+    """
+    n = int(num_gt)
+    if n < 0:
+        raise ValueError(f"num_gt must be >= 0, got {n}")
+    slots = len(_thresholds(np.arange(n, 0, -1, dtype=np.float64), n)[:N_SAMPLE_PTS]) if n else 0
+    precision = np.zeros(N_SAMPLE_PTS)
+    precision[:slots] = 1.0
+    return _ap_r40(precision), _ap_r11(precision)
+
+
 def kitti_ap(curves: KittiCurves) -> dict:
     """AP_R40 and AP_R11 (percent) from :func:`kitti_pr_curves`, nested as the issue's JSON.
 
     Returns
     -------
-    ``{class: {"strict" | "loose": {"bbox" | "bev" | "3d" | "aos": {"AP_R40": [easy, moderate, hard],
-    "AP_R11": [easy, moderate, hard]}}}}``, Python floats; AOS lists hold None when it was not computed.
+    ``{class: {"num_gt": [easy, moderate, hard], "strict" | "loose": {"bbox" | "bev" | "3d" | "aos":
+    {"AP_R40": [easy, moderate, hard], "AP_R11": [easy, moderate, hard]}}}}``, Python floats; ``num_gt`` the
+    valid (not ignored) ground-truth boxes per difficulty, ints (:func:`highest_ap` of each is the AP it can
+    reach); AOS lists hold None when it was not computed.
     """
     out: dict = {}
     for c, name in enumerate(curves.classes):
-        out[name] = {}
+        out[name] = {"num_gt": [int(v) for v in curves.num_valid_gt[c]]}
         for k, s in enumerate(OVERLAP_SETS):
             entry = {}
             for m in METRICS:
@@ -986,7 +1012,9 @@ def format_kitti(result: Mapping, min_overlaps: Mapping[str, Sequence[Sequence[f
     Per class and overlap set: ``Car AP_R11@0.70, 0.70, 0.70:`` then ``bbox AP:...``, ``bev  AP:...``,
     ``3d   AP:...`` (4 decimals) and ``aos  AP:...`` (2 decimals; absent without AOS), then the same block for
     ``AP_R40``. The port titles the R11 block ``AP@``; it is named ``AP_R11@`` here so that the two are not
-    confused. ``min_overlaps`` gives the thresholds of classes evaluated with overrides.
+    confused. ``min_overlaps`` gives the thresholds of classes evaluated with overrides. A result with
+    ``num_gt`` gets, after each class, a note on every difficulty with fewer than 41 valid ground-truth boxes
+    and the highest AP it can reach (:func:`highest_ap`).
     """
     table = {k.lower(): v for k, v in MIN_OVERLAPS.items()}
     table.update({k.lower(): v for k, v in (min_overlaps or {}).items()})
@@ -1005,7 +1033,23 @@ def format_kitti(result: Mapping, min_overlaps: Mapping[str, Sequence[Sequence[f
                 aos = r.get("aos", {}).get(ap)
                 if aos is not None and all(v is not None for v in aos):
                     lines.append("aos  AP:" + ", ".join(f"{v:.2f}" for v in aos))
+        lines.extend(_few_boxes_note(cls, sets.get("num_gt")))
     return "\n".join(lines) + "\n"
+
+
+def _few_boxes_note(cls: str, num_gt: Sequence[int] | None) -> list[str]:
+    """The lines that say which difficulties of a class cannot reach AP 100, and what they can reach."""
+    few = [(d, int(n)) for d, n in zip(DIFFICULTIES, num_gt or (0, 0, 0), strict=True) if int(n) < N_SAMPLE_PTS]
+    if num_gt is None or not few:
+        return []
+    lines = [
+        f"note: {cls} has fewer than {N_SAMPLE_PTS} valid ground-truth boxes at {', '.join(d for d, _ in few)}; "
+        f"the devkit's {N_SAMPLE_PTS} sampled thresholds cap its AP below 100 there:"
+    ]
+    for d, n in few:
+        r40, r11 = highest_ap(n)
+        lines.append(f"  {d}: {n} boxes, AP_R40 at most {r40:.2f}, AP_R11 at most {r11:.2f}")
+    return lines
 
 
 # --- helpers for detections that lack 2D boxes or alpha ----------------------------------------------------

@@ -14,27 +14,39 @@ as OpenPCDet does. Pure text <-> arrays; converting to the sample frame needs th
 from __future__ import annotations
 
 import math
+from collections import Counter
 from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 
+from occdata.classes import KITTI_CLASSES
 from occdata.errors import InputError, OccDataError
+from occdata.kitti_text import excerpt, parse_label_field, read_text
 from occdata.store.atomic import atomic_write_bytes
 
 COLUMNS = 16
 """label_2's 15 columns and the score."""
 
+KNOWN_CLASSES = KITTI_CLASSES
+"""The class names a prediction line may hold: what the devkit scores (Car, Pedestrian, Cyclist) and what it
+reads and leaves out (Van, Truck, Person_sitting, Tram, Misc, DontCare). Spelled exactly so: the devkit compares
+case-insensitively, but a ``car`` or a ``Vehicle`` is a sign of the wrong class map, not a KITTI file."""
+
 FIELDS = ("names", "boxes_2d", "alpha", "dimensions_hwl", "location", "rotation_y", "scores")
 """The arrays of one frame's predictions (see :func:`parse_kitti_predictions`)."""
 
 
-def parse_kitti_predictions(text: str, path: str | Path = "<text>") -> dict[str, np.ndarray]:
+def parse_kitti_predictions(
+    text: str, path: str | Path = "<text>", drop_unknown_classes: bool = False, dropped: Counter | None = None
+) -> dict[str, np.ndarray]:
     """The predictions of one ``<frame_id>.txt``.
 
     Parameters
     ----------
     text : the file's content. path : its name, for errors.
+    drop_unknown_classes : leave out lines whose class is not one of :data:`KNOWN_CLASSES` (refused otherwise).
+    dropped : if given, counts the lines left out, by class name.
 
     Returns
     -------
@@ -45,7 +57,8 @@ def parse_kitti_predictions(text: str, path: str | Path = "<text>") -> dict[str,
     Raises
     ------
     InputError
-        naming the file and line: a line without 16 columns, a value that is not a finite number.
+        naming the file and line: a line without 16 columns, a class the devkit does not know (without
+        ``drop_unknown_classes``), a field that is not a finite number (named with its position and value).
     """
     rows: list[list[float]] = []
     names: list[str] = []
@@ -56,14 +69,19 @@ def parse_kitti_predictions(text: str, path: str | Path = "<text>") -> dict[str,
         if len(fields) != COLUMNS:
             hint = " (label_2 has 15: a prediction file adds the score)" if len(fields) == 15 else ""
             raise InputError(path, f"has {len(fields)} columns, a prediction line has {COLUMNS}{hint}", number)
-        try:
-            values = [float(v) for v in fields[1:]]
-        except ValueError:
-            raise InputError(path, f"holds a value that is not a number: {line.strip()[:80]!r}", number) from None
-        if not all(math.isfinite(v) for v in values):
-            raise InputError(path, f"holds a non-finite value: {line.strip()[:80]!r}", number)
+        if fields[0] not in KNOWN_CLASSES:
+            if not drop_unknown_classes:
+                raise InputError(
+                    path,
+                    f"class {excerpt(fields[0])} is not a KITTI class (known: {', '.join(KNOWN_CLASSES)}); "
+                    "--drop-unknown-classes leaves such lines out",
+                    number,
+                )
+            if dropped is not None:
+                dropped[fields[0]] += 1
+            continue
+        rows.append([parse_label_field(fields, i, path, number) for i in range(1, COLUMNS)])
         names.append(fields[0])
-        rows.append(values)
     a = np.asarray(rows, dtype=np.float64).reshape(-1, COLUMNS - 1)
     return {
         "names": np.asarray(names, dtype=str).reshape(-1),
@@ -101,10 +119,14 @@ def format_kitti_predictions(predictions: Mapping[str, np.ndarray]) -> str:
     return "".join(line + "\n" for line in lines)
 
 
-def read_kitti_folder(folder: str | Path) -> dict[str, dict[str, np.ndarray]]:
-    """Every ``<frame_id>.txt`` of a folder: frame id -> :func:`parse_kitti_predictions`.
+def read_kitti_folder(
+    folder: str | Path, drop_unknown_classes: bool = False, dropped: Counter | None = None
+) -> dict[str, dict[str, np.ndarray]]:
+    """Every ``<frame_id>.txt`` of a folder: frame id -> :func:`parse_kitti_predictions` (its
+    ``drop_unknown_classes`` and ``dropped`` passed on).
 
-    Raises InputError if the folder is missing or holds no ``.txt`` file, or as the parser does.
+    Raises InputError if the folder is missing or holds no ``.txt`` file, a file cannot be read or holds a
+    non-ASCII byte (named with its line), or as the parser does.
     """
     folder = Path(folder)
     if not folder.is_dir():
@@ -112,7 +134,7 @@ def read_kitti_folder(folder: str | Path) -> dict[str, dict[str, np.ndarray]]:
     files = sorted(p for p in folder.iterdir() if p.suffix == ".txt" and p.is_file())
     if not files:
         raise InputError(folder, "holds no <frame_id>.txt prediction file")
-    return {p.stem: parse_kitti_predictions(p.read_text(), p) for p in files}
+    return {p.stem: parse_kitti_predictions(read_text(p), p, drop_unknown_classes, dropped) for p in files}
 
 
 def write_kitti_folder(folder: str | Path, predictions: Mapping[str, Mapping[str, np.ndarray]]) -> None:

@@ -9,6 +9,7 @@ it: ``"<context_name>/<frame_timestamp_micros>"``.
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -20,6 +21,9 @@ from occdata.store.atomic import atomic_write_bytes
 
 TYPE_OF_CLASS = {name: number for number, name in WAYMO_CLASS_OF_TYPE.items()}
 """Class name -> Waymo ``Label.Type`` number."""
+
+KNOWN_TYPES = tuple(sorted(WAYMO_CLASS_OF_TYPE))
+"""The ``Label.Type`` numbers a prediction may hold: VEHICLE, PEDESTRIAN, SIGN, CYCLIST (not TYPE_UNKNOWN)."""
 
 
 def _schema():
@@ -55,8 +59,17 @@ def split_frame_id(frame_id: str) -> tuple[str, int, int]:
     return parts[0], int(parts[1]), camera
 
 
-def read_waymo_objects(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
+def read_waymo_objects(
+    path: str | Path, drop_unknown_types: bool = False, dropped: Counter | None = None
+) -> dict[str, dict[str, np.ndarray]]:
     """The predictions of an ``Objects`` file, by frame.
+
+    Parameters
+    ----------
+    path : the file.
+    drop_unknown_types : leave out objects whose type is not one of :data:`KNOWN_TYPES` (TYPE_UNKNOWN, or a
+        number outside ``Label.Type``); refused otherwise.
+    dropped : if given, counts the objects left out, by type (its enum name, or ``"type N"``).
 
     Returns
     -------
@@ -68,7 +81,7 @@ def read_waymo_objects(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
     ------
     InputError
         naming the file: not an ``Objects`` message, or object N without a box, a type, a context name or a
-        timestamp.
+        timestamp, or of an unknown type (without ``drop_unknown_types``).
     """
     schema = _schema()
     path = Path(path)
@@ -80,11 +93,12 @@ def read_waymo_objects(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
         raise InputError(path, f"is not a serialized metrics_pb2.Objects ({type(e).__name__}: {e})") from None
     frames: dict[str, dict[str, list]] = {}
     for n, o in enumerate(message.objects):
+        kind = _label_type(o.object)
         missing = [
             what
             for what, ok in (
                 ("object.box", o.object.HasField("box")),
-                ("object.type", o.object.HasField("type")),
+                ("object.type", kind is not None),
                 ("context_name", o.HasField("context_name")),
                 ("frame_timestamp_micros", o.HasField("frame_timestamp_micros")),
             )
@@ -92,10 +106,22 @@ def read_waymo_objects(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
         ]
         if missing:
             raise InputError(path, f"object {n} has no {', '.join(missing)}", line=None)
+        if kind not in KNOWN_TYPES:
+            name = schema.LABEL_TYPE_OF.get(kind, f"type {kind}")
+            if not drop_unknown_types:
+                known = ", ".join(f"{schema.LABEL_TYPE_OF[t]} ({t})" for t in KNOWN_TYPES)
+                raise InputError(
+                    path,
+                    f"object {n} is of {name} ({kind}), not a type the metric scores (known: {known}); "
+                    "--drop-unknown-classes leaves such objects out",
+                )
+            if dropped is not None:
+                dropped[name] += 1
+            continue
         b = o.object.box
         f = frames.setdefault(frame_key(o.context_name, o.frame_timestamp_micros), _empty())
         f["boxes"].append((b.center_x, b.center_y, b.center_z, b.length, b.width, b.height, b.heading))
-        f["types"].append(int(o.object.type))
+        f["types"].append(kind)
         f["scores"].append(float(o.score))
         f["camera_name"].append(int(o.camera_name))
     return {
@@ -107,6 +133,19 @@ def read_waymo_objects(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
         }
         for key, f in frames.items()
     }
+
+
+def _label_type(label) -> int | None:
+    """A ``Label``'s type number, None if it has none. proto2 keeps a number outside the enum as an unknown
+    field (``HasField`` is then False): it is read from there, so that it can be named."""
+    if label.HasField("type"):
+        return int(label.type)
+    number = label.DESCRIPTOR.fields_by_name["type"].number
+    from google.protobuf import unknown_fields  # protobuf is there: the message was parsed
+
+    values = [f.data for f in unknown_fields.UnknownFieldSet(label) if f.field_number == number and f.wire_type == 0]
+    # an enum is an int32: a negative number is written as a 64-bit two's complement varint
+    return (values[-1] - (1 << 64) if values[-1] >= 1 << 63 else values[-1]) if values else None
 
 
 def write_waymo_objects(path: str | Path, frames: Mapping[str, Mapping[str, np.ndarray]], camera_name: int = 1) -> None:
