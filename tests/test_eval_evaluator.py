@@ -15,6 +15,7 @@ from occdata.cli.main import main
 from occdata.converters.kitti.convert import convert_kitti
 from occdata.errors import InputError, OccDataError
 from occdata.eval.evaluator import Evaluator
+from occdata.eval.kitti import highest_ap
 from occdata.eval.kitti_files import format_kitti_predictions, parse_kitti_predictions, read_kitti_folder
 
 # label_2 lines of the real frame 000006 (shipped in occdata/demo_data/kitti), with a score appended
@@ -81,7 +82,7 @@ def test_malformed_prediction_files_name_file_and_line(tmp_path):
         read_kitti_folder(tmp_path)
 
 
-def test_unknown_classes_are_refused_or_dropped_and_counted(store_root, tmp_path):
+def test_unknown_classes_are_refused_or_dropped_and_counted(store_root, tmp_path, capsys):
     text = REAL_LINES.replace("Car", "Vehicle", 1).replace("Cyclist", "car")
     with pytest.raises(InputError, match=r"^000006.txt, line 1: class 'Vehicle' is not a KITTI class \(known: Car, "
                        r"Van, Truck, Pedestrian, Person_sitting, Cyclist, Tram, Misc, DontCare\); "
@@ -99,6 +100,14 @@ def test_unknown_classes_are_refused_or_dropped_and_counted(store_root, tmp_path
     assert len(ev.predictions["000001"]["names"]) == 0
     assert ev.dropped == {"Vehicle": 2, "car": 1}
     assert "3 prediction lines of unknown classes dropped (Vehicle: 2, car: 1)" in ev.report()
+    # the CLI: refused with one line naming the file and line, no traceback; the flag drops and reports
+    pred = tmp_path / "pred"
+    assert main(["eval", str(store_root), str(pred)]) == 1
+    assert capsys.readouterr().err.startswith(f"occdata eval: error: {pred / '000001.txt'}, line 1: class 'Vehicle'")
+    assert main(["eval", str(store_root), str(pred), "--drop-unknown-classes"]) == 0
+    printed = capsys.readouterr().out
+    assert "3 prediction lines of unknown classes dropped (Vehicle: 2, car: 1)" in printed
+    assert "Car AP_R40@0.70, 0.70, 0.70:" in printed
 
 
 def test_written_folder_scores_like_the_predictions_added(store_root, tmp_path):
@@ -205,6 +214,79 @@ def test_cli_prints_the_devkit_table_and_writes_json_and_plots(store_root, tmp_p
     assert "nothing: is not a folder of KITTI prediction files" in capsys.readouterr().err
 
 
+# --- ground truth given back on the 8 real frames of ../shared/data: the AP each class can reach ---------------
+
+# the devkit's clean_data rules, written out here for an independent count of the valid boxes from label_2
+_MIN_HEIGHT, _MAX_OCCLUSION, _MAX_TRUNCATION = (40, 25, 25), (0, 1, 2), (0.15, 0.3, 0.5)
+
+
+@pytest.fixture(scope="module")
+def shared_store(shared_data, tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("eval_shared") / "store"
+    convert_kitti(shared_data / "kitti", root, workers=1, progress=False)
+    return root
+
+
+def _valid_boxes_in_label_2(label_dir: Path, frame_ids: list[str], cls: str) -> list[int]:
+    counts = [0, 0, 0]
+    for frame_id in frame_ids:
+        for line in (label_dir / f"{frame_id}.txt").read_text().splitlines():
+            f = line.split()
+            if not f or f[0] != cls:
+                continue
+            truncated, occluded, height = float(f[1]), int(f[2]), float(f[7]) - float(f[5])
+            for d in range(3):
+                counts[d] += (
+                    truncated <= _MAX_TRUNCATION[d] and occluded <= _MAX_OCCLUSION[d] and height > _MIN_HEIGHT[d]
+                )
+    return counts
+
+
+def test_ground_truth_as_predictions_reaches_exactly_the_noted_highest_ap(shared_store, shared_data, tmp_path, capsys):
+    ev = Evaluator(shared_store, split="trainval")
+    assert len(ev.frame_ids) == 8
+    for frame_id, gt in zip(ev.frame_ids, ev.ground_truth(), strict=True):
+        keep = gt["names"] != "DontCare"
+        ev.add(frame_id, gt["boxes_3d"][keep], np.ones(keep.sum()), gt["names"][keep], gt["boxes_2d"][keep])
+    ev.write_kitti_folder(tmp_path / "pred")
+    args = [
+        "eval",
+        str(shared_store),
+        str(tmp_path / "pred"),
+        "--split",
+        "trainval",
+        "--json",
+        str(tmp_path / "r.json"),
+    ]
+    assert main(args) == 0
+    printed = capsys.readouterr().out.splitlines()
+    result = json.loads((tmp_path / "r.json").read_text())
+    label_dir = shared_data / "kitti" / "training" / "label_2"
+    reached = 0
+    for cls in ("Car", "Pedestrian", "Cyclist"):
+        num_gt = result[cls]["num_gt"]
+        assert num_gt == _valid_boxes_in_label_2(label_dir, ev.frame_ids, cls), cls
+        for d, n in enumerate(num_gt):
+            r40, r11 = highest_ap(n)
+            for s in ("strict", "loose"):
+                for metric in ("bbox", "bev", "3d"):
+                    got = result[cls][s][metric]
+                    assert got["AP_R40"][d] == pytest.approx(r40, rel=1e-9, abs=1e-9), (cls, d, s, metric)
+                    assert got["AP_R11"][d] == pytest.approx(r11, rel=1e-9, abs=1e-9), (cls, d, s, metric)
+                # AOS: Evaluator.add derives alpha from the box, label_2's has 2 decimals (cos of ~1e-3 rad apart)
+                for ap, top in (("AP_R40", r40), ("AP_R11", r11)):
+                    assert top * (1 - 1e-4) <= result[cls][s]["aos"][ap][d] <= top * (1 + 1e-12), (cls, d, s, ap)
+            reached += r40 > 0
+            # every difficulty here has fewer than 41 boxes: each is noted with what it can reach
+            difficulty = ("easy", "moderate", "hard")[d]
+            line = f"  {difficulty}: no box, AP 0 whatever the predictions" if n == 0 else (
+                f"  {difficulty}: {n} box{'es' if n > 1 else ''}, AP_R40 at most {r40:.2f}, AP_R11 at most {r11:.2f}"
+            )  # fmt: skip
+            note = printed.index(next(t for t in printed if t.startswith(f"note: {cls} has fewer than 41")))
+            assert line in printed[note + 1 : note + 4], (cls, line)
+    assert reached >= 3  # Car 4 / 7 / 7 and Pedestrian 2: a real check, not zeros everywhere
+
+
 # --- Waymo: a simulated store (no real range image exists here), the official submission format -------------
 
 
@@ -286,6 +368,53 @@ def test_waymo_objects_of_other_frames_and_cameras_are_reported(waymo_store, tmp
     (tmp_path / "nocontext.bin").write_bytes(message.SerializeToString())
     with pytest.raises(InputError, match="object 0 has no context_name"):
         ev.add_waymo_objects(tmp_path / "nocontext.bin")
+
+
+def _varint_field(number: int, value: int) -> bytes:
+    """The protobuf wire bytes of varint field ``number`` holding ``value`` (negative: as int32 writes it)."""
+    v, out = value % (1 << 64), bytearray([number << 3])
+    while True:
+        out.append((v & 0x7F) | (0x80 if v >> 7 else 0))
+        v >>= 7
+        if not v:
+            return bytes(out)
+
+
+def test_waymo_objects_of_unknown_types_are_refused_or_dropped(waymo_store, tmp_path, capsys):
+    from occdata.converters.waymo.schema import Objects
+
+    ev = Evaluator(waymo_store, split="val")
+    context, stamp = ev.frame_ids[0].split("/")
+    message = Objects()
+    for kind in (1, 0, 9, 1, -3):
+        o = message.objects.add()
+        o.context_name, o.frame_timestamp_micros, o.camera_name, o.score = context, int(stamp), 1, 0.9
+        if kind in (0, 1):
+            o.object.type = kind
+        else:  # proto2 cannot set a number outside the enum: merged in as the bytes of Label.type
+            o.object.MergeFromString(_varint_field(3, kind))
+        b = o.object.box
+        b.center_x, b.length, b.width, b.height = 20.0, 4.5, 2.0, 1.6
+    path = tmp_path / "types.bin"
+    path.write_bytes(message.SerializeToString())
+    assert main(["eval", str(waymo_store), str(path)]) == 1
+    err = capsys.readouterr().err
+    assert err.strip() == (
+        f"occdata eval: error: {path}: object 1 is of TYPE_UNKNOWN (0): not a type the metric knows (known: "
+        "TYPE_VEHICLE (1), TYPE_PEDESTRIAN (2), TYPE_SIGN (3), TYPE_CYCLIST (4)); --drop-unknown-classes leaves "
+        "such objects out"
+    )
+    del message.objects[1]
+    path.write_bytes(message.SerializeToString())
+    with pytest.raises(InputError, match=r"object 1 is of type number 9, outside Label.Type"):
+        ev.add_waymo_objects(path)
+    del message.objects[1]
+    path.write_bytes(message.SerializeToString())
+    with pytest.raises(InputError, match=r"object 2 is of type number -3, outside Label.Type"):
+        ev.add_waymo_objects(path)
+    assert ev.predictions == {} and not ev.dropped
+    assert main(["eval", str(waymo_store), str(path), "--drop-unknown-classes"]) == 0
+    assert "1 prediction objects of unknown types dropped (type -3: 1)" in capsys.readouterr().out
 
 
 def test_cli_scores_a_waymo_submission(waymo_store, tmp_path, capsys):

@@ -303,7 +303,7 @@ def test_few_ground_truth_boxes_cannot_reach_100():
         assert highest_ap(n) == pytest.approx((r40, r11), rel=1e-12)
         note = [line for line in format_kitti(result).splitlines() if line.startswith(("note:", "  "))]
         if n < 41:
-            assert note[0].startswith("note: Car has fewer than 41 valid ground-truth boxes at easy, moderate, hard")
+            assert note[0].startswith("note: Car has fewer than 41 valid ground-truth boxes here")
             assert note[1:] == [
                 f"  {d}: {n} boxes, AP_R40 at most {r40:.2f}, AP_R11 at most {r11:.2f}" for d in DIFFICULTIES
             ]

@@ -367,3 +367,32 @@ def test_demo_draws_every_converted_frame(tmp_path, capsys):
     stored = _read_png(out / "test_000000_stored.png")
     np.testing.assert_array_equal(stored, draw(ds[0], ds, title="test, stored"))
     assert _read_png(out / "test_000000_augmented.png").shape[1] == 1280
+
+
+def test_pr_curve_shows_the_sampled_precision_the_ap_averages():
+    from occdata.viz.pr_curves import CURVE_RGB, pr_curve_figure
+
+    # two boxes found perfectly with equal scores: the measured curve is one point, (1, 1); AP_R40 = 2.5 is the
+    # mean of 40 samples, the first 1 and the rest 0
+    recall = precision = np.array([[1.0, 1.0]])
+    positions = np.arange(1, 41) / 40
+    samples = np.array([[1.0] + [0.0] * 39])
+    h, w = 420, 560
+    plain = pr_curve_figure(recall, precision, ["easy: AP_R40 2.50"], "Car 3d")
+    sampled = pr_curve_figure(recall, precision, ["easy: AP_R40 2.50"], "Car 3d", (h, w), positions, samples)
+
+    def curve_pixels(picture: np.ndarray) -> np.ndarray:
+        near = np.abs(picture.astype(int) - np.array(CURVE_RGB[0])).sum(axis=-1) < 60
+        near[:, :90] = False  # the legend's colour line, under the axis at the left
+        return near
+
+    ys, xs = np.nonzero(curve_pixels(plain))
+    assert xs.min() > 0.85 * w and ys.max() < 0.25 * h  # only the point at the top right
+    ys, xs = np.nonzero(curve_pixels(sampled))
+    assert xs.min() < 0.2 * w and xs.max() > 0.9 * w  # the samples span the recall axis
+    columns = np.unique(xs[ys > 0.6 * h])  # the 39 zeros, low in the panel
+    assert len(columns) > 0.6 * w
+    high = np.unique(xs[ys < 0.25 * h])  # precision 1: the first sample (recall <= 1/40) and the measured point
+    assert np.all((high < 0.2 * w) | (high > 0.85 * w))
+    with pytest.raises(ValueError, match="sample_precision must be"):
+        pr_curve_figure(recall, precision, [""], "", (h, w), positions, samples[:, :5])

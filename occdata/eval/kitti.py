@@ -1039,16 +1039,19 @@ def format_kitti(result: Mapping, min_overlaps: Mapping[str, Sequence[Sequence[f
 
 def _few_boxes_note(cls: str, num_gt: Sequence[int] | None) -> list[str]:
     """The lines that say which difficulties of a class cannot reach AP 100, and what they can reach."""
-    few = [(d, int(n)) for d, n in zip(DIFFICULTIES, num_gt or (0, 0, 0), strict=True) if int(n) < N_SAMPLE_PTS]
-    if num_gt is None or not few:
+    few = [(d, int(n)) for d, n in zip(DIFFICULTIES, num_gt or (), strict=True) if int(n) < N_SAMPLE_PTS]
+    if not few:
         return []
     lines = [
-        f"note: {cls} has fewer than {N_SAMPLE_PTS} valid ground-truth boxes at {', '.join(d for d, _ in few)}; "
-        f"the devkit's {N_SAMPLE_PTS} sampled thresholds cap its AP below 100 there:"
+        f"note: {cls} has fewer than {N_SAMPLE_PTS} valid ground-truth boxes here (the devkit's {N_SAMPLE_PTS} "
+        "sampled thresholds keep its AP below 100):"
     ]
     for d, n in few:
         r40, r11 = highest_ap(n)
-        lines.append(f"  {d}: {n} boxes, AP_R40 at most {r40:.2f}, AP_R11 at most {r11:.2f}")
+        if n == 0:
+            lines.append(f"  {d}: no box, AP 0 whatever the predictions")
+        else:
+            lines.append(f"  {d}: {n} box{'es' if n > 1 else ''}, AP_R40 at most {r40:.2f}, AP_R11 at most {r11:.2f}")
     return lines
 
 

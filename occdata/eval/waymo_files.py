@@ -107,16 +107,17 @@ def read_waymo_objects(
         if missing:
             raise InputError(path, f"object {n} has no {', '.join(missing)}", line=None)
         if kind not in KNOWN_TYPES:
-            name = schema.LABEL_TYPE_OF.get(kind, f"type {kind}")
+            name = schema.LABEL_TYPE_OF.get(kind)
             if not drop_unknown_types:
                 known = ", ".join(f"{schema.LABEL_TYPE_OF[t]} ({t})" for t in KNOWN_TYPES)
+                what = f"{name} ({kind})" if name else f"type number {kind}, outside Label.Type"
                 raise InputError(
                     path,
-                    f"object {n} is of {name} ({kind}), not a type the metric scores (known: {known}); "
+                    f"object {n} is of {what}: not a type the metric knows (known: {known}); "
                     "--drop-unknown-classes leaves such objects out",
                 )
             if dropped is not None:
-                dropped[name] += 1
+                dropped[name or f"type {kind}"] += 1
             continue
         b = o.object.box
         f = frames.setdefault(frame_key(o.context_name, o.frame_timestamp_micros), _empty())
