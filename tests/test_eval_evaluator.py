@@ -415,6 +415,17 @@ def test_waymo_objects_of_unknown_types_are_refused_or_dropped(waymo_store, tmp_
     assert ev.predictions == {} and not ev.dropped
     assert main(["eval", str(waymo_store), str(path), "--drop-unknown-classes"]) == 0
     assert "1 prediction objects of unknown types dropped (type -3: 1)" in capsys.readouterr().out
+    # a box value the float32 metric would turn into an infinity (a flipped exponent bit), a NaN score
+    del message.objects[2]
+    message.objects[1].object.box.center_y = 1e300
+    path.write_bytes(message.SerializeToString())
+    with pytest.raises(InputError, match=r"types.bin: object 1 has object.box.center_y = 1e\+300: not a finite"):
+        ev.add_waymo_objects(path)
+    message.objects[1].object.box.center_y = 0.0
+    message.objects[0].score = float("nan")
+    path.write_bytes(message.SerializeToString())
+    with pytest.raises(InputError, match=r"object 0 has score = nan"):
+        ev.add_waymo_objects(path)
 
 
 def test_cli_scores_a_waymo_submission(waymo_store, tmp_path, capsys):

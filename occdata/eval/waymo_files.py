@@ -9,6 +9,7 @@ it: ``"<context_name>/<frame_timestamp_micros>"``.
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Mapping
 from pathlib import Path
@@ -81,7 +82,8 @@ def read_waymo_objects(
     ------
     InputError
         naming the file: not an ``Objects`` message, or object N without a box, a type, a context name or a
-        timestamp, or of an unknown type (without ``drop_unknown_types``).
+        timestamp, of an unknown type (without ``drop_unknown_types``), or with a box value or score that is not
+        a finite number within float32's range (the metric's precision).
     """
     schema = _schema()
     path = Path(path)
@@ -120,8 +122,13 @@ def read_waymo_objects(
                 dropped[name or f"type {kind}"] += 1
             continue
         b = o.object.box
+        box = (b.center_x, b.center_y, b.center_z, b.length, b.width, b.height, b.heading)
+        for field, v in zip(_BOX_FIELDS, (*box, o.score), strict=True):
+            # the metric computes in float32, as the official op: a larger value would become an infinity
+            if not (math.isfinite(v) and abs(v) <= _FLOAT32_MAX):
+                raise InputError(path, f"object {n} has {field} = {v!r}: not a finite number within float32's range")
         f = frames.setdefault(frame_key(o.context_name, o.frame_timestamp_micros), _empty())
-        f["boxes"].append((b.center_x, b.center_y, b.center_z, b.length, b.width, b.height, b.heading))
+        f["boxes"].append(box)
         f["types"].append(kind)
         f["scores"].append(float(o.score))
         f["camera_name"].append(int(o.camera_name))
@@ -134,6 +141,11 @@ def read_waymo_objects(
         }
         for key, f in frames.items()
     }
+
+
+_BOX_FIELDS = tuple(f"object.box.{k}" for k in ("center_x", "center_y", "center_z", "length", "width", "height",
+                                                  "heading")) + ("score",)  # fmt: skip
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 def _label_type(label) -> int | None:
