@@ -15,15 +15,12 @@ import numpy as np
 import torch
 
 from occdata.classes import DATASET_CLASSES, DEFAULT_CLASSES, check_classes
-from occdata.errors import OccDataError
 from occdata.labels import LabelConfig, frustum_occupancy, make_image_labels
 from occdata.labels.image_content import full_extent, valid_cells, valid_pixels
 from occdata.relabel import frame_points, image_points
 from occdata.store import Store
+from occdata.store.selection import SPLIT_UNIONS, camera_rows, split_rows  # noqa: F401 - part of this module's API
 from occdata.transforms import OBJECT_KEYS
-
-SPLIT_UNIONS = {"trainval": ("train", "val", "trainval")}
-"""Splits made of others: KITTI's trainval is every training frame, stored once under train or val."""
 
 ALL_FIELDS = (
     "image",
@@ -286,38 +283,6 @@ class OccDataset(torch.utils.data.Dataset):
         RandomCropScale, which warp to ``out_size``). ``frame_id`` and ``index`` become lists.
         """
         return collate(samples)
-
-
-def split_rows(store: Store, split: str) -> np.ndarray:
-    """(N,) int64: the store rows of a split, "trainval" being train and val (:data:`SPLIT_UNIONS`).
-
-    Raises OccDataError naming the splits the store has if it has none of them.
-    """
-    have = set(np.unique(store.column("split")).tolist()) if len(store) else set()
-    wanted = [s for s in SPLIT_UNIONS.get(split, (split,)) if s in have]
-    if not wanted:
-        raise OccDataError(f"{store.root}: the store has no split {split!r} (it has: {', '.join(sorted(have))})")
-    return np.asarray(store.frame_indices(wanted), dtype=np.int64)
-
-
-def camera_rows(store: Store, cameras: Sequence[str]) -> np.ndarray:
-    """(F,) bool: the store's rows whose sample is the image of one of ``cameras``.
-
-    A store without a ``camera`` column (KITTI; Waymo stores converted before cameras were selectable) holds
-    FRONT (Waymo) or the left colour camera (KITTI, ``image_2``) only: ``("FRONT",)`` selects all of a Waymo
-    store then. Raises OccDataError naming the cameras the store holds if one asked for is not among them.
-    """
-    if "camera" in store.frames.column_names:
-        held = np.asarray(store.column("camera")).astype(str)
-    else:
-        held = np.full(len(store), "FRONT" if store.dataset == "waymo" else "image_2")
-    have = sorted(set(held.tolist()))
-    unknown = [c for c in cameras if c not in have]
-    if unknown:
-        raise OccDataError(
-            f"{store.root}: no camera {', '.join(map(repr, unknown))} (the store holds {', '.join(have)})"
-        )
-    return np.isin(held, list(cameras))
 
 
 def store_classes(store: Store) -> tuple[str, ...]:

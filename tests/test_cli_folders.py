@@ -391,3 +391,68 @@ def test_a_broken_pipe_that_is_not_stdout_is_not_hidden(demo_store):
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=False)
     assert r.returncode == 1 and "BrokenPipeError" in r.stderr and "a worker pipe" in r.stderr
+
+
+# ---------------------------------------------------------------------------------------------------------
+# sample ids: occdata info --ids lists them, occdata show finds them (or says which are close)
+
+
+def _listed(kitti_root: Path, name: str) -> list[str]:
+    return (kitti_root / "ImageSets" / f"{name}.txt").read_text().split()
+
+
+def test_info_ids_lists_the_sample_ids_one_a_line(demo_store, kitti_root, capsys):
+    on_disk = {folder: sorted(p.stem for p in (kitti_root / folder / "image_2").iterdir()) for folder in FILES}
+    rc, out, err = run(capsys, "info", str(demo_store), "--ids")
+    assert rc == 0 and err == ""
+    assert sorted(out.splitlines()) == sorted(on_disk["training"] + on_disk["testing"])  # nothing else on stdout
+    for split in ("train", "val", "test"):
+        rc, out, _ = run(capsys, "info", str(demo_store), "--ids", "--split", split)
+        assert rc == 0 and sorted(out.splitlines()) == sorted(_listed(kitti_root, split))
+    rc, out, _ = run(capsys, "info", str(demo_store), "--ids", "--split", "trainval")
+    assert rc == 0 and sorted(out.splitlines()) == on_disk["training"]
+    rc, out, _ = run(capsys, "info", str(demo_store), "--ids", "--split", "test", "--camera", "image_2")
+    assert rc == 0 and out.splitlines() == on_disk["testing"]
+
+
+def test_info_ids_refuses_an_unknown_split_or_camera_naming_the_known_ones(demo_store, capsys):
+    rc, out, err = run(capsys, "info", str(demo_store), "--ids", "--split", "validation")
+    assert rc == 1 and out == ""
+    assert err.startswith("occdata info: error: ") and "no split 'validation' (it has: test, train, val)" in err
+    rc, out, err = run(capsys, "info", str(demo_store), "--ids", "--camera", "FRONT")
+    assert rc == 1 and out == "" and "no camera 'FRONT' (the store holds image_2)" in err
+    rc, out, err = run(capsys, "info", str(demo_store), "--split", "val")  # a filter without --ids
+    assert rc == 1 and out == "" and "give --ids with them" in err
+
+
+def test_info_ids_into_a_reader_that_closes_early_ends_quietly(demo_store):
+    r = _bash(f'occdata info {demo_store} --ids | head -1; echo "occdata: ${{PIPESTATUS[0]}}"')
+    first, status = r.stdout.splitlines()
+    assert r.stderr == "", r.stderr
+    assert first in {"000000", "000001", "000003", "000006"} and status in {"occdata: 0", "occdata: 141"}
+    r = _bash(f'occdata info {demo_store} --ids | true; echo "occdata: ${{PIPESTATUS[0]}}"')
+    assert r.stderr == "" and r.stdout == "occdata: 141\n"
+
+
+def test_show_names_the_splits_of_an_id_in_several_and_suggests_close_ids(demo_store, tmp_path, capsys):
+    out_png = tmp_path / "f.png"
+    rc, _, err = run(capsys, "show", str(demo_store), "000000", str(out_png))  # training 000000 and testing 000000
+    assert rc == 1 and not out_png.exists()
+    assert "frame '000000' is in splits test and train: give --split test or --split train" in err
+    rc, out, err = run(capsys, "show", str(demo_store), "000000", str(out_png), "--split", "test")
+    assert rc == 0 and out_png.is_file() and "frame 000000 (test)" in out, err
+    rc, _, err = run(capsys, "show", str(demo_store), "00003", str(tmp_path / "g.png"))  # a digit short
+    assert rc == 1 and "has no frame '00003'; did you mean 000003, " in err
+    rc, _, err = run(capsys, "show", str(demo_store), "000003", str(tmp_path / "g.png"), "--split", "val")
+    assert rc == 1 and "has no frame '000003' in split 'val'; it is in split train" in err
+    rc, _, err = run(capsys, "show", str(demo_store), "cat", str(tmp_path / "g.png"))
+    assert rc == 1 and "has no frame 'cat'; 'occdata info STORE --ids' lists them" in err
+    assert not (tmp_path / "g.png").exists()
+
+
+def test_show_help_says_what_a_waymo_id_is_with_cameras(capsys):
+    with pytest.raises(SystemExit):
+        main(["show", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "<segment>/<timestamp>/<CAMERA> in a store converted with --cameras" in text
+    assert "occdata info STORE --ids" in text

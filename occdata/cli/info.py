@@ -15,8 +15,10 @@ from pathlib import Path, PurePath
 
 import numpy as np
 
+from occdata.errors import OccDataError
 from occdata.labels import LabelConfig
 from occdata.store import Store
+from occdata.store.selection import camera_rows, split_rows
 
 SHOWN_IDS = 5
 """Frames named per reason in a summary of skipped frames."""
@@ -29,11 +31,28 @@ _NUMBER = re.compile(r"\d+(?:\.\d+)?")
 def add_parser(sub) -> None:
     p = sub.add_parser(
         "info",
-        help="print what a store holds",
+        help="print what a store holds (--ids: its sample ids, one a line)",
         description="Print a store's dataset, source, splits, frames, objects per class, label sets with their "
-        "configuration, arrays, size on disk and the frames its conversion skipped (counted by reason).",
+        "configuration, arrays, size on disk, the frames its conversion skipped (counted by reason) and the "
+        "samples with no LiDAR point in view. With --ids, print only the sample ids, one a line, in store order "
+        "(what 'occdata show' takes; KITTI 000123, Waymo <segment>/<timestamp>, or "
+        "<segment>/<timestamp>/<CAMERA> in a store of several cameras), so that they pipe: "
+        "occdata info STORE --ids --split val | head",
     )
     p.add_argument("store", metavar="STORE")
+    p.add_argument("--ids", action="store_true", help="print the sample ids, one a line, and nothing else")
+    p.add_argument(
+        "--split",
+        default=None,
+        metavar="S",
+        help="with --ids: only the samples of split S (train, val, test; trainval is train and val)",
+    )
+    p.add_argument(
+        "--camera",
+        default=None,
+        metavar="C",
+        help="with --ids: only the samples of camera C (Waymo FRONT, FRONT_LEFT, ...; KITTI image_2)",
+    )
 
 
 def size_on_disk(root: Path) -> int:
@@ -168,6 +187,31 @@ def _shown(value) -> str:
     return f"{value:g}" if isinstance(value, float) else str(value)
 
 
+def sample_ids(store: Store, split: str | None = None, camera: str | None = None) -> list[str]:
+    """The ids of the store's samples, in store order, of ``split`` and ``camera`` if given.
+
+    Raises
+    ------
+    OccDataError
+        A split or camera the store does not hold, naming those it holds.
+    """
+    rows = np.ones(len(store), dtype=bool)
+    if split is not None:
+        rows[:] = False
+        rows[split_rows(store, split)] = True
+    if camera is not None:
+        rows &= camera_rows(store, (camera,))
+    return np.asarray(store.column("frame_id")).astype(str)[rows].tolist() if len(store) else []
+
+
 def run(args: argparse.Namespace) -> int:
-    print(describe(Store(args.store)))
+    store = Store(args.store)
+    if args.ids:
+        ids = sample_ids(store, args.split, args.camera)
+        if ids:
+            print("\n".join(ids))
+        return 0
+    if args.split is not None or args.camera is not None:
+        raise OccDataError("--split and --camera select the ids that --ids prints: give --ids with them")
+    print(describe(store))
     return 0

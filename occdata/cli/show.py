@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import difflib
 
 import numpy as np
 
@@ -12,6 +13,9 @@ from occdata.store import Store
 # Fields a picture needs: everything but the raw points and the frustum (a function of the depth index that
 # the picture does not show); new fields of the dataset (e.g. the padding masks) are drawn when present.
 _NOT_DRAWN = ("points", "frustum_occupancy")
+
+CLOSE_MATCHES = 3
+"""Ids suggested for an id not found."""
 
 
 def add_parser(sub) -> None:
@@ -30,10 +34,12 @@ def add_parser(sub) -> None:
     p.add_argument(
         "frame",
         metavar="FRAME",
-        help="the dataset's frame id (KITTI: 000123; Waymo: <segment>/<timestamp>) or #N for the store's N-th frame",
+        help="the sample's id, as 'occdata info STORE --ids' lists them (KITTI: 000123; Waymo: "
+        "<segment>/<timestamp>, or <segment>/<timestamp>/<CAMERA> in a store converted with --cameras), or #N "
+        "for the store's N-th sample",
     )
     p.add_argument("out", metavar="OUT.png")
-    p.add_argument("--split", default=None, help="the split, where a frame id is in several (KITTI 000000)")
+    p.add_argument("--split", default=None, help="the split, where an id is in several (KITTI 000000: train and test)")
     p.add_argument("--label-set", default=None, help="label set to draw (default: the store's default)")
     p.add_argument(
         "--all-classes",
@@ -45,20 +51,47 @@ def add_parser(sub) -> None:
 
 
 def find_frame(store: Store, frame: str, split: str | None) -> int:
-    """The store index of a frame given by id (and split) or as ``#N``."""
+    """The store index of a frame given by id (and split) or as ``#N``.
+
+    Raises
+    ------
+    OccDataError
+        ``#N`` out of range; an id the store (or the split) does not hold, with up to
+        :data:`CLOSE_MATCHES` of the closest ids it holds; an id in several splits without ``split``, naming them.
+    """
     if frame.startswith("#"):
-        i = int(frame[1:])
+        try:
+            i = int(frame[1:])
+        except ValueError:
+            raise OccDataError(f"{frame!r} is not a sample number: give #N, N from 0 to {len(store) - 1}") from None
         if not 0 <= i < len(store):
             raise OccDataError(f"{store.root} has {len(store)} frames; #{i} is out of range")
         return i
-    ids = store.column("frame_id").astype(str)
+    ids = np.asarray(store.column("frame_id")).astype(str) if len(store) else np.array([], dtype=str)
+    splits = np.asarray(store.column("split")).astype(str) if len(store) else np.array([], dtype=str)
     hits = np.flatnonzero(ids == frame)
     if split is not None:
-        hits = hits[store.column("split").astype(str)[hits] == split]
+        hits = hits[splits[hits] == split]
     if len(hits) == 0:
         where = f" in split {split!r}" if split else ""
-        raise OccDataError(f"{store.root} has no frame {frame!r}{where}")
+        pool = ids if split is None else ids[splits == split]
+        close = difflib.get_close_matches(frame, sorted(set(pool.tolist())), n=CLOSE_MATCHES)
+        hint = f"; did you mean {_either(close)}?" if close else "; 'occdata info STORE --ids' lists them"
+        if split is not None and np.any(ids == frame):
+            hint = f"; it is in split {', '.join(sorted(set(splits[ids == frame].tolist())))}"
+        raise OccDataError(f"{store.root} has no frame {frame!r}{where}{hint}")
+    if len(hits) > 1:
+        held = sorted(set(splits[hits].tolist()))
+        raise OccDataError(
+            f"{store.root}: frame {frame!r} is in splits {' and '.join(held)}: give --split "
+            + " or --split ".join(held)
+        )
     return int(hits[0])
+
+
+def _either(items: list[str]) -> str:
+    """``a``, ``a or b``, ``a, b or c``."""
+    return items[0] if len(items) == 1 else f"{', '.join(items[:-1])} or {items[-1]}"
 
 
 def store_classes(store: Store) -> set[str]:
