@@ -456,3 +456,29 @@ def test_show_help_says_what_a_waymo_id_is_with_cameras(capsys):
     text = " ".join(capsys.readouterr().out.split())
     assert "<segment>/<timestamp>/<CAMERA> in a store converted with --cameras" in text
     assert "occdata info STORE --ids" in text
+
+
+def test_another_source_into_a_finished_store_says_what_it_holds(demo_store, kitti_root, tmp_path, capsys):
+    """A copy of the sample elsewhere (same frame ids) and a subset of other frames: both are refused naming
+    the source the store holds and the one this run converts; the store is left as it was."""
+    store = tmp_path / "store"
+    shutil.copytree(demo_store, store, symlinks=True)
+    manifest = (store / "manifest.json").read_bytes()
+    held = Store(demo_store).manifest["extra"]["source"]
+    assert held == str(kitti_root.resolve())
+    other = tmp_path / "kitti"
+    shutil.copytree(kitti_root, other)
+    subset = tmp_path / "subset"
+    link_frame(kitti_root, subset, "training", "000001", as_id="000002")
+    for src in (other, subset):
+        rc, out, err = convert(capsys, src, store)
+        assert rc == 1, out
+        assert err == (
+            f"occdata convert: error: {store} holds a finished conversion of {held} (kitti); this run converts "
+            f"{src.resolve()} (kitti); use --overwrite to replace it\n"
+        )
+        assert (store / "manifest.json").read_bytes() == manifest
+    rc, out, err = convert(capsys, kitti_root, store)  # the same source: nothing to do
+    assert rc == 0 and "0 frames written" in out, err
+    rc, _, err = convert(capsys, other, store, "--overwrite")
+    assert rc == 0 and Store(store).manifest["extra"]["source"] == str(other.resolve()), err

@@ -803,3 +803,38 @@ def test_info_describes_the_store(serial, capsys):
     assert "dataset    waymo" in out and "grid 360x320x25 of 0.16 m" in out and "rays from lidar" in out
     assert "points camera" in out and "camera_at_exposure True" in out and "intensity_bits 7" in out
     assert "point_quantum 0.00390625" in out and "labels/default/voxel_occupancy" in out
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Refused before the store's folder is touched
+
+
+def test_dask_without_the_extra_leaves_no_folder(tmp_path, capsys, shared_data, monkeypatch):
+    root = tmp_path / "root"
+    shutil.copy(
+        shared_data / "waymo" / "v1" / "pvps_data_one_frame.tfrecord", _v1_file(root / "training", REAL_SEGMENT)
+    )
+    monkeypatch.setitem(__import__("sys").modules, "distributed", None)  # `import distributed` raises ImportError
+    store = tmp_path / "store"
+    assert main(["convert", "waymo", str(root), str(store), "--dask", "local", "--no-progress"]) == 1
+    err = capsys.readouterr().err
+    assert "--dask needs the 'dask' extra" in err and "Traceback" not in err, err
+    assert not store.exists()  # no .lock, no gen-0001/: info would call it an interrupted conversion
+
+
+def test_a_store_of_another_dataset_says_what_it_holds(tmp_path, capsys, shared_data, kitti_sample_store):
+    root = tmp_path / "root"
+    shutil.copy(
+        shared_data / "waymo" / "v1" / "pvps_data_one_frame.tfrecord", _v1_file(root / "training", REAL_SEGMENT)
+    )
+    store = tmp_path / "store"
+    shutil.copytree(kitti_sample_store, store, symlinks=True)
+    before = sorted(p.relative_to(store) for p in store.rglob("*"))
+    assert main(["convert", "waymo", str(root), str(store), "--no-progress"]) == 1
+    err = capsys.readouterr().err
+    kitti_source = Store(kitti_sample_store).manifest["extra"]["source"]
+    assert (
+        f"{store} holds a finished conversion of {kitti_source} (kitti); this run converts {root.resolve()} "
+        "(waymo v1); use --overwrite to replace it"
+    ) in err, err
+    assert sorted(p.relative_to(store) for p in store.rglob("*")) == before

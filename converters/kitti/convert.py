@@ -36,6 +36,7 @@ from occdata.pipeline.loop import (
     PartResult,
     check_committed,
     fill_part,
+    refuse_other_source,
     run_parts,
     unpublished_parts,
 )
@@ -161,6 +162,8 @@ def convert_kitti(
             + "; ".join(filter(None, (report.splits, report.unlisted))),
         )
     parts = plan_parts(entries, frames_per_part)
+    source = os.fspath(Path(kitti_root).resolve())
+    refuse_other_source(store_root, "kitti", source, "kitti", overwrite)
     with StoreWriter(store_root, dataset="kitti", overwrite=overwrite) as writer:
         check_committed(
             writer,
@@ -185,7 +188,7 @@ def convert_kitti(
             default_label_set=label_set,
             skipped=report.skipped,
             extra={
-                "source": os.fspath(Path(kitti_root).resolve()),
+                "source": source,
                 "image_format": image_format,
                 "splits": report.splits,
             },
@@ -217,7 +220,7 @@ def _check_reused_part(
         raise OccDataError(
             f"{where}: the published part {name!r} holds frames {show}{' ...' if len(held) > 4 else ''}, "
             f"this run plans {sorted(want)[:4]}{' ...' if len(want) > 4 else ''} for it (other split lists "
-            "or frames per part than the interrupted run); use --overwrite to start again"
+            "or frames per part than the run that wrote it); use --overwrite to start again"
         )
     arrays = info.get("arrays", {})
     if not info.get("n_frames"):
@@ -226,7 +229,7 @@ def _check_reused_part(
     if key is not None and key != config.key:
         raise OccDataError(
             f"{where}: the published part {name!r} holds label set {label_set!r} made with configuration "
-            f"{key}, not {config.key} as asked now; re-run with the interrupted run's label options, or use "
+            f"{key}, not {config.key} as asked now; re-run with the label options of the run that wrote it, or use "
             "--overwrite to start again"
         )
     image = "image" if image_format == "raw" else "image_bytes"

@@ -49,9 +49,12 @@ from occdata.pipeline.loop import (
     PartResult,
     check_committed,
     fill_part,
+    refuse_other_source,
     run_parts,
+    source_kind,
     unpublished_parts,
 )
+from occdata.pipeline.tasks import check_runner
 from occdata.progress import progress_bar
 from occdata.store import PartBuilder, StoreWriter
 
@@ -434,9 +437,12 @@ def convert_waymo(
             "is not symmetric, so a flipped sample's voxel grid must be made again from the points, and "
             "--points camera stores only the camera window's; use --points grid (or all)"
         )
+    check_runner(dask)  # before the store's folder is made: a refused run leaves nothing behind
     tasks = plan_segments(waymo_root, splits, sample_interval, val_sample_interval)
     if not tasks:
         raise InputError(waymo_root, "no Waymo segment found")
+    source = os.fspath(Path(waymo_root).resolve())
+    refuse_other_source(store_root, "waymo", source, source_kind("waymo", {"format": tasks[0].fmt}), overwrite)
     keys = {t.split: conversion_key(options, label_sets, t.interval) for t in tasks}
     store_root = Path(os.path.abspath(store_root))
     report = ConvertReport()
@@ -478,7 +484,7 @@ def convert_waymo(
             default_label_set=label_set,
             skipped=report.skipped,
             extra={
-                "source": os.fspath(Path(waymo_root).resolve()),
+                "source": source,
                 "format": tasks[0].fmt,
                 "options": options.to_dict(),
                 "sample_interval": {

@@ -18,13 +18,16 @@ Every job that makes a store's content goes through the same steps:
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from occdata.errors import InputError, OccDataError, StoreError
 from occdata.labels.config import LabelConfig
 from occdata.pipeline.tasks import run_tasks
+from occdata.store import manifest as mf
 from occdata.store.parts import PartBuilder, StagedPart
 from occdata.store.writer import StoreWriter
 
@@ -36,6 +39,7 @@ __all__ = [
     "check_committed",
     "fill_part",
     "refuse_other_config",
+    "refuse_other_source",
     "run_parts",
     "unpublished_parts",
 ]
@@ -208,6 +212,48 @@ def refuse_other_config(
             f"{where}: label set {name!r} was made with another configuration (key {known.get('key')}, not "
             f"{config.key} as asked now); {advice}"
         )
+
+
+def source_kind(dataset: str, extra: Mapping) -> str:
+    """What a conversion's source is, in a word or two: ``kitti``, ``waymo v1``, ``waymo v2``."""
+    return f"{dataset} {extra['format']}" if extra.get("format") else dataset
+
+
+def refuse_other_source(store_root: str | os.PathLike, dataset: str, source: str, kind: str, overwrite: bool) -> None:
+    """Refuse, before the store's folder is touched, to convert ``source`` into a store that holds a finished
+    conversion of another source or dataset (without ``overwrite``).
+
+    Without this a KITTI root of other frames met the published parts ("other split lists ... than the
+    interrupted run"), one of the same frame ids added nothing and said nothing, and another dataset was
+    refused in the writer's words (``overwrite=True``).
+
+    Parameters
+    ----------
+    store_root : the store folder (it may not exist).
+    dataset, source, kind : this run's dataset, its source folder (resolved, as the manifest records it) and
+        :func:`source_kind`.
+
+    Raises
+    ------
+    OccDataError
+        "STORE holds a finished conversion of SOURCE (kind); this run converts OTHER (kind); use --overwrite
+        to replace it".
+    StoreError
+        The store's manifest cannot be read (as any reader says).
+    """
+    root = Path(store_root)
+    if overwrite or not (root / mf.MANIFEST_NAME).is_file():
+        return
+    held = mf.read_manifest(root)
+    extra = held.get("extra", {})
+    held_source = extra.get("source")
+    if held["dataset"] == dataset and held_source in (None, source):
+        return
+    what = f"{held_source} ({source_kind(held['dataset'], extra)})" if held_source else f"{held['dataset']} data"
+    raise OccDataError(
+        f"{root} holds a finished conversion of {what}; this run converts {source} ({kind}); use --overwrite to "
+        "replace it"
+    )
 
 
 def check_committed(

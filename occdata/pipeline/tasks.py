@@ -43,7 +43,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
 from occdata.errors import OccDataError
 
-__all__ = ["run_tasks"]
+__all__ = ["check_runner", "run_tasks"]
 
 _WORKER_QUEUE = None
 
@@ -92,6 +92,24 @@ def _pool_call(fn: Callable, job: tuple):
 def _dask_call(fn: Callable, job: tuple):
     _single_thread()
     return fn(*job, progress=None)
+
+
+def check_runner(dask: str | None) -> None:
+    """Refuse, before anything is written, a runner that cannot start: ``dask`` without dask.distributed.
+
+    Raises
+    ------
+    OccDataError
+        ``dask`` given and ``distributed`` cannot be imported.
+    """
+    if not dask:
+        return
+    try:
+        import distributed  # noqa: F401
+    except ImportError as e:
+        raise OccDataError(
+            f"--dask needs the 'dask' extra (dask and distributed; pip install \"occdata[dask]\"): {e}"
+        ) from None
 
 
 class _NoBar:
@@ -211,10 +229,9 @@ def _run_dask(
     count: Callable[[object], int] | None,
     name: Callable[[tuple], str] | None,
 ) -> Iterator[tuple[int, object]]:
-    try:
-        from distributed import Client, KilledWorker, LocalCluster, as_completed
-    except ImportError as e:  # pragma: no cover - the 'dask' extra is optional
-        raise OccDataError(f"--dask needs the 'dask' extra (dask and distributed): {e}") from None
+    check_runner(address)
+    from distributed import Client, KilledWorker, LocalCluster, as_completed
+
     cluster = None
     if address == "local":
         cluster = LocalCluster(
