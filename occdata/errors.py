@@ -23,19 +23,27 @@ class InputError(OccDataError):
     message
         What is wrong, as a sentence.
     line
-        1-based line number (text formats) or record number (TFRecord), if known.
+        1-based number of the line (text formats), record (TFRecord) or row (Parquet), if known.
+    unit
+        What ``line`` counts: "line", "record" or "row"; the message says "PATH, record 3: ...".
     """
 
-    def __init__(self, path: str | Path, message: str, line: int | None = None):
+    def __init__(self, path: str | Path, message: str, line: int | None = None, unit: str = "line"):
         self.path = str(path)
         self.line = line
+        self.unit = unit
         self.reason = message
-        where = f"{self.path}, line {line}" if line is not None else self.path
+        where = f"{self.path}, {unit} {line}" if line is not None else self.path
         super().__init__(f"{where}: {message}")
+
+    @property
+    def args_tuple(self) -> tuple:
+        """``(path, reason, line, unit)``: the error as plain values, ``InputError(*t)`` makes it again."""
+        return (self.path, self.reason, self.line, self.unit)
 
     def __reduce__(self):
         # so that the error crosses process boundaries (worker pools, dask) intact
-        return (type(self), (self.path, self.reason, self.line))
+        return (type(self), self.args_tuple)
 
 
 class StoreError(OccDataError):

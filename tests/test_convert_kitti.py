@@ -543,6 +543,7 @@ def test_bad_input_fails_clearly_leaves_nothing_and_skip_bad_skips(case, base_st
     rc, out, err = cli(capsys, str(root), str(fresh))
     assert rc == 1
     assert where in err and words in err, err
+    assert err.rstrip().endswith("; --skip-bad converts the rest and records what it skipped"), err
     assert "Traceback" not in err
     assert not (fresh / "manifest.json").exists() and not (fresh / "frames.parquet").exists()
     with pytest.raises(StoreError, match="never committed"):

@@ -614,7 +614,8 @@ def test_bad_input(tmp_path, capsys, case):
     store = tmp_path / f"{case}-store"
     assert main(["convert", "waymo", str(root), str(store), "--no-progress"]) == 1
     err = capsys.readouterr().err
-    assert BAD_CASES[case] in err and bad_seg in err and f"record {record}" in err, err
+    assert BAD_CASES[case] in err and bad_seg in err and f".tfrecord, record {record}: " in err, err
+    assert ", line " not in err and "; --skip-bad converts the rest and records what it skipped" in err
     # nothing half-written: no manifest, no part of the bad segment, no scratch left
     with pytest.raises(Exception, match="manifest|committed|store"):
         Store(store)
@@ -838,3 +839,37 @@ def test_a_store_of_another_dataset_says_what_it_holds(tmp_path, capsys, shared_
         "(waymo v1); use --overwrite to replace it"
     ) in err, err
     assert sorted(p.relative_to(store) for p in store.rglob("*")) == before
+
+
+def test_skip_bad_counts_frames_and_camera_samples_apart(tmp_path, capsys):
+    """Two cameras a frame: a record that fails its CRC check is one frame and two samples; a frame without
+    the FRONT camera one frame and one sample (its FRONT_LEFT sample is converted)."""
+    root = tmp_path / "root"
+    crc_seg, no_front_seg = "3000000000000000001_000_000_020_000", "3000000000000000002_000_000_020_000"
+    write_tfrecord(
+        _v1_file(root / "training", crc_seg),
+        [_sim(crc_seg, k, motion=None).frame.SerializeToString() for k in range(2)],
+    )
+    path = _v1_file(root / "training", crc_seg)
+    data = bytearray(path.read_bytes())
+    data[scan_records(path)[1].data_offset + 100] ^= 0xFF
+    path.write_bytes(bytes(data))
+    no_front = [_sim(no_front_seg, k, motion=None, with_front_camera=k != 1) for k in range(2)]
+    write_tfrecord(_v1_file(root / "training", no_front_seg), [f.frame.SerializeToString() for f in no_front])
+    ts = no_front[1].frame.timestamp_micros
+    store = tmp_path / "store"
+    args = ["convert", "waymo", str(root), str(store), "--cameras", "FRONT,FRONT_LEFT", "--no-progress", "--skip-bad"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    offset = scan_records(path)[1].offset
+    assert out.splitlines()[-3:] == [
+        "skipped 3 camera samples of 2 frames, for 2 reasons:",
+        f"  2  training/*.tfrecord: segment {crc_seg} (train): CRC mismatch in the data of the record at byte "
+        f"{offset}  (train/{crc_seg} frame index 1/FRONT, train/{crc_seg} frame index 1/FRONT_LEFT)",
+        f"  1  training/*.tfrecord: segment {no_front_seg} (train): the frame has no calibration of the FRONT "
+        f"camera  (train/{no_front_seg}/{ts}/FRONT)",
+    ]
+    s = Store(store)
+    assert len(s) == 5  # 2 + 2 of the good frames, FRONT_LEFT of the frame without FRONT
+    assert sorted(k["camera"] for k in s.skipped) == ["FRONT", "FRONT", "FRONT_LEFT"]
+    assert all(", record 2: " in k["reason"] for k in s.skipped)

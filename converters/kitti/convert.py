@@ -96,9 +96,8 @@ def convert_part(
     def job(entry: KittiEntry) -> FrameJob:
         def bad(e: InputError) -> BadFrame:
             # data, not a raised InputError: the result crosses the process boundary as plain values
-            reason = str(InputError(e.path, e.reason, e.line))
-            skipped = {"split": entry.split, "frame_id": entry.frame_id, "reason": reason}
-            return BadFrame((e.path, e.reason, e.line), skipped)
+            skipped = {"split": entry.split, "frame_id": entry.frame_id, "reason": str(e)}
+            return BadFrame(e.args_tuple, skipped)
 
         return FrameJob(lambda: frame_record(entry, label_sets, image_format), bad)
 

@@ -240,14 +240,12 @@ def _segment_frames(
 
 
 def _error(task: SegmentTask, e: InputError, frame_index: int | None) -> tuple:
-    """The bad file as ``(path, reason, line)``, the reason naming the segment and the record or frame."""
-    what = "record" if task.fmt == "v1" else "frame"
+    """The bad file as ``(path, reason, line, unit)`` (:attr:`InputError.args_tuple`), the reason naming the
+    segment, and the frame index where the path's record or row does not tell the frame."""
     where = f"segment {task.segment} ({task.split})"
-    if e.line is not None:
-        where += f", {what} {e.line}"
-    elif frame_index is not None:
+    if e.line is None and frame_index is not None:
         where += f", frame index {frame_index}"
-    return (e.path, f"{where}: {e.reason}", e.line)
+    return (e.path, f"{where}: {e.reason}", e.line, e.unit)
 
 
 def convert_segment(
@@ -337,6 +335,7 @@ class _Decoded:
 
 
 def _frame_job(task, index, decoded, label_sets, context, source_file, conversion, camera) -> FrameJob:
+    # a skip record names its camera: a frame that cannot be decoded is skipped once per camera's sample
     seen = {"frame_id": ""}
     cameras = context.options.cameras
 
@@ -352,6 +351,7 @@ def _frame_job(task, index, decoded, label_sets, context, source_file, conversio
             "segment": task.segment,
             "frame_index": int(index),
             "frame_id": seen["frame_id"],
+            "camera": camera,
             "reason": str(InputError(*err)),
         }
         return BadFrame(err, skipped)

@@ -41,7 +41,7 @@ class Source:
 
     def error(self, message: str) -> InputError:
         """An :class:`InputError` naming this file and record."""
-        return InputError(self.path, message, line=self.record)
+        return InputError(self.path, message, line=self.record, unit="record")
 
 
 def camera_number(name: int | str) -> int:

@@ -87,10 +87,13 @@ def _read_header(f: BinaryIO, path: Path, number: int, offset: int, file_size: i
             path,
             f"truncated TFRecord: record header at byte {offset} has {len(header)} of {HEADER_BYTES} bytes",
             line=number,
+            unit="record",
         )
     length, length_crc = _HEADER.unpack(header)
     if masked_crc32c(header[:8]) != length_crc:
-        raise InputError(path, f"CRC mismatch in the length field of the record at byte {offset}", line=number)
+        raise InputError(
+            path, f"CRC mismatch in the length field of the record at byte {offset}", line=number, unit="record"
+        )
     remaining = file_size - offset - HEADER_BYTES
     if length + FOOTER_BYTES > remaining:
         # Checked before any allocation: a corrupt (but CRC-valid) length must not trigger a huge read.
@@ -99,6 +102,7 @@ def _read_header(f: BinaryIO, path: Path, number: int, offset: int, file_size: i
             f"truncated TFRecord: the record at byte {offset} declares {length} data bytes but only "
             f"{max(remaining - FOOTER_BYTES, 0)} remain in the file",
             line=number,
+            unit="record",
         )
     return length
 
@@ -143,9 +147,13 @@ def iter_records_with_spans(path: str | os.PathLike, verify: bool = True) -> Ite
             data = f.read(length)
             footer = f.read(FOOTER_BYTES)
             if len(data) < length or len(footer) < FOOTER_BYTES:  # file shrank while reading
-                raise InputError(p, f"truncated TFRecord: record at byte {offset} ends early", line=number)
+                raise InputError(
+                    p, f"truncated TFRecord: record at byte {offset} ends early", line=number, unit="record"
+                )
             if verify and masked_crc32c(data) != _FOOTER.unpack(footer)[0]:
-                raise InputError(p, f"CRC mismatch in the data of the record at byte {offset}", line=number)
+                raise InputError(
+                    p, f"CRC mismatch in the data of the record at byte {offset}", line=number, unit="record"
+                )
             yield RecordSpan(number, offset, length), data
             offset += HEADER_BYTES + length + FOOTER_BYTES
 
@@ -184,13 +192,19 @@ def read_record(path: str | os.PathLike, span: RecordSpan, verify: bool = True) 
         f.seek(span.offset)
         length = _read_header(f, p, span.number, span.offset, file_size)
         if length != span.length:
-            raise InputError(p, f"record at byte {span.offset} changed since it was indexed", line=span.number)
+            raise InputError(
+                p, f"record at byte {span.offset} changed since it was indexed", line=span.number, unit="record"
+            )
         data = f.read(length)
         footer = f.read(FOOTER_BYTES)
         if len(data) < length or len(footer) < FOOTER_BYTES:
-            raise InputError(p, f"truncated TFRecord: record at byte {span.offset} ends early", line=span.number)
+            raise InputError(
+                p, f"truncated TFRecord: record at byte {span.offset} ends early", line=span.number, unit="record"
+            )
         if verify and masked_crc32c(data) != _FOOTER.unpack(footer)[0]:
-            raise InputError(p, f"CRC mismatch in the data of the record at byte {span.offset}", line=span.number)
+            raise InputError(
+                p, f"CRC mismatch in the data of the record at byte {span.offset}", line=span.number, unit="record"
+            )
         return data
 
 

@@ -345,7 +345,7 @@ def _transforms(array, path: Path, what: str) -> list[np.ndarray]:
     out = []
     for i, v in enumerate(_rows_of_list(array)):
         if v is None or v.size != 16:
-            raise InputError(path, f"{what}: row {i + 1} is not a 16-value transform", line=i + 1)
+            raise InputError(path, f"{what}: not a 16-value transform", line=i + 1, unit="row")
         out.append(np.asarray(v, dtype=np.float64).reshape(4, 4))
     return out
 

@@ -23,8 +23,8 @@ from occdata.store.selection import camera_rows, split_rows
 SHOWN_IDS = 5
 """Frames named per reason in a summary of skipped frames."""
 
-# an InputError as text: "PATH: REASON" or "PATH, line N: REASON" (occdata.errors.InputError)
-_INPUT_ERROR = re.compile(r"^(?P<path>.+?)(?:, line \d+)?: (?P<message>.*)$", re.DOTALL)
+# an InputError as text: "PATH: REASON" or "PATH, line N: REASON" (or record N, row N: occdata.errors.InputError)
+_INPUT_ERROR = re.compile(r"^(?P<path>.+?)(?:, (?:line|record|row) \d+)?: (?P<message>.*)$", re.DOTALL)
 _NUMBER = re.compile(r"\d+(?:\.\d+)?")
 
 
@@ -81,11 +81,26 @@ def describe_config(config: LabelConfig) -> str:
 
 
 def skipped_name(s: Mapping) -> str:
-    """A skipped frame as a user finds it: ``split/frame_id`` (KITTI), ``split/segment frame`` (Waymo)."""
-    if "segment" in s:
-        what = s.get("frame_id") or (f"frame index {s['frame_index']}" if "frame_index" in s else "segment")
-        return f"{s.get('split', '?')}/{s['segment']} {what}"
+    """A skipped frame as a user finds it: ``split/frame_id`` (KITTI 000123; Waymo ``<segment>/<timestamp>``,
+    with ``/<CAMERA>`` in a store of several cameras), ``split/segment frame index N`` (a Waymo frame that
+    could not be decoded, ``/CAMERA`` added), ``split/segment segment`` (a segment left out as a whole)."""
+    if s.get("segment") and not s.get("frame_id"):
+        if "frame_index" not in s:
+            return f"{s.get('split', '?')}/{s['segment']} segment"
+        camera = f"/{s['camera']}" if s.get("camera") else ""
+        return f"{s.get('split', '?')}/{s['segment']} frame index {s['frame_index']}{camera}"
     return "/".join(str(v) for v in (s.get("split"), s.get("frame_id")) if v) or "?"
+
+
+def _frame_of(s: Mapping) -> tuple:
+    """What identifies the frame of a skip record, whichever camera's sample it was."""
+    if s.get("segment") and "frame_index" in s:
+        return (s.get("split"), s["segment"], s["frame_index"])
+    return (s.get("split"), s.get("segment"), s.get("frame_id"))
+
+
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}{'s' if n != 1 else ''}"
 
 
 def summarize_skipped(skipped: Sequence[Mapping], shown: int = SHOWN_IDS) -> list[str]:
@@ -94,6 +109,9 @@ def summarize_skipped(skipped: Sequence[Mapping], shown: int = SHOWN_IDS) -> lis
     A reason is the kind of file (its folder and suffix, e.g. ``calib/*.txt``) and the message without the
     numbers that vary from frame to frame (a byte count, a line number), so that 3 truncated scans are one
     reason and 7,000 absent frames one line. Reasons are ordered by count, most frequent first.
+
+    A store of several cameras records each camera's sample of a bad frame (``camera``): the heading counts
+    the samples and the frames apart, ``"5 camera samples of 1 frame, for 1 reason:"``.
 
     Returns
     -------
@@ -105,8 +123,11 @@ def summarize_skipped(skipped: Sequence[Mapping], shown: int = SHOWN_IDS) -> lis
     for s in skipped:
         kind, message = _reason_parts(str(s.get("reason", "")))
         groups.setdefault((kind, _NUMBER.sub("#", message)), []).append((message, skipped_name(s)))
-    n = len(skipped)
-    lines = [f"{n} frame{'s' if n != 1 else ''}, for {len(groups)} reason{'s' if len(groups) != 1 else ''}:"]
+    frames = _plural(len({_frame_of(s) for s in skipped}), "frame")
+    cameras = {s["camera"] for s in skipped if s.get("camera")}
+    if cameras - {"FRONT"}:  # the samples of a store of several cameras
+        frames = f"{_plural(len(skipped), 'camera sample')} of {frames}"
+    lines = [f"{frames}, for {_plural(len(groups), 'reason')}:"]
     width = len(str(max(len(v) for v in groups.values())))
     for (kind, _), items in sorted(groups.items(), key=lambda kv: -len(kv[1])):  # stable: first met first
         names = [name for _, name in items]

@@ -56,7 +56,8 @@ class PartResult:
     n_frames : frames written into the part.
     n_seen : frames looked at (written or skipped): what the progress bar counted.
     skipped : the frames left out (``skip_bad``), with reasons, as the manifest records them.
-    error : None, or the bad file as ``(path, reason, line)``: the part failed.
+    error : None, or the bad file as ``(path, reason, line, unit)`` (:attr:`InputError.args_tuple`): the part
+        failed.
     skip_record : for a part whose input failed as a whole, what the manifest records with ``skip_bad``.
     stats : anything the caller reports per part (e.g. seconds, CPU seconds, the worker's pid).
     """
@@ -73,7 +74,8 @@ class PartResult:
 
 @dataclass(frozen=True)
 class BadFrame:
-    """A bad frame as :func:`fill_part` reports it: the error (``(path, reason, line)``) and the skip record."""
+    """A bad frame as :func:`fill_part` reports it: the error (``(path, reason, line, unit)``) and the skip
+    record."""
 
     error: tuple
     skipped: dict
@@ -146,7 +148,7 @@ def fill_part(
     frames : the part's frames, in order; iterating may raise InputError when the input as a whole is bad.
     skip_bad : leave a bad frame out (recorded in the part), else the first one fails the part.
     progress : called with 1 after each frame, written or not.
-    bad_input : how an InputError raised while iterating ``frames`` is reported (``(path, reason, line)``);
+    bad_input : how an InputError raised while iterating ``frames`` is reported (``(path, reason, line, unit)``);
         None: it propagates.
 
     Returns
@@ -361,7 +363,10 @@ def run_parts(
         for _, result in results:
             if result.error is not None:
                 if not skip_bad or result.skip_record is None:
-                    raise InputError(*result.error)
+                    path, reason, *where = result.error
+                    if not skip_bad:  # a bad frame or segment: the rest can be converted
+                        reason += "; --skip-bad converts the rest and records what it skipped"
+                    raise InputError(path, reason, *where)
                 report.skipped.append(result.skip_record)
                 report.skipped_parts.append(result.skip_record)
                 continue
