@@ -482,3 +482,43 @@ def test_another_source_into_a_finished_store_says_what_it_holds(demo_store, kit
     assert rc == 0 and "0 frames written" in out, err
     rc, _, err = convert(capsys, other, store, "--overwrite")
     assert rc == 0 and Store(store).manifest["extra"]["source"] == str(other.resolve()), err
+
+
+# ---------------------------------------------------------------------------------------------------------
+# a sample with no LiDAR point in view is named by convert and info, not silent
+
+
+def test_a_scan_with_points_behind_the_camera_only_is_named(kitti_root, tmp_path, capsys):
+    """Real frame 000003 with its scan cut to the points behind the car (velodyne x < -1 m, 52k of 113k):
+    its depth index has no point and its grid is all unknown; convert and info name it, the others not."""
+    import numpy as np
+
+    src = tmp_path / "kitti"
+    shutil.copytree(kitti_root, src)
+    velodyne = src / "training" / "velodyne" / "000003.bin"
+    scan = np.fromfile(velodyne, dtype=np.float32).reshape(-1, 4)
+    behind = scan[scan[:, 0] < -1.0]
+    assert 0 < len(behind) < len(scan)
+    behind.tofile(velodyne)
+    store = tmp_path / "store"
+    rc, out, err = convert(capsys, src, store)
+    assert rc == 0, err
+    named = [
+        "1 sample with no LiDAR point in view:",
+        "  1  label set default: depth index all -1, voxel grid all unknown  (train/000003)",
+    ]
+    assert out.splitlines()[-2:] == named
+    s = Store(store)
+    assert s.empty_views == [
+        {"split": "train", "frame_id": "000003", "label_set": "default", "empty": ["depth_index", "voxel_occupancy"]}
+    ]
+    for i in range(len(s)):  # what was recorded is what the stored labels say
+        empty = not (s.label(i, "depth_index") >= 0).any() and not (s.label(i, "voxel_occupancy") >= 0).any()
+        assert empty == (s.frame_id(i) == "000003" and s.column("split")[i] == "train")
+    rc, out, _ = run(capsys, "info", str(store))
+    assert rc == 0 and out.splitlines()[-2:] == ["empty view " + named[0], named[1]]
+    # a resumed conversion (manifest lost) finds it again in its part
+    (store / "manifest.json").unlink()
+    rc, out, err = convert(capsys, src, store)
+    assert rc == 0 and "3 parts already done" in out, err
+    assert Store(store).empty_views == s.empty_views

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from occdata.cli.info import summarize_skipped
+from occdata.cli.info import summarize_empty_views, summarize_skipped
 from occdata.cli.label_options import add_label_options
 
 
@@ -25,7 +25,8 @@ def add_common(p: argparse.ArgumentParser) -> None:
 
 
 def print_report(store: str, report, seconds: float, unit: str = "frames") -> None:
-    """One line of what a conversion did, then the skipped frames counted by reason (:func:`summarize_skipped`).
+    """One line of what a conversion did, then the skipped frames counted by reason (:func:`summarize_skipped`)
+    and the samples written with no LiDAR point in view (:func:`summarize_empty_views`).
 
     ``unit``: what a store row is ("frames"; "samples" for a store of several cameras' images of a frame)."""
     rate = report.frames_written / seconds if seconds > 0 else 0.0
@@ -36,3 +37,6 @@ def print_report(store: str, report, seconds: float, unit: str = "frames") -> No
     summary = summarize_skipped(report.skipped)
     if summary:
         print(f"skipped {summary[0]}", *summary[1:], sep="\n")
+    empty = summarize_empty_views(report.empty_views)
+    if empty:
+        print(*empty, sep="\n")

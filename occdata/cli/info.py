@@ -1,8 +1,9 @@
 """``occdata info STORE``: what a store holds.
 
 Also the words every command uses for what a store records: :func:`describe_config` (a label set's
-configuration) and :func:`summarize_skipped` (frames a conversion skipped, counted by reason), so that
-``occdata convert``, ``occdata labels`` and ``occdata info`` say the same thing the same way.
+configuration), :func:`summarize_skipped` (frames a conversion skipped, counted by reason) and
+:func:`summarize_empty_views` (samples converted with no LiDAR point in view), so that ``occdata convert``,
+``occdata labels`` and ``occdata info`` say the same thing the same way.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 
 from occdata.errors import OccDataError
 from occdata.labels import LabelConfig
+from occdata.pipeline.empty_views import EMPTY_LABELS
 from occdata.store import Store
 from occdata.store.selection import camera_rows, split_rows
 
@@ -138,6 +140,29 @@ def summarize_skipped(skipped: Sequence[Mapping], shown: int = SHOWN_IDS) -> lis
     return lines
 
 
+def summarize_empty_views(views: Sequence[Mapping], shown: int = SHOWN_IDS) -> list[str]:
+    """Samples with no LiDAR point in view (:mod:`occdata.pipeline.empty_views`), as :func:`summarize_skipped`
+    words skipped frames: a heading, then one line per label set and what is empty, with the first few ids.
+
+    Returns
+    -------
+    ``["1 sample with no LiDAR point in view:", "  1  label set default: depth index all -1, voxel grid all
+    unknown  (train/000003)"]``; [] for none.
+    """
+    if not views:
+        return []
+    groups: dict[tuple[str, tuple[str, ...]], list[str]] = {}
+    for v in views:
+        groups.setdefault((str(v.get("label_set", "")), tuple(v.get("empty", ()))), []).append(skipped_name(v))
+    lines = [f"{_plural(len(views), 'sample')} with no LiDAR point in view:"]
+    width = len(str(max(len(names) for names in groups.values())))
+    for (label_set, empty), names in sorted(groups.items(), key=lambda kv: -len(kv[1])):
+        what = ", ".join(EMPTY_LABELS.get(e, e) for e in empty)
+        more = f", ... ({len(names) - shown} more)" if len(names) > shown else ""
+        lines.append(f"  {len(names):>{width}}  label set {label_set}: {what}  ({', '.join(names[:shown])}{more})")
+    return lines
+
+
 def describe(store: Store) -> str:
     """A human-readable summary of a store."""
     m = store.manifest
@@ -174,6 +199,10 @@ def describe(store: Store) -> str:
     if summary:
         lines.append(f"skipped    {summary[0]}")
         lines.extend(summary[1:])
+    empty = summarize_empty_views(store.empty_views)
+    if empty:
+        lines.append(f"empty view {empty[0]}")
+        lines.extend(empty[1:])
     return "\n".join(lines)
 
 

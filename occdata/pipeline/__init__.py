@@ -2,5 +2,6 @@
 
 :mod:`.tasks` runs independent tasks (here, in worker processes, on dask); :mod:`.loop` is the one
 conversion loop the KITTI and Waymo converters and ``occdata labels`` share (plan, make a part, skip or fail,
-publish, progress, commit); :mod:`.label_sets` adds a label set to a committed store.
+publish, progress, commit), and :mod:`.empty_views` finds the samples it writes with no LiDAR point in view;
+:mod:`.label_sets` adds a label set to a committed store.
 """

@@ -26,6 +26,7 @@ from typing import Any
 
 from occdata.errors import InputError, OccDataError, StoreError
 from occdata.labels.config import LabelConfig
+from occdata.pipeline.empty_views import empty_view
 from occdata.pipeline.tasks import run_tasks
 from occdata.store import manifest as mf
 from occdata.store.parts import PartBuilder, StagedPart
@@ -59,6 +60,7 @@ class PartResult:
     error : None, or the bad file as ``(path, reason, line, unit)`` (:attr:`InputError.args_tuple`): the part
         failed.
     skip_record : for a part whose input failed as a whole, what the manifest records with ``skip_bad``.
+    empty_views : the samples written with no LiDAR point in view (:func:`~.empty_views.empty_view`).
     stats : anything the caller reports per part (e.g. seconds, CPU seconds, the worker's pid).
     """
 
@@ -69,6 +71,7 @@ class PartResult:
     skipped: list[dict] = field(default_factory=list)
     error: tuple | None = None
     skip_record: dict | None = None
+    empty_views: list[dict] = field(default_factory=list)
     stats: dict = field(default_factory=dict)
 
 
@@ -101,6 +104,7 @@ class ConvertReport:
     skipped : frames (and inputs) left out, with reasons.
     skipped_parts : the records (also in ``skipped``) of parts whose input failed as a whole (a Waymo
         segment), left out with ``skip_bad``.
+    empty_views : samples written now with no LiDAR point in view (:mod:`occdata.pipeline.empty_views`).
     seconds : the conversion's wall time.
     parts : per part written now: ``part``, ``n_frames`` and the task's ``stats``.
     splits, unlisted : the split rule used, and the note on frames no list names (KITTI).
@@ -111,6 +115,7 @@ class ConvertReport:
     parts_reused: int = 0
     skipped: list[dict] = field(default_factory=list)
     skipped_parts: list[dict] = field(default_factory=list)
+    empty_views: list[dict] = field(default_factory=list)
     seconds: float = 0.0
     parts: list[dict] = field(default_factory=list)
     splits: str = ""
@@ -181,12 +186,15 @@ def fill_part(
             else:
                 builder.add(record)
                 out.n_frames += 1
+                view = empty_view(record)
+                if view is not None:
+                    out.empty_views.append(view)
                 record = None  # before the next frame is made: a task holds one frame
             finally:
                 out.n_seen += 1
                 if progress is not None:
                     progress(1)
-        out.staged = builder.finish(out.skipped)
+        out.staged = builder.finish(out.skipped, out.empty_views)
     return out
 
 
@@ -374,6 +382,7 @@ def run_parts(
             report.parts_written += 1
             report.frames_written += result.n_frames
             report.skipped += result.skipped
+            report.empty_views += result.empty_views
             report.parts.append({"part": result.part, "n_frames": result.n_frames, **result.stats})
     finally:
         if results is not None:

@@ -214,12 +214,16 @@ def with_parts(
     default_label_set: str,
     skipped: Sequence[dict],
     extra: Mapping | None,
+    empty_views: Sequence[dict] = (),
 ) -> dict:
     """The manifest of commit number ``commit``: the store made of ``parts`` and ``tables``; ``previous`` (the
-    committed manifest, or None) gives the creation record when it is of the same generation."""
+    committed manifest, or None) gives the creation record when it is of the same generation.
+
+    ``empty_views``: the frames written with no LiDAR point in view (:mod:`occdata.pipeline.empty_views`),
+    recorded as ``empty_views`` when there is one (a store without any has no such entry)."""
     same = previous is not None and previous["generation"] == generation
     n_frames = sum(int(p["n_frames"]) for p in parts)
-    return {
+    manifest = {
         "format": FORMAT,
         "schema_version": SCHEMA_VERSION,
         "dataset": dataset,
@@ -244,6 +248,9 @@ def with_parts(
         "extra": dict(extra or {}),
         "revision": 0,
     }
+    if empty_views:
+        manifest["empty_views"] = [dict(v) for v in empty_views]
+    return manifest
 
 
 def with_label_set(manifest: Mapping, root: Path, name: str, config: Mapping, key: str) -> dict:

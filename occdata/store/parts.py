@@ -296,18 +296,20 @@ class PartBuilder:
 
     # ------------------------------------------------------------------ the end
 
-    def finish(self, skipped: Iterable[Mapping] = ()) -> StagedPart:
+    def finish(self, skipped: Iterable[Mapping] = (), empty_views: Iterable[Mapping] = ()) -> StagedPart:
         """Write the rest of the part and its description; return the :class:`StagedPart` to publish.
 
         ``skipped``: frames left out of a frames part (e.g. ``{"frame_id", "split", "reason"}``), recorded in
-        ``part.json`` and gathered into the manifest at commit.
+        ``part.json`` and gathered into the manifest at commit. ``empty_views``: frames of the part with no
+        LiDAR point in view (:mod:`occdata.pipeline.empty_views`), likewise (``part.json`` has the entry only
+        when there is one).
         """
         if self._done:
             raise StoreError(f"{self.where}: the part is finished already")
         self._done = True
         try:
             if self.kind == FRAMES:
-                info = self._finish_frames([dict(s) for s in skipped])
+                info = self._finish_frames([dict(s) for s in skipped], [dict(v) for v in empty_views])
             else:
                 info = self._finish_label_set()
             if self.durable:
@@ -329,7 +331,7 @@ class PartBuilder:
             durable=self.durable,
         )
 
-    def _finish_frames(self, skipped: list[dict]) -> dict:
+    def _finish_frames(self, skipped: list[dict], empty_views: list[dict]) -> dict:
         n, where, part_name = len(self.frame_ids), self.where, self.part_name
 
         def book(rows: int, index) -> dict:
@@ -369,6 +371,8 @@ class PartBuilder:
             "skipped": mf.merge_skipped(skipped),
             "created": mf.creation_info(),
         }
+        if empty_views:
+            info["empty_views"] = mf.merge_skipped(empty_views)
         info["files"] = file_digests(self.folder)
         atomic_write_json(self.folder / mf.PART_JSON, info, durable=False)  # finish() fsyncs the folder
         return info

@@ -164,6 +164,12 @@ class Store:
         """Frames the conversion left out, with reasons."""
         return list(self._manifest.get("skipped", []))
 
+    @property
+    def empty_views(self) -> list[dict]:
+        """Frames converted with no LiDAR point in view (``split``, ``frame_id``, ``label_set``, ``empty``: the
+        label arrays that hold no point; :mod:`occdata.pipeline.empty_views`)."""
+        return list(self._manifest.get("empty_views", []))
+
     def frame_indices(self, split: str | Iterable[str] | None = None) -> np.ndarray:
         """Frame indices (int64, ascending) of a split, of several splits, or of all frames (None).
 

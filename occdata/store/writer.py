@@ -448,6 +448,9 @@ class StoreWriter:
                 *(dict(s) for s in skipped),
             ]
         )
+        empty_views = mf.merge_skipped(
+            [*(previous or {}).get("empty_views", []), *(v for info in infos for v in info.get("empty_views", []))]
+        )
         manifest = mf.with_parts(
             previous,
             dataset=self.dataset,
@@ -460,6 +463,7 @@ class StoreWriter:
             label_sets=label_manifest,
             default_label_set=default_label_set,
             skipped=all_skipped,
+            empty_views=empty_views,
             extra=extra,
         )
         mf.write_manifest(self.root, manifest, durable=self.durable)
