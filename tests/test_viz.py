@@ -359,7 +359,7 @@ def test_demo_draws_every_converted_frame(tmp_path, capsys):
     frames = [("train", "000000"), ("train", "000003"), ("val", "000001"), ("val", "000006"), ("test", "000000")]
     expected = sorted([f"{s}_{f}_{k}.png" for s, f in frames for k in ("stored", "augmented")] + ["batch.png"])
     assert names == expected
-    assert "samples/s steady state (num_workers=0, batch 2;" in printed
+    assert "samples/s steady state (num_workers=0, batch 2, fields " in printed
     assert "start-up" in printed and "excluded" in printed
     # the testing frame, as stored: the same picture as drawing it from the store (no labels: no boxes)
     ds = OccDataset(out / "store", split="test", fields=FIELDS)
@@ -367,3 +367,34 @@ def test_demo_draws_every_converted_frame(tmp_path, capsys):
     stored = _read_png(out / "test_000000_stored.png")
     np.testing.assert_array_equal(stored, draw(ds[0], ds, title="test, stored"))
     assert _read_png(out / "test_000000_augmented.png").shape[1] == 1280
+
+
+def test_demo_batch_picture_hatches_the_padding_the_loader_batch_holds(tmp_path, capsys):
+    """The README: batch.png shows zoom-out padding hatched. The demo's loader loads valid_cells, so the
+    picture of its last batch (seed 0: one sample zoomed out) is the batch's own picture, hatch included."""
+    import torch
+
+    from occdata.cli.demo import LOADER_FIELDS
+    from occdata.dataset import EpochSampler
+
+    out = tmp_path / "demo"
+    assert main(["demo", str(out), "--epochs", "1", "--seed", "0"]) == 0
+    printed = capsys.readouterr().out
+    # the last batch again: the same dataset, sampler and epoch (augmentations drawn from (seed, epoch, frame))
+    aug = Compose([RandomFlip(p=0.5), RandomCropScale(p=0.5, out_size=(384, 1280))])
+    ds = OccDataset(out / "store", split="trainval", transforms=aug, seed=0, fields=LOADER_FIELDS)
+    sampler = EpochSampler(ds, shuffle=True, seed=0)
+    sampler.set_epoch(1)
+    loader = torch.utils.data.DataLoader(ds, batch_size=2, sampler=sampler, collate_fn=OccDataset.collate)
+    *_, batch = loader
+    padded = int((~batch["valid_cells"]).sum())
+    assert padded > 0  # seed 0's last batch holds a zoom-out crop
+    assert f"(zoom-out padding hatched: {padded} feature cells)" in printed
+    picture = _read_png(out / "batch.png")
+    np.testing.assert_array_equal(picture, draw(batch, ds, title="last loader batch"))
+    # hatch lines over black padding: 2 of every 9 diagonals, in the image and the depth panel; without the
+    # mask the padding would be plain black
+    on_black = tuple(int(0.8 * c) for c in HATCH_RGB)
+    plain = draw({k: v for k, v in batch.items() if k != "valid_cells"}, ds, title="last loader batch")
+    hatched, bare = (int(np.all(p == on_black, axis=-1).sum()) for p in (picture, plain))
+    assert hatched > 0.5 * 2 * padded * 16 * 2 / 9 and bare < 0.01 * hatched

@@ -12,6 +12,9 @@ import numpy as np
 # masks of a zoom-out crop (image_valid, valid_cells) are drawn when the dataset offers them
 _NOT_DRAWN = ("points", "frustum_occupancy")
 
+LOADER_FIELDS = ("image", "objects", "depth_index", "voxel_occupancy", "valid_cells")
+"""What the throughput run's loader loads (and batch.png draws): OccDataset's default fields and valid_cells."""
+
 
 def _positive(text: str) -> int:
     value = int(text)
@@ -97,8 +100,9 @@ def run(args: argparse.Namespace) -> int:
                 written.append(save(out / f"{split}_{fid}_{kind}.png", ds[i], ds, title=f"{split}, {kind}"))
     print(f"wrote {len(written)} pictures into {out}: " + ", ".join(p.name for p in written))
 
-    # throughput with the default fields, as a training run loads them
-    train = OccDataset(store_root, split="trainval", transforms=augment(), seed=args.seed)
+    # throughput with the fields of the README's training loop: the default ones and valid_cells (the depth
+    # loss's mask), which is also what batch.png hatches zoom-out padding from
+    train = OccDataset(store_root, split="trainval", transforms=augment(), seed=args.seed, fields=LOADER_FIELDS)
     sampler = EpochSampler(train, shuffle=True, seed=args.seed)
     loader = torch.utils.data.DataLoader(
         train,
@@ -123,12 +127,17 @@ def run(args: argparse.Namespace) -> int:
             n += len(batch["frame_id"])
     dt = time.perf_counter() - t0
     print(
-        f"loader: {n / dt:.0f} samples/s steady state (num_workers={args.workers}, batch 2; {n} augmented "
+        f"loader: {n / dt:.0f} samples/s steady state (num_workers={args.workers}, batch 2, fields "
+        f"{', '.join(LOADER_FIELDS)}; {n} augmented "
         f"samples over {args.epochs} epochs in {dt:.2f} s; start-up {t_start:.1f} s excluded: the warm-up epoch"
         + (f" and {args.workers} worker start-up{'s' if args.workers > 1 else ''})" if args.workers else ")")
     )
     save(out / "batch.png", batch, train, title="last loader batch")
-    print(f"wrote {out / 'batch.png'}: the last batch, drawn from the collated tensors")
+    padded = int((~batch["valid_cells"]).sum())
+    print(
+        f"wrote {out / 'batch.png'}: the last batch, drawn from the collated tensors"
+        + (f" (zoom-out padding hatched: {padded} feature cells)" if padded else " (no zoom-out padding in it)")
+    )
     shapes = {k: tuple(v.shape) for k, v in batch.items() if isinstance(v, torch.Tensor)}
     print(
         "batch:",
