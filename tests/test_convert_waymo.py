@@ -873,3 +873,18 @@ def test_skip_bad_counts_frames_and_camera_samples_apart(tmp_path, capsys):
     assert len(s) == 5  # 2 + 2 of the good frames, FRONT_LEFT of the frame without FRONT
     assert sorted(k["camera"] for k in s.skipped) == ["FRONT", "FRONT", "FRONT_LEFT"]
     assert all(", record 2: " in k["reason"] for k in s.skipped)
+
+
+def test_the_real_frame_without_lidar_is_named_as_an_empty_view(serial, capsys):
+    """The real v1 frame's range images are empty: its sample is converted and named, the simulated ones not."""
+    s = Store(serial)
+    real = [s.frame_id(i) for i in range(len(s)) if s.frame_id(i).startswith(REAL_SEGMENT)]
+    assert len(real) == 1
+    assert s.empty_views == [
+        {"split": "train", "frame_id": real[0], "label_set": "default", "empty": ["depth_index", "voxel_occupancy"]}
+    ]
+    assert main(["info", str(serial)]) == 0
+    assert capsys.readouterr().out.splitlines()[-2:] == [
+        "empty view 1 sample with no LiDAR point in view:",
+        f"  1  label set default: depth index all -1, voxel grid all unknown  (train/{real[0]})",
+    ]
