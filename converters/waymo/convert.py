@@ -49,9 +49,12 @@ from occdata.pipeline.loop import (
     PartResult,
     check_committed,
     fill_part,
+    refuse_other_source,
     run_parts,
+    source_kind,
     unpublished_parts,
 )
+from occdata.pipeline.tasks import check_runner
 from occdata.progress import progress_bar
 from occdata.store import PartBuilder, StoreWriter
 
@@ -237,14 +240,12 @@ def _segment_frames(
 
 
 def _error(task: SegmentTask, e: InputError, frame_index: int | None) -> tuple:
-    """The bad file as ``(path, reason, line)``, the reason naming the segment and the record or frame."""
-    what = "record" if task.fmt == "v1" else "frame"
+    """The bad file as ``(path, reason, line, unit)`` (:attr:`InputError.args_tuple`), the reason naming the
+    segment, and the frame index where the path's record or row does not tell the frame."""
     where = f"segment {task.segment} ({task.split})"
-    if e.line is not None:
-        where += f", {what} {e.line}"
-    elif frame_index is not None:
+    if e.line is None and frame_index is not None:
         where += f", frame index {frame_index}"
-    return (e.path, f"{where}: {e.reason}", e.line)
+    return (e.path, f"{where}: {e.reason}", e.line, e.unit)
 
 
 def convert_segment(
@@ -334,6 +335,7 @@ class _Decoded:
 
 
 def _frame_job(task, index, decoded, label_sets, context, source_file, conversion, camera) -> FrameJob:
+    # a skip record names its camera: a frame that cannot be decoded is skipped once per camera's sample
     seen = {"frame_id": ""}
     cameras = context.options.cameras
 
@@ -349,6 +351,7 @@ def _frame_job(task, index, decoded, label_sets, context, source_file, conversio
             "segment": task.segment,
             "frame_index": int(index),
             "frame_id": seen["frame_id"],
+            "camera": camera,
             "reason": str(InputError(*err)),
         }
         return BadFrame(err, skipped)
@@ -434,9 +437,12 @@ def convert_waymo(
             "is not symmetric, so a flipped sample's voxel grid must be made again from the points, and "
             "--points camera stores only the camera window's; use --points grid (or all)"
         )
+    check_runner(dask)  # before the store's folder is made: a refused run leaves nothing behind
     tasks = plan_segments(waymo_root, splits, sample_interval, val_sample_interval)
     if not tasks:
         raise InputError(waymo_root, "no Waymo segment found")
+    source = os.fspath(Path(waymo_root).resolve())
+    refuse_other_source(store_root, "waymo", source, source_kind("waymo", {"format": tasks[0].fmt}), overwrite)
     keys = {t.split: conversion_key(options, label_sets, t.interval) for t in tasks}
     store_root = Path(os.path.abspath(store_root))
     report = ConvertReport()
@@ -478,7 +484,7 @@ def convert_waymo(
             default_label_set=label_set,
             skipped=report.skipped,
             extra={
-                "source": os.fspath(Path(waymo_root).resolve()),
+                "source": source,
                 "format": tasks[0].fmt,
                 "options": options.to_dict(),
                 "sample_interval": {

@@ -1,8 +1,9 @@
 """``occdata info STORE``: what a store holds.
 
 Also the words every command uses for what a store records: :func:`describe_config` (a label set's
-configuration) and :func:`summarize_skipped` (frames a conversion skipped, counted by reason), so that
-``occdata convert``, ``occdata labels`` and ``occdata info`` say the same thing the same way.
+configuration), :func:`summarize_skipped` (frames a conversion skipped, counted by reason) and
+:func:`summarize_empty_views` (samples converted with no LiDAR point in view), so that ``occdata convert``,
+``occdata labels`` and ``occdata info`` say the same thing the same way.
 """
 
 from __future__ import annotations
@@ -15,25 +16,45 @@ from pathlib import Path, PurePath
 
 import numpy as np
 
+from occdata.errors import OccDataError
 from occdata.labels import LabelConfig
+from occdata.pipeline.empty_views import EMPTY_LABELS
 from occdata.store import Store
+from occdata.store.selection import camera_rows, split_rows
 
 SHOWN_IDS = 5
 """Frames named per reason in a summary of skipped frames."""
 
-# an InputError as text: "PATH: REASON" or "PATH, line N: REASON" (occdata.errors.InputError)
-_INPUT_ERROR = re.compile(r"^(?P<path>.+?)(?:, line \d+)?: (?P<message>.*)$", re.DOTALL)
+# an InputError as text: "PATH: REASON" or "PATH, line N: REASON" (or record N, row N: occdata.errors.InputError)
+_INPUT_ERROR = re.compile(r"^(?P<path>.+?)(?:, (?:line|record|row) \d+)?: (?P<message>.*)$", re.DOTALL)
 _NUMBER = re.compile(r"\d+(?:\.\d+)?")
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser(
         "info",
-        help="print what a store holds",
+        help="print what a store holds (--ids: its sample ids, one a line)",
         description="Print a store's dataset, source, splits, frames, objects per class, label sets with their "
-        "configuration, arrays, size on disk and the frames its conversion skipped (counted by reason).",
+        "configuration, arrays, size on disk, the frames its conversion skipped (counted by reason) and the "
+        "samples with no LiDAR point in view. With --ids, print only the sample ids, one a line, in store order "
+        "(what 'occdata show' takes; KITTI 000123, Waymo <segment>/<timestamp>, or "
+        "<segment>/<timestamp>/<CAMERA> in a store of several cameras), so that they pipe: "
+        "occdata info STORE --ids --split val | head",
     )
     p.add_argument("store", metavar="STORE")
+    p.add_argument("--ids", action="store_true", help="print the sample ids, one a line, and nothing else")
+    p.add_argument(
+        "--split",
+        default=None,
+        metavar="S",
+        help="with --ids: only the samples of split S (train, val, test; trainval is train and val)",
+    )
+    p.add_argument(
+        "--camera",
+        default=None,
+        metavar="C",
+        help="with --ids: only the samples of camera C (Waymo FRONT, FRONT_LEFT, ...; KITTI image_2)",
+    )
 
 
 def size_on_disk(root: Path) -> int:
@@ -62,11 +83,26 @@ def describe_config(config: LabelConfig) -> str:
 
 
 def skipped_name(s: Mapping) -> str:
-    """A skipped frame as a user finds it: ``split/frame_id`` (KITTI), ``split/segment frame`` (Waymo)."""
-    if "segment" in s:
-        what = s.get("frame_id") or (f"frame index {s['frame_index']}" if "frame_index" in s else "segment")
-        return f"{s.get('split', '?')}/{s['segment']} {what}"
+    """A skipped frame as a user finds it: ``split/frame_id`` (KITTI 000123; Waymo ``<segment>/<timestamp>``,
+    with ``/<CAMERA>`` in a store of several cameras), ``split/segment frame index N`` (a Waymo frame that
+    could not be decoded, ``/CAMERA`` added), ``split/segment segment`` (a segment left out as a whole)."""
+    if s.get("segment") and not s.get("frame_id"):
+        if "frame_index" not in s:
+            return f"{s.get('split', '?')}/{s['segment']} segment"
+        camera = f"/{s['camera']}" if s.get("camera") else ""
+        return f"{s.get('split', '?')}/{s['segment']} frame index {s['frame_index']}{camera}"
     return "/".join(str(v) for v in (s.get("split"), s.get("frame_id")) if v) or "?"
+
+
+def _frame_of(s: Mapping) -> tuple:
+    """What identifies the frame of a skip record, whichever camera's sample it was."""
+    if s.get("segment") and "frame_index" in s:
+        return (s.get("split"), s["segment"], s["frame_index"])
+    return (s.get("split"), s.get("segment"), s.get("frame_id"))
+
+
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}{'s' if n != 1 else ''}"
 
 
 def summarize_skipped(skipped: Sequence[Mapping], shown: int = SHOWN_IDS) -> list[str]:
@@ -75,6 +111,9 @@ def summarize_skipped(skipped: Sequence[Mapping], shown: int = SHOWN_IDS) -> lis
     A reason is the kind of file (its folder and suffix, e.g. ``calib/*.txt``) and the message without the
     numbers that vary from frame to frame (a byte count, a line number), so that 3 truncated scans are one
     reason and 7,000 absent frames one line. Reasons are ordered by count, most frequent first.
+
+    A store of several cameras records each camera's sample of a bad frame (``camera``): the heading counts
+    the samples and the frames apart, ``"5 camera samples of 1 frame, for 1 reason:"``.
 
     Returns
     -------
@@ -86,8 +125,11 @@ def summarize_skipped(skipped: Sequence[Mapping], shown: int = SHOWN_IDS) -> lis
     for s in skipped:
         kind, message = _reason_parts(str(s.get("reason", "")))
         groups.setdefault((kind, _NUMBER.sub("#", message)), []).append((message, skipped_name(s)))
-    n = len(skipped)
-    lines = [f"{n} frame{'s' if n != 1 else ''}, for {len(groups)} reason{'s' if len(groups) != 1 else ''}:"]
+    frames = _plural(len({_frame_of(s) for s in skipped}), "frame")
+    cameras = {s["camera"] for s in skipped if s.get("camera")}
+    if cameras - {"FRONT"}:  # the samples of a store of several cameras
+        frames = f"{_plural(len(skipped), 'camera sample')} of {frames}"
+    lines = [f"{frames}, for {_plural(len(groups), 'reason')}:"]
     width = len(str(max(len(v) for v in groups.values())))
     for (kind, _), items in sorted(groups.items(), key=lambda kv: -len(kv[1])):  # stable: first met first
         names = [name for _, name in items]
@@ -95,6 +137,29 @@ def summarize_skipped(skipped: Sequence[Mapping], shown: int = SHOWN_IDS) -> lis
         reason = f"{kind}: " if kind else ""
         reason += _common_message([m for m, _ in items])
         lines.append(f"  {len(items):>{width}}  {reason}  ({', '.join(names[:shown])}{more})")
+    return lines
+
+
+def summarize_empty_views(views: Sequence[Mapping], shown: int = SHOWN_IDS) -> list[str]:
+    """Samples with no LiDAR point in view (:mod:`occdata.pipeline.empty_views`), as :func:`summarize_skipped`
+    words skipped frames: a heading, then one line per label set and what is empty, with the first few ids.
+
+    Returns
+    -------
+    ``["1 sample with no LiDAR point in view:", "  1  label set default: depth index all -1, voxel grid all
+    unknown  (train/000003)"]``; [] for none.
+    """
+    if not views:
+        return []
+    groups: dict[tuple[str, tuple[str, ...]], list[str]] = {}
+    for v in views:
+        groups.setdefault((str(v.get("label_set", "")), tuple(v.get("empty", ()))), []).append(skipped_name(v))
+    lines = [f"{_plural(len(views), 'sample')} with no LiDAR point in view:"]
+    width = len(str(max(len(names) for names in groups.values())))
+    for (label_set, empty), names in sorted(groups.items(), key=lambda kv: -len(kv[1])):
+        what = ", ".join(EMPTY_LABELS.get(e, e) for e in empty)
+        more = f", ... ({len(names) - shown} more)" if len(names) > shown else ""
+        lines.append(f"  {len(names):>{width}}  label set {label_set}: {what}  ({', '.join(names[:shown])}{more})")
     return lines
 
 
@@ -134,6 +199,10 @@ def describe(store: Store) -> str:
     if summary:
         lines.append(f"skipped    {summary[0]}")
         lines.extend(summary[1:])
+    empty = summarize_empty_views(store.empty_views)
+    if empty:
+        lines.append(f"empty view {empty[0]}")
+        lines.extend(empty[1:])
     return "\n".join(lines)
 
 
@@ -168,6 +237,31 @@ def _shown(value) -> str:
     return f"{value:g}" if isinstance(value, float) else str(value)
 
 
+def sample_ids(store: Store, split: str | None = None, camera: str | None = None) -> list[str]:
+    """The ids of the store's samples, in store order, of ``split`` and ``camera`` if given.
+
+    Raises
+    ------
+    OccDataError
+        A split or camera the store does not hold, naming those it holds.
+    """
+    rows = np.ones(len(store), dtype=bool)
+    if split is not None:
+        rows[:] = False
+        rows[split_rows(store, split)] = True
+    if camera is not None:
+        rows &= camera_rows(store, (camera,))
+    return np.asarray(store.column("frame_id")).astype(str)[rows].tolist() if len(store) else []
+
+
 def run(args: argparse.Namespace) -> int:
-    print(describe(Store(args.store)))
+    store = Store(args.store)
+    if args.ids:
+        ids = sample_ids(store, args.split, args.camera)
+        if ids:
+            print("\n".join(ids))
+        return 0
+    if args.split is not None or args.camera is not None:
+        raise OccDataError("--split and --camera select the ids that --ids prints: give --ids with them")
+    print(describe(store))
     return 0

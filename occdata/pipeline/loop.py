@@ -18,13 +18,17 @@ Every job that makes a store's content goes through the same steps:
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from occdata.errors import InputError, OccDataError, StoreError
 from occdata.labels.config import LabelConfig
+from occdata.pipeline.empty_views import empty_view
 from occdata.pipeline.tasks import run_tasks
+from occdata.store import manifest as mf
 from occdata.store.parts import PartBuilder, StagedPart
 from occdata.store.writer import StoreWriter
 
@@ -36,6 +40,7 @@ __all__ = [
     "check_committed",
     "fill_part",
     "refuse_other_config",
+    "refuse_other_source",
     "run_parts",
     "unpublished_parts",
 ]
@@ -52,8 +57,10 @@ class PartResult:
     n_frames : frames written into the part.
     n_seen : frames looked at (written or skipped): what the progress bar counted.
     skipped : the frames left out (``skip_bad``), with reasons, as the manifest records them.
-    error : None, or the bad file as ``(path, reason, line)``: the part failed.
+    error : None, or the bad file as ``(path, reason, line, unit)`` (:attr:`InputError.args_tuple`): the part
+        failed.
     skip_record : for a part whose input failed as a whole, what the manifest records with ``skip_bad``.
+    empty_views : the samples written with no LiDAR point in view (:func:`~.empty_views.empty_view`).
     stats : anything the caller reports per part (e.g. seconds, CPU seconds, the worker's pid).
     """
 
@@ -64,12 +71,14 @@ class PartResult:
     skipped: list[dict] = field(default_factory=list)
     error: tuple | None = None
     skip_record: dict | None = None
+    empty_views: list[dict] = field(default_factory=list)
     stats: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
 class BadFrame:
-    """A bad frame as :func:`fill_part` reports it: the error (``(path, reason, line)``) and the skip record."""
+    """A bad frame as :func:`fill_part` reports it: the error (``(path, reason, line, unit)``) and the skip
+    record."""
 
     error: tuple
     skipped: dict
@@ -95,6 +104,7 @@ class ConvertReport:
     skipped : frames (and inputs) left out, with reasons.
     skipped_parts : the records (also in ``skipped``) of parts whose input failed as a whole (a Waymo
         segment), left out with ``skip_bad``.
+    empty_views : samples written now with no LiDAR point in view (:mod:`occdata.pipeline.empty_views`).
     seconds : the conversion's wall time.
     parts : per part written now: ``part``, ``n_frames`` and the task's ``stats``.
     splits, unlisted : the split rule used, and the note on frames no list names (KITTI).
@@ -105,6 +115,7 @@ class ConvertReport:
     parts_reused: int = 0
     skipped: list[dict] = field(default_factory=list)
     skipped_parts: list[dict] = field(default_factory=list)
+    empty_views: list[dict] = field(default_factory=list)
     seconds: float = 0.0
     parts: list[dict] = field(default_factory=list)
     splits: str = ""
@@ -142,7 +153,7 @@ def fill_part(
     frames : the part's frames, in order; iterating may raise InputError when the input as a whole is bad.
     skip_bad : leave a bad frame out (recorded in the part), else the first one fails the part.
     progress : called with 1 after each frame, written or not.
-    bad_input : how an InputError raised while iterating ``frames`` is reported (``(path, reason, line)``);
+    bad_input : how an InputError raised while iterating ``frames`` is reported (``(path, reason, line, unit)``);
         None: it propagates.
 
     Returns
@@ -175,12 +186,15 @@ def fill_part(
             else:
                 builder.add(record)
                 out.n_frames += 1
+                view = empty_view(record)
+                if view is not None:
+                    out.empty_views.append(view)
                 record = None  # before the next frame is made: a task holds one frame
             finally:
                 out.n_seen += 1
                 if progress is not None:
                     progress(1)
-        out.staged = builder.finish(out.skipped)
+        out.staged = builder.finish(out.skipped, out.empty_views)
     return out
 
 
@@ -208,6 +222,48 @@ def refuse_other_config(
             f"{where}: label set {name!r} was made with another configuration (key {known.get('key')}, not "
             f"{config.key} as asked now); {advice}"
         )
+
+
+def source_kind(dataset: str, extra: Mapping) -> str:
+    """What a conversion's source is, in a word or two: ``kitti``, ``waymo v1``, ``waymo v2``."""
+    return f"{dataset} {extra['format']}" if extra.get("format") else dataset
+
+
+def refuse_other_source(store_root: str | os.PathLike, dataset: str, source: str, kind: str, overwrite: bool) -> None:
+    """Refuse, before the store's folder is touched, to convert ``source`` into a store that holds a finished
+    conversion of another source or dataset (without ``overwrite``).
+
+    Without this a KITTI root of other frames met the published parts ("other split lists ... than the
+    interrupted run"), one of the same frame ids added nothing and said nothing, and another dataset was
+    refused in the writer's words (``overwrite=True``).
+
+    Parameters
+    ----------
+    store_root : the store folder (it may not exist).
+    dataset, source, kind : this run's dataset, its source folder (resolved, as the manifest records it) and
+        :func:`source_kind`.
+
+    Raises
+    ------
+    OccDataError
+        "STORE holds a finished conversion of SOURCE (kind); this run converts OTHER (kind); use --overwrite
+        to replace it".
+    StoreError
+        The store's manifest cannot be read (as any reader says).
+    """
+    root = Path(store_root)
+    if overwrite or not (root / mf.MANIFEST_NAME).is_file():
+        return
+    held = mf.read_manifest(root)
+    extra = held.get("extra", {})
+    held_source = extra.get("source")
+    if held["dataset"] == dataset and held_source in (None, source):
+        return
+    what = f"{held_source} ({source_kind(held['dataset'], extra)})" if held_source else f"{held['dataset']} data"
+    raise OccDataError(
+        f"{root} holds a finished conversion of {what}; this run converts {source} ({kind}); use --overwrite to "
+        "replace it"
+    )
 
 
 def check_committed(
@@ -315,7 +371,10 @@ def run_parts(
         for _, result in results:
             if result.error is not None:
                 if not skip_bad or result.skip_record is None:
-                    raise InputError(*result.error)
+                    path, reason, *where = result.error
+                    if not skip_bad:  # a bad frame or segment: the rest can be converted
+                        reason += "; --skip-bad converts the rest and records what it skipped"
+                    raise InputError(path, reason, *where)
                 report.skipped.append(result.skip_record)
                 report.skipped_parts.append(result.skip_record)
                 continue
@@ -323,6 +382,7 @@ def run_parts(
             report.parts_written += 1
             report.frames_written += result.n_frames
             report.skipped += result.skipped
+            report.empty_views += result.empty_views
             report.parts.append({"part": result.part, "n_frames": result.n_frames, **result.stats})
     finally:
         if results is not None:
