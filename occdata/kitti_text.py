@@ -49,7 +49,7 @@ def read_text(path: Path) -> str:
 
 def read_text_lines(path: Path) -> list[str]:
     """The lines of a KITTI text file (:func:`read_text`)."""
-    return read_text(path).splitlines()
+    return read_text(path).split("\n")  # "\n" only: the line numbers of every message count these
 
 
 def parse_float(s: str) -> float | None:

@@ -62,7 +62,7 @@ def parse_kitti_predictions(
     """
     rows: list[list[float]] = []
     names: list[str] = []
-    for number, line in enumerate(text.splitlines(), start=1):
+    for number, line in enumerate(text.split("\n"), start=1):
         fields = line.split()
         if not fields:
             continue
