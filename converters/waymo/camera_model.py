@@ -60,6 +60,8 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
+from occdata.geometry.fixed_order import hypot, matmul
+
 __all__ = [
     "BOTTOM_TO_TOP",
     "GLOBAL_SHUTTER",
@@ -153,7 +155,7 @@ class CameraModel:
     @property
     def skew_omega_dcm(self) -> np.ndarray:
         """(3, 3) ``-[w_c]x R0^T``: the world -> camera rotation's rate of change."""
-        return -_skew(self.omega_cam) @ self.R0.T
+        return -matmul(_skew(self.omega_cam), self.R0.T)
 
     def cam_R_world(self, t_h: np.ndarray) -> np.ndarray:
         """(N, 3, 3) world -> camera 'rotation' at ``t_h`` (seconds after pose_timestamp), to first order:
@@ -293,7 +295,7 @@ def direction_to_image(
     v_d = v_nd * f_v + c_v
     if not ok.all():
         bad = ~ok
-        clip = float(np.hypot(width, height))
+        clip = float(hypot(width, height))
         with np.errstate(divide="ignore", invalid="ignore"):
             rcp = 1.0 / np.sqrt(r2[bad])
         u_d[bad] = u_n[bad] * rcp * clip + c_u
@@ -384,8 +386,8 @@ def prepare_projection(
     vel = np.asarray(velocity, dtype=np.float64).reshape(6)
     R_e, t_e = E[:3, :3], E[:3, 3]
     R_p, t_p = P[:3, :3], P[:3, 3]
-    R0 = R_p @ R_e
-    c0 = R_p @ t_e + t_p
+    R0 = matmul(R_p, R_e)
+    c0 = matmul(R_p, t_e) + t_p
     common = dict(
         intrinsic=intrinsic,
         width=int(width),
@@ -414,16 +416,16 @@ def prepare_projection(
     sign = -1.0 if d in (RIGHT_TO_LEFT, BOTTOM_TO_TOP) else 1.0
     v_world = vel[:3].astype(np.float32).astype(np.float64)  # Velocity.v_x is a float field
     w_vehicle = vel[3:]
-    omega_world = R_p @ w_vehicle
-    lever = R_p @ t_e
+    omega_world = matmul(R_p, w_vehicle)
+    lever = matmul(R_p, t_e)
     return CameraModel(
         **common,
         horizontal=horizontal,
         t_pose_offset=float(pose_timestamp) - t_pp,
         readout_time_factor=sign * readout / normalized_range,
         readout_time_factor_pixel=sign * readout / pixel_range,
-        vel_cam=v_world + _skew(omega_world) @ lever,
-        omega_cam=R_e.T @ w_vehicle,
+        vel_cam=v_world + matmul(_skew(omega_world), lever),
+        omega_cam=matmul(R_e.T, w_vehicle),
     )
 
 
@@ -432,7 +434,7 @@ def _residual(model: CameraModel, p: np.ndarray, t_h: np.ndarray, jacobian: bool
     residual and (optionally) its derivative: the .cc's reduced form, or with ``exact`` the true one."""
     # (cam0_dcm_n + t_h skew_omega_dcm) (p - c0 - t_h v_c), without the (N, 3, 3) matrices
     d = p - model.cam_position(t_h)
-    q = d @ model.R0 + t_h[:, None] * (d @ model.skew_omega_dcm.T)
+    q = matmul(d, model.R0) + t_h[:, None] * matmul(d, model.skew_omega_dcm.T)
     behind = ~(q[:, 0] > 0.0)
     x = np.where(behind, 1.0, q[:, 0])
     s = -(q[:, 1] if model.horizontal else q[:, 2]) / x
@@ -442,11 +444,11 @@ def _residual(model: CameraModel, p: np.ndarray, t_h: np.ndarray, jacobian: bool
     # d q / d t_h = skew_omega_dcm d - A v_cam; the .cc replaces the first term by -[w_c]x q (equal to first
     # order) and, in d s / d t_h = -(s x' + y') / x (horizontal; z' vertical), flips the sign of s x': its
     # Newton steps converge linearly (by ~0.1-0.2 a step at the image's sides), not quadratically.
-    jl = -(model.R0.T @ model.vel_cam)[None] - t_h[:, None] * (model.skew_omega_dcm @ model.vel_cam)[None]
+    jl = -matmul(model.R0.T, model.vel_cam)[None] - t_h[:, None] * matmul(model.skew_omega_dcm, model.vel_cam)[None]
     if exact:
-        jl += d @ model.skew_omega_dcm.T
+        jl += matmul(d, model.skew_omega_dcm.T)
     else:
-        jl -= q @ _skew(model.omega_cam).T
+        jl -= matmul(q, _skew(model.omega_cam).T)
     comp = jl[:, 1] if model.horizontal else jl[:, 2]
     if exact:
         jac = 1.0 + model.readout_time_factor / x * (s * jl[:, 0] + comp)
@@ -536,7 +538,7 @@ def _solve(
     q = np.full((n, 3), np.nan)
     out = np.zeros((n, 3))
     if not model.rolling:
-        q = p @ model.R0 + (-model.R0.T @ model.c0)[None]  # Eigen's Isometry inverse: R^T p - R^T c
+        q = matmul(p, model.R0) + (-matmul(model.R0.T, model.c0))[None]  # Eigen's Isometry inverse: R^T p - R^T c
         uv = camera_to_image(q, model.intrinsic, model.width, model.height, check_visible)
         behind = ~(q[:, 0] > 0.0)
         q[behind] = np.nan
@@ -705,12 +707,12 @@ def image_to_world(uvd: np.ndarray, *camera, **camera_kw) -> np.ndarray:
     depth = uvd[:, 2]
     q = np.stack([depth, -u_n * depth, -v_n * depth], axis=1)
     if not model.rolling:
-        return q @ model.R0.T + model.c0[None]
+        return matmul(q, model.R0.T) + model.c0[None]
     c_u, c_v = model.intrinsic[2], model.intrinsic[3]
     spacing = uvd[:, 0] - c_u if model.horizontal else uvd[:, 1] - c_v
     t_h = model.readout_time_factor_pixel * spacing - model.t_pose_offset
     A = model.cam_R_world(t_h)
-    return np.einsum("nji,nj->ni", A, q) + model.cam_position(t_h)
+    return matmul(q[:, None, :], A)[:, 0, :] + model.cam_position(t_h)
 
 
 def camera_model_inputs(calib, image) -> dict:

@@ -36,6 +36,7 @@ import numpy as np
 
 from occdata.geometry import box_corners, cam_to_frame_from_up, invert, transform_points
 from occdata.geometry.boxes import transform_boxes
+from occdata.geometry.fixed_order import matmul, norm, solve3
 
 from .model import Boxes3D, CameraCalibration, WaymoFrame
 from .range_image import PointCloud, frame_point_cloud
@@ -187,11 +188,11 @@ def front_camera(
         raise frame.source.error(f"the frame has no {label} camera image")
     if calib.width <= 0 or calib.height <= 0:
         raise frame.source.error(f"the {label} camera calibration has no image size")
-    vehicle_to_image_time = invert(image.pose) @ np.asarray(frame.pose, dtype=np.float64)
-    vehicle_to_cam = WAYMO_CAM_TO_OPENCV @ invert(calib.extrinsic)
+    vehicle_to_image_time = matmul(invert(image.pose), np.asarray(frame.pose, dtype=np.float64))
+    vehicle_to_cam = matmul(WAYMO_CAM_TO_OPENCV, invert(calib.extrinsic))
     if at_exposure:
-        vehicle_to_cam = vehicle_to_cam @ vehicle_to_image_time
-    up_cam = vehicle_to_cam[:3, :3] @ np.array([0.0, 0.0, 1.0])
+        vehicle_to_cam = matmul(vehicle_to_cam, vehicle_to_image_time)
+    up_cam = vehicle_to_cam[:3, 2].copy()  # the vehicle's z axis in the camera: R @ (0, 0, 1)
     cam_to_frame = cam_to_frame_from_up(up_cam, vehicle_to_cam[:3, 3])
     return FrontCamera(
         name=cam,
@@ -205,7 +206,7 @@ def front_camera(
         K=undistorted_intrinsics(calib, mode),
         vehicle_to_cam=vehicle_to_cam,
         cam_to_frame=cam_to_frame,
-        lidar_to_frame=cam_to_frame @ vehicle_to_cam,
+        lidar_to_frame=matmul(cam_to_frame, vehicle_to_cam),
         image_pose=np.asarray(image.pose, dtype=np.float64),
         vehicle_to_image_time=vehicle_to_image_time,
     )
@@ -248,7 +249,7 @@ def distort_points(uv: np.ndarray, cam: FrontCamera) -> np.ndarray:
     uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
     if len(uv) == 0:
         return np.zeros((0, 2))
-    rays = np.linalg.solve(cam.K, np.concatenate([uv, np.ones((len(uv), 1))], axis=1).T).T
+    rays = solve3(cam.K, np.concatenate([uv, np.ones((len(uv), 1))], axis=1).T).T
     out, _ = cv2.projectPoints(rays.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), cam.K_raw, cam.distortion)
     return out.reshape(-1, 2)
 
@@ -263,7 +264,7 @@ def project_points(points_vehicle: np.ndarray, cam: FrontCamera) -> tuple[np.nda
     """
     pc = transform_points(cam.vehicle_to_cam, np.asarray(points_vehicle, dtype=np.float64).reshape(-1, 3))
     with np.errstate(divide="ignore", invalid="ignore"):
-        uvw = pc @ cam.K.T
+        uvw = matmul(pc, cam.K.T)
         uv = uvw[:, :2] / uvw[:, 2:3]
     return uv, pc[:, 2]
 
@@ -300,10 +301,10 @@ def _ray_hits_box(corners_cam: np.ndarray, ray: np.ndarray) -> np.ndarray:
     c = corners_cam
     centre = c.mean(axis=1)
     axes = np.stack([c[:, 0] - c[:, 3], c[:, 0] - c[:, 1], c[:, 0] - c[:, 4]], axis=1)  # l, w, h edge vectors
-    half = np.linalg.norm(axes, axis=2) / 2
+    half = norm(axes) / 2
     u = axes / np.maximum(2 * half[..., None], 1e-12)
-    o = np.einsum("mij,mj->mi", u, -centre)
-    d = np.einsum("mij,j->mi", u, ray)
+    o = matmul(u, -centre[..., None])[..., 0]
+    d = matmul(u, ray)
     with np.errstate(divide="ignore", invalid="ignore"):
         ta, tb = (-half - o) / d, (half - o) / d
     tmin = np.nanmax(np.minimum(ta, tb), axis=1)
@@ -330,7 +331,7 @@ def _clipped_projected_edges(c: np.ndarray, K: np.ndarray, z_near: float) -> tup
     b2[~keep] = np.nan
 
     def proj(p):
-        uvw = p @ np.asarray(K, dtype=np.float64).T
+        uvw = matmul(p, np.asarray(K, dtype=np.float64).T)
         with np.errstate(divide="ignore", invalid="ignore"):
             return uvw[..., :2] / uvw[..., 2:3]
 
@@ -391,7 +392,7 @@ def boxes_2d_from_corners(
     boxes[:, [0, 2]] = np.clip(boxes[:, [0, 2]], rect[0], rect[2])
     boxes[:, [1, 3]] = np.clip(boxes[:, [1, 3]], rect[1], rect[3])
     crosses = _segments_hit_rect(ua, ub, rect).any(axis=1)
-    centre_ray = np.linalg.solve(K, np.array([(width - 1) / 2, (height - 1) / 2, 1.0]))
+    centre_ray = solve3(K, np.array([(width - 1) / 2, (height - 1) / 2, 1.0]))
     covers = _ray_hits_box(c, centre_ray) if M else np.zeros(0, bool)
     in_image = any_kept & (crosses | covers) & (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
     return boxes, in_image

@@ -25,6 +25,7 @@ import numba
 import numpy as np
 
 from occdata.geometry import invert
+from occdata.geometry.fixed_order import cos, sin
 from occdata.geometry.slab import clip_to_slab
 from occdata.labels import LabelConfig
 
@@ -133,10 +134,10 @@ def _column_tables(range_image: np.ndarray, calib, pixel_pose, frame_pose, sourc
         if pp.shape != (H, W, 6) or not np.array_equal(pp, np.broadcast_to(pp[:1], pp.shape)):
             return None  # the reference handles per-pixel poses (and reports a bad shape)
         A = _sensor_to_frame_time(E, pp[0].astype(np.float64), frame_pose)
-    cos_az, sin_az = np.cos(az), np.sin(az)
+    cos_az, sin_az = cos(az), sin(az)
     a = np.ascontiguousarray(A[:, :, 0] * cos_az[:, None] + A[:, :, 1] * sin_az[:, None])
     b, o = np.ascontiguousarray(A[:, :, 2]), np.ascontiguousarray(A[:, :, 3])
-    return np.cos(incl), np.sin(incl), a, b, o
+    return cos(incl), sin(incl), a, b, o
 
 
 def frame_points(

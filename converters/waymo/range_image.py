@@ -33,6 +33,7 @@ import numpy as np
 from google.protobuf.message import DecodeError
 
 from occdata.errors import InputError
+from occdata.geometry.fixed_order import arcsin, arctan2, cos, matmul, sin
 
 from . import schema
 from .model import LaserCalibration, LaserScan, RangeImageReturn, Source
@@ -255,7 +256,7 @@ def column_azimuths(extrinsic: np.ndarray, width: int) -> np.ndarray:
     (W,) float64, radians: ``pi - (2c + 1) pi / W - atan2(E[1, 0], E[0, 0])``.
     """
     E = np.asarray(extrinsic, dtype=np.float64)
-    yaw = np.arctan2(E[1, 0], E[0, 0])
+    yaw = float(arctan2(E[1, 0], E[0, 0]))
     c = np.arange(width, dtype=np.float64)
     return np.pi - (2.0 * c + 1.0) * (np.pi / width) - yaw
 
@@ -272,7 +273,7 @@ def rotation_from_rpy(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> n
     (..., 3, 3) float64
     """
     r, p, y = (np.asarray(a, dtype=np.float64) for a in (roll, pitch, yaw))
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    cr, sr, cp, sp, cy, sy = cos(r), sin(r), cos(p), sin(p), cos(y), sin(y)
     R = np.empty(np.broadcast(r, p, y).shape + (3, 3))
     R[..., 0, 0] = cy * cp
     R[..., 0, 1] = cy * sp * sr - sy * cr
@@ -289,9 +290,9 @@ def rotation_from_rpy(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> n
 def rpy_from_rotation(R: np.ndarray) -> np.ndarray:
     """Inverse of :func:`rotation_from_rpy` for |pitch| < 90 deg: (..., 3, 3) -> (..., 3) roll, pitch, yaw."""
     R = np.asarray(R, dtype=np.float64)
-    roll = np.arctan2(R[..., 2, 1], R[..., 2, 2])
-    pitch = np.arcsin(np.clip(-R[..., 2, 0], -1.0, 1.0))
-    yaw = np.arctan2(R[..., 1, 0], R[..., 0, 0])
+    roll = arctan2(R[..., 2, 1], R[..., 2, 2])
+    pitch = arcsin(np.clip(-R[..., 2, 0], -1.0, 1.0))
+    yaw = arctan2(R[..., 1, 0], R[..., 0, 0])
     return np.stack([roll, pitch, yaw], axis=-1)
 
 
@@ -314,11 +315,11 @@ def _sensor_to_frame_time(E: np.ndarray, poses: np.ndarray, frame_pose: np.ndarr
     """
     F = np.asarray(frame_pose, dtype=np.float64)
     Rf_T = F[:3, :3].T
-    R_rel = Rf_T @ rotation_from_rpy(poses[:, 0], poses[:, 1], poses[:, 2])  # (K, 3, 3)
-    t_rel = (poses[:, 3:6] - F[:3, 3]) @ Rf_T.T  # (K, 3)
+    R_rel = matmul(Rf_T, rotation_from_rpy(poses[:, 0], poses[:, 1], poses[:, 2]))  # (K, 3, 3)
+    t_rel = matmul(poses[:, 3:6] - F[:3, 3], Rf_T.T)  # (K, 3)
     A = np.empty((len(poses), 3, 4))
-    A[:, :, :3] = R_rel @ E[:, :3]
-    A[:, :, 3] = R_rel @ E[:, 3] + t_rel
+    A[:, :, :3] = matmul(R_rel, E[:, :3])
+    A[:, :, 3] = matmul(R_rel, E[:, 3]) + t_rel
     return A
 
 
@@ -390,15 +391,15 @@ def range_image_to_points(
     # p = r (cos incl (M[:, 0] cos az + M[:, 1] sin az) + sin incl M[:, 2]) + o: the bracketed terms depend on
     # the column only, so they are tabulated per column and gathered; per point a few products remain
     # (faster than a (3, 3) product per point).
-    cos_az, sin_az = np.cos(az), np.sin(az)
+    cos_az, sin_az = cos(az), sin(az)
     if per_point:
         a = A[:, :, 0] * cos_az[cols, None] + A[:, :, 1] * sin_az[cols, None]
         b, o = A[:, :, 2], A[:, :, 3]
     else:
         a = (A[:, :, 0] * cos_az[:, None] + A[:, :, 1] * sin_az[:, None])[cols]
         b, o = A[:, :, 2][cols], A[:, :, 3][cols]
-    ci = (np.cos(incl)[rows] * r)[:, None]
-    si = (np.sin(incl)[rows] * r)[:, None]
+    ci = (cos(incl)[rows] * r)[:, None]
+    si = (sin(incl)[rows] * r)[:, None]
     points = ci * a + si * b + o
     origins = np.ascontiguousarray(o)
     return points, origins, rows.astype(np.int64), cols.astype(np.int64)

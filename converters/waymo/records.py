@@ -37,6 +37,7 @@ from zarr.codecs import BloscCodec, BytesCodec, TransposeCodec
 from occdata.classes import WAYMO_CLASS_OF_TYPE as CLASS_OF_TYPE
 from occdata.geometry import box_corners, boxes_to_kitti, points_in_boxes, transform_points, wrap_angle
 from occdata.geometry.camera import affine_intrinsics, crop_resize_affine
+from occdata.geometry.fixed_order import arctan2
 from occdata.geometry.rolling_shutter import points_at_capture
 from occdata.labels import LabelConfig, voxel_occupancy
 from occdata.labels.make import make_image_labels, ray_origins
@@ -466,7 +467,7 @@ def objects_columns(
         visible = np.where(full_area > 0, area / full_area, 0.0)
     truncation = np.clip(1.0 - visible, 0.0, 1.0)
     location, _, rotation_y = boxes_to_kitti(boxes, cam.cam_to_frame) if n else (np.zeros((0, 3)),) * 2 + (np.zeros(0),)
-    alpha = wrap_angle(rotation_y - np.arctan2(location[:, 0], location[:, 2])) if n else np.zeros(0)
+    alpha = wrap_angle(rotation_y - arctan2(location[:, 0], location[:, 2])) if n else np.zeros(0)
     stored = points_in_boxes(points_frame, boxes).astype(np.int32) if n else np.zeros(0, np.int32)
     ll = frame.laser_labels
     return {

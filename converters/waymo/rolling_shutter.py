@@ -26,6 +26,7 @@ import numba
 import numpy as np
 
 from occdata.geometry.boxes import wrap_angle
+from occdata.geometry.fixed_order import matmul
 from occdata.geometry.rigid import invert, transform_points
 from occdata.geometry.rolling_shutter import camera_motion_in_frame, points_at_capture
 
@@ -132,9 +133,9 @@ def shutter_motion(
     q = CAPTURE_TIME_QUANTUM
     t[candidate] = (np.round(capture_times(world, model) / q) * q).astype(np.float32)  # exact in float32
     # the model's velocity is in the world frame, its angular velocity in the camera's axes (Waymo camera)
-    waymo_cam_to_frame = cam.cam_to_frame @ WAYMO_CAM_TO_OPENCV
+    waymo_cam_to_frame = matmul(cam.cam_to_frame, WAYMO_CAM_TO_OPENCV)
     R = waymo_cam_to_frame[:3, :3]
-    velocity, angular = camera_motion_in_frame(R, model.R0.T @ model.vel_cam, model.omega_cam)
+    velocity, angular = camera_motion_in_frame(R, matmul(model.R0.T, model.vel_cam), model.omega_cam)
     return ShutterMotion(t, velocity, angular, model)
 
 
@@ -155,6 +156,6 @@ def boxes_as_seen(boxes_vehicle: np.ndarray, frame: WaymoFrame, cam: FrontCamera
     centres = transform_points(cam.lidar_to_frame, boxes[seen, :3])
     moved = points_at_capture(centres, t[seen], cam.cam_to_frame[:3, 3], motion.velocity, motion.angular_velocity)
     boxes[seen, :3] = transform_points(invert(cam.lidar_to_frame), moved)
-    yaw_rate = (cam.lidar_to_frame[:3, :3].T @ motion.angular_velocity)[2]  # about the vehicle's up axis
+    yaw_rate = matmul(cam.lidar_to_frame[:3, :3].T, motion.angular_velocity)[2]  # about the vehicle's up axis
     boxes[seen, 6] = wrap_angle(boxes[seen, 6] - t[seen] * yaw_rate)
     return boxes

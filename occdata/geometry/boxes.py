@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from occdata.geometry.fixed_order import arctan2, cos, hypot, matmul, sin
 from occdata.geometry.rigid import check_transform, invert, transform_points
 
 _CORNER_SIGNS = np.array(
@@ -45,7 +46,7 @@ def box_corners(boxes: np.ndarray) -> np.ndarray:
     """Corners of (M, 7) boxes: (M, 8, 3) float64, centre + Rz(yaw) (+-l/2, +-w/2, +-h/2)."""
     b = check_boxes(boxes)
     half = b[:, None, 3:6] * 0.5 * _CORNER_SIGNS[None]
-    c, s = np.cos(b[:, 6])[:, None], np.sin(b[:, 6])[:, None]
+    c, s = cos(b[:, 6])[:, None], sin(b[:, 6])[:, None]
     x = c * half[..., 0] - s * half[..., 1]
     y = s * half[..., 0] + c * half[..., 1]
     return np.stack([x, y, half[..., 2]], axis=-1) + b[:, None, :3]
@@ -70,8 +71,8 @@ def transform_boxes(boxes: np.ndarray, T: np.ndarray) -> np.ndarray:
     b = check_boxes(boxes)
     T = check_transform(T, "T")
     centre = transform_points(T, b[:, :3])
-    heading = np.stack([np.cos(b[:, 6]), np.sin(b[:, 6]), np.zeros(len(b))], axis=1) @ T[:3, :3].T
-    yaw = np.arctan2(heading[:, 1], heading[:, 0])
+    heading = matmul(np.stack([cos(b[:, 6]), sin(b[:, 6]), np.zeros(len(b))], axis=1), T[:3, :3].T)
+    yaw = arctan2(heading[:, 1], heading[:, 0])
     return np.concatenate([centre, b[:, 3:6], yaw[:, None]], axis=1)
 
 
@@ -98,9 +99,9 @@ def kitti_to_boxes(
     ry = np.asarray(rotation_y, dtype=np.float64).reshape(-1)
     centre_rect = loc - np.stack([np.zeros_like(ry), hwl[:, 0] / 2, np.zeros_like(ry)], axis=1)
     centre = transform_points(T, centre_rect)
-    heading_rect = np.stack([np.cos(ry), np.zeros_like(ry), -np.sin(ry)], axis=1)
-    heading = heading_rect @ T[:3, :3].T
-    yaw = np.arctan2(heading[:, 1], heading[:, 0])
+    heading_rect = np.stack([cos(ry), np.zeros_like(ry), -sin(ry)], axis=1)
+    heading = matmul(heading_rect, T[:3, :3].T)
+    yaw = arctan2(heading[:, 1], heading[:, 0])
     return np.concatenate([centre, hwl[:, [2, 1, 0]], yaw[:, None]], axis=1)
 
 
@@ -109,8 +110,8 @@ def boxes_to_kitti(boxes: np.ndarray, rect_to_frame: np.ndarray) -> tuple[np.nda
     b = check_boxes(boxes)
     F = invert(rect_to_frame)
     centre_rect = transform_points(F, b[:, :3])
-    heading = np.stack([np.cos(b[:, 6]), np.sin(b[:, 6]), np.zeros(len(b))], axis=1) @ F[:3, :3].T
-    ry = np.arctan2(-heading[:, 2], heading[:, 0])
+    heading = matmul(np.stack([cos(b[:, 6]), sin(b[:, 6]), np.zeros(len(b))], axis=1), F[:3, :3].T)
+    ry = arctan2(-heading[:, 2], heading[:, 0])
     loc = centre_rect + np.stack([np.zeros(len(b)), b[:, 5] / 2, np.zeros(len(b))], axis=1)
     return loc, b[:, [5, 4, 3]].copy(), ry
 
@@ -132,7 +133,7 @@ def kitti_corners_rect(location: np.ndarray, dimensions_hwl: np.ndarray, rotatio
     # The devkit's object z axis, R_y(ry) e_z = (sin ry, 0, cos ry), is up x heading: the box's left side.
     z = w[:, None] * sw
     y = -h[:, None] * sh - h[:, None] / 2  # bottom centre at y = 0, up is -y
-    c, s = np.cos(ry)[:, None], np.sin(ry)[:, None]
+    c, s = cos(ry)[:, None], sin(ry)[:, None]
     xr = c * x + s * z
     zr = -s * x + c * z
     return np.stack([xr, y, zr], axis=-1) + loc[:, None, :]
@@ -144,10 +145,10 @@ def points_in_boxes(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     counts = np.zeros(len(b), dtype=np.int64)
     for m, (x, y, z, l, w, h, yaw) in enumerate(b):
-        r = np.hypot(l, w) / 2
+        r = hypot(l, w) / 2
         near = (np.abs(p[:, 0] - x) <= r) & (np.abs(p[:, 1] - y) <= r) & (np.abs(p[:, 2] - z) <= h / 2)
         q = p[near] - (x, y, z)
-        c, s = np.cos(yaw), np.sin(yaw)
+        c, s = cos(yaw), sin(yaw)
         lx = c * q[:, 0] + s * q[:, 1]
         ly = -s * q[:, 0] + c * q[:, 1]
         counts[m] = int(np.count_nonzero((np.abs(lx) <= l / 2) & (np.abs(ly) <= w / 2)))

@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 
+from occdata.geometry.fixed_order import matmul
+
 
 def _as_points(points: np.ndarray, name: str = "points") -> np.ndarray:
     points = np.asarray(points)
@@ -109,7 +111,7 @@ def flip_intrinsics(K: np.ndarray, width: int) -> np.ndarray:
     else; a skew term changes sign. Exact, closed form: no refit from correspondences.
     """
     K = check_intrinsics(K)
-    return flip_matrix(width) @ K @ np.diag([-1.0, 1.0, 1.0])
+    return matmul(matmul(flip_matrix(width), K), np.diag([-1.0, 1.0, 1.0]))
 
 
 def flip_boxes_2d(boxes: np.ndarray, width: int) -> np.ndarray:
@@ -142,14 +144,14 @@ def crop_resize_affine(x0: float, y0: float, scale: float) -> np.ndarray:
 
 def affine_intrinsics(K: np.ndarray, A: np.ndarray) -> np.ndarray:
     """Intrinsics after the pixel map A (crop and/or resize): ``K' = A K``."""
-    return np.asarray(A, dtype=np.float64) @ check_intrinsics(K)
+    return matmul(A, check_intrinsics(K))  # stored (Waymo's scaled K): fixed order, not BLAS
 
 
 def affine_points_2d(uv: np.ndarray, A: np.ndarray) -> np.ndarray:
     """Apply a pixel map A (3, 3) to (N, 2) image points."""
     uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
     A = np.asarray(A, dtype=np.float64)
-    return uv @ A[:2, :2].T + A[:2, 2]
+    return matmul(uv, A[:2, :2].T) + A[:2, 2]
 
 
 def affine_boxes_2d(boxes: np.ndarray, A: np.ndarray) -> np.ndarray:

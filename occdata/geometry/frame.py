@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from occdata.geometry.fixed_order import matmul, norm, solve3
 from occdata.geometry.rigid import homogeneous, invert
 
 
@@ -34,15 +35,15 @@ def cam_to_frame_from_up(up_cam: np.ndarray, reference_origin_cam: np.ndarray) -
     up = np.asarray(up_cam, dtype=np.float64).reshape(3)
     y_axis = np.array([-1.0, 0.0, 0.0])
     z_axis = up - up[0] * np.array([1.0, 0.0, 0.0])
-    norm = np.linalg.norm(z_axis)
-    if not np.isfinite(norm) or norm < 1e-6:
+    length = float(norm(z_axis))
+    if not np.isfinite(length) or length < 1e-6:
         raise ValueError(f"the up direction {up.tolist()} is parallel to the camera x axis")
-    z_axis = z_axis / norm
+    z_axis = z_axis / length
     x_axis = np.cross(y_axis, z_axis)
     R = np.stack([x_axis, y_axis, z_axis])  # rows: frame axes in camera coordinates
     origin = np.asarray(reference_origin_cam, dtype=np.float64).reshape(3).copy()
     origin[0] = 0.0
-    return homogeneous(R, -R @ origin)
+    return homogeneous(R, -matmul(R, origin))
 
 
 @dataclass(frozen=True)
@@ -99,20 +100,21 @@ def kitti_frame(calib: KittiCalibration) -> KittiFrame:
     """
     P2 = np.asarray(calib.P2, dtype=np.float64)
     K = P2[:, :3].copy()
-    t = np.linalg.solve(K, P2[:, 3])
+    t = solve3(K, P2[:, 3])
     rect_to_cam = homogeneous(np.eye(3), t)
-    velo_to_rect = homogeneous(np.asarray(calib.R0_rect, dtype=np.float64), np.zeros(3)) @ np.vstack(
-        [np.asarray(calib.Tr_velo_to_cam, dtype=np.float64), [0, 0, 0, 1]]
+    velo_to_rect = matmul(
+        homogeneous(np.asarray(calib.R0_rect, dtype=np.float64), np.zeros(3)),
+        np.vstack([np.asarray(calib.Tr_velo_to_cam, dtype=np.float64), [0, 0, 0, 1]]),
     )
-    velo_to_cam = rect_to_cam @ velo_to_rect
+    velo_to_cam = matmul(rect_to_cam, velo_to_rect)
     velo_origin_cam = velo_to_cam[:3, 3]
     cam_to_frame = cam_to_frame_from_up(np.array([0.0, -1.0, 0.0]), velo_origin_cam)
     return KittiFrame(
         K=K,
         rect_to_cam=rect_to_cam,
         cam_to_frame=cam_to_frame,
-        lidar_to_frame=cam_to_frame @ velo_to_cam,
-        rect_to_frame=cam_to_frame @ rect_to_cam,
+        lidar_to_frame=matmul(cam_to_frame, velo_to_cam),
+        rect_to_frame=matmul(cam_to_frame, rect_to_cam),
     )
 
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from occdata.geometry.fixed_order import inv3, matmul
+
 
 def check_transform(T: np.ndarray, name: str = "transform") -> np.ndarray:
     """Return T as float64 (4, 4), or raise ValueError."""
@@ -48,9 +50,9 @@ def invert(T: np.ndarray) -> np.ndarray:
     """Inverse of an affine 4x4 transform (rotation, reflection or general linear part)."""
     T = check_transform(T)
     out = np.eye(4)
-    Linv = np.linalg.inv(T[:3, :3])
+    Linv = inv3(T[:3, :3])  # closed form, not LAPACK: the same bits whatever the BLAS kernel (fixed_order)
     out[:3, :3] = Linv
-    out[:3, 3] = -Linv @ T[:3, 3]
+    out[:3, 3] = -matmul(Linv, T[:3, 3])
     return out
 
 

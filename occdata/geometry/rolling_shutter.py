@@ -19,6 +19,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from occdata.geometry.fixed_order import matmul
+
 
 def points_at_capture(
     points: np.ndarray,
@@ -97,4 +99,4 @@ def camera_motion_in_frame(
     ``[R w]x``, so the motion's form is kept).
     """
     R = np.asarray(cam_to_frame_rotation, dtype=np.float64)
-    return R @ np.asarray(velocity_cam, dtype=np.float64), R @ np.asarray(angular_velocity_cam, dtype=np.float64)
+    return matmul(R, velocity_cam), matmul(R, angular_velocity_cam)
