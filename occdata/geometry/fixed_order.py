@@ -10,7 +10,8 @@ which IEEE 754 rounds correctly on every path), so that a store is byte-identica
   multiply-add: the last bit of a 4x4 product changes. :func:`matmul`, :func:`inv3`, :func:`solve3` and
   :func:`norm` are compiled loops in one written-out order (numba without ``fastmath``: no reassociation,
   no contraction to FMA, so the same on every ``NUMBA_CPU_NAME``).
-- ``np.sin``, ``np.cos``, ``np.arctan2``, ``np.arcsin``, ``np.hypot``, ``np.log1p``, ``np.expm1`` have
+- ``np.sin``, ``np.cos``, ``np.tan``, ``np.arctan2``, ``np.arcsin``, ``np.hypot``, ``np.log1p``, ``np.expm1``,
+  ``np.power`` (``x ** y``) have
   SIMD implementations that numpy picks at run time (AVX-512 builds use their own approximations, which
   differ from the C library's in the last bit). The functions here are numba ufuncs calling the C
   library's ``sin``, ``cos``, ... for each element: the same function on every dispatch.
@@ -147,6 +148,18 @@ def arctan2(y, x):  # pragma: no cover - compiled
 def arcsin(x):  # pragma: no cover - compiled
     """``asin(x)``, the C library's, element by element (float64)."""
     return math.asin(x)
+
+
+@numba.vectorize(["float64(float64)"], cache=True)
+def tan(x):  # pragma: no cover - compiled
+    """``tan(x)``, the C library's, element by element (float64)."""
+    return math.tan(x)
+
+
+@numba.vectorize(["float64(float64, float64)"], cache=True)
+def power(x, y):  # pragma: no cover - compiled
+    """``pow(x, y)``, the C library's, element by element (float64; what ``x ** y`` is for a non-integer y)."""
+    return math.pow(x, y)
 
 
 @numba.vectorize(["float64(float64, float64)"], cache=True)

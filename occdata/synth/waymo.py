@@ -37,6 +37,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from occdata.converters.waymo import schema
+from occdata.geometry.fixed_order import arcsin, arctan2, cos, inv3, matmul, power, sin, tan
+from occdata.geometry.rigid import invert
 
 # ----------------------------------------------------------------------------------------------------
 # Calibrations (real values of one segment, rounded)
@@ -69,11 +71,16 @@ CAMERA_SIZE = (1920, 1280)
 
 
 def _orthonormalise(T: list[list[float]]) -> np.ndarray:
-    """Rounded rotations are not exactly orthonormal; project them back (SVD) so tests can demand 1e-4 m."""
-    T = np.asarray(T, dtype=np.float64)
-    U, _, Vt = np.linalg.svd(T[:3, :3])
-    T = T.copy()
-    T[:3, :3] = U @ Vt
+    """Rounded rotations are not exactly orthonormal; project them back so tests can demand 1e-4 m.
+
+    The nearest rotation (the polar factor ``U V^T`` of the SVD) by a fixed number of Newton steps
+    ``X <- (X + X^-T) / 2`` (quadratic convergence from 1e-5 off: exact to rounding after 3), in fixed-order
+    arithmetic: the simulated files are the same bytes whatever the BLAS kernel (LAPACK's SVD is not)."""
+    T = np.asarray(T, dtype=np.float64).copy()
+    X = T[:3, :3].copy()
+    for _ in range(6):
+        X = 0.5 * (X + inv3(X).T)
+    T[:3, :3] = X
     return T
 
 
@@ -112,7 +119,7 @@ def top_inclinations(height: int = 64) -> np.ndarray:
     """A non-uniform ascending list like the real TOP LiDAR's (denser near the horizon)."""
     lo, hi = TOP_INCLINATION_RANGE
     s = np.linspace(0.0, 1.0, height)
-    return lo + (hi - lo) * (1.0 - (1.0 - s) ** 1.6)
+    return lo + (hi - lo) * (1.0 - power(1.0 - s, 1.6))
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -120,24 +127,24 @@ def top_inclinations(height: int = 64) -> np.ndarray:
 
 
 def _rx(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
+    c, s = float(cos(a)), float(sin(a))
     return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
 
 
 def _ry(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
+    c, s = float(cos(a)), float(sin(a))
     return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
 
 
 def _rz(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
+    c, s = float(cos(a)), float(sin(a))
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
 def pose_matrix(roll: float, pitch: float, yaw: float, xyz) -> np.ndarray:
     """4x4 with rotation Rz(yaw) Ry(pitch) Rx(roll) (the range-image pose convention) and translation xyz."""
     T = np.eye(4)
-    T[:3, :3] = _rz(yaw) @ _ry(pitch) @ _rx(roll)
+    T[:3, :3] = matmul(matmul(_rz(yaw), _ry(pitch)), _rx(roll))
     T[:3, 3] = xyz
     return T
 
@@ -250,11 +257,11 @@ def city_backdrop(seed: int = 353, n: int = 20) -> list[SimBox]:
         r = rng.uniform(40.0, 65.0)
         depth = rng.uniform(8.0, 15.0)
         height = rng.uniform(6.0, 25.0)
-        width = 2 * r * np.tan(span / 2)
+        width = 2 * r * tan(span / 2)
         c = r + depth / 2
         out.append(
             SimBox(
-                (float(c * np.cos(phi)), float(c * np.sin(phi)), height / 2),
+                (float(c * cos(phi)), float(c * sin(phi)), height / 2),
                 (depth, float(width), height),
                 float(phi),
                 0,
@@ -283,8 +290,8 @@ def cast_rays(scene: SimScene, origins: np.ndarray, dirs: np.ndarray, max_range:
     s_box = np.full(n, -1)
     for k, b in enumerate(list(scene.boxes) + list(scene.backdrop)):
         R = _rz(b.heading)
-        o = (origins - np.asarray(b.center)) @ R  # box-local (rows times R = R^T applied)
-        d = dirs @ R
+        o = matmul(origins - np.asarray(b.center), R)  # box-local (rows times R = R^T applied)
+        d = matmul(dirs, R)
         half = np.asarray(b.size) / 2
         with np.errstate(divide="ignore", invalid="ignore"):
             ta = (-half - o) / d
@@ -341,14 +348,14 @@ def project_to_camera(points: np.ndarray, intrinsic, extrinsic: np.ndarray, size
     """Vehicle points (N, 3) -> continuous RAW-image coordinates (N, 2), Waymo's convention (0 = left edge of
     pixel 0), with OpenCV's distortion model; NaN behind the camera or outside the image."""
     f_u, f_v, c_u, c_v, k1, k2, p1, p2, k3 = intrinsic
-    V2C = np.linalg.inv(extrinsic)
-    pc = points @ V2C[:3, :3].T + V2C[:3, 3]
+    V2C = invert(extrinsic)
+    pc = matmul(points, V2C[:3, :3].T) + V2C[:3, 3]
     out = np.full((len(points), 2), np.nan)
     front = pc[:, 0] > 0.1
     x = -pc[front, 1] / pc[front, 0]
     y = -pc[front, 2] / pc[front, 0]
     r2 = x * x + y * y
-    radial = 1 + k1 * r2 + k2 * r2**2 + k3 * r2**3
+    radial = 1 + k1 * r2 + k2 * (r2 * r2) + k3 * (r2 * r2 * r2)
     xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
     yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
     u = f_u * xd + c_u
@@ -400,7 +407,7 @@ def _simulate_laser(
     seed: int = 0,
 ) -> SimLaser:
     H, W = len(inclinations_row_order), width
-    yaw_corr = np.arctan2(extrinsic[1, 0], extrinsic[0, 0])
+    yaw_corr = float(arctan2(extrinsic[1, 0], extrinsic[0, 0]))
     # Column azimuth in the LiDAR frame, from range_image_utils.compute_range_image_polar:
     # ratios = (W - c - 0.5) / W; azimuth = (2 ratios - 1) pi - az_correction.
     ratios = (W - np.arange(W) - 0.5) / W
@@ -408,9 +415,9 @@ def _simulate_laser(
     incl = inclinations_row_order
     d_sensor = np.stack(
         [
-            np.cos(az)[None, :] * np.cos(incl)[:, None],
-            np.sin(az)[None, :] * np.cos(incl)[:, None],
-            np.broadcast_to(np.sin(incl)[:, None], (H, W)),
+            cos(az)[None, :] * cos(incl)[:, None],
+            sin(az)[None, :] * cos(incl)[:, None],
+            np.broadcast_to(sin(incl)[:, None], (H, W)),
         ],
         axis=-1,
     )  # (H, W, 3)
@@ -425,25 +432,25 @@ def _simulate_laser(
         rpyxyz = np.zeros((W, 6))
         for c in range(W):
             M = pose_matrix(rr * t[c], 0.0, w * t[c], (v * t[c], 0.3 * v * t[c] * w, 0.0))
-            T = frame_pose @ M  # vehicle(t_c) -> world
+            T = matmul(frame_pose, M)  # vehicle(t_c) -> world
             R = T[:3, :3]
             rpyxyz[c] = [
-                np.arctan2(R[2, 1], R[2, 2]),
-                np.arcsin(-R[2, 0]),
-                np.arctan2(R[1, 0], R[0, 0]),
+                float(arctan2(R[2, 1], R[2, 2])),
+                float(arcsin(-R[2, 0])),
+                float(arctan2(R[1, 0], R[0, 0])),
                 *T[:3, 3],
             ]
         pixel_pose = np.broadcast_to(rpyxyz.astype(np.float32)[None], (H, W, 6)).copy()
         # Cast from the pose AS STORED (float32), so the truth is what a reader of the file must recover.
-        F_inv = np.linalg.inv(frame_pose)
+        F_inv = invert(frame_pose)
         rel = np.empty((W, 4, 4))
         for c in range(W):
             r, p, y, *xyz = pixel_pose[0, c].astype(np.float64)
-            rel[c] = F_inv @ pose_matrix(r, p, y, xyz)
+            rel[c] = matmul(F_inv, pose_matrix(r, p, y, xyz))
         rel = np.broadcast_to(rel[None], (H, W, 4, 4))
-    sensor_to_frame = rel @ extrinsic  # (H, W, 4, 4)
+    sensor_to_frame = matmul(rel, extrinsic)  # (H, W, 4, 4)
     origins = sensor_to_frame[..., :3, 3]
-    dirs = np.einsum("hwij,hwj->hwi", sensor_to_frame[..., :3, :3], d_sensor)
+    dirs = matmul(sensor_to_frame[..., :3, :3], d_sensor[..., None])[..., 0]
     t1, t2, s1, s2 = cast_rays(scene, origins.reshape(-1, 3), dirs.reshape(-1, 3), max_range)
     if return_fraction < 1.0 or range_noise > 0.0:
         # One stream per (seed, laser): the same frame whatever the other lasers' settings.
@@ -562,7 +569,7 @@ def simulate_frame(
         t = float(camera_delay)
         exposure_motion = pose_matrix(rr * t, 0.0, w * t, (v * t, 0.3 * v * t * w, 0.0))
     # the cameras as the projections see them: at the exposure (the calibration written is the static one)
-    seen_by = {n: (intr, exposure_motion @ ext) for n, (intr, ext) in cameras.items()} if camera_delay else cameras
+    seen_by = {n: (intr, matmul(exposure_motion, ext)) for n, (intr, ext) in cameras.items()} if camera_delay else cameras
     f = schema.Frame()
     f.context.name = segment
     f.timestamp_micros = timestamp_micros
@@ -622,7 +629,7 @@ def simulate_frame(
         im = f.images.add()
         im.name = name
         im.image = jpeg
-        _set_transform(im.pose, frame_pose @ exposure_motion if camera_delay else frame_pose)
+        _set_transform(im.pose, matmul(frame_pose, exposure_motion) if camera_delay else frame_pose)
         im.pose_timestamp = timestamp_micros * 1e-6 + float(camera_delay)
         im.velocity.v_x = float(motion[0]) if motion else 0.0
     counts = _points_in_boxes(scene, lasers)
@@ -732,7 +739,7 @@ def distance_to_surface(scene: SimScene, points: np.ndarray, surface: np.ndarray
     d[g] = np.abs(points[g, 2] - scene.ground_z)
     for k, b in enumerate(list(scene.boxes) + list(scene.backdrop)):
         sel = surface == k + 1
-        local = (points[sel] - np.asarray(b.center)) @ _rz(b.heading)
+        local = matmul(points[sel] - np.asarray(b.center), _rz(b.heading))
         half = np.asarray(b.size) / 2
         # on the boundary of the box: max over axes of (|x| - half) is 0
         d[sel] = np.abs(np.max(np.abs(local) - half, axis=1))
