@@ -16,7 +16,12 @@ the simulated frames have no readout timing, so every point and label digest sta
 arrays, the frames table and the manifest changed; and once more when the boxes were placed where the
 rolling-shutter image shows them (only the real v1 frame has readout timing: only waymo-v1's objects table);
 and when samples got their camera (``--cameras``: the frames table's ``camera`` column and the options in
-the manifest; the ids of FRONT-only stores stay). A deliberate change of what
+the manifest; the ids of FRONT-only stores stay). And once when no stored value was left to depend on the
+machine (:mod:`occdata.geometry.fixed_order`: transforms, inverses and boxes in fixed-order compiled loops
+instead of OpenBLAS, whose kernels differ by processor and ``OPENBLAS_CORETYPE``; angles from the C library,
+not numpy's SIMD loops; the simulator likewise): only the tables changed, in their last bits (every array,
+points, labels and images, kept its digest), and the record holds under every setting of
+tests/test_machine_settings.py (``pytest -m slow`` runs this test under each). A deliberate change of what
 a store holds (a new column, another codec) records the digests again: ``OCCDATA_RECORD_GOLDEN=1 pytest
 tests/test_store_golden.py``, and the commit says why.
 """
