@@ -170,7 +170,7 @@ def test_image_and_K(serial, sims):
     sample = ds.load_numpy(int(np.flatnonzero(ds._indices == i)[0]))
     assert sample["image"].shape == (640, 960, 3) and sample["image"].dtype == np.uint8
     assert tuple(sample["image_size"]) == (640, 960)
-    np.testing.assert_allclose(sample["K"], _expected_K(ws.FRONT_INTRINSIC), atol=1e-9)
+    np.testing.assert_allclose(sample["K"], _expected_K(ws.FRONT_INTRINSIC), rtol=1e-13, atol=0)  # ~10^3 px
     # the stored image is the raw one sampled where the distortion model says: stored pixel -> ray ->
     # vehicle point -> raw image (the simulator's own forward model), bilinear
     raw = cv2.cvtColor(
@@ -287,7 +287,7 @@ def test_real_frame(serial, real_frame):
     s = ds.store
     cal = real_frame.camera_calibrations[1]
     assert sample["image"].shape == (640, 960, 3)
-    np.testing.assert_allclose(sample["K"], _expected_K(cal.intrinsic), atol=1e-9)
+    np.testing.assert_allclose(sample["K"], _expected_K(cal.intrinsic), rtol=1e-13, atol=0)  # ~10^3 px
     # no LiDAR points in this frame: empty arrays, labels all unknown
     assert s.read(i, "points").shape == (0, 4) and s.read(i, "laser").shape == (0,)
     assert np.all(sample["depth_index"] == -1) and np.all(sample["voxel_occupancy"] == -1)

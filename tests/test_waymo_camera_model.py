@@ -16,6 +16,7 @@ import pytest
 
 from occdata.converters.waymo import camera_model as cm
 from occdata.converters.waymo.frame import WAYMO_CAM_TO_OPENCV, undistort_points
+from occdata.geometry.fixed_order import matmul
 
 RECORDED = Path(__file__).parent / "data" / "waymo_camera_model_official.npz"
 
@@ -67,9 +68,10 @@ def view_points(n=400, depth=(5.0, 60.0), seed=0, margin=0.0, intrinsic=INTRINSI
 
 
 def one_pose_camera_points(p: np.ndarray) -> np.ndarray:
-    """Points in the camera frame at pose_timestamp, as the model computes them (``R0^T (p - c0)``)."""
-    T = POSE @ EXTRINSIC
-    return (p - T[:3, 3]) @ T[:3, :3]
+    """Points in the camera frame at pose_timestamp, as the model computes them (``R0^T (p - c0)``, in the
+    model's fixed-order arithmetic)."""
+    T = matmul(POSE, EXTRINSIC)
+    return matmul(p - T[:3, 3], T[:3, :3])
 
 
 def residual(model: cm.CameraModel, q: np.ndarray, t_h: np.ndarray) -> np.ndarray:
@@ -89,17 +91,19 @@ def test_static_vehicle_is_the_pinhole_with_distortion():
     K = np.array([[INTRINSIC[0], 0, INTRINSIC[2]], [0, INTRINSIC[1], INTRINSIC[3]], [0, 0, 1.0]])
     cv, _ = cv2.projectPoints((q @ WAYMO_CAM_TO_OPENCV[:3, :3].T).reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K,
                               INTRINSIC[4:9])  # fmt: skip
-    np.testing.assert_allclose(uv[:, :2], cv.reshape(-1, 2), atol=1e-9, rtol=0)
+    np.testing.assert_allclose(uv[:, :2], cv.reshape(-1, 2), rtol=1e-12, atol=0)  # ~10^3 px: relative
 
 
 def test_global_shutter_ignores_the_motion():
     p = view_points()
     kw = moving(cm.GLOBAL_SHUTTER)
     uv = cm.world_to_image(p, **kw)
-    np.testing.assert_allclose(uv, cm.camera_to_image(one_pose_camera_points(p), INTRINSIC, W, H), atol=1e-9, rtol=0)
     np.testing.assert_array_equal(cm.capture_times(p, **kw), 0.0)
     q, t_h, ok = cm.camera_points_at_capture(p, **kw)
-    np.testing.assert_allclose(q, one_pose_camera_points(p), atol=1e-9, rtol=0)
+    # the global shutter's q is R0^T p - R0^T c0 (Eigen's inverse), the helper's R0^T (p - c0): the two
+    # roundings differ by a few ULPs of the world coordinates (kilometres from the origin), not of q
+    np.testing.assert_allclose(q, one_pose_camera_points(p), rtol=0, atol=16 * np.finfo(float).eps * np.abs(p).max())
+    np.testing.assert_array_equal(uv, cm.camera_to_image(q, INTRINSIC, W, H))  # the one-pose projection of q
     assert ok.all() and not t_h.any()
 
 
