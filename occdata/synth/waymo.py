@@ -569,7 +569,9 @@ def simulate_frame(
         t = float(camera_delay)
         exposure_motion = pose_matrix(rr * t, 0.0, w * t, (v * t, 0.3 * v * t * w, 0.0))
     # the cameras as the projections see them: at the exposure (the calibration written is the static one)
-    seen_by = {n: (intr, matmul(exposure_motion, ext)) for n, (intr, ext) in cameras.items()} if camera_delay else cameras
+    seen_by = cameras
+    if camera_delay:
+        seen_by = {n: (intr, matmul(exposure_motion, ext)) for n, (intr, ext) in cameras.items()}
     f = schema.Frame()
     f.context.name = segment
     f.timestamp_micros = timestamp_micros
