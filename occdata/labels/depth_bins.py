@@ -7,8 +7,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from occdata.geometry.fixed_order import expm1, log1p
-
 MODES = ("UD", "LID", "SID")
 
 
@@ -56,6 +54,8 @@ class DepthBins:
             if self.mode == "LID":
                 bin_size = 2.0 * (hi - lo) / (n * (1 + n))
                 return -0.5 + 0.5 * np.sqrt(1.0 + 8.0 * (d - lo) / bin_size)
+            from occdata.geometry.fixed_order import log1p  # here: importing the store must not load numba
+
             return n * (log1p(d) - math.log1p(lo)) / (math.log1p(hi) - math.log1p(lo))
 
     def index(self, depth: np.ndarray) -> np.ndarray:
@@ -79,6 +79,8 @@ class DepthBins:
             bin_size = 2.0 * (hi - lo) / (n * (1 + n))
             e = lo + bin_size * k * (k + 1) / 2
         else:
+            from occdata.geometry.fixed_order import expm1  # here: importing the store must not load numba
+
             e = expm1(math.log1p(lo) + k * (math.log1p(hi) - math.log1p(lo)) / n)
         e[0], e[-1] = lo, hi  # exact ends, whatever the rounding of the formula
         # The bins are defined by index(), not by this formula: move each interior edge by ulps until it is
