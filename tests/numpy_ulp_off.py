@@ -16,10 +16,11 @@ import numpy as np
 
 PERTURBED = (
     "sin", "cos", "tan", "arcsin", "arccos", "arctan", "arctan2", "hypot", "sinh", "cosh", "tanh",
-    "exp", "exp2", "expm1", "log", "log2", "log10", "log1p", "power", "cbrt",
+    "exp", "exp2", "expm1", "log", "log2", "log10", "log1p", "cbrt",
 )  # fmt: skip
 """The ufuncs numpy dispatches to SIMD implementations that are not correctly rounded (sqrt and the
-arithmetic operators are, on every path, so they stay)."""
+arithmetic operators are, on every path, so they stay). ``power`` stays too: numba types an array's ``**`` as
+``np.power`` found by name, and ``**`` in Python calls the ufunc itself, not ``np.power``."""
 
 
 def _one_ulp_up(fn):
@@ -33,18 +34,38 @@ def _one_ulp_up(fn):
     return perturbed
 
 
-def install() -> None:
-    """Replace ``np.<name>`` for every name of :data:`PERTURBED` (this process only).
+def _compiled_as_the_original(perturbed, original) -> None:
+    """In numba's compiled code, ``perturbed`` (now ``np.<name>``) is the original ufunc: numba resolves
+    ``np.<name>`` when it compiles a kernel, which may happen after :func:`install` (a cold cache), and compiled
+    code calls the C library anyway, which is what is tested."""
+    from numba.extending import overload
 
-    numba's compiled code is left alone (it calls the C library, which is the point): numba reads numpy's
-    ufuncs once, when its targets are first refreshed, so that is done here before they are replaced.
-    """
+    if original.nin == 1:
+
+        @overload(perturbed)
+        def _one(x):
+            return lambda x: original(x)
+
+    else:
+
+        @overload(perturbed)
+        def _two(x, y):
+            return lambda x, y: original(x, y)
+
+
+def install() -> None:
+    """Replace ``np.<name>`` for every name of :data:`PERTURBED` (this process only); numba's compiled code
+    keeps the originals (:func:`_compiled_as_the_original`). numba reads numpy's ufuncs into its tables once,
+    when its targets are first refreshed: that is done here, before they are replaced."""
     from numba.core.registry import cpu_target
 
     cpu_target.typing_context.refresh()
     cpu_target.target_context.refresh()
     for name in PERTURBED:
-        setattr(np, name, _one_ulp_up(getattr(np, name)))
+        original = getattr(np, name)
+        perturbed = _one_ulp_up(original)
+        _compiled_as_the_original(perturbed, original)
+        setattr(np, name, perturbed)
 
 
 if __name__ == "__main__":
