@@ -158,6 +158,7 @@ def _convert_killing_the_held_attempt(waymo_root: Path, store: Path, marker: Pat
     return rc, seconds, killed, pids
 
 
+@pytest.mark.slow  # the exhaustive tier: worker kills (test_convert_waymo runs dask by default)
 def test_a_worker_killed_mid_task_gives_the_same_store(waymo_root, reference, local_cluster, tmp_path):
     store = tmp_path / "dask"
     cluster, client = local_cluster
@@ -185,6 +186,7 @@ def test_a_worker_killed_mid_task_gives_the_same_store(waymo_root, reference, lo
     )
 
 
+@pytest.mark.slow  # the exhaustive tier: worker kills (test_convert_waymo runs dask by default)
 def test_a_task_that_kills_every_worker_allowed_fails_clearly_and_the_rerun_completes(
     waymo_root, reference, local_cluster, tmp_path, capsys
 ):

@@ -72,6 +72,18 @@ FUZZ = settings(
     print_blob=True,
 )
 
+REDUCED = 4
+"""The default run fuzzes a quarter of the examples of the exhaustive tier (``pytest -m slow``)."""
+
+
+def fuzz_tiers(body, examples: int):
+    """``body(..., data)`` as two tests: ``examples // REDUCED`` inputs in the default run, ``examples`` in the
+    exhaustive tier."""
+    reduced = settings(FUZZ, max_examples=examples // REDUCED)(given(data=st.data())(body))
+    full = pytest.mark.slow(settings(FUZZ, max_examples=examples)(given(data=st.data())(body)))
+    return reduced, full
+
+
 _TMP = Path(tempfile.mkdtemp(prefix="occdata-fuzz-"))
 atexit.register(shutil.rmtree, _TMP, ignore_errors=True)
 
@@ -460,9 +472,7 @@ def test_seeds_are_read(calib_seeds, label_seeds, velodyne_seeds, png_seeds, tfr
         assert _fuzz_one("seed_tfrecord", lambda p: list(tfrecord.iter_records(p)), d, _check_records)
 
 
-@settings(FUZZ, max_examples=400)
-@given(data=st.data())
-def test_fuzz_text_readers(calib_seeds, label_seeds, data):
+def _fuzz_text_readers(calib_seeds, label_seeds, data):
     """A mutated calib or label file, given to both text readers (a damaged calib file is a malformed label
     file too) and to the velodyne reader."""
     seed = data.draw(st.sampled_from([*calib_seeds, *label_seeds]))
@@ -472,18 +482,20 @@ def test_fuzz_text_readers(calib_seeds, label_seeds, data):
     _fuzz_one("read_velodyne", read_velodyne, raw, _check_velodyne)
 
 
-@settings(FUZZ, max_examples=150)
-@given(data=st.data())
-def test_fuzz_read_velodyne(velodyne_seeds, data):
+test_fuzz_text_readers, test_fuzz_text_readers_exhaustive = fuzz_tiers(_fuzz_text_readers, 400)
+
+
+def _fuzz_read_velodyne(velodyne_seeds, data):
     seed = data.draw(st.sampled_from(velodyne_seeds))
     hot = tuple(range(0, len(seed), 16 * 97))[:64] + (len(seed) - 1,)
     raw = data.draw(byte_mutations(seed, hot))
     _fuzz_one("read_velodyne", read_velodyne, raw, _check_velodyne)
 
 
-@settings(FUZZ, max_examples=300)
-@given(data=st.data())
-def test_fuzz_read_image(png_seeds, data):
+test_fuzz_read_velodyne, test_fuzz_read_velodyne_exhaustive = fuzz_tiers(_fuzz_read_velodyne, 150)
+
+
+def _fuzz_read_image(png_seeds, data):
     # the full real image one time in six, the small real crops otherwise (decoding dominates the cost)
     k = data.draw(st.sampled_from([0, 1, 1, 2, 2, 1]))
     raw = data.draw(png_mutations(png_seeds[k]))
@@ -491,13 +503,14 @@ def test_fuzz_read_image(png_seeds, data):
     _fuzz_one("read_image_size", read_image_size, raw, _check_size, ".png")
 
 
+test_fuzz_read_image, test_fuzz_read_image_exhaustive = fuzz_tiers(_fuzz_read_image, 300)
+
+
 def _read_spans(path: Path) -> list[bytes]:
     return [tfrecord.read_record(path, s) for s in tfrecord.scan_records(path)]
 
 
-@settings(FUZZ, max_examples=200)
-@given(data=st.data())
-def test_fuzz_tfrecord(tfrecord_seeds, data):
+def _fuzz_tfrecord(tfrecord_seeds, data):
     seed = data.draw(st.sampled_from([0, 0, 1, 1, 2]))
     raw = data.draw(tfrecord_mutations(tfrecord_seeds[seed]))
     got = _fuzz_one("iter_records", lambda p: list(tfrecord.iter_records(p)), raw, _check_records, ".tfrecord")
@@ -509,6 +522,9 @@ def test_fuzz_tfrecord(tfrecord_seeds, data):
         assert unverified == got and spans == got
 
 
+test_fuzz_tfrecord, test_fuzz_tfrecord_exhaustive = fuzz_tiers(_fuzz_tfrecord, 200)
+
+
 def test_fuzz_counts():
     """How many inputs were fuzzed (printed with -s); every reader saw both parsed and refused inputs."""
     fuzzed = {k: v for k, v in COUNTS.items() if not k.startswith("seed_")}
@@ -518,7 +534,9 @@ def test_fuzz_counts():
     print(f"fuzz: {total} malformed inputs in total, none raised another exception, hung or over-allocated")
     if len(fuzzed) < 8:
         pytest.skip("run with the fuzz tests above for the counts")
-    assert total >= 2250  # 400 x 3 + 150 + 300 x 2 + 200 x 3 = 2550 inputs when every example runs
+    # 400 x 3 + 150 + 300 x 2 + 200 x 3 = 2550 inputs in the exhaustive tier when every example runs, a quarter
+    # in the default run; -m slow runs only the exhaustive tests, so it counts those alone
+    assert total >= 2250 // REDUCED
     for name, n in fuzzed.items():
         assert 0 < REFUSED[name] < n or name.startswith("read_velodyne"), (name, n, REFUSED[name])
 
