@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from tolerance import assert_close
 from torch.utils.data import DataLoader
 
 from occdata.converters.kitti.convert import convert_kitti
@@ -149,7 +150,7 @@ def pixel_maps(aug: str, raw: dict, sample: dict) -> tuple[np.ndarray, np.ndarra
         # cx -> W - 1 - cx and nothing else (zero skew)
         expected = K.copy()
         expected[0, 2] = w - 1 - K[0, 2]
-        np.testing.assert_allclose(K2, expected, rtol=0, atol=1e-12)
+        assert_close(K2, expected, ulps=16, scale=w)  # pixels: one rounding of ~W
         return flip_px(w), None
     if aug in ("crop", "resize"):
         A = K2 @ np.linalg.inv(K)
@@ -376,14 +377,15 @@ def test_resize_and_crop_matrices_are_the_documented_ones(store_root, kitti_root
         a = OUT_SIZE[1] / w
         c = (OUT_SIZE[0] - 1) / 2 - a * (h - 1) / 2
         expected = np.array([[a, 0, 0.5 * a - 0.5], [0, a, c], [0, 0, 1]])
-        np.testing.assert_allclose(A, expected, rtol=0, atol=1e-9)
+        # A = K' K^-1: its translations are terms of ~10^3 px (K' fx * -cx / fx) that cancel
+        assert_close(A, expected, ulps=1024, scale=np.abs(s["K"]).max())
         for seed in (0, 1, 2, 5):
             s = dataset(store_root, "trainval", "crop", seed).load_numpy(i, epoch=0)
             _, A = pixel_maps("crop", raw, s)
             assert OUT_SIZE[1] / (1.4 * w) - 1e-12 <= A[0, 0] <= OUT_SIZE[1] / (0.6 * w) + 1e-12
             rng = np.random.default_rng([seed, 0, s["index"]])
             params = RandomCropScale(p=1.0).sample_params({"K": raw["K"], "image_size": (h, w)}, rng)
-            np.testing.assert_allclose(A, params["matrix"], rtol=0, atol=1e-9)
+            assert_close(A, params["matrix"], ulps=1024, scale=np.abs(s["K"]).max())
             crops.append(A)
     assert len({tuple(np.round(A.ravel(), 6)) for A in crops}) == len(crops)
 
@@ -404,8 +406,9 @@ def test_objects_match_the_raw_label_rows(store_root, kitti_root, aug, seed, spl
     assert s["frame_id"] in (("000000",) if split == "test" else TRAINVAL_IDS)
     for key in PER_OBJECT:
         assert len(s[key]) == len(rows), key
-    np.testing.assert_allclose(s["boxes_2d"], exp["boxes_2d"], rtol=0, atol=1e-9)
-    np.testing.assert_allclose(s["ignore_boxes_2d"], exp["ignore"].reshape(-1, 4), rtol=0, atol=1e-9)
+    # pixels, up to ~1280, through the pixel map recovered from K' K^-1
+    assert_close(s["boxes_2d"], exp["boxes_2d"], ulps=1024, scale=np.abs(s["K"]).max())
+    assert_close(s["ignore_boxes_2d"], exp["ignore"].reshape(-1, 4), ulps=1024, scale=np.abs(s["K"]).max())
     if "visible_fraction" in exp:
         np.testing.assert_allclose(s["visible_fraction"], exp["visible_fraction"], rtol=0, atol=1e-9)
     if split == "test":

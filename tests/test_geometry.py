@@ -12,6 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from reference_labels import load_kitti_sample, velo_to_cam
+from tolerance import assert_close, tolerance
 
 from occdata.geometry import (
     MIRROR_Y,
@@ -135,7 +136,7 @@ def test_box_corners_project_like_kitti(samples, frame_id):
     assert np.max(np.abs(uv[front] - want[front])) < 1e-6
     # and in 3D: the camera-frame corners are the rectified ones shifted by t = K^-1 P2[:, 3]
     t = np.linalg.solve(s.frame.K, s.calib["P2"][:, 3])
-    assert np.max(np.abs(cam - (rect + t))) < 1e-9
+    assert_close(cam, rect + t, ulps=256)  # metres, up to ~80: a 4x4 chain rect -> frame -> camera
 
 
 @pytest.mark.parametrize("frame_id", KITTI_FRAMES)
@@ -144,7 +145,7 @@ def test_kitti_corners_rect_are_the_devkit_corners(samples, frame_id):
     lab = samples[frame_id].labels
     got = kitti_corners_rect(lab["location"], lab["dimensions_hwl"], lab["rotation_y"])
     want = _devkit_corners(lab["location"], lab["dimensions_hwl"], lab["rotation_y"])
-    assert _same_sets(got, want, 1e-9)
+    assert _same_sets(got, want, tolerance(want, ulps=256))  # metres, up to ~80
 
 
 @pytest.mark.parametrize("frame_id", KITTI_FRAMES)
@@ -154,7 +155,7 @@ def test_boxes_to_kitti_inverts_kitti_to_boxes(samples, frame_id):
     lab = s.labels
     boxes = _boxes(s)
     loc, hwl, ry = boxes_to_kitti(boxes, s.frame.rect_to_frame)
-    assert np.allclose(loc, lab["location"], atol=1e-9)
+    assert_close(loc, lab["location"], ulps=256)  # metres, up to ~70: rect -> frame -> rect
     assert np.array_equal(hwl, lab["dimensions_hwl"])
     assert np.max(np.abs(wrap_angle(ry - lab["rotation_y"]))) < 1e-12
     assert np.max(np.abs(wrap_angle(boxes[:, 6] - (-lab["rotation_y"] - np.pi / 2)))) < 1e-12
@@ -175,14 +176,15 @@ def test_flip_is_the_frame_mirror(samples, frame_id):
     uv, depth = project(transform_points(invert(C), pts), K)
     Kf = flip_intrinsics(K, w)
     uvf, depthf = project(transform_points(invert(C), transform_points(MIRROR_Y, pts)), Kf)
-    assert np.max(np.abs(uvf[:, 0] - (w - 1 - uv[:, 0]))) < 1e-9
-    assert np.max(np.abs(uvf[:, 1] - uv[:, 1])) < 1e-9
-    assert np.max(np.abs(depthf - depth)) < 1e-12
+    # pixels of points just in front of the camera reach 10^4-10^5: ULPs of the largest
+    assert_close(uvf[:, 0], w - 1 - uv[:, 0], ulps=1024)
+    assert_close(uvf[:, 1], uv[:, 1], ulps=1024)
+    assert_close(depthf, depth, ulps=64)  # metres, up to ~80
     # in the camera the mirror is x_cam -> -x_cam: cam_to_frame need not change under a flip
     assert np.allclose(invert(C) @ MIRROR_Y @ C, np.diag([-1.0, 1.0, 1.0, 1.0]), atol=1e-15, rtol=0)
     # cx -> W - 1 - cx and nothing else; flipping twice is the identity
     assert Kf[0, 2] == w - 1 - K[0, 2] and np.array_equal(np.delete(Kf.ravel(), 2), np.delete(K.ravel(), 2))
-    assert np.allclose(flip_intrinsics(Kf, w), K, rtol=0, atol=1e-12)
+    assert_close(flip_intrinsics(Kf, w), K, ulps=16, scale=w)  # cx -> W - 1 - cx twice: two roundings of ~W
 
 
 @pytest.mark.parametrize("frame_id", KITTI_FRAMES)
@@ -197,7 +199,7 @@ def test_flipped_boxes(samples, frame_id):
     c = box_corners(boxes)
     cf = box_corners(flipped)
     mirrored = transform_points(MIRROR_Y, c.reshape(-1, 3)).reshape(c.shape)
-    assert _same_sets(cf, mirrored, 1e-9)
+    assert _same_sets(cf, mirrored, tolerance(mirrored, ulps=256))  # metres, up to ~80
     uv, _ = project(transform_points(invert(C), c.reshape(-1, 3)), K)
     uvf, _ = project(transform_points(invert(C), cf.reshape(-1, 3)), flip_intrinsics(K, w))
     expected = np.stack([w - 1 - uv[:, 0], uv[:, 1]], axis=1).reshape(len(boxes), 8, 2)
@@ -216,7 +218,7 @@ def test_flipped_2d_boxes(samples, frame_id):
     b = s.labels["bbox"]
     f = flip_boxes_2d(b, w)
     assert np.array_equal(f, np.stack([w - 1 - b[:, 2], b[:, 1], w - 1 - b[:, 0], b[:, 3]], axis=1))
-    assert np.allclose(flip_boxes_2d(f, w), b, rtol=0, atol=1e-12)
+    assert_close(flip_boxes_2d(f, w), b, ulps=16, scale=w)  # W - 1 - x twice: two roundings of ~W
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -243,9 +245,9 @@ def test_crop_resize_moves_every_projected_point_by_a(kitti_root, x0, y0, scale,
     K2 = affine_intrinsics(K, A)
     assert np.allclose(K2, A @ K, rtol=0, atol=0)
     uv2, depth2 = project(cam, K2)
-    assert np.allclose(uv2, affine_points_2d(uv, A), rtol=0, atol=1e-9)
+    assert_close(uv2, affine_points_2d(uv, A), ulps=1024)  # pixels, up to ~10^4 off the image
     assert np.array_equal(depth2, depth)
-    assert np.allclose(uv2, scale * (uv - [x0, y0] + 0.5) - 0.5, rtol=0, atol=1e-9)
+    assert_close(uv2, scale * (uv - [x0, y0] + 0.5) - 0.5, ulps=1024)
     # pixel centre (x0, y0) -> 0; the pixel edge x0 - 0.5 -> -0.5
     assert np.allclose(
         affine_points_2d(np.array([[x0, y0], [x0 - 0.5, y0 - 0.5]]), A), [[scale * 0.5 - 0.5] * 2, [-0.5] * 2]
@@ -269,7 +271,7 @@ def test_resize_keeps_pixel_centres(scale):
     A = crop_resize_affine(0, 0, scale)
     u = np.array([[-0.5, -0.5], [w - 0.5, w - 0.5], [10.0, 3.0]])
     got = affine_points_2d(u, A)
-    assert np.allclose(got, [[-0.5, -0.5], [scale * w - 0.5] * 2, scale * (u[2] + 0.5) - 0.5], rtol=0, atol=1e-12)
+    assert_close(got, [[-0.5, -0.5], [scale * w - 0.5] * 2, scale * (u[2] + 0.5) - 0.5], ulps=16)  # up to 2W px
     if scale == 2.0:
         assert got[2].tolist() == [20.5, 6.5]
 

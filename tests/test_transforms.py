@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from tolerance import assert_close
 
 from occdata.geometry import (
     KittiCalibration,
@@ -320,7 +321,8 @@ def test_image_is_the_warp_given_by_the_sample_intrinsics(kitti, frame_id, case,
     assert A[0, 0] == pytest.approx(A[1, 1], rel=1e-12)
     assert out["image"].dtype == np.uint8 and out["image"].flags.c_contiguous
     if case in ("identity", "flip"):
-        np.testing.assert_allclose(A, np.eye(3), atol=1e-12)
+        # A[:2, 2] = fx (-cx / fx) + cx: terms of ~10^3 px that cancel
+        assert_close(A, np.eye(3), ulps=64, scale=np.abs(out["K"]).max())
         np.testing.assert_array_equal(out["image"], source)
         return
     h_out, w_out = out["image"].shape[:2]
@@ -367,7 +369,10 @@ def test_affine_object_filter_properties(cu, cv, width, h_out, w_out, boxes, min
     A = crop_scale_matrix((cu, cv), width, (h_out, w_out))
     # the window's horizontal extent maps onto the output's outer pixel edges, its centre to the centre
     np.testing.assert_allclose(A[0, 0] * np.array([cu - width / 2, cu + width / 2]) + A[0, 2], [-0.5, w_out - 0.5])
-    np.testing.assert_allclose(A[:2] @ [cu, cv, 1.0], [(w_out - 1) / 2, (h_out - 1) / 2], atol=1e-9)
+    # a cu + (W_out - 1) / 2 - a cu: up to ~10^4 px that cancel (to 0 for a 1-pixel output)
+    assert_close(
+        A[:2] @ [cu, cv, 1.0], [(w_out - 1) / 2, (h_out - 1) / 2], ulps=64, scale=np.abs(A[:2] * [cu, cv, 1.0]).max()
+    )
     out = affine_sample_leaves(sample, A, (h_out, w_out), min_visible=min_visible)
     kept = out["labels"]
     assert out["image"].shape == (h_out, w_out, 3) and len(out["boxes_2d"]) == len(kept)
@@ -420,7 +425,7 @@ def test_crop_of_2d_boxes_clips_and_drops_by_the_documented_rule(kitti, frame_id
     fraction = area / np.prod(full[:, 2:] - full[:, :2], axis=1)
     keep = (area > 0) & (fraction >= DEFAULT_MIN_VISIBLE)
     np.testing.assert_array_equal(out["raw_index"], np.flatnonzero(keep))
-    np.testing.assert_allclose(out["boxes_2d"], clipped[keep], rtol=0, atol=1e-9)
+    assert_close(out["boxes_2d"], clipped[keep], ulps=256)  # pixels, up to 1280 (terms up to ~2x that)
     np.testing.assert_allclose(out["visible_fraction"], fraction[keep], rtol=1e-12)
     for k in object_keys(out):
         assert len(out[k]) == keep.sum(), k
@@ -456,7 +461,7 @@ def test_objects_leaving_the_crop_are_dropped_from_every_per_object_array(kitti)
     once = affine_sample_leaves(sample, B @ A, (384, 1280), min_visible=0.0)
     np.testing.assert_array_equal(twice["raw_index"], once["raw_index"])
     np.testing.assert_allclose(twice["visible_fraction"], once["visible_fraction"], rtol=1e-9)
-    np.testing.assert_allclose(twice["boxes_2d"], once["boxes_2d"], rtol=0, atol=1e-9)
+    assert_close(twice["boxes_2d"], once["boxes_2d"], ulps=1024)  # pixels: B (A u) against (B A) u
 
 
 # --- 6. purity, determinism, p ---------------------------------------------------------------------------
@@ -530,8 +535,11 @@ def test_flip_twice_restores_the_sample(kitti):
     # negations and reversals undo exactly; W - 1 - (W - 1 - x) only to rounding
     for k in ("image", "points", "point_origins", "lidar_to_frame", "depth_index", "voxel_occupancy"):
         np.testing.assert_array_equal(twice[k], sample[k], err_msg=k)
-    for k in ("K", "boxes_2d", "ignore_boxes_2d", "rotation_y", "alpha"):
-        np.testing.assert_allclose(twice[k], sample[k], rtol=0, atol=1e-9, err_msg=k)
+    w = sample["image"].shape[1]
+    for k in ("K", "boxes_2d", "ignore_boxes_2d"):
+        assert_close(twice[k], sample[k], ulps=16, scale=w, err_msg=k)  # pixels: two roundings of ~W
+    for k in ("rotation_y", "alpha"):
+        assert_close(twice[k], sample[k], ulps=16, scale=np.pi, err_msg=k)  # wrap_angle(pi - x), twice
     np.testing.assert_allclose(np.cos(twice["boxes_3d"][:, 6] - sample["boxes_3d"][:, 6]), 1.0, atol=1e-12)
 
 
