@@ -13,6 +13,7 @@ from types import SimpleNamespace
 import cv2
 import numpy as np
 import pytest
+from tolerance import assert_close, tolerance
 
 from occdata.converters.waymo import camera_model as cm
 from occdata.converters.waymo.frame import WAYMO_CAM_TO_OPENCV, undistort_points
@@ -80,6 +81,14 @@ def residual(model: cm.CameraModel, q: np.ndarray, t_h: np.ndarray) -> np.ndarra
     return t_h - model.readout_time_factor * s + model.t_pose_offset
 
 
+def capture_time_tolerance(model: cm.CameraModel, p: np.ndarray, q: np.ndarray, ulps: float) -> float:
+    """The error (s) a capture time carries from the rounding of the world points ``p`` (N, 3), m: ``ulps`` ULPs of
+    their largest coordinate (kilometres from the origin) in the camera points ``q`` (N, 3), m, moved through the
+    normalised coordinate s = -q_y / q_x (or -q_z / q_x) into the time k s (k: ``readout_time_factor``, s)."""
+    s = np.abs(q[:, 1:] / q[:, :1]).max()
+    return abs(model.readout_time_factor) * (1.0 + s) / np.abs(q[:, 0]).min() * tolerance(p, ulps)
+
+
 def test_static_vehicle_is_the_pinhole_with_distortion():
     p = view_points()
     for direction in (cm.TOP_TO_BOTTOM, cm.LEFT_TO_RIGHT, cm.BOTTOM_TO_TOP, cm.RIGHT_TO_LEFT):
@@ -120,7 +129,7 @@ def test_capture_time_solves_the_model_equation(direction):
     np.testing.assert_array_equal(t_h, cm.capture_times(p, model))
     # solved exactly
     q, t_h, ok = cm.camera_points_at_capture(p, model, exact=True)
-    assert np.abs(residual(model, q[ok], t_h[ok])).max() < 1e-12
+    assert np.abs(residual(model, q[ok], t_h[ok])).max() <= capture_time_tolerance(model, p[ok], q[ok], ulps=16)
     assert 0.010 < np.abs(t_h[ok]).max() < 0.030  # the readout is 43 ms
     # ... where the op's solve converges, the op's projection is the exact one (points beyond 10 m)
     far = ok & (q[:, 0] > 10.0)
@@ -139,7 +148,8 @@ def test_without_distortion_the_pixel_gives_back_the_capture_time():
         uv = cm.world_to_image(p, **kw, exact=True)
         t_h = cm.capture_times(p, **kw, exact=True)
         t_pix = cm.pixel_times(uv[:, 0], uv[:, 1], direction, W, H, 0.00256, -0.0254, 0.0211)
-        np.testing.assert_allclose(t_pix, t_h, atol=1e-12, rtol=0)
+        q = cm.camera_points_at_capture(p, **kw, exact=True)[0]
+        assert np.abs(t_pix - t_h).max() <= capture_time_tolerance(cm.prepare_projection(**kw), p, q, ulps=16)
         # and image_to_world (which times the pixel) inverts world_to_image: exactly without rotation, to
         # (t w)^2 ~ 6e-5 of the depth with it (it undoes the first-order rotation with its transpose)
         for w, tol in ((0.0, 1e-6), (1.0, 5e-3)):
@@ -176,7 +186,7 @@ def test_reference_frame_points_give_the_rolling_shutter_projection(direction):
     vel = model.R0.T @ model.vel_cam
     w = model.omega_cam
     expected = -t_h[:, None] * (np.cross(w, q0) + vel) + (t_h**2)[:, None] * np.cross(w, vel)
-    np.testing.assert_allclose(q - q0, expected, atol=1e-9, rtol=0)
+    assert_close(q - q0, expected, ulps=512, scale=np.abs(p).max())  # m: ULPs of the world coordinates, ~12 km
     assert 0.3 < np.abs(q - q0).max() < 0.7  # 15 m/s over ~25 ms, and the yaw
 
 
@@ -233,7 +243,7 @@ def test_each_direction_moves_the_projection_the_right_way(direction):
     pix = np.array([[10.0, 640.0], [1910.0, 640.0], [960.0, 10.0], [960.0, 1270.0], [960.0, 640.0]])
     p = np.stack([np.full(5, d), -(pix[:, 0] - 960.0) / f * d, -(pix[:, 1] - 640.0) / f * d], axis=1)
     glob = cm.world_to_image(p, **dict(kw, rolling_shutter_direction=cm.GLOBAL_SHUTTER))
-    np.testing.assert_allclose(glob[:, :2], pix, atol=1e-9)
+    assert_close(glob[:, :2], pix, ulps=256)  # pixels, up to 1910
     exact = cm.world_to_image(p, **kw, exact=True)
     op = cm.world_to_image(p, **kw)
     np.testing.assert_allclose(op[:, :2], exact[:, :2], atol=2e-3, rtol=0)  # the op's 4 steps
@@ -264,7 +274,7 @@ def test_each_direction_moves_the_projection_the_right_way(direction):
     ends = [0, 1] if horizontal else [2, 3]
     mid = [2, 3, 4] if horizontal else [0, 1, 4]
     assert np.all(sign * shift[ends, axis] > 15.0)  # 17-20 px at 10 m, 15 m/s, a 40 ms readout
-    np.testing.assert_allclose(shift[mid], 0.0, atol=1e-9)
+    assert_close(shift[mid], 0.0, ulps=1024, scale=W)  # differences of pixels up to ~W
 
 
 def test_invalid_points():

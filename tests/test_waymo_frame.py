@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from tolerance import assert_close
 
 from occdata.converters.waymo import frame as F
 from occdata.converters.waymo.model import Source
@@ -110,7 +111,7 @@ def test_labels_match_the_datasets_projected_labels(real, cam):
 def test_boxes_in_the_sample_frame(real, cam):
     lab = F.front_labels(real.laser_labels, cam)
     b = real.laser_labels.boxes
-    np.testing.assert_allclose(lab.boxes_3d[:, :3], transform_points(cam.lidar_to_frame, b[:, :3]), atol=1e-12)
+    assert_close(lab.boxes_3d[:, :3], transform_points(cam.lidar_to_frame, b[:, :3]), ulps=256)  # m, up to ~70
     np.testing.assert_array_equal(lab.boxes_3d[:, 3:6], b[:, 3:6])
     dyaw = np.angle(np.exp(1j * (lab.boxes_3d[:, 6] - b[:, 6])))
     assert np.abs(np.degrees(dyaw)).max() < 1.0
@@ -119,7 +120,7 @@ def test_boxes_in_the_sample_frame(real, cam):
     near = np.linalg.norm(b[:, :2], axis=1) < 50
     assert np.abs(box_corners(lab.boxes_3d) - mapped)[near].max() < 0.05
     # inverse: the sample-frame centres map back to the labels
-    np.testing.assert_allclose(transform_points(invert(cam.lidar_to_frame), lab.boxes_3d[:, :3]), b[:, :3], atol=1e-9)
+    assert_close(transform_points(invert(cam.lidar_to_frame), lab.boxes_3d[:, :3]), b[:, :3], ulps=256)
 
 
 def test_levels_classes_and_zero_points(real, cam):
@@ -228,7 +229,8 @@ def test_camera_at_exposure_sees_static_points_where_the_image_shows_them(real):
     truth_cam = transform_points(F.WAYMO_CAM_TO_OPENCV @ invert(cal.extrinsic) @ invert(frame_pose @ moved), p_world)
     for at_exposure, bound in ((True, 1e-6), (False, None)):
         cam = F.front_camera(moving, at_exposure=at_exposure)
-        np.testing.assert_allclose(cam.vehicle_to_image_time, invert(moved), atol=1e-12)
+        # inv(pose moved) pose: translations of ~42 km from the world origin that cancel
+        assert_close(cam.vehicle_to_image_time, invert(moved), ulps=256, scale=np.abs(frame_pose[:3, 3]).max())
         # what a converter stores: points by lidar_to_frame, the camera by cam_to_frame and K
         p_cam = transform_points(invert(cam.cam_to_frame) @ cam.lidar_to_frame, p_vehicle)
         uv = (p_cam @ cam.K.T)[:, :2] / p_cam[:, 2:3]
