@@ -18,6 +18,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from tolerance import assert_close
 
 import occdata.converters.kitti.convert as convert_mod
 from occdata.cli.main import main
@@ -243,7 +244,7 @@ def test_frames_and_calibration_equal_the_raw_files(base_store, kitti_root):
             velo[:, :3].astype(np.float64) @ s.matrix("lidar_to_frame", i)[:3, :3].T
             + s.matrix("lidar_to_frame", i)[:3, 3]
         )
-        np.testing.assert_allclose(via_lidar, via_cam, atol=1e-9)
+        assert_close(via_lidar, via_cam, ulps=1024)  # metres, up to ~80: two 4x4 chains (BLAS products, a solve)
         np.testing.assert_allclose(s.matrix("lidar_origins", i).reshape(3), s.matrix("lidar_to_frame", i)[:3, 3])
         # the stored points are the raw rows, unchanged, of those in front of the sensor
         points = s.read(i, "points")
@@ -295,7 +296,7 @@ def test_objects_equal_independent_boxes_counts_and_difficulty(base_store, kitti
             centre_rect = v[m, 10:13] - (0.0, h / 2, 0.0)  # KITTI's location is the bottom centre
             centre = (L @ rect_to_velo @ np.r_[centre_rect, 1.0])[:3]
             heading = (L @ rect_to_velo)[:3, :3] @ np.array([np.cos(v[m, 13]), 0.0, -np.sin(v[m, 13])])
-            np.testing.assert_allclose(box[:3], centre, atol=1e-9)
+            assert_close(box[:3], centre, ulps=1024)  # metres: a 4x4 chain with an inverse
             np.testing.assert_allclose(box[3:6], (l, w, h), atol=1e-12)
             dyaw = np.angle(np.exp(1j * (box[6] - np.arctan2(heading[1], heading[0]))))
             assert abs(dyaw) < 1e-6, (fid, m, box[6])

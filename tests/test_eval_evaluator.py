@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 from gloo_ranks import run_ranks
+from tolerance import assert_close
 
 from occdata.cli.main import main
 from occdata.converters.kitti.convert import convert_kitti
@@ -121,7 +122,8 @@ def test_written_folder_scores_like_the_predictions_added(store_root, tmp_path):
     read.add_kitti_folder(tmp_path / "pred")
     assert read.compute() == direct
     for f in ev.frame_ids:
-        np.testing.assert_allclose(read.predictions[f]["boxes_3d"], ev.predictions[f]["boxes_3d"], atol=1e-12)
+        # metres up to ~50 and angles: through label_2 text and the camera frame and back
+        assert_close(read.predictions[f]["boxes_3d"], ev.predictions[f]["boxes_3d"], ulps=256)
     car = direct["Car"]["strict"]["3d"]["AP_R40"]
     assert 0 < car[1] < 100  # moved boxes and a false positive: neither nothing nor everything
 

@@ -15,6 +15,7 @@ import math
 
 import numpy as np
 import pytest
+from tolerance import assert_close, tolerance
 
 from occdata.eval.kitti import (
     DIFFICULTIES,
@@ -120,8 +121,9 @@ MM_CLASSES = ("Pedestrian", "Cyclist", "Car")
 def test_mmdetection3d_vector():
     curves = kitti_pr_curves([MM_GT], [MM_DT], MM_CLASSES)
     # test_eval_class: eval_class(metric=0 (bbox), compute_aos=True) summed over every axis
-    assert curves.recall["bbox"].sum() == pytest.approx(16.0, abs=1e-12)
-    assert curves.precision["bbox"].sum() == pytest.approx(16.0, abs=1e-12)
+    # sums of 738 ratios: at most one rounding of the sum (16) per addend, whatever the summation order
+    for curve in (curves.recall["bbox"], curves.precision["bbox"]):
+        assert curve.sum() == pytest.approx(16.0, abs=tolerance(16.0, ulps=curve.size))
     assert curves.orientation.sum() == pytest.approx(10.252829201850309, rel=1e-12)
     result = kitti_ap(curves)
     for (metric, ap), expected in MM_EXPECTED.items():
@@ -736,7 +738,8 @@ def test_equal_to_a_plain_reference_of_the_devkit():
                     np.testing.assert_array_equal(curves.precision[m][c, diff, k], prec, err_msg=f"{cls} {m} {k}")
                     np.testing.assert_array_equal(curves.recall[m][c, diff, k], rec)
                     if m == "bbox":
-                        np.testing.assert_allclose(curves.orientation[c, diff, k], aos, rtol=1e-13, atol=1e-15)
+                        # means of (1 + cos) / 2 <= 1 over the matches, summed in another order: ULPs of 1
+                        assert_close(curves.orientation[c, diff, k], aos, ulps=1024, scale=1.0)
                     checked += prec.any()
     assert checked > 20  # most combinations have true positives
 

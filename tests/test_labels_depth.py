@@ -20,6 +20,7 @@ from reference_labels import (
     ref_depth_index_map,
     ref_frustum_occupancy,
 )
+from tolerance import close
 
 from occdata.geometry import invert, transform_points
 from occdata.labels import DepthBins, depth_index_map, frustum_occupancy
@@ -99,10 +100,11 @@ def test_edges_span_the_range(config):
 
 @pytest.mark.parametrize("config", CONFIGS, ids=_ids)
 def test_edges_are_the_formula_s_integers(config):
-    """Edge k is where the exact formula reaches k (to 1e-9 bins): edges() is the inverse of the formula."""
+    """Edge k is where the exact formula reaches k (to 256 ULPs of D bins: the edge depth's rounding times the
+    formula's slope is a few): edges() is the inverse of the formula."""
     b = DepthBins(*config)
     c = np.array([ref_continuous_index(v, b.mode, b.num_bins, b.depth_min, b.depth_max) for v in b.edges()])
-    assert np.allclose(c, np.arange(b.num_bins + 1), rtol=0, atol=1e-9)
+    assert close(c, np.arange(b.num_bins + 1), ulps=256)
 
 
 @pytest.mark.parametrize("config", CONFIGS, ids=_ids)

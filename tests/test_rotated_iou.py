@@ -12,6 +12,7 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
+from tolerance import assert_close
 
 from occdata.eval.rotated_iou import bev_intersection, bev_iou, box3d_iou
 
@@ -265,8 +266,8 @@ def test_kitti_camera_rectangles_are_the_mirror():
         p = devkit_corners(x, z, l, w, ry)
         mirrored = [(u, -v) for u, v in p]
         mine = _corners(x, -z, l, w, ry)
-        for (u, v), (mu, mv) in zip(sorted(mirrored), sorted(mine), strict=True):
-            assert u == pytest.approx(float(mu), abs=1e-12) and v == pytest.approx(float(mv), abs=1e-12)
+        # metres, up to ~25: the same corners summed in another order
+        assert_close(np.array(sorted(mirrored)), np.array(sorted(mine), dtype=np.float64), ulps=64)
         got = bev_iou(np.array([[x, -z, l, w, ry]]), np.array([[x2, -z2, l2, w2, ry2]]))[0, 0]
         assert got == pytest.approx(ref_overlap((x, -z, l, w, ry), (x2, -z2, l2, w2, ry2)), rel=1e-9, abs=1e-12)
 

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from tolerance import assert_close
 
 from occdata.converters.kitti.layout import find_frames
 from occdata.converters.kitti.parse import read_calib, read_image, read_labels, read_velodyne
@@ -82,7 +83,7 @@ def test_label_boxes_equal_the_truth(synth_root):
             n_labelled += 1
             assert obj.type[row] == truth["classes"][m]
             got, want = boxes[row], truth["boxes"][m]
-            np.testing.assert_allclose(got[:6], want[:6], atol=1e-9)
+            assert_close(got[:6], want[:6], ulps=256)  # metres, up to ~50: label_2 text through rect_to_frame
             assert abs(math.remainder(got[6] - want[6], 2 * math.pi)) < 1e-9
             # the box stands on the ground plane
             a, b, c, d = truth["ground_plane"]
