@@ -35,7 +35,7 @@ def tolerance(desired: ArrayLike, ulps: float, scale: float = 0.0, actual: Array
     Parameters
     ----------
     desired : array_like
-        The expected values (any shape); only their largest magnitude matters.
+        The expected values (any shape); only their largest finite magnitude matters.
     ulps : float
         How many units in the last place of that magnitude are allowed.
     scale : float, optional
@@ -51,12 +51,12 @@ def tolerance(desired: ArrayLike, ulps: float, scale: float = 0.0, actual: Array
     """
     want = np.asarray(desired)
     dtype = _coarser_float(want, np.asarray(actual if actual is not None else want))
-    magnitude = max(float(np.max(np.abs(want), initial=0.0)), float(scale))
+    magnitude = max(float(np.max(np.abs(want[np.isfinite(want)]), initial=0.0)), float(scale))  # NaN, inf: none
     return float(ulps * np.spacing(dtype.type(magnitude)))
 
 
 def close(actual: ArrayLike, desired: ArrayLike, ulps: float, scale: float = 0.0) -> bool:
-    """True if every ``|actual - desired| <= tolerance(desired, ulps, scale)`` (same shapes, or broadcast)."""
+    """True if every ``|actual - desired| <= tolerance(desired, ulps, scale)`` (broadcast; a NaN is never close)."""
     tol = tolerance(desired, ulps, scale, actual)
     return bool(np.all(np.abs(np.asarray(actual, dtype=float) - np.asarray(desired, dtype=float)) <= tol))
 
