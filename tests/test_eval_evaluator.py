@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 from gloo_ranks import run_ranks
+from simulated_stores import simulated_waymo_store
 from tolerance import assert_close
 
 from occdata.cli.main import main
@@ -294,18 +295,7 @@ def test_ground_truth_as_predictions_reaches_exactly_the_noted_highest_ap(shared
 
 @pytest.fixture(scope="module")
 def waymo_store(tmp_path_factory) -> Path:
-    from occdata.synth import waymo as ws
-
-    root = tmp_path_factory.mktemp("waymo_eval")
-    segment, t0 = "2000000000000000001_000_000_020_000", 1_553_735_853_462_203
-    frames = [
-        ws.simulate_frame(top_width=240, side_shape=(12, 40), segment=segment, timestamp_micros=t0 + 100_000 * k)
-        for k in range(3)
-    ]
-    (root / "validation").mkdir()
-    ws.write_v1(root / "validation" / f"segment-{segment}_with_camera_labels.tfrecord", frames)
-    assert main(["convert", "waymo", str(root), str(root / "store"), "--no-progress"]) == 0
-    return root / "store"
+    return simulated_waymo_store(tmp_path_factory.mktemp("waymo_eval"), frames=3)
 
 
 def test_waymo_predictions_from_samples_score_one_and_round_trip(waymo_store, tmp_path):

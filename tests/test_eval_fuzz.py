@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from simulated_stores import simulated_waymo_store
 
 from occdata.cli.main import main
 from occdata.converters.kitti.convert import convert_kitti
@@ -104,17 +105,24 @@ def _kitti_fuzz(kitti_case, tmp_path, capsys, n: int, seed: int) -> dict[str, in
         shutil.copytree(pred, folder)
         target = folder / files[int(rng.integers(len(files)))]
         target.write_bytes(mutate(target.read_bytes(), kind, rng))
-        code, err = _run(["eval", str(store), str(folder)], capsys)
-        if code == 0:
-            outcome["evaluated"] += 1
-            return None
-        outcome["refused"] += 1
-        lines = err.strip().splitlines()
-        if code != 1 or len(lines) != 1 or not lines[0].startswith(f"occdata eval: error: {target}, line "):
-            return f"exit {code}, stderr {err!r}"
-        return None
+        return _judge(
+            *_run(["eval", str(store), str(folder)], capsys), f"occdata eval: error: {target}, line ", outcome
+        )
 
     return _fuzz(n, seed, one)
+
+
+def _judge(code: int, err: str, message_start: str, outcome: dict[str, int]) -> str | None:
+    """Count one run of ``occdata eval``: evaluated (exit 0), or refused with exit 1 and one line of stderr that
+    starts with ``message_start`` (the file, and the line for KITTI); anything else is returned as a problem."""
+    if code == 0:
+        outcome["evaluated"] += 1
+        return None
+    outcome["refused"] += 1
+    lines = err.strip().splitlines()
+    if code != 1 or len(lines) != 1 or not lines[0].startswith(message_start):
+        return f"exit {code}, stderr {err!r}"
+    return None
 
 
 def test_fuzzed_kitti_prediction_folders_evaluate_or_are_refused_by_file_and_line(kitti_case, tmp_path, capsys):
@@ -134,18 +142,9 @@ def test_fuzzed_kitti_prediction_folders_many(kitti_case, tmp_path, capsys):
 def waymo_case(tmp_path_factory) -> tuple[Path, Path]:
     """A simulated Waymo store (no real range image exists here) and its ground truth as an Objects file."""
     from occdata import OccDataset
-    from occdata.synth import waymo as ws
 
     base = tmp_path_factory.mktemp("eval_fuzz_waymo")
-    segment, t0 = "2000000000000000001_000_000_020_000", 1_553_735_853_462_203
-    frames = [
-        ws.simulate_frame(top_width=240, side_shape=(12, 40), segment=segment, timestamp_micros=t0 + 100_000 * k)
-        for k in range(2)
-    ]
-    (base / "validation").mkdir()
-    ws.write_v1(base / "validation" / f"segment-{segment}_with_camera_labels.tfrecord", frames)
-    assert main(["convert", "waymo", str(base), str(base / "store"), "--no-progress"]) == 0
-    ds = OccDataset(base / "store", "val")
+    ds = OccDataset(simulated_waymo_store(base, frames=2), "val")
     ev = Evaluator(ds)
     for i in range(len(ds)):
         s = ds[(0, i)]
@@ -162,15 +161,7 @@ def _waymo_fuzz(waymo_case, tmp_path, capsys, n: int, seed: int) -> dict[str, in
     def one(kind, rng, outcome):
         target = tmp_path / "pred.bin"
         target.write_bytes(mutate(seed_bytes, kind, rng))
-        code, err = _run(["eval", str(store), str(target)], capsys)
-        if code == 0:
-            outcome["evaluated"] += 1
-            return None
-        outcome["refused"] += 1
-        lines = err.strip().splitlines()
-        if code != 1 or len(lines) != 1 or not lines[0].startswith(f"occdata eval: error: {target}: "):
-            return f"exit {code}, stderr {err!r}"
-        return None
+        return _judge(*_run(["eval", str(store), str(target)], capsys), f"occdata eval: error: {target}: ", outcome)
 
     return _fuzz(n, seed, one)
 
