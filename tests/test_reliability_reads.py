@@ -13,6 +13,7 @@ import pytest
 import zarr
 
 from occdata import OccDataset
+from occdata.cli.info import describe
 from occdata.converters.kitti.convert import convert_kitti
 from occdata.errors import StoreError
 from occdata.store import Store
@@ -153,3 +154,6 @@ def test_a_store_written_before_the_checksums_still_reads(tmp_path):
         np.testing.assert_array_equal(a.read(0, name), b.read(0, name), err_msg=name)
     sample = OccDataset(old, split="train")[0]
     assert sample["image"].shape == (3, 96, 256)
+    # and info says so, where a new store says nothing
+    assert not a.chunk_checksums and b.chunk_checksums
+    assert "checksums  none in the chunks" in describe(a) and "checksums" not in describe(b)

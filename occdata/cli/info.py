@@ -193,6 +193,11 @@ def describe(store: Store) -> str:
     if options:  # how the converter made the records (Waymo: which points, their rounding, the camera pose)
         lines.append("options    " + ", ".join(f"{k} {_shown(v)}" for k, v in sorted(options.items())))
     lines.append(f"arrays     {', '.join(store.arrays)}")
+    if not store.chunk_checksums:
+        lines.append(
+            "checksums  none in the chunks (written before they were added): reads are not checked chunk by "
+            f"chunk; `occdata verify {store.root}` checks every file, converting again adds them"
+        )
     size = size_on_disk(store.root)
     lines.append(f"size       {size / 1e6:.1f} MB ({size / max(1, len(store)) / 1e3:.0f} kB per frame)")
     summary = summarize_skipped(store.skipped)

@@ -12,6 +12,7 @@ process.
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Iterable
 from pathlib import Path
@@ -174,6 +175,22 @@ class Store:
         """Frames converted with no LiDAR point in view (``split``, ``frame_id``, ``label_set``, ``empty``: the
         label arrays that hold no point; :mod:`occdata.pipeline.empty_views`)."""
         return list(self._manifest.get("empty_views", []))
+
+    @property
+    def chunk_checksums(self) -> bool:
+        """Whether the arrays' chunks carry their crc32c (every store written since the chunk checksums; an
+        older store's chunks are read unchecked, and ``occdata verify`` checks its files' sha256). Read from
+        the first array's ``zarr.json`` of the first part."""
+        if not self._part_dirs:
+            return True
+        name = sorted(a for a in self._manifest["arrays"])[0]
+        path = self._part_dirs[0].joinpath(*name.split("/"))
+        meta = path / "zarr.json"
+        if not meta.is_file():  # a ragged array: its values
+            meta = path / "values" / "zarr.json"
+        codecs = json.loads(meta.read_bytes()).get("codecs") or [{}]
+        inner = (codecs[0].get("configuration") or {}).get("codecs") or []
+        return bool(inner) and inner[-1].get("name") == "crc32c"
 
     def frame_indices(self, split: str | Iterable[str] | None = None) -> np.ndarray:
         """Frame indices (int64, ascending) of a split, of several splits, or of all frames (None).
