@@ -12,7 +12,6 @@ process.
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Iterable
 from pathlib import Path
@@ -26,6 +25,7 @@ from occdata.store import manifest as mf
 from occdata.store.arrays import FixedReader, RaggedReader, open_reader
 from occdata.store.atomic import sha256_file
 from occdata.store.schema import check_arrays, check_table
+from occdata.store.shards import chunks_checksummed
 from occdata.store.tables import numpy_column, read_table
 
 
@@ -183,14 +183,9 @@ class Store:
         the first array's ``zarr.json`` of the first part."""
         if not self._part_dirs:
             return True
-        name = sorted(a for a in self._manifest["arrays"])[0]
-        path = self._part_dirs[0].joinpath(*name.split("/"))
-        meta = path / "zarr.json"
-        if not meta.is_file():  # a ragged array: its values
-            meta = path / "values" / "zarr.json"
-        codecs = json.loads(meta.read_bytes()).get("codecs") or [{}]
-        inner = (codecs[0].get("configuration") or {}).get("codecs") or []
-        return bool(inner) and inner[-1].get("name") == "crc32c"
+        reader = self._reader(0, sorted(self._manifest["arrays"])[0])
+        array = reader.array if isinstance(reader, FixedReader) else reader.values
+        return chunks_checksummed(array.dir)
 
     def frame_indices(self, split: str | Iterable[str] | None = None) -> np.ndarray:
         """Frame indices (int64, ascending) of a split, of several splits, or of all frames (None).

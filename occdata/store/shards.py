@@ -607,6 +607,22 @@ def open_array(array_dir: str | Path, fast: bool = True) -> ShardedArray | ZarrA
     return ZarrArray(array_dir, meta)
 
 
+def chunks_checksummed(array_dir: str | Path) -> bool:
+    """Whether the chunks of the array in ``array_dir`` end in a crc32c (:data:`CHUNK_CHECKSUM`): every array
+    the store writes now; arrays written before have none. Read from its ``zarr.json``, through zarr's codecs.
+
+    Raises
+    ------
+    StoreError
+        No ``zarr.json`` there, or an unreadable one.
+    """
+    try:
+        sharding = _sharding_codec(_read_meta(Path(array_dir)))
+    except NotImplementedError:
+        return False
+    return bool(sharding.codecs) and isinstance(sharding.codecs[-1], Crc32cCodec)
+
+
 def _read_meta(array_dir: Path) -> dict:
     path = array_dir / "zarr.json"
     try:
