@@ -550,8 +550,7 @@ class EpochSampler(torch.utils.data.DistributedSampler):
 
     @property
     def num_samples(self) -> int:
-        n, replicas = len(self.dataset), self.num_replicas
-        return n // replicas if self.drop_last else -(-n // replicas)
+        return self._shard_length(self.num_replicas)
 
     @num_samples.setter
     def num_samples(self, value: int) -> None:
@@ -564,6 +563,11 @@ class EpochSampler(torch.utils.data.DistributedSampler):
     @total_size.setter
     def total_size(self, value: int) -> None:
         pass
+
+    def _shard_length(self, replicas: int) -> int:
+        """Indices a rank draws of an epoch shared by ``replicas``: cut (``drop_last``) or padded to a multiple."""
+        n = len(self.dataset)
+        return n // replicas if self.drop_last else -(-n // replicas)
 
     def _shard(self) -> tuple[int, int]:
         """(num_replicas, rank) for the epoch being drawn now."""
@@ -592,7 +596,7 @@ class EpochSampler(torch.utils.data.DistributedSampler):
 
     def _draw(self, replicas: int, rank: int) -> Iterator[tuple[int, int]]:
         n = len(self.dataset)
-        total = (n // replicas if self.drop_last else -(-n // replicas)) * replicas
+        total = self._shard_length(replicas) * replicas
         order = np.random.default_rng([self.seed, self.epoch]).permutation(n) if self.shuffle else np.arange(n)
         if self.drop_last:
             order = order[:total]
