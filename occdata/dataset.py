@@ -1,8 +1,9 @@
 """``OccDataset``: a PyTorch dataset over a store, with exact augmentations.
 
-Training code touches only this module: ``OccDataset(root, split="train", transforms=...)``. Each sample is
-assembled from the store's tables and arrays as numpy (the transforms work on numpy, see
-:mod:`occdata.transforms`), then turned into torch tensors at the very end.
+Training code touches only this module: ``OccDataset(root, split="train", transforms=...)``. A sample takes
+one path: the store's frame read into typed leaves (:mod:`occdata.sample_reader`), the transforms
+(:mod:`occdata.transforms`, geometry only), the labels made once from the final leaves
+(:mod:`occdata.labels.stage`), named numpy arrays, torch tensors, and ``collate``.
 """
 
 from __future__ import annotations
@@ -16,12 +17,12 @@ import numpy as np
 import torch
 
 from occdata.classes import DATASET_CLASSES, DEFAULT_CLASSES, check_classes
-from occdata.labels import LabelConfig, frustum_occupancy, make_image_labels
-from occdata.labels.image_content import full_extent, valid_cells, valid_pixels
-from occdata.relabel import frame_points, image_points
+from occdata.labels.config import LabelConfig
+from occdata.labels.stage import LABELS, STORED_LABELS, make_labels
+from occdata.sample import Camera, IgnoreRegions, Image, LidarPose, Objects, Points, sample_camera
+from occdata.sample_reader import OBJECT_KEYS, read_sample
 from occdata.store import Store
 from occdata.store.selection import SPLIT_UNIONS, camera_rows, split_rows  # noqa: F401 - part of this module's API
-from occdata.transforms import OBJECT_KEYS
 
 ALL_FIELDS = (
     "image",
@@ -29,30 +30,23 @@ ALL_FIELDS = (
     "depth_index",
     "frustum_occupancy",
     "voxel_occupancy",
+    "voxel_occupancy_packed",
     "image_valid",
     "valid_cells",
     "points",
 )
 """What a sample can hold. ``objects`` covers boxes_3d, boxes_2d, labels, difficulty and the ignore regions;
-``image_valid`` / ``valid_cells`` say where the image shows the source image (not padding); ``points`` adds
-the LiDAR points (sample frame) and their origins. Calibration is always there."""
+``voxel_occupancy_packed`` is the voxel grid at 2 bits a voxel (a quarter of ``voxel_occupancy``'s bytes),
+expanded on the training device by :func:`occdata.labels.packing.unpack_voxel_occupancy`; ``image_valid`` /
+``valid_cells`` say where the image shows the source image (not padding); ``points`` adds the LiDAR points
+(sample frame) and their origins. Calibration is always there."""
 
-DEFAULT_FIELDS = ("image", "objects", "depth_index", "voxel_occupancy")
-"""The fields loaded unless ``fields=`` says otherwise. Frustum occupancy is left out: it is a pure function of
-the depth-index map, 80x its size; make it where training runs with
-:func:`occdata.labels.frustum_torch.frustum_occupancy_batch` (any device), or ask for the field."""
-
-# Per-object columns of a sample (numpy name -> store column)
-_OBJECT_COLUMNS = {
-    "boxes_3d": "box_3d",
-    "boxes_2d": "box_2d",
-    "difficulty": "difficulty",
-    "truncation": "truncation",
-    "occlusion": "occlusion",
-    "alpha": "alpha",
-    "rotation_y": "rotation_y",
-    "num_points": "num_lidar_points",
-}
+DEFAULT_FIELDS = ("image", "objects", "depth_index", "voxel_occupancy_packed")
+"""The fields loaded unless ``fields=`` says otherwise: the labels as compact as their information until the
+device. Frustum occupancy is left out: it is a pure function of the depth-index map, 80x its size; make it
+where training runs with :func:`occdata.labels.frustum_torch.frustum_occupancy_batch` (any device), or ask for
+the field; likewise the voxel grid from its packed form (:func:`occdata.labels.packing.unpack_voxel_occupancy`),
+or ask for ``voxel_occupancy``."""
 
 
 class OccDataset(torch.utils.data.Dataset):
@@ -62,10 +56,13 @@ class OccDataset(torch.utils.data.Dataset):
     ----------
     root : path of a store written by ``occdata convert``.
     split : "train", "val", "trainval" (KITTI: every training frame), "test", or any split the store holds.
-    transforms : a callable ``(sample, rng) -> sample`` on numpy samples, e.g. ``occdata.transforms.Compose``
-        (``rng`` a :class:`numpy.random.Generator` to draw every random parameter from). A one-argument callable
-        ``(sample) -> sample`` (torchvision's habit) is accepted too; it draws from its own randomness, so
-        :class:`EpochSampler` cannot make it reproducible.
+    transforms : a callable ``(sample, rng) -> sample`` on typed samples (:mod:`occdata.sample`: a dict of
+        leaves, Image, Camera, LidarPose, Objects, IgnoreRegions, Points, and the StoredLabels no transform
+        touches), e.g. ``occdata.transforms.Compose`` (``rng`` a :class:`numpy.random.Generator` to draw every
+        random parameter from). A one-argument callable ``(sample) -> sample`` (torchvision's habit) is
+        accepted too; it draws from its own randomness, so :class:`EpochSampler` cannot make it reproducible.
+        Transforms move geometry only; the labels are made after them, from the final camera and points
+        (:mod:`occdata.labels.stage`).
     classes : class names kept as objects; ``labels`` index into this tuple. Default: the dataset's three
         (KITTI Car, Pedestrian, Cyclist; Waymo Vehicle, Pedestrian, Cyclist). A name the store's dataset does
         not have is an error listing the known ones. DontCare regions are returned apart
@@ -76,6 +73,8 @@ class OccDataset(torch.utils.data.Dataset):
     seed : augmentation seed.
     cameras : the cameras whose samples are served (a Waymo store converted with ``--cameras``), e.g.
         ``("FRONT",)``; default every sample. A camera the store does not hold is an error naming those it has.
+    recompute_voxels : make a flipped sample's voxel grid again from the mirrored points even where reversing
+        the stored grid is exact (a y-symmetric grid); see :func:`occdata.labels.stage.make_labels`.
 
     Augmentations are new in every epoch under any sampler. ``dataset[i]`` (a plain index: ``shuffle=True``,
     ``RandomSampler``, ``DistributedSampler``) draws from a generator of this process seeded from
@@ -94,7 +93,8 @@ class OccDataset(torch.utils.data.Dataset):
     (KITTI 0/1/2 easy/moderate/hard, -1 none; Waymo 1/2 LEVEL_1/LEVEL_2), ``truncation``, ``alpha``,
     ``rotation_y`` float32 (M,), ``occlusion`` int8 (M,), ``num_points`` int32 (M,) and, after a crop,
     ``visible_fraction`` float32 (M,); ``ignore_boxes_2d`` float32 (G, 4); ``depth_index`` int16 (Hf, Wf),
-    ``frustum_occupancy`` int8 (D, Hf, Wf), ``voxel_occupancy`` int8 (X, Y, Z), ``image_valid`` bool (H, W),
+    ``voxel_occupancy_packed`` uint8 (ceil(X Y Z / 4),), ``frustum_occupancy`` int8 (D, Hf, Wf),
+    ``voxel_occupancy`` int8 (X, Y, Z), ``image_valid`` bool (H, W),
     ``valid_cells`` bool (Hf, Wf) when asked for; and ``frame_id`` (str, the dataset's own id), ``index``
     (int, row in the store).
     """
@@ -109,6 +109,7 @@ class OccDataset(torch.utils.data.Dataset):
         fields: Sequence[str] = DEFAULT_FIELDS,
         seed: int = 0,
         cameras: Sequence[str] | None = None,
+        recompute_voxels: bool = False,
     ):
         self.root = os.fspath(root)
         unknown = set(fields) - set(ALL_FIELDS)
@@ -117,6 +118,7 @@ class OccDataset(torch.utils.data.Dataset):
         self.fields = tuple(fields)
         self.transforms = _two_argument_transform(transforms)
         self.seed = int(seed)
+        self.recompute_voxels = bool(recompute_voxels)
         self.epoch = 0
         self._stream: np.random.Generator | None = None
         self._stream_key: tuple | None = None
@@ -135,13 +137,6 @@ class OccDataset(torch.utils.data.Dataset):
         if self.label_set not in store.label_sets:
             raise ValueError(f"{self.root}: no label set {self.label_set!r}; the store has {sorted(store.label_sets)}")
         self.label_config: LabelConfig = store.label_sets[self.label_set]
-        # frames whose stored points are the camera window's only (Waymo --points camera): their voxel grid
-        # cannot be made again from them, so a transform that would must refuse
-        self._window_points = (
-            np.asarray(store.column("point_selection")) == "camera"
-            if "point_selection" in store.frames.column_names
-            else np.zeros(len(store), dtype=bool)
-        )
         self._store: Store | None = store
         self._pid = os.getpid()
 
@@ -195,80 +190,36 @@ class OccDataset(torch.utils.data.Dataset):
         """Sample i as numpy arrays, after the transforms (what ``__getitem__`` converts to tensors).
 
         ``epoch`` given: the augmentation of that epoch, reproducibly (as ``dataset[(epoch, i)]``); None: a
-        new draw from this process's generator (as ``dataset[i]``).
+        new draw from this process's generator (as ``dataset[i]``). The one path: the store's frame read into
+        typed leaves (:func:`read_sample`), the transforms, the labels made once from the final leaves
+        (:func:`occdata.labels.stage.make_labels`), the leaves and labels as named arrays (:func:`sample_fields`).
         """
-        store = self.store
         idx = int(self._indices[i])
-        geometric = self.transforms is not None
-        sample: dict = {
-            "index": idx,
-            "frame_id": store.frame_id(idx),
-            "K": store.matrix("K", idx),
-            "cam_to_frame": store.matrix("cam_to_frame", idx),
-            "lidar_to_frame": store.matrix("lidar_to_frame", idx),
-            "image_size": store.image_size(idx),
-            "label_config": self.label_config,
-        }
-        if "image" in self.fields:
-            sample["image"] = store.image(idx)
-        if "objects" in self.fields:
-            sample.update(self._objects(store, idx))
-        wants_image_labels = "depth_index" in self.fields or "frustum_occupancy" in self.fields
-        if "points" in self.fields or (geometric and (wants_image_labels or "voxel_occupancy" in self.fields)):
-            sample["points"], sample["point_origins"] = frame_points(store, idx)
-            if geometric and wants_image_labels:
-                seen = image_points(store, idx, sample["points"])  # rolling shutter: where the image shows them
-                if seen is not None:
-                    sample["image_points"] = seen
-        if wants_image_labels and not geometric:
-            sample["depth_index"] = store.read(idx, f"labels/{self.label_set}/depth_index")
-        if "voxel_occupancy" in self.fields:
-            sample["voxel_occupancy"] = store.read(idx, f"labels/{self.label_set}/voxel_occupancy")
-        if geometric:
-            if self._window_points[idx]:
-                sample["voxels_from_points"] = False
-            sample["source_extent"] = full_extent(sample["image_size"])
+        transformed = self.transforms is not None
+        labels = [f for f in self.fields if f in LABELS]
+        # the points are read when asked for, or when a transform may move the camera or pose away from
+        # the stored labels' (the label stage then makes them again from the points)
+        sample = read_sample(
+            self.store,
+            idx,
+            self.label_set,
+            image="image" in self.fields,
+            classes=self.classes if "objects" in self.fields else None,
+            points="points" in self.fields or (transformed and bool(labels)),
+            stored=[f for f in STORED_LABELS if f in labels],
+        )
+        if transformed:
             sample = self.transforms(sample, self.augmentation_rng(idx, epoch))
-            sample.pop("voxels_from_points", None)
-        extent = sample.pop("source_extent", None)
-        if extent is None:
-            extent = full_extent(_image_size(sample))
-        if wants_image_labels and "depth_index" not in sample:
-            # after the transforms, made once from the points with the final camera, image size and extent (a
-            # transform recomputes a depth index it is given; not giving it one saves one per transform)
-            sample["depth_index"] = make_image_labels(
-                sample.get("image_points", sample["points"]),
-                sample["K"],
-                _image_size(sample),
-                sample["cam_to_frame"],
-                self.label_config,
-                extent,
-            )
-        if "image_valid" in self.fields:
-            sample["image_valid"] = valid_pixels(extent, _image_size(sample))
-        if "valid_cells" in self.fields:
-            sample["valid_cells"] = valid_cells(extent, _image_size(sample), self.label_config.stride)
-        if "frustum_occupancy" in self.fields:
-            sample["frustum_occupancy"] = frustum_occupancy(sample["depth_index"], self.label_config.bins.num_bins)
-        if "depth_index" not in self.fields:
-            sample.pop("depth_index", None)
-        sample.pop("image_points", None)
-        if "points" not in self.fields:
-            sample.pop("points", None)
-            sample.pop("point_origins", None)
-        return sample
-
-    def _objects(self, store: Store, idx: int) -> dict:
-        cols = store.objects_of(idx)
-        names = np.asarray(cols["class_name"]).astype(str)
-        ignore = np.asarray(cols["ignore"], dtype=bool)
-        class_index = {c: k for k, c in enumerate(self.classes)}
-        labels = np.array([class_index.get(n, -1) for n in names], dtype=np.int64)
-        keep = (labels >= 0) & ~ignore
-        out = {name: np.asarray(cols[col])[keep] for name, col in _OBJECT_COLUMNS.items() if col in cols}
-        out["labels"] = labels[keep]
-        out["ignore_boxes_2d"] = np.asarray(cols["box_2d"], dtype=np.float64)[ignore].reshape(-1, 4)
-        return out
+        made = make_labels(
+            labels,
+            self.label_config,
+            sample_camera(sample),
+            points=sample.get("points"),
+            pose=sample.get("lidar_pose"),
+            stored=sample.get("stored_labels"),
+            recompute_voxels=self.recompute_voxels,
+        )
+        return sample_fields(sample, made, self.fields)
 
     def __getitem__(self, item) -> dict:
         epoch, i = item if isinstance(item, tuple) else (None, item)
@@ -334,10 +285,31 @@ class _OneArgument:
         return repr(self.transform)
 
 
-def _image_size(sample: dict) -> tuple[int, int]:
-    if "image" in sample:
-        return tuple(sample["image"].shape[:2])
-    return tuple(sample["image_size"])
+def sample_fields(sample: dict, labels: dict[str, np.ndarray], fields: Sequence[str]) -> dict:
+    """A typed sample and its labels as the named numpy arrays of ``load_numpy`` (the class docstring's keys).
+
+    Every leaf type of :mod:`occdata.sample` has its names here; a leaf of another type, or metadata, keeps
+    its key. The stored labels are not a field (the label stage has used them); points only if asked for.
+    """
+    out: dict = {}
+    for key, leaf in sample.items():
+        if isinstance(leaf, Camera):
+            out.update(K=leaf.K, cam_to_frame=leaf.cam_to_frame, image_size=leaf.image_size)
+        elif isinstance(leaf, LidarPose):
+            out["lidar_to_frame"] = leaf.lidar_to_frame
+        elif isinstance(leaf, Image):
+            out["image"] = leaf.pixels
+        elif isinstance(leaf, Objects):
+            out.update(leaf.columns)
+        elif isinstance(leaf, IgnoreRegions):
+            out["ignore_boxes_2d"] = leaf.boxes_2d
+        elif isinstance(leaf, Points):
+            if "points" in fields:
+                out.update(points=leaf.xyz, point_origins=leaf.origins)
+        elif key != "stored_labels":
+            out[key] = leaf
+    out.update(labels)
+    return out
 
 
 _FLOAT32 = (
@@ -360,8 +332,6 @@ def to_tensors(sample: dict) -> dict:
     """numpy sample -> dict of tensors (image to (3, H, W)); non-array leaves pass through."""
     out: dict = {}
     for key, value in sample.items():
-        if key in ("label_config",):
-            continue
         if key == "image":
             out[key] = torch.from_numpy(np.ascontiguousarray(value.transpose(2, 0, 1)))
         elif key == "image_size":

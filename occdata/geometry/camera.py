@@ -43,6 +43,13 @@ def check_image_size(image_size) -> tuple[int, int]:
     return h, w
 
 
+def full_extent(image_size) -> np.ndarray:
+    """The extent (4,) float64 ``(-0.5, -0.5, W - 0.5, H - 0.5)`` of an un-augmented (H, W) image: its outer
+    pixel edges (:mod:`occdata.labels.image_content`)."""
+    h, w = check_image_size(image_size)
+    return np.array([-0.5, -0.5, w - 0.5, h - 0.5], dtype=np.float64)
+
+
 def project(points_cam: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Project camera-frame points into the image.
 

@@ -11,8 +11,7 @@ import importlib
 
 _LAZY = {
     "LabelConfig": "occdata.labels.config",
-    "make_image_labels": "occdata.labels.make",
-    "make_labels": "occdata.labels.make",
+    "make_labels": "occdata.labels.stage",
     "DepthBins": "occdata.labels.depth_bins",
     "depth_index_map": "occdata.labels.depth_index",
     "frustum_occupancy": "occdata.labels.depth_index",

@@ -25,13 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from occdata.geometry.camera import check_image_size, feature_shape
-
-
-def full_extent(image_size) -> np.ndarray:
-    """The extent (4,) float64 ``(-0.5, -0.5, W - 0.5, H - 0.5)`` of an un-augmented (H, W) image."""
-    h, w = check_image_size(image_size)
-    return np.array([-0.5, -0.5, w - 0.5, h - 0.5], dtype=np.float64)
+from occdata.geometry.camera import check_image_size, feature_shape, full_extent  # noqa: F401 - named here too
 
 
 def check_extent(extent) -> np.ndarray:

@@ -1,23 +1,18 @@
-"""Augmentations that transform every label of a sample exactly (torchvision transforms v2 style).
+"""Augmentations that move every leaf of a sample exactly (torchvision transforms v2 style).
 
-:mod:`occdata.transforms.transforms` holds the transforms (parameters sampled once per sample, applied to
-every leaf); :mod:`occdata.transforms.functional` the pure per-leaf functions the dataset can reuse.
+:mod:`occdata.transforms.transforms` holds the transforms (parameters drawn once per sample, applied to every
+leaf); :mod:`occdata.transforms.functional` the kernels, one per (transform, leaf type), and the pixel maps.
+The labels are made after the transforms (:mod:`occdata.labels.stage`), never by them.
 """
 
 from occdata.transforms.functional import (
     DEFAULT_MIN_VISIBLE,
-    NON_OBJECT_KEYS,
-    OBJECT_KEYS,
-    affine_sample_leaves,
+    affine,
     check_affine,
     clip_boxes_2d,
     crop_scale_matrix,
-    filter_objects,
-    flip_sample_leaves,
-    num_objects,
-    object_keys,
-    recompute_image_labels,
-    recompute_voxel_occupancy,
+    flip,
+    register_kernel,
     resize_matrix,
 )
 from occdata.transforms.transforms import (
@@ -32,22 +27,16 @@ from occdata.transforms.transforms import (
 __all__ = [
     "DEFAULT_MIN_VISIBLE",
     "GUPNET_OUT_SIZE",
-    "NON_OBJECT_KEYS",
-    "OBJECT_KEYS",
     "Compose",
     "RandomCropScale",
     "RandomFlip",
     "Resize",
     "Transform",
-    "affine_sample_leaves",
+    "affine",
     "check_affine",
     "clip_boxes_2d",
     "crop_scale_matrix",
-    "filter_objects",
-    "flip_sample_leaves",
-    "num_objects",
-    "object_keys",
-    "recompute_image_labels",
-    "recompute_voxel_occupancy",
+    "flip",
+    "register_kernel",
     "resize_matrix",
 ]

@@ -1,9 +1,11 @@
-"""Augmentations in the style of torchvision transforms v2: parameters sampled once, applied to every leaf.
+"""Augmentations in the style of torchvision transforms v2: parameters drawn once, one kernel per leaf type.
 
-A transform is called as ``transform(sample, rng)`` with ``rng`` a :class:`numpy.random.Generator`: it samples
-its parameters once (:meth:`Transform.sample_params`) and applies them to every typed leaf of the sample
-(:meth:`Transform.apply`, which calls the pure functions of :mod:`occdata.transforms.functional`). The input
-sample is never modified; the same generator state gives the same output.
+A transform is called as ``transform(sample, rng)`` with ``rng`` a :class:`numpy.random.Generator` and
+``sample`` a dict of typed leaves (:mod:`occdata.sample`): it draws its parameters once
+(:meth:`Transform.sample_params`) and applies them to every leaf through the kernel registered for the
+leaf's type (:meth:`Transform.transform`, dispatching in :mod:`occdata.transforms.functional`). Transforms
+move geometry only; the labels are made after them (:mod:`occdata.labels.stage`). The input sample is never
+modified; the same generator state gives the same output.
 """
 
 from __future__ import annotations
@@ -13,17 +15,12 @@ from typing import Any
 
 import numpy as np
 
-from occdata.transforms.functional import (
-    DEFAULT_MIN_VISIBLE,
-    Sample,
-    affine_sample_leaves,
-    crop_scale_matrix,
-    flip_sample_leaves,
-    image_size,
-    resize_matrix,
-)
+from occdata.sample import check_sample, sample_camera
+from occdata.transforms import functional as F
+from occdata.transforms.functional import DEFAULT_MIN_VISIBLE, check_out_size, crop_scale_matrix, resize_matrix
 
 Params = dict[str, Any]
+Sample = dict[str, Any]
 
 GUPNET_OUT_SIZE = (384, 1280)
 """GUPNet's / DID-M3D's input resolution on KITTI, (H, W)."""
@@ -35,14 +32,10 @@ def _check_probability(p: float) -> float:
     return float(p)
 
 
-def _check_out_size(out_size) -> tuple[int, int]:
-    try:
-        h, w = (int(v) for v in out_size)
-    except (TypeError, ValueError):
-        raise ValueError(f"out_size must be (H, W), got {out_size!r}") from None
-    if h < 1 or w < 1 or (h, w) != tuple(out_size):
-        raise ValueError(f"out_size must be two positive integers (H, W), got {out_size!r}")
-    return h, w
+def _check_min_visible(min_visible: float) -> float:
+    if not 0.0 <= float(min_visible) <= 1.0:
+        raise ValueError(f"min_visible must lie in [0, 1], got {min_visible!r}")
+    return float(min_visible)
 
 
 def _check_rng(rng) -> np.random.Generator:
@@ -51,20 +44,31 @@ def _check_rng(rng) -> np.random.Generator:
     return rng
 
 
-class Transform:
-    """Base class: ``__call__(sample, rng)`` is ``apply(sample, sample_params(sample, rng))``.
+def image_size(sample: Mapping[str, Any]) -> tuple[int, int]:
+    """``(H, W)`` of the sample's image as it is now (its Camera's, checked against its Image)."""
+    return sample_camera(sample).image_size
 
-    Subclasses sample everything random in :meth:`sample_params` and keep :meth:`apply` deterministic, so the
-    dataset can replay, log or invert an augmentation from its parameters.
+
+class Transform:
+    """Base class: ``__call__(sample, rng)`` draws ``sample_params(sample, rng)`` once, then maps every leaf
+    through ``transform(leaf, params)``.
+
+    Subclasses draw everything random in :meth:`sample_params` and keep :meth:`transform` deterministic, so
+    an augmentation can be replayed, logged or inverted from its parameters.
     """
 
     def sample_params(self, sample: Mapping[str, Any], rng: np.random.Generator) -> Params:
         """Draw this transform's parameters for one sample (the only method that uses ``rng``)."""
         return {}
 
-    def apply(self, sample: Mapping[str, Any], params: Params) -> Sample:
-        """Apply the parameters to every leaf of the sample; returns a new dict, the input untouched."""
+    def transform(self, leaf: Any, params: Params) -> Any:
+        """One leaf with the parameters applied (a leaf without a kernel comes back unchanged)."""
         raise NotImplementedError
+
+    def apply(self, sample: Mapping[str, Any], params: Params) -> Sample:
+        """Every leaf of the sample with the parameters applied; a new dict, the input untouched."""
+        check_sample(sample)
+        return {key: self.transform(leaf, params) for key, leaf in sample.items()}
 
     def __call__(self, sample: Mapping[str, Any], rng: np.random.Generator) -> Sample:
         params = self.sample_params(sample, _check_rng(rng))
@@ -72,43 +76,49 @@ class Transform:
 
 
 class RandomFlip(Transform):
-    """Horizontal flip with probability ``p`` (:func:`~occdata.transforms.functional.flip_sample_leaves`).
+    """Horizontal flip with probability ``p``: the image u -> W - 1 - u, the scene y -> -y (the kernels'
+    table in :mod:`occdata.transforms.functional`).
 
     Parameters
     ----------
     p : float
         Probability of flipping; ``p = 1`` always flips, ``p = 0`` never (the output is then a new dict
         holding the input's leaves).
-    recompute_voxels : bool
-        Recompute the voxel grid from the mirrored points even when its y range is symmetric (see
-        :func:`~occdata.transforms.functional.flip_sample_leaves`).
+
+    Whether the stored voxel grid is mirrored or made again from the mirrored points is the label stage's
+    choice (``OccDataset(recompute_voxels=...)``), not the flip's: the flip moves the points and the pose only.
     """
 
-    def __init__(self, p: float = 0.5, recompute_voxels: bool = False):
+    def __init__(self, p: float = 0.5):
         self.p = _check_probability(p)
-        self.recompute_voxels = bool(recompute_voxels)
 
     def sample_params(self, sample: Mapping[str, Any], rng: np.random.Generator) -> Params:
         # One draw whatever p is (as GUPNet): the random stream does not depend on p being 0 or 1.
-        return {"flip": bool(rng.random() < self.p)}
+        return {"flip": bool(rng.random() < self.p), "width": image_size(sample)[1]}
 
-    def apply(self, sample: Mapping[str, Any], params: Params) -> Sample:
-        if not params["flip"]:
-            image_size(sample)
-            return dict(sample)
-        return flip_sample_leaves(sample, recompute_voxels=self.recompute_voxels)
+    def transform(self, leaf: Any, params: Params) -> Any:
+        return F.flip(leaf, params["width"]) if params["flip"] else leaf
 
     def __repr__(self) -> str:
-        return f"RandomFlip(p={self.p}, recompute_voxels={self.recompute_voxels})"
+        return f"RandomFlip(p={self.p})"
 
 
-class Resize(Transform):
+class _Affine(Transform):
+    """A transform whose parameters are a pixel map ``matrix`` to an image of ``out_size``."""
+
+    min_visible: float
+
+    def transform(self, leaf: Any, params: Params) -> Any:
+        return F.affine(leaf, params["matrix"], params["out_size"], self.min_visible)
+
+
+class Resize(_Affine):
     """Resize the whole image to ``out_size`` (H, W) by one uniform scale ``a = W_out / W``.
 
     Deterministic. The image is centred vertically: with KITTI's aspect ratio at 384 x 1280 a few rows at the
     top and bottom are cut; with a taller output it is padded with zeros. The pixel map is
     :func:`~occdata.transforms.functional.resize_matrix`; every leaf follows as in
-    :func:`~occdata.transforms.functional.affine_sample_leaves` (objects whose 2D box leaves the output are
+    :func:`~occdata.transforms.functional.affine_objects` (objects whose 2D box leaves the output are
     dropped by the same rule).
 
     Parameters
@@ -116,24 +126,21 @@ class Resize(Transform):
     out_size : (H_out, W_out)
         Output image size, pixels.
     min_visible : float
-        Object filter threshold, see :func:`~occdata.transforms.functional.affine_sample_leaves`.
+        Object filter threshold, see :func:`~occdata.transforms.functional.affine_objects`.
     """
 
     def __init__(self, out_size: tuple[int, int] = GUPNET_OUT_SIZE, min_visible: float = DEFAULT_MIN_VISIBLE):
-        self.out_size = _check_out_size(out_size)
-        self.min_visible = float(min_visible)
+        self.out_size = check_out_size(out_size)
+        self.min_visible = _check_min_visible(min_visible)
 
     def sample_params(self, sample: Mapping[str, Any], rng: np.random.Generator) -> Params:
         return {"matrix": resize_matrix(image_size(sample), self.out_size), "out_size": self.out_size}
-
-    def apply(self, sample: Mapping[str, Any], params: Params) -> Sample:
-        return affine_sample_leaves(sample, params["matrix"], params["out_size"], self.min_visible)
 
     def __repr__(self) -> str:
         return f"Resize(out_size={self.out_size}, min_visible={self.min_visible})"
 
 
-class RandomCropScale(Transform):
+class RandomCropScale(_Affine):
     """The random crop-and-rescale of GUPNet / DID-M3D / OccupancyM3D, then a warp to ``out_size``.
 
     With probability ``p`` the crop window is drawn as in GUPNet's ``kitti_dataset.py`` (same distributions,
@@ -163,7 +170,7 @@ class RandomCropScale(Transform):
     out_size : (H_out, W_out)
         Output image size, pixels (GUPNet's ``resolution`` [1280, 384] as (W, H)).
     min_visible : float
-        Object filter threshold, see :func:`~occdata.transforms.functional.affine_sample_leaves`.
+        Object filter threshold, see :func:`~occdata.transforms.functional.affine_objects`.
     """
 
     def __init__(
@@ -181,8 +188,8 @@ class RandomCropScale(Transform):
         self.scale = float(scale)
         self.shift = float(shift)
         self.p = _check_probability(p)
-        self.out_size = _check_out_size(out_size)
-        self.min_visible = float(min_visible)
+        self.out_size = check_out_size(out_size)
+        self.min_visible = _check_min_visible(min_visible)
 
     def sample_params(self, sample: Mapping[str, Any], rng: np.random.Generator) -> Params:
         h, w = image_size(sample)
@@ -203,9 +210,6 @@ class RandomCropScale(Transform):
             "matrix": crop_scale_matrix(centre, crop_width, self.out_size),
             "out_size": self.out_size,
         }
-
-    def apply(self, sample: Mapping[str, Any], params: Params) -> Sample:
-        return affine_sample_leaves(sample, params["matrix"], params["out_size"], self.min_visible)
 
     def __repr__(self) -> str:
         return (

@@ -23,7 +23,8 @@ from typing import Any
 import numpy as np
 
 from occdata.labels import LabelConfig
-from occdata.transforms import OBJECT_KEYS
+from occdata.labels.packing import unpack_voxel_occupancy
+from occdata.sample_reader import OBJECT_KEYS
 from occdata.viz.bev import bev_panel
 from occdata.viz.colours import (
     CAMERA_FOV_RGB,
@@ -74,7 +75,7 @@ def _batch_size(batch: Mapping[str, Any]) -> int:
 def unbatch(batch: Mapping[str, Any]) -> list[dict]:
     """The samples of a collated batch (numpy or torch leaves), padding removed.
 
-    Per-object fields (``occdata.transforms.OBJECT_KEYS``) keep their first ``num_objects[b]`` rows (or those
+    Per-object fields (``occdata.sample_reader.OBJECT_KEYS``) keep their first ``num_objects[b]`` rows (or those
     of ``object_mask[b]``), ``ignore_boxes_2d`` its first ``num_ignore[b]``; lists and arrays with a leading
     batch dimension give their b-th item; anything else is shared by every sample.
     """
@@ -130,9 +131,7 @@ def as_numpy_sample(sample: Mapping[str, Any]) -> dict:
 
 
 def _resolve(config: Any, classes: Sequence[str] | None, sample: Mapping[str, Any]):
-    """(LabelConfig, class names or None) from a dataset, a LabelConfig or the sample's own label_config."""
-    if config is None:
-        config = sample.get("label_config")
+    """(LabelConfig, class names or None) from a dataset or a LabelConfig."""
     if config is not None and not isinstance(config, LabelConfig) and hasattr(config, "label_config"):
         if classes is None:
             classes = getattr(config, "classes", None)
@@ -278,8 +277,7 @@ def draw(
     ----------
     sample_or_batch : a numpy sample (``OccDataset.load_numpy``), a torch sample (``OccDataset[i]``) or a
         collated batch (``OccDataset.collate``); see the module docstring.
-    config : the ``OccDataset`` (its label config and classes), a :class:`~occdata.labels.LabelConfig`, or
-        None for the sample's own ``label_config`` (numpy samples carry it).
+    config : the ``OccDataset`` (its label config and classes) or a :class:`~occdata.labels.LabelConfig`.
     classes : the class names ``labels`` index (default: the dataset's, else "class k"); they choose the
         colours from :data:`occdata.viz.CLASS_COLOURS`.
     title : a word added to each figure's heading (e.g. "augmented").
@@ -299,10 +297,20 @@ def draw(
         figures = []
         for b, s in enumerate(samples):
             label = f"batch item {b + 1} of {len(samples)}" + (f", {title}" if title else "")
-            figures.append(sample_figure(as_numpy_sample(s), cfg, names, label))
+            figures.append(sample_figure(_with_voxel_grid(as_numpy_sample(s), cfg), cfg, names, label))
         return grid(figures, columns or math.ceil(math.sqrt(len(figures))))
     cfg, names = _resolve(config, classes, sample_or_batch)
-    return sample_figure(as_numpy_sample(sample_or_batch), cfg, names, title)
+    return sample_figure(_with_voxel_grid(as_numpy_sample(sample_or_batch), cfg), cfg, names, title)
+
+
+def _with_voxel_grid(sample: dict, config: LabelConfig) -> dict:
+    """The sample with ``voxel_occupancy`` expanded from ``voxel_occupancy_packed`` if it has only that."""
+    if "voxel_occupancy" in sample or sample.get("voxel_occupancy_packed") is None:
+        return sample
+    import torch
+
+    packed = torch.from_numpy(np.ascontiguousarray(sample["voxel_occupancy_packed"]))
+    return {**sample, "voxel_occupancy": unpack_voxel_occupancy(packed, config.grid.shape).numpy()}
 
 
 def save(

@@ -1,0 +1,58 @@
+"""Voxel occupancy at 2 bits a voxel: what a loader worker sends, expanded in torch where training runs.
+
+A voxel grid holds three states (UNKNOWN -1, FREE 0, OCCUPIED 1) in int8: 2.6 MB for the paper's KITTI grid,
+most of what a sample sends from a worker. Packed four voxels to a byte it is a quarter of that, and
+:func:`unpack_voxel_occupancy` gives the int8 grid back exactly, on any device, after the batch has crossed
+(as :func:`occdata.labels.frustum_torch.frustum_occupancy_batch` does for the frustum).
+
+The code of a voxel is its state's two low bits (FREE 0, OCCUPIED 1, UNKNOWN 3); voxel k of the grid in C
+order is bits 2 (k mod 4) .. 2 (k mod 4) + 1 of byte k // 4; the last byte's unused voxels are 0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def packed_size(grid_shape: tuple[int, ...]) -> int:
+    """Bytes of a packed grid of ``grid_shape``: ceil(X Y Z / 4)."""
+    return -(-int(np.prod(grid_shape)) // 4)
+
+
+def pack_voxel_occupancy(occupancy: np.ndarray) -> np.ndarray:
+    """(X, Y, Z) int8 in {-1, 0, 1} -> (ceil(X Y Z / 4),) uint8, four voxels a byte (module docstring)."""
+    occupancy = np.asarray(occupancy)
+    if occupancy.dtype != np.int8:
+        raise ValueError(f"voxel occupancy must be int8, got {occupancy.dtype}")
+    codes = occupancy.reshape(-1).view(np.uint8) & np.uint8(3)  # -1 (0xff) -> 3, 0 -> 0, 1 -> 1
+    padded = np.zeros(packed_size(occupancy.shape) * 4, dtype=np.uint8)
+    padded[: codes.size] = codes
+    quads = padded.reshape(-1, 4)
+    return (quads[:, 0] | (quads[:, 1] << 2) | (quads[:, 2] << 4) | (quads[:, 3] << 6)).astype(np.uint8)
+
+
+def unpack_voxel_occupancy(packed, grid_shape: tuple[int, int, int]):
+    """Packed grids -> int8 occupancy, in torch, on the packed tensor's device.
+
+    Parameters
+    ----------
+    packed : (..., ceil(X Y Z / 4)) uint8 torch tensor (a batch (B, n) from ``OccDataset.collate``, or one).
+    grid_shape : (X, Y, Z), the label set's grid (``dataset.label_config.grid.shape``).
+
+    Returns
+    -------
+    (..., X, Y, Z) int8 tensor: -1 unknown, 0 free, 1 occupied; equal to the ``voxel_occupancy`` field.
+    """
+    import torch
+
+    if not isinstance(packed, torch.Tensor) or packed.dtype != torch.uint8:
+        raise TypeError(f"packed must be a uint8 torch tensor, got {getattr(packed, 'dtype', type(packed).__name__)}")
+    n = packed_size(grid_shape)
+    if packed.dim() < 1 or packed.shape[-1] != n:
+        raise ValueError(f"a packed grid of {tuple(grid_shape)} has {n} bytes, got shape {tuple(packed.shape)}")
+    shifts = torch.tensor([0, 2, 4, 6], dtype=torch.uint8, device=packed.device)
+    codes = (packed.unsqueeze(-1) >> shifts) & 3  # (..., n, 4)
+    states = codes.to(torch.int8)
+    states = torch.where(states == 3, torch.tensor(-1, dtype=torch.int8, device=packed.device), states)
+    voxels = int(np.prod(grid_shape))
+    return states.flatten(-2)[..., :voxels].reshape(*packed.shape[:-1], *grid_shape)

@@ -1,0 +1,170 @@
+"""The label stage: every label of a sample, made once, from its final camera and points.
+
+The one place labels are made: the converters store what it makes for the raw frame, ``occdata labels`` makes
+a new label set with it, and the dataset calls it after the transforms. The transforms move the camera
+(:class:`~occdata.sample.Camera`), the pose (:class:`~occdata.sample.LidarPose`) and the points; the stage
+reads what they left:
+
+- the **image labels** (depth index, frustum occupancy, valid pixels and cells) come from the points as the
+  image shows them, with the sample's K, image size and source extent. A stored depth index is used only while
+  the camera is still the one it was made with (every value equal); otherwise it is made again: a warped or
+  mirrored label map is not exact (a flip moves the cell boundaries whenever W is not a multiple of the
+  stride, a resize moves them always);
+- the **voxel grid**: the stored one while the pose is the stored pose; after a mirror (the pose is
+  ``MIRROR_Y`` times the stored one) the stored grid reversed along Y where that is exact (a y-symmetric grid:
+  voxel iy covers [ymin + iy s, ymin + (iy + 1) s), its mirror voxel Y - 1 - iy, and the ray origins mirror
+  with the points), else made again from the mirrored points and their origins.
+
+Pure functions of the leaves (:mod:`occdata.sample`); a label is one entry of :data:`LABELS`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from occdata.geometry.rigid import MIRROR_Y, invert, transform_points
+from occdata.labels.config import LabelConfig
+from occdata.labels.depth_index import depth_index_map, frustum_occupancy
+from occdata.labels.image_content import valid_cells, valid_pixels
+from occdata.labels.packing import pack_voxel_occupancy
+from occdata.labels.voxel_labels import voxel_occupancy
+from occdata.sample import Camera, LidarPose, Points, StoredLabels
+
+
+@dataclass
+class LabelInputs:
+    """What the labels of one sample are made from (the sample's leaves), and the labels made so far."""
+
+    config: LabelConfig
+    camera: Camera
+    points: Points | None = None
+    pose: LidarPose | None = None
+    stored: StoredLabels | None = None
+    recompute_voxels: bool = False
+    made: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def need_points(self, label: str) -> Points:
+        if self.points is None:
+            raise ValueError(f"{label} must be made from the sample's points, and the sample holds none")
+        return self.points
+
+    def label(self, name: str) -> np.ndarray:
+        """Label ``name``, made once (a label may need another: the frustum needs the depth index)."""
+        if name not in self.made:
+            self.made[name] = LABELS[name](self)
+        return self.made[name]
+
+
+def ray_origins(config: LabelConfig, point_origins: np.ndarray, cam_to_frame: np.ndarray) -> np.ndarray:
+    """The ray origin(s) of a label set: the points' own sensors, or the camera centre. (3,) or (N, 3)."""
+    if config.ray_origin == "camera":
+        return np.asarray(cam_to_frame, dtype=np.float64)[:3, 3].copy()
+    return np.asarray(point_origins, dtype=np.float64)
+
+
+def _depth_index(inputs: LabelInputs) -> np.ndarray:
+    """(ceil(H/s), ceil(W/s)) int16, CONVENTIONS 'Depth-index map'."""
+    camera, stored = inputs.camera, inputs.stored
+    if stored is not None and stored.depth_index is not None and camera.same_as(stored.camera):
+        return stored.depth_index
+    points = inputs.need_points("depth_index")
+    points_cam = transform_points(invert(camera.cam_to_frame), np.asarray(points.in_image, dtype=np.float64)[:, :3])
+    config = inputs.config
+    return depth_index_map(points_cam, camera.K, camera.image_size, config.stride, config.bins, camera.source_extent)
+
+
+def _frustum_occupancy(inputs: LabelInputs) -> np.ndarray:
+    """(D, Hf, Wf) int8, CONVENTIONS 'Depth-index map and frustum occupancy'."""
+    return frustum_occupancy(inputs.label("depth_index"), inputs.config.bins.num_bins)
+
+
+def _image_valid(inputs: LabelInputs) -> np.ndarray:
+    """(H, W) bool: the pixels that show the source image (:mod:`occdata.labels.image_content`)."""
+    return valid_pixels(inputs.camera.source_extent, inputs.camera.image_size)
+
+
+def _valid_cells(inputs: LabelInputs) -> np.ndarray:
+    """(Hf, Wf) bool: the feature cells holding at least one valid pixel."""
+    return valid_cells(inputs.camera.source_extent, inputs.camera.image_size, inputs.config.stride)
+
+
+def _voxel_occupancy(inputs: LabelInputs) -> np.ndarray:
+    """(X, Y, Z) int8, CONVENTIONS 'Voxel occupancy': stored, mirrored or made again (module docstring)."""
+    stored, grid = inputs.stored, inputs.config.grid
+    if stored is not None and stored.voxel_occupancy is not None:
+        if stored.voxel_occupancy.shape != grid.shape:
+            raise ValueError(f"the stored voxel grid is {stored.voxel_occupancy.shape}, the label set's {grid.shape}")
+        pose = stored.lidar_to_frame if inputs.pose is None else inputs.pose.lidar_to_frame
+        if np.array_equal(pose, stored.lidar_to_frame):
+            return stored.voxel_occupancy
+        if np.array_equal(pose, MIRROR_Y @ stored.lidar_to_frame) and grid.is_y_symmetric():
+            if not inputs.recompute_voxels:
+                return np.ascontiguousarray(stored.voxel_occupancy[:, ::-1, :])
+    points = inputs.need_points("voxel_occupancy")
+    if not points.complete:
+        raise ValueError(
+            "voxel_occupancy must be made again, but the sample's points are only those of the camera window "
+            "(a Waymo store converted with --points camera): its voxel grid was made from rays it does not "
+            "hold; convert with --points grid to make voxel grids again (or flip y-symmetric grids without "
+            "recompute_voxels)"
+        )
+    origins = ray_origins(inputs.config, points.origins, inputs.camera.cam_to_frame)
+    return voxel_occupancy(np.asarray(points.xyz, dtype=np.float64)[:, :3], origins, grid)
+
+
+def _voxel_occupancy_packed(inputs: LabelInputs) -> np.ndarray:
+    """(ceil(X Y Z / 4),) uint8: the voxel grid at 2 bits a voxel (:mod:`occdata.labels.packing`)."""
+    return pack_voxel_occupancy(inputs.label("voxel_occupancy"))
+
+
+LABELS: dict[str, Callable[[LabelInputs], np.ndarray]] = {
+    "depth_index": _depth_index,
+    "frustum_occupancy": _frustum_occupancy,
+    "image_valid": _image_valid,
+    "valid_cells": _valid_cells,
+    "voxel_occupancy": _voxel_occupancy,
+    "voxel_occupancy_packed": _voxel_occupancy_packed,
+}
+"""Every label the stage makes, by name: a new label is one entry (a function of :class:`LabelInputs`)."""
+
+STORED_LABELS = ("depth_index", "voxel_occupancy")
+"""The labels a store keeps per label set (the others follow from them and the camera)."""
+
+
+def make_labels(
+    wanted: Iterable[str],
+    config: LabelConfig,
+    camera: Camera,
+    points: Points | None = None,
+    pose: LidarPose | None = None,
+    stored: StoredLabels | None = None,
+    recompute_voxels: bool = False,
+) -> dict[str, np.ndarray]:
+    """The labels ``wanted`` (names of :data:`LABELS`) of one sample.
+
+    Parameters
+    ----------
+    wanted : label names, e.g. ``STORED_LABELS``.
+    config : the label set (grid, depth bins, stride, ray origin).
+    camera : the sample's final camera (after any transform).
+    points : the sample's final points; needed for every label not taken from ``stored``.
+    pose : the sample's final LiDAR pose (tells a mirrored sample; default: the stored pose).
+    stored : the store's labels of the frame and the camera and pose they were made with, if any.
+    recompute_voxels : make a mirrored voxel grid again from the points even where reversing it is exact
+        (the two could differ only where a point or a ray's crossing lies within an ulp of a voxel plane,
+        never seen on real scans; the price is one ray traversal of the scan, benchmarks/README.md).
+
+    Returns
+    -------
+    {name: array} for each wanted label. Raises ValueError for an unknown name, or when a label must be made
+    from points the sample does not hold.
+    """
+    wanted = tuple(wanted)
+    unknown = [w for w in wanted if w not in LABELS]
+    if unknown:
+        raise ValueError(f"unknown labels {unknown}; the stage makes {', '.join(LABELS)}")
+    inputs = LabelInputs(config, camera, points, pose, stored, recompute_voxels)
+    return {name: inputs.label(name) for name in wanted}
