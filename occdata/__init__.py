@@ -14,10 +14,11 @@ _LAZY = {
     "OccDataset": "occdata.dataset",
     "EpochSampler": "occdata.dataset",
     "frustum_occupancy_batch": "occdata.labels.frustum_torch",
+    "unpack_voxel_occupancy": "occdata.labels.packing",
     "LabelConfig": "occdata.labels",
     "Store": "occdata.store",
 }
-_SUBMODULES = ("classes", "dataset", "geometry", "labels", "store", "transforms", "viz")
+_SUBMODULES = ("classes", "dataset", "geometry", "labels", "sample", "store", "transforms", "viz")
 
 __all__ = [*_LAZY, *_SUBMODULES, "__version__"]
 

@@ -18,7 +18,7 @@ import torch
 
 from occdata.classes import DATASET_CLASSES, DEFAULT_CLASSES, check_classes
 from occdata.labels.config import LabelConfig
-from occdata.labels.stage import LABELS, STORED_LABELS, make_labels
+from occdata.labels.stage import LABELS, make_labels, made_from
 from occdata.sample import Camera, IgnoreRegions, Image, LidarPose, Objects, Points, sample_camera
 from occdata.sample_reader import OBJECT_KEYS, read_sample
 from occdata.store import Store
@@ -197,16 +197,17 @@ class OccDataset(torch.utils.data.Dataset):
         idx = int(self._indices[i])
         transformed = self.transforms is not None
         labels = [f for f in self.fields if f in LABELS]
-        # the points are read when asked for, or when a transform may move the camera or pose away from
-        # the stored labels' (the label stage then makes them again from the points)
+        stored = made_from(labels)
+        # the points are read when asked for, or when a transform may move the camera or the pose away from
+        # the stored labels' (the label stage then makes those labels again from the points)
         sample = read_sample(
             self.store,
             idx,
             self.label_set,
             image="image" in self.fields,
             classes=self.classes if "objects" in self.fields else None,
-            points="points" in self.fields or (transformed and bool(labels)),
-            stored=[f for f in STORED_LABELS if f in labels],
+            points="points" in self.fields or (transformed and bool(stored)),
+            stored=stored,
         )
         if transformed:
             sample = self.transforms(sample, self.augmentation_rng(idx, epoch))

@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 import pyarrow as pa
 import pytest
+from stage_calls import labels_of
 
 from occdata.cli.main import main
 from occdata.converters.waymo.convert import convert_waymo, plan_segments
@@ -25,7 +26,8 @@ from occdata.converters.waymo.v1 import read_v1_frames
 from occdata.dataset import OccDataset
 from occdata.errors import InputError, OccDataError
 from occdata.geometry import invert, transform_points
-from occdata.labels import LabelConfig, make_labels
+from occdata.labels import LabelConfig
+from occdata.labels.packing import unpack_voxel_occupancy
 from occdata.store import Store
 from occdata.synth import waymo as ws
 
@@ -368,7 +370,7 @@ def test_points_and_labels_equal_labels_made_afresh(selection, serial, grid_seri
         assert set(np.flatnonzero(sure)) <= set(matched)
         # labels made afresh from ALL the simulation's hit points and the LiDAR positions: the points left out
         # change nothing
-        fresh = make_labels(pf, o, sample["K"], (640, 960), sample["cam_to_frame"], config)
+        fresh = labels_of(pf, o, sample["K"], (640, 960), sample["cam_to_frame"], config)
         di, vo = sample["depth_index"], sample["voxel_occupancy"]
         assert di.shape == (160, 240) and vo.shape == (360, 320, 25)
         # the stored points went through the range image as float32 (within 2 mm of the truth, + q / 2 when
@@ -385,7 +387,7 @@ def test_points_and_labels_equal_labels_made_afresh(selection, serial, grid_seri
             assert np.mean(fresh["voxel_occupancy"] != vo) < 1e-3
         assert (vo == 1).sum() > 100 and (vo == 0).sum() > 10_000 and (di >= 0).sum() > 100
         # ... and exactly from the stored points (what `occdata labels` and augmentations do)
-        again = make_labels(
+        again = labels_of(
             transform_points(L, stored[:, :3].astype(np.float64)),
             origins[laser],
             sample["K"],
@@ -469,7 +471,7 @@ def test_point_quantum(tmp_path, v1_root):
     np.testing.assert_array_equal(p[:, :3] * 1024, np.round(p[:, :3] * 1024))  # multiples of 1/1024 m
     assert np.abs(p[:, :3] - p0[:, :3]).max() <= 2.0**-11 and np.array_equal(p[:, 3], p0[:, 3])
     config = s.label_sets["default"]
-    again = make_labels(
+    again = labels_of(
         transform_points(s.matrix("lidar_to_frame", 0), p[:, :3]),
         s.point_origins(0, p),
         s.matrix("K", 0),
@@ -664,7 +666,8 @@ def test_testing_split_without_labels(tmp_path):
     ds = OccDataset(store, split="test", classes=CLASSES)
     sample = ds[1]
     assert sample["boxes_3d"].shape == (0, 7) and sample["labels"].shape == (0,)
-    assert tuple(sample["image"].shape) == (3, 640, 960) and (sample["voxel_occupancy"] == 1).any()
+    voxels = unpack_voxel_occupancy(sample["voxel_occupancy_packed"], ds.label_config.grid.shape)
+    assert tuple(sample["image"].shape) == (3, 640, 960) and (voxels == 1).any()
 
 
 def test_no_split_folder(tmp_path, sims):
@@ -739,12 +742,12 @@ def test_voxel_recompute_refused_on_camera_points(serial, grid_serial):
     (the default) the dataset refuses with the fix; on a --points grid store it gives the reversed grid."""
     from occdata.transforms import RandomFlip
 
-    flip = RandomFlip(p=1.0, recompute_voxels=True)
+    flip = RandomFlip(p=1.0)
     fields = ("voxel_occupancy",)
-    camera = OccDataset(serial, split="val", classes=CLASSES, fields=fields, transforms=flip)
+    camera = OccDataset(serial, split="val", classes=CLASSES, fields=fields, transforms=flip, recompute_voxels=True)
     with pytest.raises(ValueError, match="--points camera.*--points grid"):
         camera.load_numpy(0)
-    grid = OccDataset(grid_serial, split="val", classes=CLASSES, fields=fields, transforms=flip)
+    grid = OccDataset(grid_serial, split="val", classes=CLASSES, fields=fields, transforms=flip, recompute_voxels=True)
     plain = OccDataset(grid_serial, split="val", classes=CLASSES, fields=fields, transforms=RandomFlip(p=1.0))
     again, reversed_ = grid.load_numpy(0)["voxel_occupancy"], plain.load_numpy(0)["voxel_occupancy"]
     assert (again == 0).sum() > 10_000

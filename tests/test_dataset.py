@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from stage_calls import depth_index_of
 from tolerance import assert_close
 from torch.utils.data import DataLoader
 
@@ -25,7 +26,8 @@ from occdata.converters.kitti.convert import convert_kitti
 from occdata.converters.kitti.parse import read_calib, read_labels, read_velodyne
 from occdata.dataset import ALL_FIELDS, EpochSampler, OccDataset
 from occdata.geometry import box_corners, invert, kitti_corners_rect, project, transform_points
-from occdata.labels import frustum_occupancy, make_image_labels, voxel_occupancy
+from occdata.labels import frustum_occupancy, voxel_occupancy
+from occdata.sample import Camera
 from occdata.store import Store
 from occdata.transforms import Compose, RandomCropScale, RandomFlip, Resize
 
@@ -273,7 +275,7 @@ def test_image_labels_equal_labels_made_from_the_raw_scan(store_root, kitti_root
         assert np.linalg.det(s["lidar_to_frame"][:3, :3]) == pytest.approx(-1.0)
     points = scan_in_frame(raw, s)
     h, w = s["image_size"]
-    expected = make_image_labels(points, s["K"], (h, w), s["cam_to_frame"], ds.label_config, source_extent(aug, raw, s))
+    expected = depth_index_of(points, s["K"], (h, w), s["cam_to_frame"], ds.label_config, source_extent(aug, raw, s))
     di = s["depth_index"]
     assert di.dtype == np.int16
     assert di.shape == (math.ceil(h / 4), math.ceil(w / 4))
@@ -324,8 +326,8 @@ def test_points_dropped_by_the_store_change_no_label(store_root, kitti_root, spl
     assert np.all(dropped[:, 0] < ds.label_config.grid.range_min[0])
     config = ds.label_config
     np.testing.assert_array_equal(
-        make_image_labels(points[kept], s["K"], s["image_size"], s["cam_to_frame"], config),
-        make_image_labels(points, s["K"], s["image_size"], s["cam_to_frame"], config),
+        depth_index_of(points[kept], s["K"], s["image_size"], s["cam_to_frame"], config),
+        depth_index_of(points, s["K"], s["image_size"], s["cam_to_frame"], config),
     )
     np.testing.assert_array_equal(
         voxel_occupancy(points[kept], origin, config.grid), voxel_occupancy(points, origin, config.grid)
@@ -384,7 +386,7 @@ def test_resize_and_crop_matrices_are_the_documented_ones(store_root, kitti_root
             _, A = pixel_maps("crop", raw, s)
             assert OUT_SIZE[1] / (1.4 * w) - 1e-12 <= A[0, 0] <= OUT_SIZE[1] / (0.6 * w) + 1e-12
             rng = np.random.default_rng([seed, 0, s["index"]])
-            params = RandomCropScale(p=1.0).sample_params({"K": raw["K"], "image_size": (h, w)}, rng)
+            params = RandomCropScale(p=1.0).sample_params({"camera": Camera(raw["K"], np.eye(4), (h, w))}, rng)
             assert_close(A, params["matrix"], ulps=1024, scale=np.abs(s["K"]).max())
             crops.append(A)
     assert len({tuple(np.round(A.ravel(), 6)) for A in crops}) == len(crops)
@@ -515,7 +517,7 @@ def _forbid(monkeypatch, module: str, name: str) -> None:
     def forbidden(*args, **kwargs):
         raise AssertionError(f"{module}.{name} was called")
 
-    monkeypatch.setattr(f"{module}.{name}", forbidden, raising=False)
+    monkeypatch.setattr(f"{module}.{name}", forbidden)  # raising: a name that is not there is a stale test
 
 
 @pytest.mark.parametrize("aug", ["none", "flip+crop"])
@@ -523,11 +525,8 @@ def test_image_and_objects_only_read_no_label_array(store_root, monkeypatch, aug
     fields = ("image", "objects")
     ds = OccDataset(store_root, split="trainval", transforms=AUGMENTATIONS[aug](), fields=fields)
     names = _record_reads(monkeypatch)
-    for mod in ("occdata.transforms.functional", "occdata.dataset"):
-        _forbid(monkeypatch, mod, "frustum_occupancy")
-    for mod in ("occdata.transforms.functional", "occdata.dataset"):
-        _forbid(monkeypatch, mod, "make_image_labels")
-    _forbid(monkeypatch, "occdata.transforms.functional", "voxel_occupancy")
+    for name in ("frustum_occupancy", "depth_index_map", "voxel_occupancy"):  # the label stage makes none
+        _forbid(monkeypatch, "occdata.labels.stage", name)
     for i in range(len(ds)):
         s = ds.load_numpy(i, epoch=0)
         t = ds[(0, i)]
@@ -542,12 +541,11 @@ def test_image_and_objects_only_read_no_label_array(store_root, monkeypatch, aug
 def test_without_frustum_field_frustum_is_not_computed(store_root, kitti_root, monkeypatch, aug):
     fields = ("image", "objects", "depth_index", "voxel_occupancy")
     ds = OccDataset(store_root, split="trainval", transforms=AUGMENTATIONS[aug](), fields=fields)
-    for mod in ("occdata.transforms.functional", "occdata.dataset"):
-        _forbid(monkeypatch, mod, "frustum_occupancy")
+    _forbid(monkeypatch, "occdata.labels.stage", "frustum_occupancy")
     s = ds.load_numpy(1, epoch=0)
     assert "frustum_occupancy" not in s and "frustum_occupancy" not in ds[(0, 1)]
     raw = raw_of(kitti_root, ds, s)
-    expected = make_image_labels(
+    expected = depth_index_of(
         scan_in_frame(raw, s), s["K"], s["image_size"], s["cam_to_frame"], ds.label_config, source_extent(aug, raw, s)
     )
     np.testing.assert_array_equal(s["depth_index"], expected)

@@ -12,14 +12,16 @@ import pytest
 import torch
 from gloo_ranks import run_ranks
 from reference_labels import ref_depth_index_map
+from stage_calls import depth_index_of
 from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
 
 import occdata
 from occdata.converters.kitti.convert import convert_kitti
 from occdata.geometry import invert, transform_points
-from occdata.labels import frustum_occupancy, make_image_labels
+from occdata.labels import frustum_occupancy
 from occdata.labels.frustum_torch import frustum_occupancy_batch
 from occdata.labels.image_content import full_extent, valid_cells, valid_pixels
+from occdata.sample import Image
 from occdata.transforms import Compose, RandomCropScale, RandomFlip, Resize
 
 TRAINVAL = ("000000", "000001", "000003", "000006")
@@ -97,7 +99,7 @@ def test_no_depth_label_in_padding_and_the_rule_written_out(store_root):
             assert s["image"][~image_valid].max(initial=0) <= s["image"][image_valid].max()
             assert not (s["depth_index"][~s["valid_cells"]] >= 0).any()
             # cells entirely inside are what the whole-image rule gives
-            unrestricted = make_image_labels(s["points"][:, :3], s["K"], (h, w), s["cam_to_frame"], config)
+            unrestricted = depth_index_of(s["points"][:, :3], s["K"], (h, w), s["cam_to_frame"], config)
             full_cells = blocks.all(axis=(1, 3))
             np.testing.assert_array_equal(s["depth_index"][full_cells], unrestricted[full_cells])
             padding_cells += int((~s["valid_cells"]).sum())
@@ -109,19 +111,20 @@ def test_no_depth_label_in_padding_and_the_rule_written_out(store_root):
 
 def test_padding_pixels_are_black_in_a_warp_of_a_white_image():
     """image_valid against cv2's own warp: a white source warped by the extent's affine map."""
-    from occdata.transforms.functional import affine_sample_leaves
+    from occdata.sample import Camera, Image
+    from occdata.transforms.functional import affine
 
     size = (375, 1242)
     K = np.array([[721.5, 0, 609.6], [0, 721.5, 172.9], [0, 0, 1]])
-    sample = {"image": np.full(size + (3,), 255, np.uint8), "K": K, "source_extent": full_extent(size)}
+    image, camera = Image(np.full(size + (3,), 255, np.uint8)), Camera(K, np.eye(4), size, full_extent(size))
     for a, b, c in ((0.6, 300.0, 120.0), (1.3, -200.0, 60.0), (0.8, 10.5, 0.25)):
         A = np.array([[a, 0, b], [0, a, c], [0, 0, 1.0]])
-        out = affine_sample_leaves(sample, A, (384, 1280))
-        valid = valid_pixels(out["source_extent"], (384, 1280))
+        warped, moved = affine(image, A, (384, 1280)).pixels, affine(camera, A, (384, 1280))
+        valid = valid_pixels(moved.source_extent, (384, 1280))
         assert valid.any() and (~valid).any()
-        assert out["image"][valid].min() >= 127  # at least half the source pixel
-        assert out["image"][~valid].max() <= 128  # at most half
-        assert (out["image"][~valid] == 0).mean() > 0.95
+        assert warped[valid].min() >= 127  # at least half the source pixel
+        assert warped[~valid].max() <= 128  # at most half
+        assert (warped[~valid] == 0).mean() > 0.95
 
 
 def test_valid_cells_with_a_stride_that_does_not_divide_the_image():
@@ -293,8 +296,9 @@ def test_unknown_class_is_an_error_listing_the_known_ones(store_root):
 
 
 def test_a_one_argument_transform_works_and_others_fail_at_construction(store_root):
-    def brighten(sample):
-        return {**sample, "image": np.minimum(sample["image"].astype(np.int16) + 10, 255).astype(np.uint8)}
+    def brighten(sample):  # a transform of the typed sample's Image leaf (occdata.sample)
+        pixels = sample["image"].pixels
+        return {**sample, "image": Image(np.minimum(pixels.astype(np.int16) + 10, 255).astype(np.uint8))}
 
     ds = occdata.OccDataset(store_root, "trainval", transforms=brighten, fields=("image",))
     plain = occdata.OccDataset(store_root, "trainval", fields=("image",))

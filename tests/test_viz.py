@@ -100,7 +100,8 @@ def test_numpy_and_torch_sample_give_the_same_picture(plain, frame):
     np.testing.assert_array_equal(draw(torch_sample, plain), from_numpy)
     # a LabelConfig and explicit class names do the same as the dataset; a numpy sample carries its config
     np.testing.assert_array_equal(draw(torch_sample, plain.label_config, classes=plain.classes), from_numpy)
-    np.testing.assert_array_equal(draw(numpy_sample, None, classes=plain.classes), from_numpy)
+    with pytest.raises(TypeError, match="label set's configuration"):  # a sample does not carry its label set
+        draw(numpy_sample, None, classes=plain.classes)
     assert from_numpy.dtype == np.uint8 and from_numpy.ndim == 3
     assert from_numpy.shape[1] == numpy_sample["image"].shape[1]
 

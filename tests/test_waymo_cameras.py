@@ -13,10 +13,10 @@ import io
 import numpy as np
 import pytest
 
+from occdata.cli.labels import frame_labels
 from occdata.cli.main import main
 from occdata.dataset import OccDataset
 from occdata.errors import OccDataError
-from occdata.relabel import stored_frame_labels
 from occdata.store import Store
 from occdata.synth import waymo as ws
 
@@ -74,7 +74,7 @@ def test_each_camera_has_its_own_camera_labels_and_boxes(stores):
     config = both.label_sets[both.default_label_set]
     for i in range(len(both)):
         # the labels are those made again from the stored points with this sample's own camera
-        made = stored_frame_labels(both, i, config)
+        made = frame_labels(both, i, config)
         assert np.array_equal(made["depth_index"], both.label(i, "depth_index"))
         assert (both.label(i, "depth_index") >= 0).sum() > 50
         H, W = both.image_size(i)

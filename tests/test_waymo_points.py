@@ -6,6 +6,7 @@ import zlib
 
 import numpy as np
 import pytest
+from stage_calls import labels_of
 
 from occdata.converters.waymo import frame as F
 from occdata.converters.waymo import points as P
@@ -15,7 +16,7 @@ from occdata.converters.waymo import schema
 from occdata.converters.waymo.model import Source
 from occdata.converters.waymo.v1 import frame_from_proto, parse_frame
 from occdata.geometry import transform_points
-from occdata.labels import LabelConfig, make_labels
+from occdata.labels import LabelConfig
 from occdata.labels.voxel_grid import VoxelGrid
 from occdata.synth import waymo as ws
 
@@ -94,8 +95,8 @@ def test_selection_keeps_every_point_that_changes_the_labels(frame):
     keep = P.selection_mask(flags, "grid", len(configs))
     assert 0.2 * len(keep) < keep.sum() < len(keep)
     for s, (name, config) in enumerate(configs.items()):
-        everything = make_labels(pf, origins[laser], scaled.K, (640, 960), scaled.cam_to_frame, config)
-        kept = make_labels(pf[keep], origins[laser[keep]], scaled.K, (640, 960), scaled.cam_to_frame, config)
+        everything = labels_of(pf, origins[laser], scaled.K, (640, 960), scaled.cam_to_frame, config)
+        kept = labels_of(pf[keep], origins[laser[keep]], scaled.K, (640, 960), scaled.cam_to_frame, config)
         fast = R.record_labels(pf[keep], origins[laser[keep]], flags[keep], s, scaled, (640, 960), config)
         for key in everything:
             np.testing.assert_array_equal(kept[key], everything[key], err_msg=f"{name} {key}")
@@ -105,8 +106,8 @@ def test_selection_keeps_every_point_that_changes_the_labels(frame):
     cam_keep = P.selection_mask(flags, "camera", len(configs))
     assert cam_keep.sum() < keep.sum()
     for config in configs.values():
-        a = make_labels(pf, origins[laser], scaled.K, (640, 960), scaled.cam_to_frame, config)["depth_index"]
-        b = make_labels(pf[cam_keep], origins[laser[cam_keep]], scaled.K, (640, 960), scaled.cam_to_frame, config)
+        a = labels_of(pf, origins[laser], scaled.K, (640, 960), scaled.cam_to_frame, config)["depth_index"]
+        b = labels_of(pf[cam_keep], origins[laser[cam_keep]], scaled.K, (640, 960), scaled.cam_to_frame, config)
         np.testing.assert_array_equal(a, b["depth_index"])
 
 
@@ -192,8 +193,8 @@ def test_camera_margin_zero_keeps_the_image_points(frame):
     n_tight = P.selection_mask(P.point_flags(xyzi, laser, tight), "camera", 1)
     n_wide = P.selection_mask(P.point_flags(xyzi, laser, wide), "camera", 1)
     assert 0 < n_tight.sum() < n_wide.sum() and not (n_tight & ~n_wide).any()
-    everything = make_labels(pf, origins[laser], scaled.K, (640, 960), scaled.cam_to_frame, config)["depth_index"]
-    kept = make_labels(pf[n_tight], origins[laser[n_tight]], scaled.K, (640, 960), scaled.cam_to_frame, config)
+    everything = labels_of(pf, origins[laser], scaled.K, (640, 960), scaled.cam_to_frame, config)["depth_index"]
+    kept = labels_of(pf[n_tight], origins[laser[n_tight]], scaled.K, (640, 960), scaled.cam_to_frame, config)
     np.testing.assert_array_equal(kept["depth_index"], everything)
     with pytest.raises(ValueError):
         R.RecordOptions(camera_margin=-1)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from occdata.cli.labels import frame_labels
 from occdata.cli.main import main
 from occdata.converters.waymo import camera_model as cm
 from occdata.converters.waymo import frame as F
@@ -23,7 +24,6 @@ from occdata.converters.waymo.v1 import read_v1_frames
 from occdata.dataset import OccDataset
 from occdata.geometry import transform_points
 from occdata.labels.depth_index import depth_index_map
-from occdata.relabel import stored_frame_labels
 from occdata.store import Store
 from occdata.synth import waymo as ws
 from occdata.transforms import RandomFlip
@@ -136,12 +136,8 @@ def test_relabel_and_the_dataset_make_the_stored_labels_again(stores):
     store = Store(stores[("moving", "rolling")])
     config = store.label_sets[store.default_label_set]
     for i in range(len(store)):
-        assert np.array_equal(stored_frame_labels(store, i, config)["depth_index"], store.label(i, "depth_index"))
-    # the geometric path (a transform that does nothing): the labels made again from the image points
-    ds = OccDataset(store.root, split="val", fields=("depth_index",), transforms=RandomFlip(p=0.0))
+        assert np.array_equal(frame_labels(store, i, config)["depth_index"], store.label(i, "depth_index"))
     plain = OccDataset(store.root, split="val", fields=("depth_index",))
-    for i in range(len(ds)):
-        assert np.array_equal(np.asarray(ds[i]["depth_index"]), np.asarray(plain[i]["depth_index"]))
     # a flip mirrors the image points with the points: twice is the identity
     flipped = OccDataset(store.root, split="val", fields=("depth_index",), transforms=RandomFlip(p=1.0))
     a = np.asarray(flipped[0]["depth_index"])

@@ -14,7 +14,9 @@ from occdata.converters.kitti.layout import KittiEntry
 from occdata.converters.kitti.parse import KittiObjects, read_calib, read_image, read_labels, read_velodyne
 from occdata.errors import InputError
 from occdata.geometry import kitti_frame, kitti_to_boxes, points_in_boxes, transform_points
-from occdata.labels import LabelConfig, make_labels
+from occdata.labels.config import LabelConfig
+from occdata.labels.stage import STORED_LABELS, make_labels
+from occdata.sample import Camera, Points
 
 # KITTI's difficulty levels (devkit): min 2D height (px), max occlusion level, max truncation
 _DIFFICULTY_RULES = ((40.0, 0, 0.15), (25.0, 1, 0.30), (25.0, 2, 0.50))
@@ -123,8 +125,9 @@ def frame_record(entry: KittiEntry, label_sets: dict[str, LabelConfig], image_fo
         arrays["image"] = image
     else:
         raise ValueError(f"image_format must be 'raw' or 'png', got {image_format!r}")
+    camera, points = Camera(geometry.K, geometry.cam_to_frame, (height, width)), Points(points_frame, origin)
     for name, config in label_sets.items():
-        labels = make_labels(points_frame, origin, geometry.K, (height, width), geometry.cam_to_frame, config)
+        labels = make_labels(STORED_LABELS, config, camera, points)
         for key, value in labels.items():
             arrays[f"labels/{name}/{key}"] = value
 

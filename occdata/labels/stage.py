@@ -133,6 +133,20 @@ LABELS: dict[str, Callable[[LabelInputs], np.ndarray]] = {
 STORED_LABELS = ("depth_index", "voxel_occupancy")
 """The labels a store keeps per label set (the others follow from them and the camera)."""
 
+_MADE_FROM = {
+    "depth_index": "depth_index",
+    "frustum_occupancy": "depth_index",
+    "voxel_occupancy": "voxel_occupancy",
+    "voxel_occupancy_packed": "voxel_occupancy",
+}
+
+
+def made_from(wanted: Iterable[str]) -> tuple[str, ...]:
+    """The stored labels (of :data:`STORED_LABELS`) the ``wanted`` labels are made from; the labels not
+    listed here (valid pixels and cells) need only the camera."""
+    needed = {_MADE_FROM[w] for w in wanted if w in _MADE_FROM}
+    return tuple(name for name in STORED_LABELS if name in needed)
+
 
 def make_labels(
     wanted: Iterable[str],
