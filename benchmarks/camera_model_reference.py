@@ -1,4 +1,4 @@
-"""occdata's rolling-shutter camera model (``occdata.converters.waymo.camera_model``) against the official op.
+"""occdata's rolling-shutter camera model (``occdata.geometry.waymo_camera``) against the official op.
 
 The official op (``waymo_open_dataset.wdl_limited.camera.ops.py_camera_model_ops.world_to_image`` and
 ``image_to_world``, the C++ ``CameraModel`` of ``camera_model.cc``) lives in a separate venv, never a project
@@ -243,8 +243,8 @@ def rolling_vs_global(cm, frame_calib, frame_image, speed: float = 15.0, yaw_rat
 
 def compare(npz: Path, official: Path, tol: float = 1e-3, record: Path | None = None) -> int:
     sys.path.insert(0, str(REPO))
-    from occdata.converters.waymo import camera_model as cm
     from occdata.converters.waymo.v1 import read_v1_frames
+    from occdata.geometry import waymo_camera as cm
 
     scenes = _load(npz)
     ref = np.load(official)

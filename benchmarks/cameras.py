@@ -94,7 +94,7 @@ def end_to_end(frames: int) -> None:
     import tempfile
 
     from occdata.converters.waymo.convert import convert_waymo
-    from occdata.converters.waymo.tfrecord import write_tfrecord
+    from occdata.formats.tfrecord import write_tfrecord
 
     sim = ws.simulate_frame(top_width=2650, side_shape=(200, 600), **ws.PRESETS["realistic"].frame_kwargs())
     real_jpeg = next(iter(read_v1_frames(REAL_V1))).images[1].jpeg

@@ -65,9 +65,9 @@ from occdata.converters.waymo import range_image as ri
 from occdata.converters.waymo import records as R
 from occdata.converters.waymo.convert import convert_waymo
 from occdata.converters.waymo.model import Source
-from occdata.converters.waymo.schema import LASER_NAME_OF
-from occdata.converters.waymo.tfrecord import read_record, scan_records, write_tfrecord
 from occdata.converters.waymo.v1 import frame_from_proto, parse_frame, read_v1_frames
+from occdata.formats.tfrecord import read_record, scan_records, write_tfrecord
+from occdata.formats.waymo_protos import LASER_NAME_OF
 from occdata.geometry import transform_points
 from occdata.labels import LabelConfig, voxel_occupancy
 from occdata.labels.make import make_image_labels

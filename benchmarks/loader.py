@@ -64,9 +64,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import default_kitti_root, repeated_root, source_ids, table  # noqa: E402
 from numpy_baseline import depth_index_map_numpy, voxel_occupancy_numpy  # noqa: E402
 
-from occdata.converters.kitti.parse import read_calib, read_labels  # noqa: E402
 from occdata.converters.kitti.records import keep_points, objects_columns  # noqa: E402
 from occdata.dataset import OccDataset, to_tensors  # noqa: E402
+from occdata.formats.kitti_files import read_calib, read_labels  # noqa: E402
 from occdata.geometry import invert, kitti_frame, transform_points  # noqa: E402
 from occdata.labels import frustum_occupancy, voxel_occupancy  # noqa: E402
 from occdata.labels.frustum_torch import frustum_occupancy_batch  # noqa: E402

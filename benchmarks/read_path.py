@@ -85,8 +85,8 @@ def kitti_store(tmp: Path, frames: int) -> Path:
 
 def waymo_store(tmp: Path, frames: int) -> Path:
     """``occdata convert waymo`` of one validation segment of ``frames`` copies of one realistic frame."""
-    from occdata.converters.waymo.tfrecord import write_tfrecord
     from occdata.converters.waymo.v1 import read_v1_frames
+    from occdata.formats.tfrecord import write_tfrecord
     from occdata.synth import waymo as ws
 
     t = time.perf_counter()

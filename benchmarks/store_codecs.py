@@ -62,7 +62,7 @@ POINT_SETTINGS += [
 
 def _read_calib(path: Path):
     try:
-        from occdata.converters.kitti.parse import read_calib
+        from occdata.formats.kitti_files import read_calib
 
         return read_calib(path)
     except ImportError:  # the converter is not there yet: a few local lines

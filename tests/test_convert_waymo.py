@@ -20,10 +20,10 @@ import pytest
 from occdata.cli.main import main
 from occdata.converters.waymo.convert import convert_waymo, plan_segments
 from occdata.converters.waymo.records import RecordOptions
-from occdata.converters.waymo.tfrecord import scan_records, write_tfrecord
 from occdata.converters.waymo.v1 import read_v1_frames
 from occdata.dataset import OccDataset
 from occdata.errors import InputError, OccDataError
+from occdata.formats.tfrecord import scan_records, write_tfrecord
 from occdata.geometry import invert, transform_points
 from occdata.labels import LabelConfig, make_labels
 from occdata.store import Store

@@ -1,7 +1,7 @@
 """OccDataset on a store converted from the real KITTI sample (occdata/demo_data/kitti).
 
 Every check compares a sample (with or without augmentation) with what the RAW KITTI files say: the label_2
-rows and P2 of the original files (read with occdata.converters.kitti.parse), the original velodyne scan and
+rows and P2 of the original files (read with occdata.formats.kitti_files), the original velodyne scan and
 the original PNG. Labels are compared with labels made afresh from the raw scan mapped by the sample's own
 ``lidar_to_frame``, camera and image size (CONVENTIONS, 'Invariants that tests hold').
 """
@@ -22,8 +22,9 @@ from tolerance import assert_close
 from torch.utils.data import DataLoader
 
 from occdata.converters.kitti.convert import convert_kitti
-from occdata.converters.kitti.parse import read_calib, read_labels, read_velodyne
+from occdata.converters.kitti.parse import read_velodyne
 from occdata.dataset import ALL_FIELDS, EpochSampler, OccDataset
+from occdata.formats.kitti_files import read_calib, read_labels
 from occdata.geometry import box_corners, invert, kitti_corners_rect, project, transform_points
 from occdata.labels import frustum_occupancy, make_image_labels, voxel_occupancy
 from occdata.store import Store

@@ -335,7 +335,7 @@ def test_waymo_predictions_from_samples_score_one_and_round_trip(waymo_store, tm
 
 
 def test_waymo_objects_of_other_frames_and_cameras_are_reported(waymo_store, tmp_path):
-    from occdata.converters.waymo.schema import Objects
+    from occdata.formats.waymo_protos import Objects
 
     ev = Evaluator(waymo_store, split="val")
     context, stamp = ev.frame_ids[0].split("/")
@@ -373,7 +373,7 @@ def _varint_field(number: int, value: int) -> bytes:
 
 
 def test_waymo_objects_of_unknown_types_are_refused_or_dropped(waymo_store, tmp_path, capsys):
-    from occdata.converters.waymo.schema import Objects
+    from occdata.formats.waymo_protos import Objects
 
     ev = Evaluator(waymo_store, split="val")
     context, stamp = ev.frame_ids[0].split("/")

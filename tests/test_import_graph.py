@@ -1,4 +1,5 @@
-"""The import graph of ``occdata`` and ``occdata.converters`` has no cycles, and ``import occdata.store`` stays light.
+"""The import graph of ``occdata`` and ``occdata.converters`` has no cycles, the core imports no converter, and
+``import occdata.store`` stays light.
 
 The graph is read from the source with :mod:`ast`, not by importing: an edge ``a -> b`` is an explicit import of
 module ``b`` written in module ``a``, wherever it stands (module level or inside a function: a lazy import that
@@ -218,6 +219,62 @@ def test_no_import_cycles():
     cycles = find_cycles(import_graph(modules))
     if cycles:
         pytest.fail(f"{len(cycles)} import cycle(s) among the occdata modules:\n{format_cycles(cycles)}", pytrace=False)
+
+
+CONVERTERS = "occdata.converters"
+"""The plug-ins: only the command line (``occdata.cli``) may import them; the core drives them through what it
+owns (``occdata.formats``, ``occdata.pipeline``, ``occdata.geometry``)."""
+
+
+def core_imports_of_converters(graph: dict[str, list[Edge]]) -> list[Edge]:
+    """The edges from a module of the core (``occdata`` but ``occdata.converters.*`` and ``occdata.cli.*``) to a
+    converter module, in source order."""
+
+    def within(name: str, package: str) -> bool:
+        return name == package or name.startswith(package + ".")
+
+    return [
+        e
+        for source, edges in sorted(graph.items())
+        if not within(source, CONVERTERS) and not within(source, "occdata.cli")
+        for e in edges
+        if within(e.target, CONVERTERS)
+    ]
+
+
+def test_core_imports_no_converter():
+    modules = find_modules(ROOTS)
+    assert "occdata.cli.convert_kitti" in modules and "occdata.synth.waymo" in modules
+    wrong = core_imports_of_converters(import_graph(modules))
+    if wrong:
+        listed = "\n".join(f"    {e.source} -> {e.target}  at {e.where()}" for e in wrong)
+        pytest.fail(f"the core imports the converters (only occdata.cli may):\n{listed}", pytrace=False)
+
+
+def test_converter_rule_on_a_synthetic_package(tmp_path):
+    _write(
+        tmp_path / "occdata",
+        {
+            "__init__.py": "",
+            "cli/__init__.py": "",
+            "cli/run.py": "from occdata.converters.kitti import convert\n",  # allowed: the command line
+            "core.py": "def f():\n    from occdata.converters.kitti.convert import run\n",  # lazy: still wrong
+            "other.py": "import importlib\nimportlib.import_module('occdata.converters')\n",
+            "clip.py": "from occdata.converters.kitti import convert\n",  # named like the CLI, not the CLI
+            "fine.py": "from occdata import core\n",
+        },
+    )
+    _write(
+        tmp_path / "conv",
+        {"__init__.py": "", "kitti/__init__.py": "", "kitti/convert.py": "from occdata import core\n"},
+    )
+    modules = find_modules({"occdata": tmp_path / "occdata", "occdata.converters": tmp_path / "conv"})
+    found = [(e.source, e.target, e.lazy) for e in core_imports_of_converters(import_graph(modules))]
+    assert found == [
+        ("occdata.clip", "occdata.converters.kitti.convert", False),
+        ("occdata.core", "occdata.converters.kitti.convert", True),
+        ("occdata.other", "occdata.converters", False),
+    ]
 
 
 # occdata.labels' compiled (numba) and torch kernels: what a reader of a store never needs

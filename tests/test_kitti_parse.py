@@ -8,25 +8,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from occdata.classes import KITTI_CLASSES
 from occdata.converters.kitti.layout import (
     KittiLayout,
     available_splits,
     find_frames,
     standard_split_ids,
 )
-from occdata.converters.kitti.parse import (
-    KITTI_CLASSES,
-    KittiObjects,
-    count_nonfinite,
-    read_calib,
-    read_image,
-    read_image_size,
-    read_labels,
-    read_velodyne,
-    write_calib,
-    write_labels,
-)
+from occdata.converters.kitti.parse import count_nonfinite, read_image, read_image_size, read_velodyne
 from occdata.errors import InputError
+from occdata.formats.kitti_files import KittiObjects, read_calib, read_labels, write_calib, write_labels
 from occdata.geometry import KittiCalibration
 
 TRAIN_IDS = ("000000", "000001", "000003", "000006")

@@ -1,4 +1,4 @@
-"""The rolling-shutter camera model (``occdata.converters.waymo.camera_model``), without TensorFlow.
+"""The rolling-shutter camera model (``occdata.geometry.waymo_camera``), without TensorFlow.
 
 The official op itself is compared in ``benchmarks/camera_model_reference.py`` (a separate venv with the wheel);
 here: the one-pose limits, the capture-time equation, the reference-frame points, an analytic case per
@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from tolerance import assert_close, tolerance
 
-from occdata.converters.waymo import camera_model as cm
 from occdata.converters.waymo.frame import WAYMO_CAM_TO_OPENCV, undistort_points
+from occdata.geometry import waymo_camera as cm
 from occdata.geometry.fixed_order import matmul
 
 RECORDED = Path(__file__).parent / "data" / "waymo_camera_model_official.npz"

@@ -10,9 +10,9 @@ from tolerance import assert_close
 from occdata.converters.waymo import frame as F
 from occdata.converters.waymo.model import Source
 from occdata.converters.waymo.range_image import point_camera_projection
-from occdata.converters.waymo.tfrecord import write_tfrecord
 from occdata.converters.waymo.v1 import frame_from_proto, parse_frame, read_v1_frames
 from occdata.errors import InputError
+from occdata.formats.tfrecord import write_tfrecord
 from occdata.geometry import box_corners, invert, transform_points
 from occdata.synth import waymo as ws
 

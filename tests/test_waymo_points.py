@@ -11,9 +11,9 @@ from occdata.converters.waymo import frame as F
 from occdata.converters.waymo import points as P
 from occdata.converters.waymo import range_image as ri
 from occdata.converters.waymo import records as R
-from occdata.converters.waymo import schema
 from occdata.converters.waymo.model import Source
 from occdata.converters.waymo.v1 import frame_from_proto, parse_frame
+from occdata.formats import waymo_protos
 from occdata.geometry import transform_points
 from occdata.labels import LabelConfig, make_labels
 from occdata.labels.voxel_grid import VoxelGrid
@@ -126,7 +126,7 @@ def test_matrix_fast_parse_and_its_fallbacks():
     np.testing.assert_array_equal(out, a)
     assert not out.flags.writeable  # a view of the inflated bytes
     # shape before data, packed dims: other valid serialisations give the same array
-    shape = schema.MatrixShape()
+    shape = waymo_protos.MatrixShape()
     shape.dims.extend([2, 3, 4])
     dims_packed = b"\x0a\x03\x02\x03\x04"
     data = a.tobytes()
@@ -136,7 +136,7 @@ def test_matrix_fast_parse_and_its_fallbacks():
     ):
         np.testing.assert_array_equal(ri.decode_matrix(zlib.compress(raw), channels=4), a)
     # a repeated data field (protobuf merges it): the fast path steps aside, protobuf decides
-    msg = schema.MatrixFloat()
+    msg = waymo_protos.MatrixFloat()
     msg.ParseFromString(zlib.decompress(blob) + b"\x0a\x04" + np.float32(7).tobytes())
     with pytest.raises(Exception, match="do not fill"):
         ri.decode_matrix(zlib.compress(zlib.decompress(blob) + b"\x0a\x04" + np.float32(7).tobytes()))
@@ -221,7 +221,7 @@ def test_matrix_fast_parse_agrees_with_protobuf_on_mutated_bytes():
         if fast is None:
             continue
         accepted += 1
-        msg = schema.MatrixFloat()
+        msg = waymo_protos.MatrixFloat()
         msg.ParseFromString(raw)  # must not raise
         np.testing.assert_array_equal(fast[0], np.asarray(msg.data, dtype=np.float32))
         assert fast[1] == tuple(msg.shape.dims)

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from occdata.converters.waymo import range_image as ri
-from occdata.converters.waymo import schema
 from occdata.converters.waymo.frame import lidar_points
 from occdata.converters.waymo.model import LaserCalibration, Source
-from occdata.converters.waymo.tfrecord import write_tfrecord
 from occdata.converters.waymo.v1 import frame_from_proto, parse_frame, read_v1_frames
 from occdata.errors import InputError
+from occdata.formats import waymo_protos
+from occdata.formats.tfrecord import write_tfrecord
 from occdata.synth import waymo as ws
 
 TOL = 1e-4  # metres
@@ -180,13 +180,13 @@ def test_matrix_codec():
     b = (np.arange(2 * 3 * 6, dtype=np.int32).reshape(2, 3, 6) - 20) * 1000
     np.testing.assert_array_equal(ri.decode_matrix(ri.encode_matrix(b), "int32", channels=6), b)
     # the bytes are those of the format: a MatrixFloat message, zlib-compressed
-    m = schema.MatrixFloat.FromString(zlib.decompress(ri.encode_matrix(a)))
+    m = waymo_protos.MatrixFloat.FromString(zlib.decompress(ri.encode_matrix(a)))
     assert list(m.shape.dims) == [2, 3, 4] and len(m.data) == 24
     with pytest.raises(InputError, match="channels"):
         ri.decode_matrix(ri.encode_matrix(a), "float", channels=6, source=Source("f.tfrecord", 3))
     with pytest.raises(InputError, match="not zlib"):
         ri.decode_matrix(b"garbage", "float")
-    bad = schema.MatrixFloat()
+    bad = waymo_protos.MatrixFloat()
     bad.shape.dims[:] = [2, 2, 4]
     bad.data[:] = [1.0] * 15
     with pytest.raises(InputError, match="do not fill"):
@@ -201,7 +201,7 @@ def test_point_camera_projection_channels():
 
 def _write_bad(tmp_path, sim: ws.SimFrame, mutate) -> str:
     good = sim.frame.SerializeToString()
-    bad = schema.Frame.FromString(good)
+    bad = waymo_protos.Frame.FromString(good)
     mutate(bad)
     path = tmp_path / "bad.tfrecord"
     write_tfrecord(path, [good, bad.SerializeToString()])

@@ -15,13 +15,13 @@ import numpy as np
 import pytest
 
 from occdata.cli.main import main
-from occdata.converters.waymo import camera_model as cm
 from occdata.converters.waymo import frame as F
 from occdata.converters.waymo.range_image import point_camera_projection
 from occdata.converters.waymo.rolling_shutter import CAPTURE_TIME_QUANTUM
 from occdata.converters.waymo.v1 import read_v1_frames
 from occdata.dataset import OccDataset
 from occdata.geometry import transform_points
+from occdata.geometry import waymo_camera as cm
 from occdata.labels.depth_index import depth_index_map
 from occdata.relabel import stored_frame_labels
 from occdata.store import Store

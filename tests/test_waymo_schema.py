@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from google.protobuf import unknown_fields
 
-from occdata.converters.waymo import schema, tfrecord
 from occdata.converters.waymo.frame import decode_jpeg
 from occdata.converters.waymo.model import Source
 from occdata.converters.waymo.v1 import parse_frame, read_v1_frames
 from occdata.errors import InputError
+from occdata.formats import tfrecord, waymo_protos
 
 
 @pytest.fixture(scope="module")
@@ -32,14 +32,14 @@ def test_real_pvps_frame(pvps):
     assert sorted(im.name for im in f.images) == [1, 2, 3, 4, 5]
     assert sorted(c.name for c in f.context.camera_calibrations) == [1, 2, 3, 4, 5]
     assert sorted(c.name for c in f.context.laser_calibrations) == [1, 2, 3, 4, 5]
-    top = next(c for c in f.context.laser_calibrations if c.name == schema.LaserName["TOP"])
+    top = next(c for c in f.context.laser_calibrations if c.name == waymo_protos.LaserName["TOP"])
     assert len(top.beam_inclinations) == 64  # explicit list; the 4 others are uniform min/max
     assert all(len(c.beam_inclinations) == 0 for c in f.context.laser_calibrations if c.name != 1)
     assert {c.name: len(c.labels) for c in f.camera_labels} == {1: 13, 2: 29, 3: 9, 4: 3, 5: 12}
     assert {c.name: len(c.labels) for c in f.projected_lidar_labels} == {1: 12, 2: 18, 3: 12, 4: 6, 5: 14}
     # The real range images are empty: Laser entries without data.
     assert all(not las.ri_return1.range_image_compressed for las in f.lasers)
-    front = next(im for im in f.images if im.name == schema.CameraName["FRONT"])
+    front = next(im for im in f.images if im.name == waymo_protos.CameraName["FRONT"])
     cal = next(c for c in f.context.camera_calibrations if c.name == 1)
     assert (cal.width, cal.height) == (1920, 1280) and len(cal.intrinsic) == 9
     img = decode_jpeg(front.image)
@@ -69,7 +69,7 @@ def test_real_stripped_frame(mmdet):
 def test_unknown_fields_survive(shared_data, name):
     """Fields the subset does not declare stay as unknown fields and re-serialise to the same bytes."""
     (data,) = list(tfrecord.iter_records(shared_data / "waymo" / "v1" / name))
-    f = schema.Frame.FromString(data)
+    f = waymo_protos.Frame.FromString(data)
     assert f.SerializeToString() == data
     if f.images:
         # camera_segmentation_label (field 10 of CameraImage) is not in the subset: kept, not dropped.
@@ -77,16 +77,16 @@ def test_unknown_fields_survive(shared_data, name):
 
 
 def test_subset_matches_public_field_numbers():
-    """Spot-check the numbers that differ from declaration order in the public schema."""
-    box = schema.Label.Box.DESCRIPTOR.fields_by_name
+    """Spot-check the numbers that differ from declaration order in the public waymo_protos."""
+    box = waymo_protos.Label.Box.DESCRIPTOR.fields_by_name
     assert (box["length"].number, box["width"].number, box["height"].number) == (5, 4, 6)
-    label = schema.Label.DESCRIPTOR.fields_by_name
+    label = waymo_protos.Label.DESCRIPTOR.fields_by_name
     assert label["num_top_lidar_points_in_box"].number == 13 and label["camera_synced_box"].number == 12
-    frame = schema.Frame.DESCRIPTOR.fields_by_name
+    frame = waymo_protos.Frame.DESCRIPTOR.fields_by_name
     assert (frame["camera_labels"].number, frame["projected_lidar_labels"].number) == (8, 9)
-    assert schema.MatrixFloat.DESCRIPTOR.fields_by_name["data"].is_packed
-    assert not schema.Transform.DESCRIPTOR.fields_by_name["transform"].is_packed
-    assert dict(schema.CameraName)["FRONT"] == 1 and dict(schema.LaserName)["TOP"] == 1
+    assert waymo_protos.MatrixFloat.DESCRIPTOR.fields_by_name["data"].is_packed
+    assert not waymo_protos.Transform.DESCRIPTOR.fields_by_name["transform"].is_packed
+    assert dict(waymo_protos.CameraName)["FRONT"] == 1 and dict(waymo_protos.LaserName)["TOP"] == 1
 
 
 def _example_like_record() -> bytes:

@@ -6,8 +6,8 @@ import struct
 
 import pytest
 
-from occdata.converters.waymo import tfrecord
 from occdata.errors import InputError
+from occdata.formats import tfrecord
 
 
 def test_crc32c_known_vector():

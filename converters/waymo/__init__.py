@@ -44,7 +44,6 @@ from occdata.converters.waymo.range_image import (
     point_camera_projection,
     range_image_to_points,
 )
-from occdata.converters.waymo.tfrecord import iter_records, read_record, scan_records, write_tfrecord
 from occdata.converters.waymo.v1 import frame_from_proto, parse_frame, read_v1_frames
 from occdata.converters.waymo.v2_parquet import (
     COLUMNS,
@@ -57,6 +56,7 @@ from occdata.converters.waymo.v2_parquet import (
     split_dirs,
     v1_files,
 )
+from occdata.formats.tfrecord import iter_records, read_record, scan_records, write_tfrecord
 
 __all__ = [
     "CLASS_NAMES",

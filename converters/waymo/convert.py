@@ -41,6 +41,7 @@ import cv2
 import pyarrow.parquet as pq
 
 from occdata.errors import InputError, OccDataError
+from occdata.formats.tfrecord import read_record, scan_records
 from occdata.labels.config import LabelConfig
 from occdata.pipeline.loop import (
     BadFrame,
@@ -60,7 +61,6 @@ from occdata.store import PartBuilder, StoreWriter
 
 from .model import Source, WaymoFrame
 from .records import RecordOptions, SegmentContext, conversion_key, frame_record, sample_id, store_specs
-from .tfrecord import read_record, scan_records
 from .v1 import frame_from_proto, parse_frame
 from .v2_parquet import V2Segment, component_path, detect_format, list_segments, split_dirs, v1_files
 

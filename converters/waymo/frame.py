@@ -34,13 +34,13 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from occdata.formats.waymo_protos import CAMERA_NAME_OF, CameraName
 from occdata.geometry import box_corners, cam_to_frame_from_up, invert, transform_points
 from occdata.geometry.boxes import transform_boxes
 from occdata.geometry.fixed_order import matmul, norm, solve3
 
 from .model import Boxes3D, CameraCalibration, WaymoFrame
 from .range_image import PointCloud, frame_point_cloud
-from .schema import CAMERA_NAME_OF, CameraName
 
 __all__ = [
     "CLASS_NAMES",

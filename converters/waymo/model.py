@@ -14,8 +14,7 @@ from types import MappingProxyType
 import numpy as np
 
 from occdata.errors import InputError
-
-from .schema import CAMERA_NAME_OF, LASER_NAME_OF, CameraName, LaserName
+from occdata.formats.waymo_protos import CAMERA_NAME_OF, LASER_NAME_OF, CameraName, LaserName
 
 __all__ = [
     "Boxes2D",

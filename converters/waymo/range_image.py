@@ -33,9 +33,9 @@ import numpy as np
 from google.protobuf.message import DecodeError
 
 from occdata.errors import InputError
+from occdata.formats import waymo_protos
 from occdata.geometry.fixed_order import arcsin, arctan2, cos, matmul, sin
 
-from . import schema
 from .model import LaserCalibration, LaserScan, RangeImageReturn, Source
 
 __all__ = [
@@ -102,7 +102,7 @@ def decode_matrix(
     fast = _parse_matrix(raw) if kind == "float" else None
     if fast is not None:
         return shape_values(fast[0], fast[1], channels, source, what)
-    cls = schema.MatrixFloat if kind == "float" else schema.MatrixInt32
+    cls = waymo_protos.MatrixFloat if kind == "float" else waymo_protos.MatrixInt32
     msg = cls()
     try:
         msg.ParseFromString(raw)
@@ -206,7 +206,7 @@ def encode_matrix(array: np.ndarray, compress: bool = True, level: int = 6) -> b
     Used by tests and simulations to write range images exactly as v1 stores them.
     """
     a = np.asarray(array)
-    msg = schema.MatrixInt32() if np.issubdtype(a.dtype, np.integer) else schema.MatrixFloat()
+    msg = waymo_protos.MatrixInt32() if np.issubdtype(a.dtype, np.integer) else waymo_protos.MatrixFloat()
     msg.shape.dims.extend(int(d) for d in a.shape)
     msg.data.extend(a.ravel().tolist())
     raw = msg.SerializeToString()

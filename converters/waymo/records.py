@@ -35,6 +35,7 @@ import numpy as np
 from zarr.codecs import BloscCodec, BytesCodec, TransposeCodec
 
 from occdata.classes import WAYMO_CLASS_OF_TYPE as CLASS_OF_TYPE
+from occdata.formats.waymo_protos import LASER_NAME_OF
 from occdata.geometry import box_corners, boxes_to_kitti, points_in_boxes, transform_points, wrap_angle
 from occdata.geometry.camera import affine_intrinsics, crop_resize_affine
 from occdata.geometry.fixed_order import arctan2
@@ -67,7 +68,6 @@ from .points import (
     selection_mask,
 )
 from .rolling_shutter import CAPTURE_TIME_QUANTUM, ShutterMotion, boxes_as_seen, shutter_motion
-from .schema import LASER_NAME_OF
 
 __all__ = [
     "CLASS_OF_TYPE",

@@ -29,8 +29,14 @@ from occdata.geometry.boxes import wrap_angle
 from occdata.geometry.fixed_order import matmul
 from occdata.geometry.rigid import invert, transform_points
 from occdata.geometry.rolling_shutter import camera_motion_in_frame, points_at_capture
+from occdata.geometry.waymo_camera import (
+    GLOBAL_SHUTTER,
+    CameraModel,
+    camera_model_inputs,
+    capture_times,
+    prepare_projection,
+)
 
-from .camera_model import GLOBAL_SHUTTER, CameraModel, camera_model_inputs, capture_times, prepare_projection
 from .frame import WAYMO_CAM_TO_OPENCV, FrontCamera
 from .model import WaymoFrame
 

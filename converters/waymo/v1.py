@@ -14,7 +14,9 @@ from types import MappingProxyType
 import numpy as np
 from google.protobuf.message import DecodeError
 
-from . import schema
+from occdata.formats import waymo_protos
+from occdata.formats.tfrecord import iter_records_with_spans
+
 from .model import (
     Boxes2D,
     Boxes3D,
@@ -27,7 +29,6 @@ from .model import (
     WaymoFrame,
 )
 from .range_image import check_scans, decode_matrix
-from .tfrecord import iter_records_with_spans
 
 __all__ = ["boxes3d_from_labels", "frame_from_proto", "parse_frame", "read_v1_frames", "transform_4x4"]
 
@@ -46,7 +47,7 @@ def parse_frame(data: bytes, source: Source):
     A Frame must decode, and carry a segment name (``context.name``: printable text), a timestamp and a pose:
     protobuf alone accepts almost any bytes (unknown fields are kept), so these are what tell a Frame apart.
     """
-    frame = schema.Frame()
+    frame = waymo_protos.Frame()
     try:
         frame.ParseFromString(data)
     except DecodeError as e:
@@ -89,7 +90,7 @@ def boxes3d_from_labels(labels) -> Boxes3D:
         num_lidar_points=np.array([lab.num_lidar_points_in_box for lab in labels], dtype=np.int64),
         num_top_lidar_points=np.array([lab.num_top_lidar_points_in_box for lab in labels], dtype=np.int64),
         most_visible_camera=np.array(
-            [schema.CameraName.get(lab.most_visible_camera_name, 0) for lab in labels], dtype=np.int8
+            [waymo_protos.CameraName.get(lab.most_visible_camera_name, 0) for lab in labels], dtype=np.int8
         ),
         speed=speed,
         accel=accel,
@@ -99,7 +100,7 @@ def boxes3d_from_labels(labels) -> Boxes3D:
 def _boxes2d(camera_labels, strip_camera_suffix: bool) -> dict[int, Boxes2D]:
     out = {}
     for cl in camera_labels:
-        suffix = "_" + schema.CAMERA_NAME_OF.get(cl.name, "")
+        suffix = "_" + waymo_protos.CAMERA_NAME_OF.get(cl.name, "")
         ids, boxes, types = [], [], []
         for lab in cl.labels:
             b = lab.box
@@ -160,7 +161,7 @@ def frame_from_proto(
     Parameters
     ----------
     frame
-        A ``schema.Frame`` message (see :func:`parse_frame`).
+        A ``waymo_protos.Frame`` message (see :func:`parse_frame`).
     source
         File and record, for error messages.
     decode_lidar
@@ -211,7 +212,7 @@ def frame_from_proto(
     scans = {}
     if decode_lidar:
         for laser in frame.lasers:
-            what = f"LiDAR {schema.LASER_NAME_OF.get(laser.name, laser.name)}"
+            what = f"LiDAR {waymo_protos.LASER_NAME_OF.get(laser.name, laser.name)}"
             r1 = r2 = None
             if 0 in returns:
                 r1 = _decode_return(laser.ri_return1, source, f"{what} return 1", camera_projections)

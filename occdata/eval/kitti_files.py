@@ -22,7 +22,7 @@ import numpy as np
 
 from occdata.classes import KITTI_CLASSES
 from occdata.errors import InputError, OccDataError
-from occdata.kitti_text import excerpt, parse_label_field, read_text
+from occdata.formats.kitti_files import excerpt, parse_label_field, read_text
 from occdata.store.atomic import atomic_write_bytes
 
 COLUMNS = 16

@@ -29,7 +29,7 @@ KNOWN_TYPES = tuple(sorted(WAYMO_CLASS_OF_TYPE))
 
 def _schema():
     try:
-        from occdata.converters.waymo import schema
+        from occdata.formats import waymo_protos as schema
     except ImportError as e:  # protobuf is the waymo extra's
         raise OccDataError(f"Waymo prediction files need protobuf: pip install 'occdata[waymo]' ({e})") from None
     return schema

@@ -35,6 +35,7 @@ from zarr.codecs import BloscCodec, BytesCodec, Crc32cCodec, ShardingCodec, Tran
 from zarr.registry import get_codec_class
 
 from occdata.errors import StoreError
+from occdata.formats.crc32c import crc32c
 from occdata.store import point_codec
 from occdata.store.point_codec import QuantizedDeltaCodec
 
@@ -59,12 +60,6 @@ def with_checksum(codecs: Sequence | None) -> tuple:
     :data:`CHUNK_CHECKSUM` (added unless the chain ends in a ``Crc32cCodec`` already)."""
     chain = (BytesCodec(),) if codecs is None else tuple(codecs)
     return chain if chain and isinstance(chain[-1], Crc32cCodec) else (*chain, CHUNK_CHECKSUM)
-
-
-def _crc32c(data: bytes) -> int:
-    import google_crc32c
-
-    return int(google_crc32c.value(data))
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -220,7 +215,7 @@ class ChunkCodecs:
                 quantum, columns, nan = self.quantized
                 data = point_codec.encode(data, quantum, columns, where, nan)
         out = data.tobytes() if self._blosc is None else bytes(self._blosc.encode(data))
-        return out + _crc32c(out).to_bytes(_CRC_BYTES, "little") if self.checksum else out
+        return out + crc32c(out).to_bytes(_CRC_BYTES, "little") if self.checksum else out
 
     def decode(self, data: bytes, shape: Sequence[int], where) -> np.ndarray:
         """The chunk of ``shape`` whose encoded bytes are ``data`` (a new writable array).
@@ -265,7 +260,7 @@ def check_crc32c(data: memoryview, where) -> memoryview:
     if len(data) < _CRC_BYTES:
         raise StoreError(f"{where}: a chunk of {len(data)} bytes cannot hold its crc32c; the file is damaged")
     body = data[:-_CRC_BYTES]
-    if _crc32c(body) != int.from_bytes(data[-_CRC_BYTES:], "little"):
+    if crc32c(body) != int.from_bytes(data[-_CRC_BYTES:], "little"):
         raise StoreError(f"{where}: fails its crc32c check; the file is damaged")
     return body
 
@@ -402,7 +397,7 @@ class ShardWriter:
             index[: len(self._index)] = np.asarray(self._index, dtype="<u8")
         index_bytes = index.tobytes()
         self._f.write(index_bytes)
-        self._f.write(np.uint32(_crc32c(index_bytes)).astype("<u4").tobytes())
+        self._f.write(np.uint32(crc32c(index_bytes)).astype("<u4").tobytes())
         self._f.close()
 
     def abort(self) -> None:
@@ -507,7 +502,7 @@ class ShardedArray:
         if len(raw) != size or end < size:
             raise StoreError(f"{self.path}: shard file too short for its index ({end} bytes)")
         body, crc = raw[:-_CRC_BYTES], int(np.frombuffer(raw[-_CRC_BYTES:], dtype="<u4")[0])
-        if _crc32c(body) != crc:
+        if crc32c(body) != crc:
             raise StoreError(f"{self.path}: the shard index fails its crc32c check (corrupt file)")
         index = np.frombuffer(body, dtype="<u8").reshape(self.n_chunks, 2).copy()
         self._index = index
@@ -544,7 +539,7 @@ class ShardedArray:
                     crc = bytearray(_CRC_BYTES if self.codecs.checksum else 0)
                     if int(nbytes) != len(view) + len(crc) or os.preadv(fd, [view, crc], int(offset)) != nbytes:
                         raise StoreError(f"{where}: truncated or of the wrong size; the file is damaged")
-                    if crc and _crc32c(view) != int.from_bytes(crc, "little"):
+                    if crc and crc32c(view) != int.from_bytes(crc, "little"):
                         raise StoreError(f"{where}: fails its crc32c check; the file is damaged")
                 out.append(self.codecs.undo_filters(buf))
         finally:

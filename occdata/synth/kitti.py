@@ -60,8 +60,8 @@ import cv2
 import numba
 import numpy as np
 
-from occdata.converters.kitti.parse import KittiObjects, write_calib, write_labels
 from occdata.errors import OccDataError
+from occdata.formats.kitti_files import KittiObjects, write_calib, write_labels
 from occdata.geometry import KittiCalibration, KittiFrame, box_corners, kitti_frame, wrap_angle
 from occdata.geometry.rigid import invert
 
@@ -511,7 +511,7 @@ class SynthFrame:
     points : (N, 4) float32 velodyne points (x, y, z in the velodyne frame, metres; reflectance 0..1).
     point_surface : (N,) int16 surface each point hit (GROUND, WALL0 + k, BOX0 + m).
     object_id : (H, W) int16 surface seen by each pixel (SKY, GROUND, WALL0 + k, BOX0 + m).
-    labels : the label_2 rows (:class:`occdata.converters.kitti.parse.KittiObjects`).
+    labels : the label_2 rows (:class:`occdata.formats.kitti_files.KittiObjects`).
     label_index : (M,) int64 row of each scene box in ``labels``, -1 for a box without a label line.
     visible_fraction : (M,) float64 fraction of each box's in-image silhouette that no other surface hides.
     truncation : (M,) float64 unrounded truncation, 1 - clipped / unclipped 2D box area.

@@ -22,7 +22,7 @@ Calibrations are those of the real FRONT camera and the 5 real LiDARs of the seg
 1024360143612057520_3580_000_3600_000 (shared/data/waymo/v1/pvps_data_one_frame.tfrecord), rounded.
 
 Needs protobuf (the ``waymo`` extra): this module imports the project's v1 Frame schema
-(:mod:`occdata.converters.waymo.schema`) when it is imported; ``import occdata.synth`` alone does not.
+(:mod:`occdata.formats.waymo_protos`) when it is imported; ``import occdata.synth`` alone does not.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from occdata.converters.waymo import schema
+from occdata.formats import waymo_protos
 from occdata.geometry.fixed_order import arcsin, arctan2, cos, inv3, matmul, power, sin, tan
 from occdata.geometry.rigid import invert
 
@@ -336,7 +336,7 @@ class SimLaser:
 
 @dataclass
 class SimFrame:
-    frame: object  # schema.Frame
+    frame: object  # waymo_protos.Frame
     lasers: dict[int, SimLaser]
     scene: SimScene
     frame_pose: np.ndarray
@@ -572,7 +572,7 @@ def simulate_frame(
     seen_by = cameras
     if camera_delay:
         seen_by = {n: (intr, matmul(exposure_motion, ext)) for n, (intr, ext) in cameras.items()}
-    f = schema.Frame()
+    f = waymo_protos.Frame()
     f.context.name = segment
     f.timestamp_micros = timestamp_micros
     _set_transform(f.pose, frame_pose)
@@ -663,11 +663,11 @@ def with_readout(
     at ``yaw_rate`` rad/s (the images' velocity: world frame, and vehicle frame for the angular part, as Waymo
     stores them), with the real FRONT camera's timing (s around each image's ``pose_timestamp``: trigger
     24.5 ms before, readout done 22 ms after, exposure 2.6 ms). Every LiDAR's camera-projection channels are
-    made again with the official rolling-shutter model (``converters/waymo/camera_model.py``, the op's
+    made again with the official rolling-shutter model (``occdata/geometry/waymo_camera.py``, the op's
     ``world_to_image``), as the dataset's own were. Modifies ``sim`` (its proto and its lasers) and returns it.
     """
-    from occdata.converters.waymo import camera_model as cm  # the synthesiser's only use of the converter's model
     from occdata.geometry import transform_points
+    from occdata.geometry import waymo_camera as cm
 
     calibs = {c.name: c for c in sim.frame.context.camera_calibrations}
     projectors = {}
@@ -702,7 +702,7 @@ def with_readout(
 def _compressed_matrix(a: np.ndarray) -> bytes:
     """zlib(serialised MatrixFloat / MatrixInt32 with shape dims [H, W, C]), the v1 storage, built here with
     the message classes directly (not with range_image.encode_matrix, which the tests check against this)."""
-    msg = schema.MatrixInt32() if np.issubdtype(a.dtype, np.integer) else schema.MatrixFloat()
+    msg = waymo_protos.MatrixInt32() if np.issubdtype(a.dtype, np.integer) else waymo_protos.MatrixFloat()
     msg.shape.dims[:] = list(a.shape)
     msg.data[:] = a.ravel().tolist()
     return zlib.compress(msg.SerializeToString())
@@ -749,7 +749,7 @@ def distance_to_surface(scene: SimScene, points: np.ndarray, surface: np.ndarray
 
 
 def write_v1(path: str | Path, frames: list[SimFrame]) -> Path:
-    from occdata.converters.waymo.tfrecord import write_tfrecord
+    from occdata.formats.tfrecord import write_tfrecord
 
     write_tfrecord(path, (s.frame.SerializeToString() for s in frames))
     return Path(path)
@@ -782,7 +782,7 @@ def write_v2(root: str | Path, frames: list[SimFrame], camera_name_as_string: bo
     cam_key = pa.string() if camera_name_as_string else pa.int8()
 
     def cam_name(n: int):
-        return schema.CAMERA_NAME_OF[n] if camera_name_as_string else n
+        return waymo_protos.CAMERA_NAME_OF[n] if camera_name_as_string else n
 
     P = "[CameraCalibrationComponent]."
     cols = {"key.segment_context_name": [], "key.camera_name": []}
@@ -958,7 +958,7 @@ def write_v2(root: str | Path, frames: list[SimFrame], camera_name_as_string: bo
             synced["key.segment_context_name"].append(seg)
             synced["key.frame_timestamp_micros"].append(s.frame.timestamp_micros)
             synced["key.laser_object_id"].append(lab.id)
-            synced[f"{S}most_visible_camera_name"].append(schema.CameraName[lab.most_visible_camera_name])
+            synced[f"{S}most_visible_camera_name"].append(waymo_protos.CameraName[lab.most_visible_camera_name])
             b = lab.camera_synced_box
             for k, v in zip(
                 ("center.x", "center.y", "center.z", "size.x", "size.y", "size.z", "heading"),

@@ -1,0 +1,420 @@
+"""KITTI's text files, read and written as the benchmark writes them: calib, label_2 (and result files).
+
+Shared by the converter (``occdata.converters.kitti``), the synthesiser (:mod:`occdata.synth.kitti`) and the
+evaluation's prediction reader (:mod:`occdata.eval.kitti_files`), so that a bad byte or a bad number is refused in
+the same words wherever it is met: the file, the 1-based line, the field's name and position, and the value.
+Nothing here interprets geometry: :func:`occdata.geometry.kitti_frame` and :func:`occdata.geometry.kitti_to_boxes`
+do that (../shared/CONVENTIONS.md).
+
+Formats (KITTI object devkit, ``readme.txt``):
+
+- ``calib/*.txt``: lines ``KEY: v1 v2 ...``; P0..P3 are 3x4 row-major, R0_rect 3x3, Tr_velo_to_cam 3x4.
+  Other keys (Tr_imu_to_velo, calib_time, ...) are ignored.
+- ``label_2/*.txt``: one object per line, 15 whitespace-separated fields
+  ``type truncated occluded alpha x1 y1 x2 y2 h w l x y z rotation_y``, plus a 16th ``score`` in result files.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from occdata.classes import KITTI_CLASSES
+from occdata.errors import InputError
+from occdata.geometry.frame import KittiCalibration
+
+LABEL_FIELD_NAMES = (
+    "type", "truncated", "occluded", "alpha", "x1", "y1", "x2", "y2", "h", "w", "l", "x", "y", "z",
+    "rotation_y", "score",
+)  # fmt: skip
+"""label_2's 15 field names in file order, and the 16th of result (prediction) files."""
+
+
+def read_file_bytes(path: Path) -> bytes:
+    """The bytes of a file, or InputError naming it (missing, a directory, unreadable)."""
+    try:
+        return path.read_bytes()
+    except FileNotFoundError:
+        raise InputError(path, "the file does not exist") from None
+    except IsADirectoryError:
+        raise InputError(path, "is a directory, not a file") from None
+    except OSError as e:
+        raise InputError(path, f"cannot be read: {e.strerror or e}") from None
+
+
+def read_text(path: Path) -> str:
+    """The content of a KITTI text file (ASCII, as every file of the benchmark is).
+
+    Raises
+    ------
+    InputError
+        The file cannot be read, or holds a non-ASCII byte (named with its line).
+    """
+    data = read_file_bytes(path)
+    try:
+        return data.decode("ascii")
+    except UnicodeDecodeError as e:
+        line = data[: e.start].count(b"\n") + 1
+        raise InputError(path, "holds a non-ASCII byte: it is not a KITTI text file", line=line) from None
+
+
+def read_text_lines(path: Path) -> list[str]:
+    """The lines of a KITTI text file (:func:`read_text`)."""
+    return read_text(path).split("\n")  # "\n" only: the line numbers of every message count these
+
+
+def parse_float(s: str) -> float | None:
+    """``float(s)``, or None if ``s`` is not a number."""
+    try:
+        return float(s)
+    except ValueError:
+        return None
+
+
+def excerpt(s: str, n: int = 40) -> str:
+    """``repr`` of ``s``, cut after ``n`` characters (for messages)."""
+    return repr(s if len(s) <= n else s[:n] + "...")
+
+
+def parse_label_field(fields: list[str], index: int, path: str | Path, line: int) -> float:
+    """Field ``index`` (0-based) of a split label_2 line as a finite float.
+
+    Raises
+    ------
+    InputError
+        naming the file, the line, the field's name and 1-based position and its value, e.g.
+        ``alpha (field 4) is not a number: 'banana'``.
+    """
+    text = fields[index]
+    v = parse_float(text)
+    if v is None:
+        raise InputError(path, f"{LABEL_FIELD_NAMES[index]} (field {index + 1}) is not a number: {excerpt(text)}", line)
+    if not math.isfinite(v):
+        raise InputError(path, f"{LABEL_FIELD_NAMES[index]} (field {index + 1}) is not finite: {excerpt(text)}", line)
+    return v
+
+
+def _parse_int(s: str) -> int | None:
+    try:
+        return int(s)
+    except ValueError:
+        pass
+    # tolerate "2.0" from writers that print every field as a float, but never a fractional state
+    v = parse_float(s)
+    if v is not None and math.isfinite(v) and v.is_integer():
+        return int(v)
+    return None
+
+
+def _write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # newline="" so that the file holds "\n" line ends on every platform, as KITTI's do
+    with open(path, "w", encoding="ascii", newline="") as f:
+        f.write(text)
+
+
+CALIB_KEYS = ("P0", "P1", "P2", "P3", "R0_rect", "Tr_velo_to_cam")
+"""The calibration entries read, in the order KITTI writes them."""
+
+_CALIB_SHAPES = {
+    "P0": (3, 4),
+    "P1": (3, 4),
+    "P2": (3, 4),
+    "P3": (3, 4),
+    "R0_rect": (3, 3),
+    "Tr_velo_to_cam": (3, 4),
+}
+# Spellings seen in the wild (KITTI raw and some tracking/odometry exports) -> the canonical key.
+_CALIB_ALIASES = {"R_rect": "R0_rect", "Tr_velo_cam": "Tr_velo_to_cam"}
+
+
+# calib
+
+
+def read_calib(path: str | Path) -> KittiCalibration:
+    """Read a KITTI ``calib/*.txt`` file.
+
+    Parameters
+    ----------
+    path
+        The calibration file.
+
+    Returns
+    -------
+    KittiCalibration
+        P0..P3 (3, 4), R0_rect (3, 3), Tr_velo_to_cam (3, 4), float64, exactly the file's numbers.
+        P matrices map the rectified reference camera to pixels; Tr_velo_to_cam maps the velodyne frame to
+        the (unrectified) reference camera, metres.
+
+    Raises
+    ------
+    InputError
+        A required key is missing or given twice, an entry has the wrong number of values, a value is not a
+        finite number, or P2's left 3x3 block is not a pinhole intrinsic matrix.
+    """
+    path = Path(path)
+    found: dict[str, tuple[np.ndarray, int]] = {}
+    for lineno, raw in enumerate(read_text_lines(path), start=1):
+        line = raw.strip()
+        if not line:
+            continue
+        key, sep, rest = line.partition(":")
+        if not sep:
+            raise InputError(path, f"expected 'KEY: values', got {excerpt(line)}", line=lineno)
+        key = _CALIB_ALIASES.get(key.strip(), key.strip())
+        if key not in _CALIB_SHAPES:
+            continue  # Tr_imu_to_velo, calib_time, ...: not needed here
+        if key in found:
+            raise InputError(path, f"{key} is given twice (first on line {found[key][1]})", line=lineno)
+        shape = _CALIB_SHAPES[key]
+        fields = rest.split()
+        n = shape[0] * shape[1]
+        if len(fields) != n:
+            raise InputError(path, f"{key} must have {n} values, found {len(fields)}", line=lineno)
+        values = np.empty(n, dtype=np.float64)
+        for i, f in enumerate(fields):
+            v = parse_float(f)
+            if v is None:
+                raise InputError(path, f"value {i + 1} of {key} is not a number: {excerpt(f)}", line=lineno)
+            if not math.isfinite(v):
+                raise InputError(path, f"value {i + 1} of {key} is not finite: {f}", line=lineno)
+            values[i] = v
+        found[key] = (values.reshape(shape), lineno)
+    missing = [k for k in CALIB_KEYS if k not in found]
+    if missing:
+        raise InputError(path, f"the calibration has no {', '.join(missing)} entry")
+    P2, p2_line = found["P2"]
+    K = P2[:, :3]
+    # kitti_frame() solves K t = P2[:, 3] and the projection divides by depth: check the form here, where the
+    # line number can still be given, rather than fail obscurely downstream.
+    if not (K[1, 0] == 0 and K[2, 0] == 0 and K[2, 1] == 0 and K[2, 2] == 1 and K[0, 0] > 0 and K[1, 1] > 0):
+        raise InputError(
+            path,
+            "P2[:, :3] is not a pinhole intrinsic matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]], fx, fy > 0",
+            line=p2_line,
+        )
+    return KittiCalibration(**{k: found[k][0] for k in CALIB_KEYS})
+
+
+def write_calib(path: str | Path, calib: KittiCalibration, extra: Mapping[str, np.ndarray] | None = None) -> None:
+    """Write a calibration in KITTI's exact text format (``KEY: `` then values in ``%.12e``).
+
+    Parameters
+    ----------
+    path
+        Output file; parent folders are created.
+    calib
+        The calibration; P0..P3 (3, 4), R0_rect (3, 3), Tr_velo_to_cam (3, 4).
+    extra
+        Further entries written after the six, in order (e.g. ``{"Tr_imu_to_velo": (3, 4) array}``), so that
+        a KITTI file can be reproduced byte for byte. Their values are written row-major.
+
+    Notes
+    -----
+    Like KITTI's own files, the output ends with an empty line. A value written here reads back with
+    :func:`read_calib` exactly when it has at most 13 significant digits (KITTI's have 7).
+    """
+    lines = []
+    for key in CALIB_KEYS:
+        a = np.asarray(getattr(calib, key), dtype=np.float64)
+        if a.shape != _CALIB_SHAPES[key]:
+            raise ValueError(f"calib.{key} must have shape {_CALIB_SHAPES[key]}, got {a.shape}")
+        lines.append(_calib_line(key, a))
+    for key, value in (extra or {}).items():
+        if not key or ":" in key or any(c.isspace() for c in key):
+            raise ValueError(f"calibration key {key!r} must be a non-empty word without ':'")
+        lines.append(_calib_line(key, np.asarray(value, dtype=np.float64)))
+    _write_text(Path(path), "\n".join(lines) + "\n\n")
+
+
+def _calib_line(key: str, a: np.ndarray) -> str:
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"calibration entry {key} has non-finite values")
+    return key + ": " + " ".join(f"{v:.12e}" for v in a.reshape(-1))
+
+
+# --------------------------------------------------------------------------------------------------------
+# label_2
+
+
+@dataclass(frozen=True)
+class KittiObjects:
+    """The objects of one label_2 (or result) file, one row per line, in file order.
+
+    Attributes
+    ----------
+    type : (M,) str
+        Object class, one of :data:`KITTI_CLASSES`.
+    truncated : (M,) float64
+        Fraction of the object leaving the image, in [0, 1] (-1 for DontCare).
+    occluded : (M,) int64
+        0 fully visible, 1 partly occluded, 2 largely occluded, 3 unknown (-1 for DontCare).
+    alpha : (M,) float64
+        Observation angle, radians, in [-pi, pi] (-10 for DontCare).
+    bbox : (M, 4) float64
+        2D box (x1, y1, x2, y2) in image_2 pixels.
+    dimensions_hwl : (M, 3) float64
+        Height, width, length, metres (KITTI's order).
+    location : (M, 3) float64
+        Bottom centre in the rectified reference camera, metres.
+    rotation_y : (M,) float64
+        Yaw about the rectified camera's y axis, radians.
+    score : (M,) float64
+        Detection score of result files; NaN where the line has no 16th field.
+    """
+
+    type: np.ndarray
+    truncated: np.ndarray
+    occluded: np.ndarray
+    alpha: np.ndarray
+    bbox: np.ndarray
+    dimensions_hwl: np.ndarray
+    location: np.ndarray
+    rotation_y: np.ndarray
+    score: np.ndarray
+
+    def __post_init__(self):
+        m = len(self.type)
+        for name, width in (
+            ("truncated", None), ("occluded", None), ("alpha", None), ("bbox", 4), ("dimensions_hwl", 3),
+            ("location", 3), ("rotation_y", None), ("score", None),
+        ):  # fmt: skip
+            a = getattr(self, name)
+            want = (m,) if width is None else (m, width)
+            if np.shape(a) != want:
+                raise ValueError(f"KittiObjects.{name} must have shape {want} for {m} objects, got {np.shape(a)}")
+
+    def __len__(self) -> int:
+        return len(self.type)
+
+    @classmethod
+    def empty(cls) -> KittiObjects:
+        """No objects (what an empty label file holds)."""
+        return cls.from_columns([], [], [], [], np.zeros((0, 4)), np.zeros((0, 3)), np.zeros((0, 3)), [], [])
+
+    @classmethod
+    def from_columns(
+        cls, type, truncated, occluded, alpha, bbox, dimensions_hwl, location, rotation_y, score=None
+    ) -> KittiObjects:
+        """Build from array-likes, converting each column to its documented dtype (score NaN if None)."""
+        t = np.asarray(type, dtype=str) if len(type) else np.zeros(0, dtype="<U1")
+        m = len(t)
+        return cls(
+            type=t,
+            truncated=np.asarray(truncated, dtype=np.float64).reshape(m),
+            occluded=np.asarray(occluded, dtype=np.int64).reshape(m),
+            alpha=np.asarray(alpha, dtype=np.float64).reshape(m),
+            bbox=np.asarray(bbox, dtype=np.float64).reshape(m, 4),
+            dimensions_hwl=np.asarray(dimensions_hwl, dtype=np.float64).reshape(m, 3),
+            location=np.asarray(location, dtype=np.float64).reshape(m, 3),
+            rotation_y=np.asarray(rotation_y, dtype=np.float64).reshape(m),
+            score=np.full(m, np.nan) if score is None else np.asarray(score, dtype=np.float64).reshape(m),
+        )
+
+    def subset(self, index) -> KittiObjects:
+        """The rows selected by a boolean mask or an integer index array, as a new KittiObjects."""
+        return KittiObjects(**{f: getattr(self, f)[index] for f in self.__dataclass_fields__})
+
+
+def read_labels(path: str | Path) -> KittiObjects:
+    """Read a KITTI ``label_2/*.txt`` file (or a result file, whose lines carry a 16th field, the score).
+
+    Blank lines are skipped; an empty file holds 0 objects.
+
+    Parameters
+    ----------
+    path
+        The label file.
+
+    Returns
+    -------
+    KittiObjects
+        One row per object line, in file order (see its attributes for units and frames).
+
+    Raises
+    ------
+    InputError
+        A line with other than 15 or 16 fields, an unknown class, a field that is not a (finite) number, or
+        an occlusion state outside -1..3; the message names the field and the error's ``line`` is 1-based.
+    """
+    path = Path(path)
+    types: list[str] = []
+    floats: list[list[float]] = []
+    occluded: list[int] = []
+    for lineno, raw in enumerate(read_text_lines(path), start=1):
+        fields = raw.split()
+        if not fields:
+            continue
+        if len(fields) not in (15, 16):
+            raise InputError(
+                path, f"a label line has 15 fields (16 with a score), this one has {len(fields)}", line=lineno
+            )
+        if fields[0] not in KITTI_CLASSES:
+            raise InputError(
+                path,
+                f"unknown object type {excerpt(fields[0])}; known: {', '.join(KITTI_CLASSES)}",
+                line=lineno,
+            )
+        occ = _parse_int(fields[2])
+        if occ is None:
+            raise InputError(path, f"occluded must be an integer, got {excerpt(fields[2])}", line=lineno)
+        if not -1 <= occ <= 3:
+            raise InputError(path, f"occluded must be 0, 1, 2, 3 (or -1 for DontCare), got {occ}", line=lineno)
+        row = [parse_label_field(fields, i, path, lineno) for i in [1, *range(3, len(fields))]]
+        if len(fields) == 15:
+            row.append(math.nan)
+        types.append(fields[0])
+        occluded.append(occ)
+        floats.append(row)
+    if not types:
+        return KittiObjects.empty()
+    f = np.asarray(floats, dtype=np.float64)  # columns: truncated, alpha, bbox(4), hwl(3), xyz(3), ry, score
+    return KittiObjects.from_columns(
+        types, f[:, 0], occluded, f[:, 1], f[:, 2:6], f[:, 6:9], f[:, 9:12], f[:, 12], f[:, 13]
+    )
+
+
+def write_labels(path: str | Path, objects: KittiObjects) -> None:
+    """Write objects in KITTI's label_2 text format.
+
+    Floats have 2 decimals and ``occluded`` is an integer, as in KITTI's files; a row with a finite score
+    gets it as a 16th field (result files). DontCare rows write their integral placeholder values (-1, -10,
+    -1000) as integers, as KITTI does, so a KITTI label file is reproduced byte for byte. An empty
+    ``objects`` writes an empty file.
+
+    Raises
+    ------
+    ValueError
+        A class outside :data:`KITTI_CLASSES` or a non-finite value (other than a NaN score).
+    """
+    out = []
+    for i in range(len(objects)):
+        t = str(objects.type[i])
+        if t not in KITTI_CLASSES:
+            raise ValueError(f"object {i} has unknown type {t!r}; known: {', '.join(KITTI_CLASSES)}")
+        values = [
+            float(objects.truncated[i]), float(objects.alpha[i]), *objects.bbox[i].tolist(),
+            *objects.dimensions_hwl[i].tolist(), *objects.location[i].tolist(), float(objects.rotation_y[i]),
+        ]  # fmt: skip
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError(f"object {i} ({t}) has non-finite values")
+        text = [f"{v:.2f}" for v in values]
+        if t == "DontCare":
+            # every field but the 2D box
+            for j in (0, 1, 6, 7, 8, 9, 10, 11, 12):
+                if values[j].is_integer():
+                    text[j] = str(int(values[j]))
+        fields = [t, text[0], str(int(objects.occluded[i])), *text[1:]]
+        score = float(objects.score[i])
+        if math.isfinite(score):
+            fields.append(f"{score:.2f}")
+        out.append(" ".join(fields) + "\n")
+    _write_text(Path(path), "".join(out))
+
+
+# --------------------------------------------------------------------------------------------------------
+# velodyne
