@@ -3,8 +3,8 @@
 The frames come from the split lists (:func:`.layout.plan_splits`: a folder holding part of the benchmark
 converts the frames it has, and the rule used is said in one line), and are planned into parts
 (:func:`plan_parts`: ``<split>-NNNN``, ``frames_per_part`` frames each).
-The conversion is the one conversion loop (:mod:`occdata.pipeline.loop`): a part is one task
-(:func:`convert_part`), run in this process or in a worker process; it turns its frames into records
+The conversion is the one conversion (:func:`occdata.pipeline.convert.convert`) of a :class:`KittiSource`: a
+part is one task, run in this process or in a worker process; it turns its frames into records
 (:mod:`.records`) and stages the part frame by frame, checked against the schema, in the store
 (:class:`occdata.store.parts.PartBuilder`); only a small :class:`~occdata.pipeline.loop.PartResult` comes back.
 The process holding the store's :class:`~occdata.store.StoreWriter` publishes the parts in plan order as they
@@ -22,26 +22,18 @@ published are removed at the end of the run, or by the next writer after a crash
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from occdata.converters.kitti.layout import KittiEntry, plan_splits
 from occdata.converters.kitti.records import frame_record
 from occdata.errors import InputError, OccDataError
 from occdata.labels.config import LabelConfig
-from occdata.pipeline.loop import (
-    BadFrame,
-    ConvertReport,
-    FrameJob,
-    PartResult,
-    check_committed,
-    fill_part,
-    refuse_other_source,
-    run_parts,
-    unpublished_parts,
-)
-from occdata.progress import progress_bar
-from occdata.store import PartBuilder, StoreWriter
+from occdata.pipeline.convert import Part, convert
+from occdata.pipeline.loop import BadFrame, ConvertReport
+from occdata.store import StoreWriter
 
 DEFAULT_FRAMES_PER_PART = 64
 """Frames per part: a crash or a bad file costs at most this many frames per worker (a worker holds one
@@ -70,40 +62,67 @@ def plan_parts(entries: list[KittiEntry], frames_per_part: int) -> list[tuple[st
     return parts
 
 
-def convert_part(
-    name: str,
-    entries: list[KittiEntry],
-    label_sets: dict[str, LabelConfig],
-    image_format: str,
-    skip_bad: bool,
-    store_root: str,
-    progress: Callable[[int], object] | None = None,
-) -> PartResult:
-    """Convert the frames of one part and stage the part in the store (a task of the conversion loop).
+@dataclass(frozen=True)
+class KittiFrame:
+    """One frame of a part: its files (``entry``) and what its record holds."""
 
-    Runs in the process holding the store's writer or in a worker process (anything that sees
-    ``store_root``). Bad input is returned, not raised, so that it reaches the main process intact.
+    entry: KittiEntry
+    label_sets: Mapping[str, LabelConfig]
+    image_format: str
 
-    Parameters
+    def record(self) -> dict:
+        """The frame's record (:func:`.records.frame_record`); InputError for a bad file."""
+        return frame_record(self.entry, self.label_sets, self.image_format)
+
+    def bad(self, error: InputError) -> BadFrame:
+        """The bad file, and the manifest's skip record (plain values: they cross the process boundary)."""
+        skipped = {"split": self.entry.split, "frame_id": self.entry.frame_id, "reason": str(error)}
+        return BadFrame(error.args_tuple, skipped)
+
+
+@dataclass(frozen=True)
+class KittiSource:
+    """A KITTI root as :func:`occdata.pipeline.convert.convert` converts it: a part is a list of frames.
+
+    Attributes
     ----------
-    name, entries : the part and its frames (from :func:`plan_parts`).
-    label_sets, image_format : what the records hold (:func:`.records.frame_record`).
-    skip_bad : leave bad frames out (else the first bad frame fails the part, and nothing is staged).
-    store_root : the store's folder (absolute path).
-    progress : called with 1 after each frame (converted or not).
+    root : the KITTI folder, resolved.
+    image_format : "raw" or "png" (:func:`.records.frame_record`).
+    label_set, config : the label set the records hold (a reused part must hold it too).
+    splits : the split rule, as the manifest records it.
     """
 
-    def job(entry: KittiEntry) -> FrameJob:
-        def bad(e: InputError) -> BadFrame:
-            # data, not a raised InputError: the result crosses the process boundary as plain values
-            skipped = {"split": entry.split, "frame_id": entry.frame_id, "reason": str(e)}
-            return BadFrame(e.args_tuple, skipped)
+    root: str
+    image_format: str
+    label_set: str
+    config: LabelConfig
+    splits: str
+    dataset: str = "kitti"
+    kind: str = "kitti"
+    unit: str = "frame"
+    ordered: bool = True
 
-        return FrameJob(lambda: frame_record(entry, label_sets, image_format), bad)
+    def committed_options(self) -> dict[str, tuple[Any, str]]:
+        return {"image_format": (self.image_format, "the store holds images as {held!r}, not {asked!r} as asked now")}
 
-    # frame by frame into the part's files: a worker holds one decoded frame, not the part
-    builder = PartBuilder.frames(store_root, name, dataset="kitti", label_sets=label_sets)
-    return fill_part(builder, map(job, entries), skip_bad=skip_bad, progress=progress)
+    def check_reused(self, writer: StoreWriter, part: Part) -> None:
+        _check_reused_part(writer, part.name, part.items, self.label_set, self.config, self.image_format)
+
+    def builder_options(self) -> dict:
+        return {}
+
+    def samples(self, part: Part, label_sets: Mapping[str, LabelConfig]) -> Iterator[KittiFrame]:
+        return (KittiFrame(entry, label_sets, self.image_format) for entry in part.items)
+
+    def bad_part(self, part: Part, error: InputError) -> BadFrame:  # pragma: no cover - a list of frames is read
+        skipped = {"split": part.items[0].split, "frame_id": "", "reason": str(error)}
+        return BadFrame(error.args_tuple, skipped)
+
+    def check_written(self, writer: StoreWriter, report: ConvertReport) -> None:
+        pass  # every part holds the frames it was planned with, or the run failed
+
+    def commit_extra(self) -> dict:
+        return {"source": self.root, "image_format": self.image_format, "splits": self.splits}
 
 
 def convert_kitti(
@@ -145,7 +164,6 @@ def convert_kitti(
         with one naming the frames on disk that no list names, if any.
     """
     config = label_config or LabelConfig.paper_default("kitti")
-    label_sets = {label_set: config}
     plan = plan_splits(kitti_root, None if splits is None else tuple(splits), split_lists, skip_bad)
     # frames an own list names but the folder lacks (skip_bad): recorded as skipped, never read
     report = ConvertReport(skipped=list(plan.skipped), splits=plan.rule(), unlisted=plan.unlisted_note())
@@ -160,45 +178,27 @@ def convert_kitti(
             "no KITTI frames to convert (expected training/ or testing/ with image_2, velodyne, calib); splits: "
             + "; ".join(filter(None, (report.splits, report.unlisted))),
         )
-    parts = plan_parts(entries, frames_per_part)
-    source = os.fspath(Path(kitti_root).resolve())
-    refuse_other_source(store_root, "kitti", source, "kitti", overwrite)
-    with StoreWriter(store_root, dataset="kitti", overwrite=overwrite) as writer:
-        check_committed(
-            writer,
-            label_set,
-            config,
-            {"image_format": (image_format, "the store holds images as {held!r}, not {asked!r} as asked now")},
-        )
-
-        def check_reused(name: str, items: list[KittiEntry]) -> None:
-            _check_reused_part(writer, name, items, label_set, config, image_format)
-
-        todo = unpublished_parts(writer, parts, report, check_reused)
-        if todo is None:
-            return report  # a finished store: nothing to write, nothing to commit
-        store = os.path.abspath(writer.root)  # tasks may run in other processes
-        jobs = [(name, items, label_sets, image_format, skip_bad, store) for name, items in todo]
-        total = sum(len(items) for _, items in todo)
-        with progress_bar(total=total, unit="frame", desc="convert kitti", enabled=progress) as bar:
-            run_parts(writer, convert_part, jobs, report, bar=bar, skip_bad=skip_bad, workers=workers, ordered=True)
-        writer.commit(
-            label_sets=label_sets,
-            default_label_set=label_set,
-            skipped=report.skipped,
-            extra={
-                "source": source,
-                "image_format": image_format,
-                "splits": report.splits,
-            },
-        )
-    return report
+    parts = [Part(name, tuple(items), len(items)) for name, items in plan_parts(entries, frames_per_part)]
+    root = os.fspath(Path(kitti_root).resolve())
+    source = KittiSource(root, image_format, label_set, config, report.splits)
+    return convert(
+        source,
+        parts,
+        store_root,
+        label_set=label_set,
+        config=config,
+        report=report,
+        workers=workers,
+        overwrite=overwrite,
+        skip_bad=skip_bad,
+        progress=progress,
+    )
 
 
 def _check_reused_part(
     writer: StoreWriter,
     name: str,
-    items: list[KittiEntry],
+    items: Sequence[KittiEntry],
     label_set: str,
     config: LabelConfig,
     image_format: str,

@@ -1,9 +1,9 @@
 """``occdata convert waymo``: a Waymo Open Dataset root (v1 TFRecords or v2 Parquet) -> a store.
 
 Segments are independent: ONE PART PER SEGMENT, named ``<split>-<segment>`` (e.g.
-``train-10023947602400723454_1120_000_1140_000``). The conversion is the one conversion loop
-(:mod:`occdata.pipeline.loop`): a segment is converted by :func:`convert_segment`, in this process, in a worker
-process (``workers``) or as a dask.distributed task (``dask``); it reads the segment, makes its records and
+``train-10023947602400723454_1120_000_1140_000``). The conversion is the one conversion
+(:func:`occdata.pipeline.convert.convert`) of a :class:`WaymoSource`: a segment is one task, in this process, in
+a worker process (``workers``) or as a dask.distributed task (``dask``); it reads the segment, makes its records and
 stages its part frame by frame in the store (:class:`occdata.store.parts.PartBuilder`: the part is checked
 against the schema where it is made, and a worker holds one decoded frame, not the segment), and returns a
 small :class:`~occdata.pipeline.loop.PartResult`. The process holding the store's :class:`StoreWriter`
@@ -33,31 +33,19 @@ import math
 import os
 import re
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import pyarrow.parquet as pq
 
 from occdata.errors import InputError, OccDataError
 from occdata.formats.tfrecord import read_record, scan_records
 from occdata.labels.config import LabelConfig
-from occdata.pipeline.loop import (
-    BadFrame,
-    ConvertReport,
-    FrameJob,
-    PartResult,
-    check_committed,
-    fill_part,
-    refuse_other_source,
-    run_parts,
-    source_kind,
-    unpublished_parts,
-)
+from occdata.pipeline.convert import Part, convert
+from occdata.pipeline.loop import BadFrame, ConvertReport, source_kind
 from occdata.pipeline.tasks import check_runner
-from occdata.progress import progress_bar
-from occdata.store import PartBuilder, StoreWriter
+from occdata.store import StoreWriter
 
 from .model import Source, WaymoFrame
 from .records import RecordOptions, SegmentContext, conversion_key, frame_record, sample_id, store_specs
@@ -68,7 +56,7 @@ __all__ = [
     "SPLIT_FOLDERS",
     "ConvertReport",
     "SegmentTask",
-    "convert_segment",
+    "WaymoSource",
     "convert_waymo",
     "plan_segments",
     "segment_name",
@@ -248,74 +236,6 @@ def _error(task: SegmentTask, e: InputError, frame_index: int | None) -> tuple:
     return (e.path, f"{where}: {e.reason}", e.line, e.unit)
 
 
-def convert_segment(
-    task: SegmentTask,
-    options: RecordOptions,
-    label_sets: dict[str, LabelConfig],
-    store_root: str | os.PathLike,
-    skip_bad: bool = False,
-    conversion: str = "",
-    progress: Callable[[int], None] | None = None,
-    durable: bool = True,
-    single_thread: bool = False,
-) -> PartResult:
-    """Convert one segment and stage its part in the store at ``store_root`` (a task of the conversion loop).
-
-    Runs anywhere that sees ``store_root`` at the same path (worker process, dask task on another machine).
-    Nothing is raised for bad input: the result says what went wrong, as plain values.
-
-    Parameters
-    ----------
-    task : the segment.
-    options, label_sets : what the records hold (:func:`.records.frame_record`).
-    store_root : the store folder: the part is staged inside it, on the same file system.
-    skip_bad : leave bad frames out (else the first bad frame fails the segment).
-    conversion : the conversion key recorded in the frames table.
-    progress : called with 1 after each kept frame (converted or skipped).
-    durable : fsync the part (the publishing rename is fsynced by the writer).
-    single_thread : OpenCV on one thread (worker processes: one segment per core).
-
-    Returns
-    -------
-    The part's :class:`~occdata.pipeline.loop.PartResult`; its ``stats`` hold ``seconds`` (the task's own
-    time), ``cpu_seconds`` (the CPU time of the process that ran it, all its threads, during the task: the
-    figure that other jobs on the machine do not inflate) and ``pid`` (that process), for throughput figures.
-    A segment whose files cannot be read at all has ``skip_record`` set: with ``skip_bad`` it is left out.
-    """
-    if single_thread:
-        cv2.setNumThreads(1)
-    t0, c0 = time.perf_counter(), time.process_time()
-    context = SegmentContext(options)
-    source_file = Path(task.path).name if task.fmt == "v1" else task.segment
-
-    def frames():
-        for index, build in _segment_frames(task, options.returns):
-            decoded = _Decoded(build)  # one decode for every camera's sample of the frame
-            for camera in options.cameras:
-                yield _frame_job(task, index, decoded, label_sets, context, source_file, conversion, camera)
-
-    whole: list[tuple] = []
-
-    def bad_segment(e: InputError) -> tuple:  # the segment's files cannot be read at all
-        whole.append(_error(task, e, None))
-        return whole[0]
-
-    # frame by frame into the part's files: a worker holds one decoded frame, not the segment
-    builder = PartBuilder.frames(
-        store_root, task.part, dataset="waymo", specs=store_specs(options), label_sets=label_sets, durable=durable
-    )
-    out = fill_part(builder, frames(), skip_bad=skip_bad, progress=progress, bad_input=bad_segment)
-    if whole:  # with skip_bad the segment is left out, and retried by the next run
-        reason = str(InputError(*whole[0]))
-        out.skip_record = {"split": task.split, "segment": task.segment, "frame_id": "", "reason": reason}
-    out.stats = {
-        "seconds": time.perf_counter() - t0,
-        "cpu_seconds": time.process_time() - c0,
-        "pid": os.getpid(),
-    }
-    return out
-
-
 class _Decoded:
     """A frame decoded on first use, then shared by the samples of its cameras (a bad frame fails each)."""
 
@@ -334,29 +254,103 @@ class _Decoded:
         return self.frame
 
 
-def _frame_job(task, index, decoded, label_sets, context, source_file, conversion, camera) -> FrameJob:
-    # a skip record names its camera: a frame that cannot be decoded is skipped once per camera's sample
-    seen = {"frame_id": ""}
-    cameras = context.options.cameras
+class WaymoSample:
+    """One camera's sample of a frame: made into its record (:func:`.records.frame_record`) from the frame
+    decoded once for every camera."""
 
-    def make():
-        frame = decoded()
-        seen["frame_id"] = sample_id(frame, camera, cameras)
-        return frame_record(frame, task.split, index, label_sets, context, source_file, conversion, camera)
+    def __init__(self, task, index, decoded, label_sets, context, source_file, conversion, camera):
+        self.task, self.index, self.decoded, self.label_sets = task, index, decoded, label_sets
+        self.context, self.source_file, self.conversion, self.camera = context, source_file, conversion, camera
+        self.frame_id = ""  # known once the frame is decoded: a skip record names its sample when it can
 
-    def bad(e: InputError) -> BadFrame:
-        err = _error(task, e, index)
+    def record(self) -> dict:
+        frame = self.decoded()
+        self.frame_id = sample_id(frame, self.camera, self.context.options.cameras)
+        return frame_record(
+            frame, self.task.split, self.index, self.label_sets, self.context, self.source_file, self.conversion,
+            self.camera,
+        )  # fmt: skip
+
+    def bad(self, error: InputError) -> BadFrame:
+        # a skip record names its camera: a frame that cannot be decoded is skipped once per camera's sample
+        err = _error(self.task, error, self.index)
         skipped = {
-            "split": task.split,
-            "segment": task.segment,
-            "frame_index": int(index),
-            "frame_id": seen["frame_id"],
-            "camera": camera,
+            "split": self.task.split,
+            "segment": self.task.segment,
+            "frame_index": int(self.index),
+            "frame_id": self.frame_id,
+            "camera": self.camera,
             "reason": str(InputError(*err)),
         }
         return BadFrame(err, skipped)
 
-    return FrameJob(make, bad)
+
+@dataclass(frozen=True)
+class WaymoSource:
+    """A Waymo root as :func:`occdata.pipeline.convert.convert` converts it: a part is a segment
+    (:class:`SegmentTask`), a sample one camera of a kept frame.
+
+    Attributes
+    ----------
+    root : the Waymo folder, resolved; ``given`` as the caller named it (for messages).
+    fmt : "v1" or "v2".
+    options : what the records hold (:class:`RecordOptions`).
+    keys : split -> the conversion key its frames record (:func:`.records.conversion_key`).
+    sample_interval : the kept frames' intervals, ``{"train": N, "val": M, "test": M}``.
+    """
+
+    root: str
+    given: str
+    fmt: str
+    options: RecordOptions
+    keys: Mapping[str, str]
+    sample_interval: Mapping[str, int]
+    dataset: str = "waymo"
+    unit: str = "sample"
+    ordered: bool = False
+
+    @property
+    def kind(self) -> str:
+        return source_kind("waymo", {"format": self.fmt})
+
+    def committed_options(self) -> dict:
+        return {"options": (self.options.to_dict(), "the store was converted with {held}, not {asked} as asked now")}
+
+    def check_reused(self, writer: StoreWriter, part: Part) -> None:
+        _check_reused_part(writer, part.items, self.keys[part.items.split])
+
+    def builder_options(self) -> dict:
+        return {"specs": store_specs(self.options)}
+
+    def samples(self, part: Part, label_sets: Mapping[str, LabelConfig]) -> Iterator[WaymoSample]:
+        task = part.items
+        context = SegmentContext(self.options)
+        source_file = Path(task.path).name if task.fmt == "v1" else task.segment
+        for index, build in _segment_frames(task, self.options.returns):
+            decoded = _Decoded(build)  # one decode for every camera's sample of the frame
+            for camera in self.options.cameras:
+                yield WaymoSample(task, index, decoded, label_sets, context, source_file, self.keys[task.split], camera)
+
+    def bad_part(self, part: Part, error: InputError) -> BadFrame:
+        task = part.items
+        err = _error(task, error, None)
+        reason = str(InputError(*err))
+        return BadFrame(err, {"split": task.split, "segment": task.segment, "frame_id": "", "reason": reason})
+
+    def check_written(self, writer: StoreWriter, report: ConvertReport) -> None:
+        if not writer.parts():
+            reasons = "; ".join(s["reason"] for s in report.skipped_parts[:3])
+            raise InputError(self.given, f"no segment could be converted: {reasons}")
+
+    def commit_extra(self) -> dict:
+        return {
+            "source": self.root,
+            "format": self.fmt,
+            "options": self.options.to_dict(),
+            "sample_interval": dict(self.sample_interval),
+            "cameras": list(self.options.cameras),
+            "image_format": self.options.image_format,
+        }
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -441,60 +435,28 @@ def convert_waymo(
     tasks = plan_segments(waymo_root, splits, sample_interval, val_sample_interval)
     if not tasks:
         raise InputError(waymo_root, "no Waymo segment found")
-    source = os.fspath(Path(waymo_root).resolve())
-    refuse_other_source(store_root, "waymo", source, source_kind("waymo", {"format": tasks[0].fmt}), overwrite)
-    keys = {t.split: conversion_key(options, label_sets, t.interval) for t in tasks}
-    store_root = Path(os.path.abspath(store_root))
-    report = ConvertReport()
-    workers = max(1, int(workers or 1))
-    with StoreWriter(store_root, dataset="waymo", overwrite=overwrite) as writer:
-        check_committed(
-            writer,
-            label_set,
-            config,
-            {"options": (options.to_dict(), "the store was converted with {held}, not {asked} as asked now")},
-        )
-        pending = unpublished_parts(
-            writer, [(t.part, t) for t in tasks], report, lambda _name, t: _check_reused_part(writer, t, keys[t.split])
-        )
-        if pending is None:
-            report.seconds = time.perf_counter() - t0
-            return report  # a finished store: nothing to write, nothing to commit
-        todo = [t for _, t in pending]
-        jobs = [(t, options, label_sets, os.fspath(store_root), skip_bad, keys[t.split]) for t in todo]
-        total = sum(t.n_kept for t in todo) * len(options.cameras)  # one sample per camera and frame
-        with progress_bar(total=total, unit="sample", desc="convert waymo", enabled=progress) as bar:
-            run_parts(
-                writer,
-                convert_segment,
-                jobs,
-                report,
-                bar=bar,
-                skip_bad=skip_bad,
-                workers=workers,
-                dask=dask,
-                dask_processes=dask_processes,
-                name=lambda job: f"waymo-{job[0].part}",
-            )
-        if not writer.parts():
-            reasons = "; ".join(s["reason"] for s in report.skipped_parts[:3])
-            raise InputError(waymo_root, f"no segment could be converted: {reasons}")
-        writer.commit(
-            label_sets=label_sets,
-            default_label_set=label_set,
-            skipped=report.skipped,
-            extra={
-                "source": source,
-                "format": tasks[0].fmt,
-                "options": options.to_dict(),
-                "sample_interval": {
-                    "train": int(sample_interval),
-                    "val": int(val_sample_interval),
-                    "test": int(val_sample_interval),
-                },
-                "cameras": list(options.cameras),
-                "image_format": options.image_format,
-            },
-        )
+    intervals = {"train": int(sample_interval), "val": int(val_sample_interval), "test": int(val_sample_interval)}
+    source = WaymoSource(
+        root=os.fspath(Path(waymo_root).resolve()),
+        given=os.fspath(waymo_root),
+        fmt=tasks[0].fmt,
+        options=options,
+        keys={t.split: conversion_key(options, label_sets, t.interval) for t in tasks},
+        sample_interval=intervals,
+    )
+    parts = [Part(t.part, t, t.n_kept * len(options.cameras)) for t in tasks]  # a sample per camera and frame
+    report = convert(
+        source,
+        parts,
+        store_root,
+        label_set=label_set,
+        config=config,
+        workers=max(1, int(workers or 1)),
+        dask=dask,
+        dask_processes=dask_processes,
+        overwrite=overwrite,
+        skip_bad=skip_bad,
+        progress=progress,
+    )
     report.seconds = time.perf_counter() - t0
     return report

@@ -544,14 +544,72 @@ def frame_record(
     image, scaled = context.image(frame, cam, rgb=not jpeg)  # JPEG: decoded, remapped, encoded in BGR
     height, width = image.shape[:2]
     origins, row_of = lidar_origins(frame, cam.lidar_to_frame)
+    stored = _stored_points(frame, cam, scaled, row_of, origins, (height, width), label_sets, context)
+    sel, points = stored.selection, stored.points
 
+    arrays: dict[str, np.ndarray] = {"points": points, "laser": stored.laser, "capture_time": stored.capture}
+    if jpeg:
+        arrays["image_bytes"] = _encode_jpeg(image, options.jpeg_quality, frame, bgr=True)
+    else:
+        arrays["image"] = np.ascontiguousarray(image)
+    for s, (name, config) in enumerate(label_sets.items()):
+        labels = record_labels(
+            sel.points_frame, sel.origins, sel.flags, s, scaled, (height, width), config, stored.image_points
+        )
+        for key, value in labels.items():
+            arrays[f"labels/{name}/{key}"] = value
+
+    fid = sample_id(frame, camera, options.cameras)
+    fl = front_labels(
+        frame.laser_labels,
+        scaled,
+        use_synced=options.use_synced,
+        as_seen=lambda boxes: boxes_as_seen(boxes, frame, cam, stored.motion),
+        image_time=frame.images[cam.name].pose_timestamp - frame.timestamp_micros * 1e-6,
+    )
+    objects = objects_columns(fl, scaled, stored.points_frame, fid, frame)
+    sample = {"frame_id": fid, "camera": camera, "split": split, "frame_in_segment": np.int32(index_in_segment)}
+    sample.update(height=height, width=width, num_objects=len(objects["class_name"]))
+    row = _frame_row(frame, cam, scaled, origins, stored, sample, options, source_file, conversion)
+    return {"frame": row, "calibration": _calibration_row(frame, cam, fid), "objects": objects, "arrays": arrays}
+
+
+@dataclass(frozen=True)
+class _StoredPoints:
+    """The points a sample stores, and what the labels and the tables are made from.
+
+    Attributes
+    ----------
+    points, laser, capture, points_frame : the stored points (N, 4) float32, their LiDAR (N,), capture times
+        (N,) and coordinates in the sample frame (N, 3): every point that can change a label (``grid``, also for
+        ``camera``, which stores the camera window's only), or every point (``all``).
+    selection : the selection the labels are made from (:func:`.points.select_points`).
+    image_points : (N, 3) where the image shows the selection's points (NaN rows: not seen).
+    motion : the camera's rolling-shutter motion.
+    n_raw : the frame's points before any selection.
+    """
+
+    points: np.ndarray
+    laser: np.ndarray
+    capture: np.ndarray
+    points_frame: np.ndarray
+    selection: object
+    image_points: np.ndarray
+    motion: ShutterMotion
+    n_raw: int
+
+
+def _stored_points(frame, cam, scaled, row_of, origins, image_shape, label_sets, context) -> _StoredPoints:
+    """The frame's points selected as ``context.options.points`` asks, flagged per label set (camera window,
+    grid), with their capture times and where the rolling-shutter image shows them."""
+    options = context.options
     xyzi, laser = context.points(frame, row_of)
     n_raw = len(xyzi)
     geometry = SelectionGeometry.of(
-        label_sets, cam.lidar_to_frame, origins, scaled.cam_to_frame, scaled.K, (height, width), options.camera_margin
+        label_sets, cam.lidar_to_frame, origins, scaled.cam_to_frame, scaled.K, image_shape, options.camera_margin
     )
     flags = point_flags(xyzi, laser, geometry)
-    motion = shutter_motion(frame, cam, xyzi, (height, width), scaled.K, options.camera_margin, options.rolling_shutter)
+    motion = shutter_motion(frame, cam, xyzi, image_shape, scaled.K, options.camera_margin, options.rolling_shutter)
     # the labels see exactly the stored coordinates (what `occdata labels` and the dataset will read back):
     # points_frame is transform_points(lidar_to_frame, points[:, :3]), bit for bit, and so are the points where
     # the image shows them, made once here for the flags and the labels. "camera" stores only the camera
@@ -569,52 +627,35 @@ def frame_record(
         laser, capture = laser[window], capture[window]
     if options.intensity_bits:
         round_mantissa(points[:, 3], options.intensity_bits)
+    return _StoredPoints(points, laser, capture, points_frame, sel, image_points, motion, n_raw)
 
-    arrays: dict[str, np.ndarray] = {"points": points, "laser": laser, "capture_time": capture}
-    if jpeg:
-        arrays["image_bytes"] = _encode_jpeg(image, options.jpeg_quality, frame, bgr=True)
-    else:
-        arrays["image"] = np.ascontiguousarray(image)
-    for s, (name, config) in enumerate(label_sets.items()):
-        labels = record_labels(
-            sel.points_frame, sel.origins, sel.flags, s, scaled, (height, width), config, image_points
-        )
-        for key, value in labels.items():
-            arrays[f"labels/{name}/{key}"] = value
 
-    fid = sample_id(frame, camera, options.cameras)
-    fl = front_labels(
-        frame.laser_labels,
-        scaled,
-        use_synced=options.use_synced,
-        as_seen=lambda boxes: boxes_as_seen(boxes, frame, cam, motion),
-        image_time=frame.images[cam.name].pose_timestamp - frame.timestamp_micros * 1e-6,
-    )
-    objects = objects_columns(fl, scaled, points_frame, fid, frame)
+def _frame_row(frame, cam, scaled, origins, stored, sample, options, source_file, conversion) -> dict:
+    """The sample's row of the frames table (``sample``: its id, camera, split, index, image size, objects)."""
     stats = frame.stats
     names = sorted(frame.laser_calibrations)
-    row = {
-        "frame_id": fid,
-        "camera": camera,
-        "split": split,
+    return {
+        "frame_id": sample["frame_id"],
+        "camera": sample["camera"],
+        "split": sample["split"],
         "sequence": frame.segment,
         "timestamp": np.int64(frame.timestamp_micros),
-        "image_height": np.int32(height),
-        "image_width": np.int32(width),
+        "image_height": np.int32(sample["height"]),
+        "image_width": np.int32(sample["width"]),
         "K": scaled.K,
         "lidar_to_frame": cam.lidar_to_frame,
         "cam_to_frame": cam.cam_to_frame,
         "lidar_origins": origins,
-        "num_points": np.int64(len(points)),
-        "num_points_raw": np.int64(n_raw),
-        "num_objects": np.int32(len(objects["class_name"])),
-        "frame_in_segment": np.int32(index_in_segment),
+        "num_points": np.int64(len(stored.points)),
+        "num_points_raw": np.int64(stored.n_raw),
+        "num_objects": np.int32(sample["num_objects"]),
+        "frame_in_segment": sample["frame_in_segment"],
         "source_file": source_file,
         "source_record": np.int32(frame.source.record or 0),
         "pose": np.asarray(frame.pose, dtype=np.float64),
         "vehicle_to_image_time": cam.vehicle_to_image_time,
-        "camera_velocity": motion.velocity,
-        "camera_angular_velocity": motion.angular_velocity,
+        "camera_velocity": stored.motion.velocity,
+        "camera_angular_velocity": stored.motion.angular_velocity,
         "image_scale": np.float64(options.image_scale),
         "point_quantum": np.float64(options.point_quantum),
         "point_selection": options.points,
@@ -625,7 +666,12 @@ def frame_record(
         "weather": str(stats.get("weather", "")),
         "conversion": conversion,
     }
-    calibration = {
+
+
+def _calibration_row(frame: WaymoFrame, cam: FrontCamera, fid: str) -> dict:
+    """The sample's row of the calibration table: the raw camera and every LiDAR's extrinsic."""
+    names = sorted(frame.laser_calibrations)
+    return {
         "frame_id": fid,
         "camera_intrinsic": cam.intrinsic,
         "camera_extrinsic": cam.extrinsic,
@@ -635,7 +681,6 @@ def frame_record(
         "vehicle_to_cam": cam.vehicle_to_cam,
         "lidar_extrinsics": np.stack([frame.laser_calibrations[n].extrinsic for n in names]),
     }
-    return {"frame": row, "calibration": calibration, "objects": objects, "arrays": arrays}
 
 
 def _seen_points(xyzi: np.ndarray, cam: FrontCamera, motion: ShutterMotion) -> np.ndarray:

@@ -173,63 +173,10 @@ def frame_from_proto(
         (a converter storing the first return only skips inflating the second's).
     """
     ctx = frame.context
-    cams = {}
-    for c in ctx.camera_calibrations:
-        intr = np.asarray(c.intrinsic, dtype=np.float64)
-        if intr.size != 9:
-            raise source.error(f"camera {c.name}: {intr.size} intrinsic values, expected 9")
-        cams[int(c.name)] = CameraCalibration(
-            name=int(c.name),
-            intrinsic=intr,
-            extrinsic=transform_4x4(c.extrinsic, source, f"camera {c.name} extrinsic"),
-            width=int(c.width),
-            height=int(c.height),
-            rolling_shutter_direction=int(c.rolling_shutter_direction),
-        )
-    lasers_cal = {}
-    for c in ctx.laser_calibrations:
-        incl = np.asarray(c.beam_inclinations, dtype=np.float64)
-        lasers_cal[int(c.name)] = LaserCalibration(
-            name=int(c.name),
-            extrinsic=transform_4x4(c.extrinsic, source, f"LiDAR {c.name} extrinsic"),
-            beam_inclinations=incl if incl.size else None,
-            beam_inclination_min=float(c.beam_inclination_min),
-            beam_inclination_max=float(c.beam_inclination_max),
-        )
-    images = {}
-    for im in frame.images:
-        v = im.velocity
-        images[int(im.name)] = CameraImage(
-            name=int(im.name),
-            jpeg=im.image,
-            pose=transform_4x4(im.pose, source, f"camera {im.name} pose") if im.HasField("pose") else np.eye(4),
-            velocity=np.array([v.v_x, v.v_y, v.v_z, v.w_x, v.w_y, v.w_z], dtype=np.float64),
-            pose_timestamp=float(im.pose_timestamp),
-            shutter=float(im.shutter),
-            camera_trigger_time=float(im.camera_trigger_time),
-            camera_readout_done_time=float(im.camera_readout_done_time),
-        )
-    scans = {}
-    if decode_lidar:
-        for laser in frame.lasers:
-            what = f"LiDAR {waymo_protos.LASER_NAME_OF.get(laser.name, laser.name)}"
-            r1 = r2 = None
-            if 0 in returns:
-                r1 = _decode_return(laser.ri_return1, source, f"{what} return 1", camera_projections)
-            if 1 in returns:
-                r2 = _decode_return(laser.ri_return2, source, f"{what} return 2", camera_projections)
-            if r1 is None and r2 is None:
-                continue  # e.g. the real sample frames: Laser entries whose range images were stripped
-            pose = None
-            if laser.ri_return1.range_image_pose_compressed:
-                pose = decode_matrix(
-                    laser.ri_return1.range_image_pose_compressed,
-                    "float",
-                    channels=6,
-                    source=source,
-                    what=f"{what} pixel pose",
-                )
-            scans[int(laser.name)] = LaserScan(name=int(laser.name), returns=(r1, r2), pixel_pose=pose)
+    cams = _camera_calibrations(ctx, source)
+    lasers_cal = _laser_calibrations(ctx, source)
+    images = _camera_images(frame, source)
+    scans = _laser_scans(frame, source, returns, camera_projections) if decode_lidar else {}
     check_scans(scans, lasers_cal, source)
     stats = {}
     if ctx.HasField("stats"):
@@ -250,6 +197,82 @@ def frame_from_proto(
         camera_labels=MappingProxyType(_boxes2d(frame.camera_labels, False)),
         stats=MappingProxyType(stats),
     )
+
+
+def _camera_calibrations(ctx, source: Source) -> dict[int, CameraCalibration]:
+    """Camera name -> its calibration (intrinsic (9,), extrinsic (4, 4) camera -> vehicle, size, shutter)."""
+    cams = {}
+    for c in ctx.camera_calibrations:
+        intr = np.asarray(c.intrinsic, dtype=np.float64)
+        if intr.size != 9:
+            raise source.error(f"camera {c.name}: {intr.size} intrinsic values, expected 9")
+        cams[int(c.name)] = CameraCalibration(
+            name=int(c.name),
+            intrinsic=intr,
+            extrinsic=transform_4x4(c.extrinsic, source, f"camera {c.name} extrinsic"),
+            width=int(c.width),
+            height=int(c.height),
+            rolling_shutter_direction=int(c.rolling_shutter_direction),
+        )
+    return cams
+
+
+def _laser_calibrations(ctx, source: Source) -> dict[int, LaserCalibration]:
+    """LiDAR name -> its calibration (extrinsic (4, 4) LiDAR -> vehicle, beam inclinations, radians)."""
+    lasers_cal = {}
+    for c in ctx.laser_calibrations:
+        incl = np.asarray(c.beam_inclinations, dtype=np.float64)
+        lasers_cal[int(c.name)] = LaserCalibration(
+            name=int(c.name),
+            extrinsic=transform_4x4(c.extrinsic, source, f"LiDAR {c.name} extrinsic"),
+            beam_inclinations=incl if incl.size else None,
+            beam_inclination_min=float(c.beam_inclination_min),
+            beam_inclination_max=float(c.beam_inclination_max),
+        )
+    return lasers_cal
+
+
+def _camera_images(frame, source: Source) -> dict[int, CameraImage]:
+    """Camera name -> its image (JPEG bytes, pose (4, 4) vehicle -> world, velocity, shutter timing, s)."""
+    images = {}
+    for im in frame.images:
+        v = im.velocity
+        images[int(im.name)] = CameraImage(
+            name=int(im.name),
+            jpeg=im.image,
+            pose=transform_4x4(im.pose, source, f"camera {im.name} pose") if im.HasField("pose") else np.eye(4),
+            velocity=np.array([v.v_x, v.v_y, v.v_z, v.w_x, v.w_y, v.w_z], dtype=np.float64),
+            pose_timestamp=float(im.pose_timestamp),
+            shutter=float(im.shutter),
+            camera_trigger_time=float(im.camera_trigger_time),
+            camera_readout_done_time=float(im.camera_readout_done_time),
+        )
+    return images
+
+
+def _laser_scans(frame, source: Source, returns: tuple[int, ...], camera_projections: bool) -> dict[int, LaserScan]:
+    """LiDAR name -> its decoded range images (the ``returns`` asked for) and per-pixel pose."""
+    scans = {}
+    for laser in frame.lasers:
+        what = f"LiDAR {waymo_protos.LASER_NAME_OF.get(laser.name, laser.name)}"
+        r1 = r2 = None
+        if 0 in returns:
+            r1 = _decode_return(laser.ri_return1, source, f"{what} return 1", camera_projections)
+        if 1 in returns:
+            r2 = _decode_return(laser.ri_return2, source, f"{what} return 2", camera_projections)
+        if r1 is None and r2 is None:
+            continue  # e.g. the real sample frames: Laser entries whose range images were stripped
+        pose = None
+        if laser.ri_return1.range_image_pose_compressed:
+            pose = decode_matrix(
+                laser.ri_return1.range_image_pose_compressed,
+                "float",
+                channels=6,
+                source=source,
+                what=f"{what} pixel pose",
+            )
+        scans[int(laser.name)] = LaserScan(name=int(laser.name), returns=(r1, r2), pixel_pose=pose)
+    return scans
 
 
 def read_v1_frames(

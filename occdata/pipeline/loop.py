@@ -22,7 +22,7 @@ import os
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from occdata.errors import InputError, OccDataError, StoreError
 from occdata.labels.config import LabelConfig
@@ -37,6 +37,7 @@ __all__ = [
     "ConvertReport",
     "FrameJob",
     "PartResult",
+    "Sample",
     "check_committed",
     "fill_part",
     "refuse_other_config",
@@ -84,13 +85,26 @@ class BadFrame:
     skipped: dict
 
 
+class Sample(Protocol):
+    """One sample of a part, as :func:`fill_part` makes it: ``record()`` reads its input and makes its record
+    (raising InputError for bad input), ``bad(e)`` says how a failure is reported (a :class:`BadFrame`)."""
+
+    def record(self) -> Any: ...
+
+    def bad(self, error: InputError) -> BadFrame: ...
+
+
 @dataclass(frozen=True)
 class FrameJob:
-    """One frame of a part: ``make()`` returns its record (raising InputError for bad input), ``bad(e)`` says
-    how a failure is reported (None: the error propagates)."""
+    """A :class:`Sample` made of functions: ``make()`` returns its record, ``bad(e)`` says how a failure is
+    reported (None: the error propagates)."""
 
     make: Callable[[], Any]
     bad: Callable[[InputError], BadFrame] | None = None
+
+    def record(self) -> Any:
+        """``make()``."""
+        return self.make()
 
 
 @dataclass
@@ -139,7 +153,7 @@ class ConvertReport:
 
 def fill_part(
     builder: PartBuilder,
-    frames: Iterable[FrameJob],
+    frames: Iterable[Sample],
     *,
     skip_bad: bool,
     progress: Callable[[int], object] | None = None,
@@ -174,7 +188,7 @@ def fill_part(
                 out.error = bad_input(e)
                 return out
             try:
-                record = job.make()
+                record = job.record()
             except InputError as e:
                 if job.bad is None:
                     raise

@@ -549,14 +549,35 @@ def generate_frame(index: int, seed: int = 0, image_size: tuple[int, int] = IMAG
     geom = kitti_frame(calib)
     scene = _make_scene(rng, geom)
     H, W = int(image_size[0]), int(image_size[1])
+    walls = _pack_walls(scene)
+    boxes = _pack_boxes(scene)
+    points, surf = _lidar_scan(rng, geom, scene, walls, boxes)
+    image, object_id, silhouette, raw_bbox = _camera_image(geom, scene, walls, boxes, H, W)
+    labels, label_index, visible_fraction, truncation = _label_rows(scene, object_id, silhouette, raw_bbox, H, W)
+    return SynthFrame(
+        index=index,
+        calib=calib,
+        geometry=geom,
+        image=image,
+        points=points,
+        point_surface=surf.astype(np.int16),
+        object_id=object_id,
+        labels=labels,
+        label_index=label_index,
+        visible_fraction=visible_fraction,
+        truncation=truncation,
+        scene=scene,
+    )
 
-    # --- LiDAR: rays from the velodyne origin; a point is t * d in the velodyne frame exactly, because the
-    # frame ray is the image of the velodyne ray under lidar_to_frame (whatever its rounding)
+
+def _lidar_scan(rng, geom: KittiFrame, scene: _Scene, walls, boxes) -> tuple[np.ndarray, np.ndarray]:
+    """The velodyne scan of the scene: (N, 4) float32 points (x, y, z in the velodyne frame, metres;
+    reflectance) and (N,) the surface each hit."""
+    # rays from the velodyne origin; a point is t * d in the velodyne frame exactly, because the frame ray is
+    # the image of the velodyne ray under lidar_to_frame (whatever its rounding)
     d_velo = lidar_directions(rng.uniform(0, 2 * np.pi / AZIMUTH_STEPS))
     L = geom.lidar_to_frame
     d_frame = d_velo @ L[:3, :3].T
-    walls = _pack_walls(scene)
-    boxes = _pack_boxes(scene)
     dist, surface, cos_inc = _cast_rays(np.ascontiguousarray(L[:3, 3]), d_frame, scene.ground_z, walls, boxes)
     keep = dist <= MAX_RANGE  # misses have an infinite range
     # the point is t * d_velo with t = range / |d_frame|, which is what the velodyne itself measures
@@ -569,9 +590,13 @@ def generate_frame(index: int, seed: int = 0, image_size: tuple[int, int] = IMAG
     boxed = surf >= BOX0
     base[boxed] = scene.box_reflectance[surf[boxed] - BOX0]
     refl = np.clip(base * (0.4 + 0.6 * cos_inc) + rng.normal(0, 0.02, len(surf)), 0.0, 1.0)
-    points = np.concatenate([pts, refl[:, None]], axis=1).astype(np.float32)
+    return np.concatenate([pts, refl[:, None]], axis=1).astype(np.float32), surf
 
-    # --- image: a ray through each pixel centre (u, v) = (col, row) from the camera's optical centre
+
+def _camera_image(geom: KittiFrame, scene: _Scene, walls, boxes, H: int, W: int):
+    """The camera's view of the scene: image (H, W, 3) uint8, object id per pixel (H, W), each box's silhouette
+    in pixels (M,), and each box's projected corners' extent (M, 4) x1, y1, x2, y2 in pixels, unclipped."""
+    # a ray through each pixel centre (u, v) = (col, row) from the camera's optical centre
     Kinv = np.linalg.inv(geom.K)
     C = geom.cam_to_frame
     cam_origin = C[:3, 3]
@@ -586,8 +611,12 @@ def generate_frame(index: int, seed: int = 0, image_size: tuple[int, int] = IMAG
         np.ascontiguousarray(cam_origin), C[:3, :3] @ Kinv, H, W, scene.ground_z, walls, boxes,
         raw_bbox + (-1.0, -1.0, 1.0, 1.0), scene.wall_colour, scene.box_colour,
     )  # fmt: skip
+    return image, object_id, silhouette, raw_bbox
 
-    # --- labels
+
+def _label_rows(scene: _Scene, object_id, silhouette, raw_bbox, H: int, W: int):
+    """label_2's rows of the boxes seen (at least MIN_VISIBLE_PIXELS pixels; DontCare below DONTCARE_HEIGHT_PX),
+    each box's row (M,) int64 (-1: not labelled), visible fraction (M,) and truncation (M,)."""
     m_boxes = len(scene.boxes)
     ids = object_id[object_id >= BOX0].astype(np.int64) - BOX0
     visible = np.bincount(ids, minlength=m_boxes)
@@ -617,25 +646,8 @@ def generate_frame(index: int, seed: int = 0, image_size: tuple[int, int] = IMAG
         ry = scene.rotation_y[m]
         alpha = float(np.clip(round(float(wrap_angle(ry - math.atan2(loc[0], loc[2]))), 2), -3.14, 3.14))
         rows.append((scene.classes[m], round(float(truncation[m]), 2), occ, alpha, bbox[m], scene.hwl[m], loc, ry))
-    if rows:
-        cols = list(zip(*rows, strict=True))
-        labels = KittiObjects.from_columns(*cols)
-    else:
-        labels = KittiObjects.empty()
-    return SynthFrame(
-        index=index,
-        calib=calib,
-        geometry=geom,
-        image=image,
-        points=points,
-        point_surface=surf.astype(np.int16),
-        object_id=object_id,
-        labels=labels,
-        label_index=label_index,
-        visible_fraction=visible_fraction,
-        truncation=truncation,
-        scene=scene,
-    )
+    labels = KittiObjects.from_columns(*zip(*rows, strict=True)) if rows else KittiObjects.empty()
+    return labels, label_index, visible_fraction, truncation
 
 
 def truth_arrays(frame: SynthFrame) -> dict[str, np.ndarray]:
@@ -780,45 +792,12 @@ def write_synthetic_kitti(
     if not overwrite and ((root / "training").exists() or (root / "testing").exists()):
         raise OccDataError(f"{root} already holds a KITTI layout; pass overwrite=True (--overwrite) to replace it")
     n_train = frames - test_frames
-    for folder, subs, count in (
-        ("training", ("image_2", "velodyne", "calib", "label_2"), n_train),
-        ("testing", ("image_2", "velodyne", "calib"), test_frames),
-    ):
-        if count == 0:
-            continue
-        for sub in subs:
-            (root / folder / sub).mkdir(parents=True, exist_ok=True)
-        (root / "truth" / folder).mkdir(parents=True, exist_ok=True)
+    _make_folders(root, n_train, test_frames)
 
     start = time.perf_counter()
     jobs = [(str(root), i, int(seed), frames, test_frames) for i in range(frames)]
-    total_points = 0
-    if workers == 1:
-        for job in jobs:
-            total_points += _write_frame(job)[1]
-            if progress is not None:
-                progress(1)
-    else:
-        # spawn: no fork of a parent that may hold threads (OpenCV, BLAS, a progress bar)
-        ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(int(workers)) as pool:
-            for _, n in pool.imap_unordered(_write_frame, jobs, chunksize=4):
-                total_points += n
-                if progress is not None:
-                    progress(1)
-
-    train_ids = [f"{i:06d}" for i in range(0, n_train, 2)]
-    val_ids = [f"{i:06d}" for i in range(1, n_train, 2)]
-    lists = {
-        "train": train_ids,
-        "val": val_ids,
-        "trainval": [f"{i:06d}" for i in range(n_train)],
-        "test": [f"{i:06d}" for i in range(test_frames)],
-    }
-    (root / "ImageSets").mkdir(parents=True, exist_ok=True)
-    for split, ids in lists.items():
-        # KITTI's lists have no final newline
-        (root / "ImageSets" / f"{split}.txt").write_text("\n".join(ids), encoding="ascii")
+    total_points = _write_frames(jobs, int(workers), progress)
+    lists = _write_split_lists(root, n_train, test_frames)
     seconds = time.perf_counter() - start
     manifest = {
         "generator": "occdata.synth.kitti",
@@ -834,3 +813,50 @@ def write_synthetic_kitti(
     }
     (root / "synth.json").write_text(json.dumps(manifest, indent=2) + "\n", encoding="ascii")
     return SynthSummary(root=root, splits=manifest["splits"], points=total_points, seconds=seconds)
+
+
+def _make_folders(root: Path, n_train: int, test_frames: int) -> None:
+    """KITTI's folders of each split that has frames, and the truth folders beside them."""
+    for folder, subs, count in (
+        ("training", ("image_2", "velodyne", "calib", "label_2"), n_train),
+        ("testing", ("image_2", "velodyne", "calib"), test_frames),
+    ):
+        if count == 0:
+            continue
+        for sub in subs:
+            (root / folder / sub).mkdir(parents=True, exist_ok=True)
+        (root / "truth" / folder).mkdir(parents=True, exist_ok=True)
+
+
+def _write_frames(jobs: list[tuple], workers: int, progress: Callable[[int], None] | None) -> int:
+    """Write every frame of ``jobs`` (:func:`_write_frame`), here or in ``workers`` processes; the points written."""
+    total_points = 0
+    if workers == 1:
+        for job in jobs:
+            total_points += _write_frame(job)[1]
+            if progress is not None:
+                progress(1)
+        return total_points
+    # spawn: no fork of a parent that may hold threads (OpenCV, BLAS, a progress bar)
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(workers) as pool:
+        for _, n in pool.imap_unordered(_write_frame, jobs, chunksize=4):
+            total_points += n
+            if progress is not None:
+                progress(1)
+    return total_points
+
+
+def _write_split_lists(root: Path, n_train: int, test_frames: int) -> dict[str, list[str]]:
+    """``ImageSets/{train,val,trainval,test}.txt`` (train: even training indices, val: odd); the lists."""
+    lists = {
+        "train": [f"{i:06d}" for i in range(0, n_train, 2)],
+        "val": [f"{i:06d}" for i in range(1, n_train, 2)],
+        "trainval": [f"{i:06d}" for i in range(n_train)],
+        "test": [f"{i:06d}" for i in range(test_frames)],
+    }
+    (root / "ImageSets").mkdir(parents=True, exist_ok=True)
+    for split, ids in lists.items():
+        # KITTI's lists have no final newline
+        (root / "ImageSets" / f"{split}.txt").write_text("\n".join(ids), encoding="ascii")
+    return lists
