@@ -583,40 +583,13 @@ def simulate_frame(
         _set_transform(c.extrinsic, ext)
         c.width, c.height = CAMERA_SIZE
         c.rolling_shutter_direction = 2
-    lasers = {}
-    for name in (1, 2, 3, 4, 5):
-        ext = _orthonormalise(LASER_EXTRINSICS[name] + [[0, 0, 0, 1]])
-        c = f.context.laser_calibrations.add()
-        c.name = name
-        _set_transform(c.extrinsic, ext)
-        if name == 1:
-            H, W, max_range = top_height, top_width, 75.0
-            lo, hi = TOP_INCLINATION_RANGE
-            c.beam_inclination_min, c.beam_inclination_max = lo, hi
-            if top_uniform:
-                incl = lo + (np.arange(H) + 0.5) * (hi - lo) / H
-            else:
-                incl = top_inclinations(H)
-                c.beam_inclinations[:] = incl.tolist()
-        else:
-            (H, W), max_range = side_shape, 20.0
-            lo, hi = SIDE_INCLINATION_RANGE
-            c.beam_inclination_min, c.beam_inclination_max = lo, hi
-            incl = lo + (np.arange(H) + 0.5) * (hi - lo) / H
-        lasers[name] = _simulate_laser(
-            name,
-            scene,
-            ext,
-            incl[::-1].copy(),
-            W,
-            max_range,
-            frame_pose,
-            motion if name == 1 else None,
-            seen_by,
-            1.0 if name == 1 else side_return_fraction,
-            range_noise,
-            seed,
+    lasers = {
+        name: _laser_of_frame(
+            f, name, scene, frame_pose, motion, seen_by, top_height, top_width, top_uniform, side_shape,
+            side_return_fraction, range_noise, seed,
         )
+        for name in (1, 2, 3, 4, 5)
+    }  # fmt: skip
     for name in (1, 2, 3, 4, 5):
         sim = lasers[name]
         laser = f.lasers.add()
@@ -634,7 +607,53 @@ def simulate_frame(
         _set_transform(im.pose, matmul(frame_pose, exposure_motion) if camera_delay else frame_pose)
         im.pose_timestamp = timestamp_micros * 1e-6 + float(camera_delay)
         im.velocity.v_x = float(motion[0]) if motion else 0.0
-    counts = _points_in_boxes(scene, lasers)
+    _add_laser_labels(f, scene, _points_in_boxes(scene, lasers))
+    return SimFrame(f, lasers, scene, frame_pose, cameras, jpeg)
+
+
+def _laser_of_frame(
+    f, name, scene, frame_pose, motion, seen_by, top_height, top_width, top_uniform, side_shape,
+    side_return_fraction, range_noise, seed,
+) -> SimLaser:  # fmt: skip
+    """LiDAR ``name``'s calibration, added to ``f``'s context, and its simulated scan (:func:`_simulate_laser`):
+    the TOP one ``top_height`` x ``top_width`` to 75 m (moving with ``motion``), the others ``side_shape`` to
+    20 m."""
+    ext = _orthonormalise(LASER_EXTRINSICS[name] + [[0, 0, 0, 1]])
+    c = f.context.laser_calibrations.add()
+    c.name = name
+    _set_transform(c.extrinsic, ext)
+    if name == 1:
+        H, W, max_range = top_height, top_width, 75.0
+        lo, hi = TOP_INCLINATION_RANGE
+        c.beam_inclination_min, c.beam_inclination_max = lo, hi
+        if top_uniform:
+            incl = lo + (np.arange(H) + 0.5) * (hi - lo) / H
+        else:
+            incl = top_inclinations(H)
+            c.beam_inclinations[:] = incl.tolist()
+    else:
+        (H, W), max_range = side_shape, 20.0
+        lo, hi = SIDE_INCLINATION_RANGE
+        c.beam_inclination_min, c.beam_inclination_max = lo, hi
+        incl = lo + (np.arange(H) + 0.5) * (hi - lo) / H
+    return _simulate_laser(
+        name,
+        scene,
+        ext,
+        incl[::-1].copy(),
+        W,
+        max_range,
+        frame_pose,
+        motion if name == 1 else None,
+        seen_by,
+        1.0 if name == 1 else side_return_fraction,
+        range_noise,
+        seed,
+    )
+
+
+def _add_laser_labels(f, scene: SimScene, counts) -> None:
+    """The scene's boxes as ``f``'s laser labels, with their point counts (all LiDARs, TOP) of ``counts``."""
     for k, b in enumerate(scene.boxes):
         lab = f.laser_labels.add()
         _set_box(lab.box, b.center, b.size, b.heading)
@@ -648,7 +667,6 @@ def simulate_frame(
         if b.synced_offset is not None:
             _set_box(lab.camera_synced_box, np.add(b.center, b.synced_offset), b.size, b.heading)
             lab.most_visible_camera_name = "FRONT"
-    return SimFrame(f, lasers, scene, frame_pose, cameras, jpeg)
 
 
 def with_readout(
@@ -779,11 +797,39 @@ def write_v2(root: str | Path, frames: list[SimFrame], camera_name_as_string: bo
     root = Path(root)
     seg = frames[0].frame.context.name
     ctx = frames[0].frame.context
-    cam_key = pa.string() if camera_name_as_string else pa.int8()
+    _write_camera_calibration(root, seg, ctx, camera_name_as_string)
+    _write_lidar_calibration(root, seg, ctx)
+    _write_lidar_scans(root, seg, frames)
+    _write_vehicle_pose(root, seg, frames)
+    _write_camera_images(root, seg, frames, camera_name_as_string)
+    _write_lidar_boxes(root, seg, frames)
+    _write_synced_boxes(root, seg, frames)
+    return root
 
-    def cam_name(n: int):
-        return waymo_protos.CAMERA_NAME_OF[n] if camera_name_as_string else n
 
+_BOX_FIELDS = ("center.x", "center.y", "center.z", "size.x", "size.y", "size.z", "heading")
+"""A v2 box's columns, in the order of :func:`_box_values`."""
+
+
+def _box_values(b) -> tuple[float, ...]:
+    """A ``Label.Box``'s values in the order of :data:`_BOX_FIELDS`."""
+    return (b.center_x, b.center_y, b.center_z, b.length, b.width, b.height, b.heading)
+
+
+def _camera_column(camera_name_as_string: bool):
+    """The ``key.camera_name`` type and the value of a camera number (the enum name, or the number)."""
+    if camera_name_as_string:
+        return pa.string(), lambda n: waymo_protos.CAMERA_NAME_OF[n]
+    return pa.int8(), lambda n: n
+
+
+def _keyed(extra: dict) -> dict:
+    """Empty columns of a frame-keyed component: the frame key's, then ``extra``'s."""
+    return {k: [] for k, _ in _KEY_FRAME} | extra
+
+
+def _write_camera_calibration(root: Path, seg: str, ctx, camera_name_as_string: bool) -> None:
+    cam_key, cam_name = _camera_column(camera_name_as_string)
     P = "[CameraCalibrationComponent]."
     cols = {"key.segment_context_name": [], "key.camera_name": []}
     for k in ("f_u", "f_v", "c_u", "c_v", "k1", "k2", "p1", "p2", "k3"):
@@ -818,6 +864,8 @@ def write_v2(root: str | Path, frames: list[SimFrame], camera_name_as_string: bo
     )
     _write(root, "camera_calibration", seg, cols, types)
 
+
+def _write_lidar_calibration(root: Path, seg: str, ctx) -> None:
     P = "[LiDARCalibrationComponent]."
     cols = {
         "key.segment_context_name": [],
@@ -844,37 +892,19 @@ def write_v2(root: str | Path, frames: list[SimFrame], camera_name_as_string: bo
     }
     _write(root, "lidar_calibration", seg, cols, types)
 
-    frame_key = {k: [] for k, _ in _KEY_FRAME}
+
+def _write_lidar_scans(root: Path, seg: str, frames: list[SimFrame]) -> None:
+    """The lidar, lidar_camera_projection and lidar_pose components: every LiDAR's range images."""
     laser_types = dict(_KEY_FRAME) | {"key.laser_name": pa.int8()}
-
-    def keyed(extra: dict) -> dict:
-        return {k: [] for k in frame_key} | extra
-
-    lidar = keyed({"key.laser_name": []})
-    pose = keyed({"key.laser_name": []})
-    proj = keyed({"key.laser_name": []})
+    lidar = _keyed({"key.laser_name": []})
+    pose = _keyed({"key.laser_name": []})
+    proj = _keyed({"key.laser_name": []})
     for r in (1, 2):
         for c in ("values", "shape"):
             lidar[f"[LiDARComponent].range_image_return{r}.{c}"] = []
             proj[f"[LiDARCameraProjectionComponent].range_image_return{r}.{c}"] = []
     pose["[LiDARPoseComponent].range_image_return1.values"] = []
     pose["[LiDARPoseComponent].range_image_return1.shape"] = []
-    vpose = keyed({"[VehiclePoseComponent].world_from_vehicle.transform": []})
-    image = keyed(
-        {
-            "key.camera_name": [],
-            "[CameraImageComponent].image": [],
-            "[CameraImageComponent].pose.transform": [],
-        }
-    )
-    box = keyed({"key.laser_object_id": []})
-    B = "[LiDARBoxComponent]."
-    for k in ("center.x", "center.y", "center.z", "size.x", "size.y", "size.z", "heading"):
-        box[f"{B}box.{k}"] = []
-    for k in ("type", "num_lidar_points_in_box", "num_top_lidar_points_in_box"):
-        box[f"{B}{k}"] = []
-    box[f"{B}difficulty_level.detection"] = []
-    box[f"{B}difficulty_level.tracking"] = []
     for s in frames:
         ts = s.frame.timestamp_micros
         for name, las in s.lasers.items():
@@ -895,50 +925,66 @@ def write_v2(root: str | Path, frames: list[SimFrame], camera_name_as_string: bo
                 pose["key.laser_name"].append(name)
                 pose["[LiDARPoseComponent].range_image_return1.values"].append(las.pixel_pose.ravel())
                 pose["[LiDARPoseComponent].range_image_return1.shape"].append(list(las.pixel_pose.shape))
+    for component, cols in (("lidar", lidar), ("lidar_camera_projection", proj), ("lidar_pose", pose)):
+        types = {k: (pa.list_(pa.float32()) if k.endswith("values") else _SHAPE3) for k in cols if k.startswith("[")}
+        _write(root, component, seg, cols, laser_types | types)
+
+
+def _write_vehicle_pose(root: Path, seg: str, frames: list[SimFrame]) -> None:
+    vpose = _keyed({"[VehiclePoseComponent].world_from_vehicle.transform": []})
+    for s in frames:
         vpose["key.segment_context_name"].append(seg)
-        vpose["key.frame_timestamp_micros"].append(ts)
+        vpose["key.frame_timestamp_micros"].append(s.frame.timestamp_micros)
         vpose["[VehiclePoseComponent].world_from_vehicle.transform"].append(s.frame_pose.ravel().tolist())
+    types = dict(_KEY_FRAME) | {"[VehiclePoseComponent].world_from_vehicle.transform": _T16}
+    _write(root, "vehicle_pose", seg, vpose, types)
+
+
+def _write_camera_images(root: Path, seg: str, frames: list[SimFrame], camera_name_as_string: bool) -> None:
+    cam_key, cam_name = _camera_column(camera_name_as_string)
+    image = _keyed(
+        {
+            "key.camera_name": [],
+            "[CameraImageComponent].image": [],
+            "[CameraImageComponent].pose.transform": [],
+        }
+    )
+    for s in frames:
         for im in s.frame.images:
             image["key.segment_context_name"].append(seg)
-            image["key.frame_timestamp_micros"].append(ts)
+            image["key.frame_timestamp_micros"].append(s.frame.timestamp_micros)
             image["key.camera_name"].append(cam_name(im.name))
             image["[CameraImageComponent].image"].append(im.image)
             image["[CameraImageComponent].pose.transform"].append(list(im.pose.transform))
-        for lab in s.frame.laser_labels:
-            box["key.segment_context_name"].append(seg)
-            box["key.frame_timestamp_micros"].append(ts)
-            box["key.laser_object_id"].append(lab.id)
-            b = lab.box
-            for k, v in zip(
-                ("center.x", "center.y", "center.z", "size.x", "size.y", "size.z", "heading"),
-                (b.center_x, b.center_y, b.center_z, b.length, b.width, b.height, b.heading),
-                strict=True,
-            ):
-                box[f"{B}box.{k}"].append(v)
-            box[f"{B}type"].append(lab.type)
-            box[f"{B}num_lidar_points_in_box"].append(lab.num_lidar_points_in_box)
-            box[f"{B}num_top_lidar_points_in_box"].append(lab.num_top_lidar_points_in_box)
-            box[f"{B}difficulty_level.detection"].append(lab.detection_difficulty_level)
-            box[f"{B}difficulty_level.tracking"].append(lab.tracking_difficulty_level)
-    ri_types = {k: (pa.list_(pa.float32()) if k.endswith("values") else _SHAPE3) for k in lidar if k.startswith("[")}
-    _write(root, "lidar", seg, lidar, laser_types | ri_types)
-    pj_types = {k: (pa.list_(pa.float32()) if k.endswith("values") else _SHAPE3) for k in proj if k.startswith("[")}
-    _write(root, "lidar_camera_projection", seg, proj, laser_types | pj_types)
-    ps_types = {k: (pa.list_(pa.float32()) if k.endswith("values") else _SHAPE3) for k in pose if k.startswith("[")}
-    _write(root, "lidar_pose", seg, pose, laser_types | ps_types)
-    _write(
-        root,
-        "vehicle_pose",
-        seg,
-        vpose,
-        dict(_KEY_FRAME) | {"[VehiclePoseComponent].world_from_vehicle.transform": _T16},
-    )
     im_types = dict(_KEY_FRAME) | {
         "key.camera_name": cam_key,
         "[CameraImageComponent].image": pa.binary(),
         "[CameraImageComponent].pose.transform": _T16,
     }
     _write(root, "camera_image", seg, image, im_types)
+
+
+def _write_lidar_boxes(root: Path, seg: str, frames: list[SimFrame]) -> None:
+    box = _keyed({"key.laser_object_id": []})
+    B = "[LiDARBoxComponent]."
+    for k in _BOX_FIELDS:
+        box[f"{B}box.{k}"] = []
+    for k in ("type", "num_lidar_points_in_box", "num_top_lidar_points_in_box"):
+        box[f"{B}{k}"] = []
+    box[f"{B}difficulty_level.detection"] = []
+    box[f"{B}difficulty_level.tracking"] = []
+    for s in frames:
+        for lab in s.frame.laser_labels:
+            box["key.segment_context_name"].append(seg)
+            box["key.frame_timestamp_micros"].append(s.frame.timestamp_micros)
+            box["key.laser_object_id"].append(lab.id)
+            for k, v in zip(_BOX_FIELDS, _box_values(lab.box), strict=True):
+                box[f"{B}box.{k}"].append(v)
+            box[f"{B}type"].append(lab.type)
+            box[f"{B}num_lidar_points_in_box"].append(lab.num_lidar_points_in_box)
+            box[f"{B}num_top_lidar_points_in_box"].append(lab.num_top_lidar_points_in_box)
+            box[f"{B}difficulty_level.detection"].append(lab.detection_difficulty_level)
+            box[f"{B}difficulty_level.tracking"].append(lab.tracking_difficulty_level)
     bx_types = dict(_KEY_FRAME) | {"key.laser_object_id": pa.string()}
     for k in box:
         if k.startswith(B):
@@ -947,9 +993,11 @@ def write_v2(root: str | Path, frames: list[SimFrame], camera_name_as_string: bo
     bx_types[f"{B}num_top_lidar_points_in_box"] = pa.int64()
     _write(root, "lidar_box", seg, box, bx_types)
 
+
+def _write_synced_boxes(root: Path, seg: str, frames: list[SimFrame]) -> None:
     S = "[LiDARCameraSyncedBoxComponent]."
-    synced = keyed({"key.laser_object_id": [], f"{S}most_visible_camera_name": []})
-    for k in ("center.x", "center.y", "center.z", "size.x", "size.y", "size.z", "heading"):
+    synced = _keyed({"key.laser_object_id": [], f"{S}most_visible_camera_name": []})
+    for k in _BOX_FIELDS:
         synced[f"{S}camera_synced_box.{k}"] = []
     for s in frames:
         for lab in s.frame.laser_labels:
@@ -959,12 +1007,7 @@ def write_v2(root: str | Path, frames: list[SimFrame], camera_name_as_string: bo
             synced["key.frame_timestamp_micros"].append(s.frame.timestamp_micros)
             synced["key.laser_object_id"].append(lab.id)
             synced[f"{S}most_visible_camera_name"].append(waymo_protos.CameraName[lab.most_visible_camera_name])
-            b = lab.camera_synced_box
-            for k, v in zip(
-                ("center.x", "center.y", "center.z", "size.x", "size.y", "size.z", "heading"),
-                (b.center_x, b.center_y, b.center_z, b.length, b.width, b.height, b.heading),
-                strict=True,
-            ):
+            for k, v in zip(_BOX_FIELDS, _box_values(lab.camera_synced_box), strict=True):
                 synced[f"{S}camera_synced_box.{k}"].append(v)
     sy_types = dict(_KEY_FRAME) | {
         "key.laser_object_id": pa.string(),
@@ -972,4 +1015,3 @@ def write_v2(root: str | Path, frames: list[SimFrame], camera_name_as_string: bo
     }
     sy_types |= {k: pa.float64() for k in synced if k.startswith(f"{S}camera_synced_box")}
     _write(root, "lidar_camera_synced_box", seg, synced, sy_types)
-    return root
