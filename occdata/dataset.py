@@ -18,7 +18,7 @@ import torch
 
 from occdata.classes import DATASET_CLASSES, DEFAULT_CLASSES, check_classes
 from occdata.labels.config import LabelConfig
-from occdata.labels.stage import LABELS, make_labels, made_from
+from occdata.labels.stage import LABELS, made_from, make_labels
 from occdata.sample import Camera, IgnoreRegions, Image, LidarPose, Objects, Points, sample_camera
 from occdata.sample_reader import OBJECT_KEYS, read_sample
 from occdata.store import Store

@@ -40,8 +40,9 @@ from occdata.geometry import box_corners, boxes_to_kitti, points_in_boxes, trans
 from occdata.geometry.camera import affine_intrinsics, crop_resize_affine
 from occdata.geometry.fixed_order import arctan2
 from occdata.geometry.rolling_shutter import points_at_capture
-from occdata.labels import LabelConfig, voxel_occupancy
-from occdata.labels.make import make_image_labels, ray_origins
+from occdata.labels.config import LabelConfig
+from occdata.labels.stage import STORED_LABELS, make_labels
+from occdata.sample import Camera, Points
 from occdata.store import ArraySpec
 from occdata.store.point_codec import QuantizedDeltaCodec
 
@@ -406,7 +407,8 @@ def record_labels(
     config: LabelConfig,
     image_points: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
-    """``make_labels`` of the stored points, given each kernel only the points that can change its result.
+    """The label stage (:func:`occdata.labels.stage.make_labels`) on the stored points, given each label only
+    the points that can change it.
 
     Parameters
     ----------
@@ -420,7 +422,7 @@ def record_labels(
 
     Returns
     -------
-    {"depth_index", "voxel_occupancy"}, equal to :func:`occdata.labels.make_labels` on all N points (which is
+    {"depth_index", "voxel_occupancy"}, equal to the label stage on all N points (which is
     what ``occdata labels`` recomputes from the store): the depth index ignores points outside the image or
     the depth range, and the voxel kernel clips every segment to the grid, so the points left out add
     nothing; they only cost the kernels time (the voxel traversal's clipping of ~200k segments that miss).
@@ -431,15 +433,13 @@ def record_labels(
         return a if sel.all() else np.compress(sel, a, axis=0)
 
     in_grid = (flags & np.uint32(grid_bit(s))) != 0  # one mask for the points and their origins
-    origins = ray_origins(config, subset(point_origins, in_grid), cam.cam_to_frame)
     seen = points_frame if image_points is None else image_points
     in_camera = subset(seen, (flags & np.uint32(camera_bit(s))) != 0)
     if image_points is not None:
         in_camera = in_camera[np.isfinite(in_camera[:, 0])]
-    return {
-        "depth_index": make_image_labels(in_camera, cam.K, image_size, cam.cam_to_frame, config),
-        "voxel_occupancy": voxel_occupancy(subset(points_frame, in_grid), origins, config.grid),
-    }
+    # the label stage, with the points each label can use: the grid's for the voxels, the camera's seen ones
+    points = Points(subset(points_frame, in_grid), subset(point_origins, in_grid), seen=in_camera)
+    return make_labels(STORED_LABELS, config, Camera(cam.K, cam.cam_to_frame, image_size), points)
 
 
 def objects_columns(
@@ -685,7 +685,7 @@ def _calibration_row(frame: WaymoFrame, cam: FrontCamera, fid: str) -> dict:
 
 def _seen_points(xyzi: np.ndarray, cam: FrontCamera, motion: ShutterMotion) -> np.ndarray:
     """(N, 3) each point where the image shows it, sample frame (NaN rows: not seen), exactly as a reader makes
-    them from the stored ``points``, ``capture_time`` and camera motion (:func:`occdata.relabel.image_points`)."""
+    them from the stored ``points``, ``capture_time`` and camera motion (:func:`occdata.sample_reader.read_points`)."""
     # every row at once: a NaN capture time makes its row NaN, and the finite rows are the same floats
     return points_at_capture(
         transform_points(cam.lidar_to_frame, xyzi[:, :3]),

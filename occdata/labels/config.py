@@ -1,7 +1,7 @@
 """A label set's configuration: plain data (grid, depth bins, stride, ray origin) and its key.
 
 A store caches label sets keyed by this configuration (and imports this module, never the label kernels);
-:mod:`occdata.labels.make` makes the labels it describes.
+:mod:`occdata.labels.stage` makes the labels it describes.
 """
 
 from __future__ import annotations

@@ -1,0 +1,49 @@
+"""The voxel grid at 2 bits a voxel: packed in the worker, expanded in torch, equal to the int8 grid."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from occdata.dataset import OccDataset
+from occdata.labels.packing import pack_voxel_occupancy, packed_size, unpack_voxel_occupancy
+from occdata.transforms import Compose, RandomCropScale, RandomFlip
+
+
+@pytest.mark.parametrize("shape", [(1, 1, 1), (3, 5, 7), (4, 4, 4), (2, 3, 1)])
+def test_round_trip_of_every_state_at_every_position(shape):
+    rng = np.random.default_rng(sum(shape))
+    grid = rng.integers(-1, 2, size=shape).astype(np.int8)
+    packed = pack_voxel_occupancy(grid)
+    assert packed.dtype == np.uint8 and packed.shape == (packed_size(shape),) == (-(-grid.size // 4),)
+    np.testing.assert_array_equal(unpack_voxel_occupancy(torch.from_numpy(packed), shape).numpy(), grid)
+    # the layout written in the module docstring: voxel k at bits 2 (k mod 4) of byte k // 4, UNKNOWN as 3
+    codes = {-1: 3, 0: 0, 1: 1}
+    flat = grid.reshape(-1)
+    for k in range(flat.size):
+        assert (int(packed[k // 4]) >> (2 * (k % 4))) & 3 == codes[int(flat[k])]
+
+
+def test_refuses_what_it_cannot_pack_or_unpack():
+    with pytest.raises(ValueError, match="int8"):
+        pack_voxel_occupancy(np.zeros((2, 2, 2), np.int16))
+    with pytest.raises(ValueError, match="bytes"):
+        unpack_voxel_occupancy(torch.zeros(3, dtype=torch.uint8), (2, 2, 2))
+    with pytest.raises(TypeError, match="uint8"):
+        unpack_voxel_occupancy(torch.zeros(2, dtype=torch.int8), (2, 2, 2))
+
+
+def test_the_packed_field_of_a_batch_is_the_voxel_grid(kitti_sample_store):
+    transforms = Compose([RandomFlip(p=0.5), RandomCropScale(p=0.5)])
+    fields = ("voxel_occupancy", "voxel_occupancy_packed")
+    ds = OccDataset(kitti_sample_store, split="trainval", transforms=transforms, fields=fields)
+    batch = ds.collate([ds[(e, i)] for e in range(2) for i in range(len(ds))])
+    grid = ds.label_config.grid.shape
+    unpacked = unpack_voxel_occupancy(batch["voxel_occupancy_packed"], grid)
+    assert unpacked.shape == batch["voxel_occupancy"].shape == (2 * len(ds), *grid)
+    assert torch.equal(unpacked, batch["voxel_occupancy"])
+    assert (batch["voxel_occupancy"] == 0).sum() > 10_000 and (batch["voxel_occupancy"] == 1).sum() > 1_000
+    # a quarter of the bytes
+    assert batch["voxel_occupancy_packed"][0].numel() * 4 >= batch["voxel_occupancy"][0].numel()
+    assert batch["voxel_occupancy_packed"][0].numel() < batch["voxel_occupancy"][0].numel() / 3.99
