@@ -18,8 +18,8 @@ import torch
 
 from occdata.classes import DATASET_CLASSES, DEFAULT_CLASSES, check_classes
 from occdata.labels.config import LabelConfig
-from occdata.labels.stage import LABELS, made_from, make_labels
-from occdata.sample import Camera, IgnoreRegions, Image, LidarPose, Objects, Points, sample_camera
+from occdata.labels.stage import LABELS, made_from, sample_labels
+from occdata.sample import Camera, IgnoreRegions, Image, LidarPose, Objects, Points, StoredLabels
 from occdata.sample_reader import OBJECT_KEYS, read_sample
 from occdata.store import Store
 from occdata.store.selection import SPLIT_UNIONS, camera_rows, split_rows  # noqa: F401 - part of this module's API
@@ -211,15 +211,7 @@ class OccDataset(torch.utils.data.Dataset):
         )
         if transformed:
             sample = self.transforms(sample, self.augmentation_rng(idx, epoch))
-        made = make_labels(
-            labels,
-            self.label_config,
-            sample_camera(sample),
-            points=sample.get("points"),
-            pose=sample.get("lidar_pose"),
-            stored=sample.get("stored_labels"),
-            recompute_voxels=self.recompute_voxels,
-        )
+        made = sample_labels(sample, labels, self.label_config, self.recompute_voxels)
         return sample_fields(sample, made, self.fields)
 
     def __getitem__(self, item) -> dict:
@@ -307,7 +299,7 @@ def sample_fields(sample: dict, labels: dict[str, np.ndarray], fields: Sequence[
         elif isinstance(leaf, Points):
             if "points" in fields:
                 out.update(points=leaf.xyz, point_origins=leaf.origins)
-        elif key != "stored_labels":
+        elif not isinstance(leaf, StoredLabels):  # used by the label stage, not a field
             out[key] = leaf
     out.update(labels)
     return out

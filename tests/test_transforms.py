@@ -38,8 +38,8 @@ from occdata.geometry import (
     wrap_angle,
 )
 from occdata.labels import LabelConfig, VoxelGrid, frustum_occupancy, voxel_occupancy
-from occdata.labels.stage import STORED_LABELS, make_labels
-from occdata.sample import Camera, IgnoreRegions, Image, LidarPose, Objects, Points, StoredLabels, sample_camera
+from occdata.labels.stage import STORED_LABELS, make_labels, sample_labels
+from occdata.sample import Camera, IgnoreRegions, Image, LidarPose, Objects, Points, StoredLabels
 from occdata.transforms import (
     DEFAULT_MIN_VISIBLE,
     Compose,
@@ -162,16 +162,7 @@ def labelled(
 ) -> dict:
     """The label stage on the sample's final leaves, then the sample and labels as the dataset's named arrays
     (the steps of ``OccDataset.load_numpy`` after the transforms, points included)."""
-    made = make_labels(
-        wanted,
-        config,
-        sample_camera(sample),
-        points=sample.get("points"),
-        pose=sample.get("lidar_pose"),
-        stored=sample.get("stored_labels"),
-        recompute_voxels=recompute_voxels,
-    )
-    return sample_fields(sample, made, ("points",))
+    return sample_fields(sample, sample_labels(sample, wanted, config, recompute_voxels), ("points",))
 
 
 def fresh_labels(wanted: Sequence[str], camera: Camera, lidar_to_frame: np.ndarray, velo: np.ndarray, config=CONFIG):
@@ -756,11 +747,6 @@ def test_label_stage_errors(kitti):
         labelled(sample, wanted=["depth"])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="occdata.transforms.functional.affine no longer calls check_affine (it did before 0d4c148): a "
-    "mirroring or non-positive A is applied silently",
-)
 def test_affine_refuses_a_non_positive_scale(kitti):
     sample, _ = kitti["000000"]
     with pytest.raises(ValueError, match="positive"):

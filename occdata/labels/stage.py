@@ -20,8 +20,9 @@ Pure functions of the leaves (:mod:`occdata.sample`); a label is one entry of :d
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -31,7 +32,7 @@ from occdata.labels.depth_index import depth_index_map, frustum_occupancy
 from occdata.labels.image_content import valid_cells, valid_pixels
 from occdata.labels.packing import pack_voxel_occupancy
 from occdata.labels.voxel_labels import voxel_occupancy
-from occdata.sample import Camera, LidarPose, Points, StoredLabels
+from occdata.sample import Camera, LidarPose, Points, StoredLabels, sample_camera
 
 
 @dataclass
@@ -182,3 +183,26 @@ def make_labels(
         raise ValueError(f"unknown labels {unknown}; the stage makes {', '.join(LABELS)}")
     inputs = LabelInputs(config, camera, points, pose, stored, recompute_voxels)
     return {name: inputs.label(name) for name in wanted}
+
+
+def sample_labels(
+    sample: Mapping[str, Any], wanted: Iterable[str], config: LabelConfig, recompute_voxels: bool = False
+) -> dict[str, np.ndarray]:
+    """:func:`make_labels` of a typed sample (:mod:`occdata.sample`): its Camera, and its Points, LidarPose
+    and StoredLabels if it holds them, each found by its type (a sample holds at most one of each)."""
+
+    def the_one(leaf_type: type):
+        leaves = [v for v in sample.values() if isinstance(v, leaf_type)]
+        if len(leaves) > 1:
+            raise ValueError(f"a sample holds at most one {leaf_type.__name__}, this one {len(leaves)}")
+        return leaves[0] if leaves else None
+
+    return make_labels(
+        wanted,
+        config,
+        sample_camera(sample),
+        the_one(Points),
+        the_one(LidarPose),
+        the_one(StoredLabels),
+        recompute_voxels,
+    )

@@ -84,7 +84,7 @@ def flip(leaf: Leaf, width: int) -> Leaf:
 
 def affine(leaf: Leaf, A: np.ndarray, out_size: tuple[int, int], min_visible: float = DEFAULT_MIN_VISIBLE) -> Leaf:
     """The leaf after the pixel map A (3, 3) to an image of ``out_size`` (H, W) (:func:`check_affine`)."""
-    return _dispatch(affine, leaf, A, out_size, min_visible)
+    return _dispatch(affine, leaf, check_affine(A), check_out_size(out_size), min_visible)
 
 
 # --- flip --------------------------------------------------------------------------------------------------
