@@ -15,7 +15,7 @@ from occdata.eval.let import (
     format_let,
     let_pair_matrices,
 )
-from occdata.eval.waymo import WaymoFrame, evaluate_waymo
+from occdata.eval.waymo import FrameBoxes, evaluate_waymo
 
 V, P, S, C = 1, 2, 3, 4  # Waymo label types: VEHICLE, PEDESTRIAN, SIGN, CYCLIST
 CAM = np.array(CAMERA_LOCATION)
@@ -204,7 +204,7 @@ def test_depth_error_within_tolerance_matches_and_lowers_apl_only():
     # One true positive of affinity 0.5 and no false positive: precision_L 0.5 at every recall up to 1.
     assert m["LET-APL"] == pytest.approx(0.5, abs=1e-6)
     # The plain 3D metric misses it: 1 m along a 4 m box is IoU 3/5 < 0.7 (and < 0.5 at 1.5 m).
-    frame = WaymoFrame(0, G20[None], [V], np.array([1]), pred[None], [V], np.array([0.9]))
+    frame = FrameBoxes(0, G20[None], [V], np.array([1]), pred[None], [V], np.array([0.9]))
     assert evaluate_waymo([frame])["LEVEL_2"]["VEHICLE"]["AP"] == 0.0
     # The same error in front of the object, and a smaller one.
     assert one(G20, [V], along_ray(G20, -0.5), [V], [0.9])["LEVEL_2"]["VEHICLE"]["LET-APL"] == pytest.approx(
@@ -255,7 +255,7 @@ def test_frames_api_thresholds_and_format():
     frames = []
     for fid in (11, 10):  # order does not matter
         gi, pi = ga[0] == fid, ga[4] == fid
-        frames.append(WaymoFrame(fid, ga[1][gi], ga[2][gi], ga[3][gi], ga[5][pi], ga[6][pi], ga[7][pi]))
+        frames.append(FrameBoxes(fid, ga[1][gi], ga[2][gi], ga[3][gi], ga[5][pi], ga[6][pi], ga[7][pi]))
     assert evaluate_let(frames) == evaluate_let_arrays(*ga)
     # A stricter LET-IoU threshold drops the pedestrian pairs (LET-IoU 0.72 - 0.84).
     strict = evaluate_let(frames, iou_thresholds={"PEDESTRIAN": 0.9})

@@ -9,7 +9,7 @@ import pytest
 
 from occdata.eval.waymo import (
     WAYMO_IOU,
-    WaymoFrame,
+    FrameBoxes,
     box3d_iou,
     detection_levels,
     evaluate_waymo,
@@ -33,7 +33,7 @@ def frame(fid, gt, gt_types, preds, pred_types, scores, difficulty=None, points=
     preds = np.asarray(preds, dtype=np.float64).reshape(-1, 7)
     diff = np.ones(len(gt), dtype=np.int64) if difficulty is None else np.asarray(difficulty)
     pts = None if points is None else np.asarray(points)
-    return WaymoFrame(fid, gt, gt_types, diff, preds, pred_types, np.asarray(scores, float), gt_num_points=pts)
+    return FrameBoxes(fid, gt, gt_types, diff, preds, pred_types, np.asarray(scores, float), gt_num_points=pts)
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -25,7 +25,7 @@ from occdata.errors import OccDataError
 from occdata.eval.kitti import KittiCurves, kitti_ap, kitti_pr_curves, observation_angle, project_boxes_2d
 from occdata.eval.kitti_files import read_kitti_folder, write_kitti_folder
 from occdata.eval.let import LET_IOU, evaluate_let
-from occdata.eval.waymo import WAYMO_IOU, WaymoFrame, evaluate_waymo
+from occdata.eval.waymo import WAYMO_IOU, FrameBoxes, evaluate_waymo
 from occdata.eval.waymo_files import CAMERA_NUMBERS, TYPE_OF_CLASS, read_waymo_objects, write_waymo_objects
 from occdata.geometry.boxes import boxes_to_kitti, check_boxes, kitti_to_boxes, transform_boxes
 from occdata.geometry.frame import KittiCalibration, kitti_frame
@@ -365,7 +365,7 @@ class Evaluator:
     def _waymo_result(self, curves: bool) -> dict:
         none = {"boxes": np.zeros((0, 7)), "types": np.zeros(0, np.int64), "scores": np.zeros(0)}
         frames = [
-            WaymoFrame(
+            FrameBoxes(
                 frame_id=f,
                 gt_boxes=gt["boxes"],
                 gt_types=gt["types"],

@@ -397,6 +397,8 @@ def _all_overlaps(
                     g3d[gi, 3],
                     g3d[gi, 4],
                     g3d[gi, 6],
+                    d3d[dj, 0],
+                    d3d[dj, 1],
                     buf,
                 )
                 if inter > 0.0:

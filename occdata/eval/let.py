@@ -4,8 +4,10 @@ Longitudinal Error Tolerant (LET) metrics, as waymo-open-dataset's op computes t
 ``let_metric_config { enabled: true, sensor_location {x: 1.43 y: 0 z: 2.18}, longitudinal_tolerance_percentage:
 0.1, min_longitudinal_tolerance_meter: 0.5, align_type: TYPE_RANGE_ALIGNED }`` (the configuration of
 ``compute_detection_let_metrics_main.cc``, the 3D Camera-Only Detection Challenge), written anew on numpy and
-numba on top of :mod:`occdata.eval.waymo` (its IoU, Hungarian matcher, score cutoffs, integration and difficulty
-rules). A camera estimates depth worst, so an error along the line of sight is forgiven up to a tolerance:
+numba on the engine of the 3D metrics, :mod:`occdata.eval.waymo_matching` (its Hungarian matcher, score cutoffs
+and integration, given the LET pair function below), with the inputs of :mod:`occdata.eval.waymo_inputs` (its
+difficulty rules) and the 7-DoF IoU of :mod:`occdata.eval.waymo`. A camera estimates depth worst, so an error
+along the line of sight is forgiven up to a tolerance:
 
 - Both boxes are moved into the sensor's frame (the vehicle frame translated by ``-sensor_location``, the mean
   location of the cameras). The tolerance of a ground truth at range ``r`` (its centre's distance from the
@@ -48,23 +50,24 @@ from typing import Any
 import numba
 import numpy as np
 
-from occdata.eval.waymo import (
-    _NUM_SHARDS,
-    _NUM_TYPES,
+from occdata.eval.waymo import iou3d
+from occdata.eval.waymo_inputs import (
     RANGE_NAMES,
     REPORTED_TYPES,
     TYPE_IDS,
-    WaymoFrame,
-    _boxes,
-    _curves,
-    _frame_arrays,
-    _heading_accuracy32,
-    _iou3d,
-    _measure_frame,
-    _prepare,
-    _quantize,
-    _range_bin,
+    FrameBoxes,
+    PreparedInputs,
+    checked_boxes,
+    frame_arrays,
+    prepare_inputs,
+)
+from occdata.eval.waymo_matching import (
     mean_average_precision,
+    measure_frames,
+    measure_timed,
+    measurement_args,
+    pr_curves,
+    range_shard,
 )
 
 __all__ = [
@@ -108,20 +111,24 @@ def _affinity(px, py, pz, gx, gy, gz, pct, min_m):
 
 
 @numba.njit(cache=True)
-def _let_pair(pd, gt, sensor, pct, min_m, bp, bg, lazy):
-    """(LET-IoU, affinity) of one prediction and one ground truth, both float32; bp, bg: (7,) scratch boxes.
+def _let_iou_affinity(pd, gt, cfg, scratch, lazy):
+    """(LET-IoU, affinity) of one prediction and one ground truth, both float32.
 
-    With ``lazy`` the IoU of a pair beyond the tolerance (affinity 0: it can never match) is left at 0.
+    ``cfg`` is (sensor x, y, z, tolerance percentage, minimum tolerance) as :func:`_config` makes them;
+    ``scratch`` an (8, 64) float64 array (rows 6 and 7 hold the aligned boxes). With ``lazy`` the IoU of a pair
+    beyond the tolerance (affinity 0: it can never match) is left at 0.
     """
-    px = pd[0] - sensor[0]
-    py = pd[1] - sensor[1]
-    pz = pd[2] - sensor[2]
-    gx = gt[0] - sensor[0]
-    gy = gt[1] - sensor[1]
-    gz = gt[2] - sensor[2]
-    la = np.float32(_affinity(px, py, pz, gx, gy, gz, pct, min_m))
+    px = pd[0] - cfg[0]
+    py = pd[1] - cfg[1]
+    pz = pd[2] - cfg[2]
+    gx = gt[0] - cfg[0]
+    gy = gt[1] - cfg[1]
+    gz = gt[2] - cfg[2]
+    la = np.float32(_affinity(px, py, pz, gx, gy, gz, cfg[3], cfg[4]))
     if lazy and not la > 0:
         return np.float32(0.0), la
+    bp = scratch[6]
+    bg = scratch[7]
     # TYPE_RANGE_ALIGNED: the prediction slides along its line of sight to the point nearest the GT centre.
     mul = ((px * gx) + (py * gy) + (pz * gz)) / max(px * px + py * py + pz * pz, _EPS)
     bp[0] = px * mul
@@ -133,19 +140,24 @@ def _let_pair(pd, gt, sensor, pct, min_m, bp, bg, lazy):
     for k in range(3, 7):
         bp[k] = pd[k]
         bg[k] = gt[k]
-    return np.float32(_iou3d(bp, bg)), la
+    return np.float32(iou3d(bp, bg, scratch)), la
 
 
 @numba.njit(cache=True)
-def _pair_matrices(pd_box, gt_box, sensor, pct, min_m):
+def _let_pair(pd, gt, cfg, scratch):
+    # The LET metrics' pair function for measure_frames: (LET-IoU, longitudinal affinity).
+    return _let_iou_affinity(pd, gt, cfg, scratch, True)
+
+
+@numba.njit(cache=True)
+def _pair_matrices(pd_box, gt_box, cfg):
     n, m = pd_box.shape[0], gt_box.shape[0]
     iou = np.zeros((n, m), dtype=np.float32)
     la = np.zeros((n, m), dtype=np.float32)
-    bp = np.empty(7)
-    bg = np.empty(7)
+    scratch = np.empty((8, 64))
     for a in range(n):
         for b in range(m):
-            x, y = _let_pair(pd_box[a], gt_box[b], sensor, pct, min_m, bp, bg, False)
+            x, y = _let_iou_affinity(pd_box[a], gt_box[b], cfg, scratch, False)
             iou[a, b] = x
             la[a, b] = y
     return iou, la
@@ -153,16 +165,17 @@ def _pair_matrices(pd_box, gt_box, sensor, pct, min_m):
 
 def _config(
     sensor_location: Sequence[float], longitudinal_tolerance_percentage: float, min_longitudinal_tolerance_meter: float
-) -> tuple[np.ndarray, float, float]:
-    sensor = np.asarray(sensor_location, dtype=np.float64).ravel()  # proto doubles
+) -> np.ndarray:
+    # (5,) float64: the sensor location (proto doubles), then the tolerance's percentage and minimum (proto
+    # floats: the op computes with their float32 values).
+    sensor = np.asarray(sensor_location, dtype=np.float64).ravel()
     if sensor.size != 3 or not np.isfinite(sensor).all():
         raise ValueError(f"sensor_location must be 3 finite numbers (x, y, z), got {sensor_location!r}")
     if not longitudinal_tolerance_percentage >= 0 or not min_longitudinal_tolerance_meter > 0:
         raise ValueError("the longitudinal tolerance needs a percentage >= 0 and a minimum > 0 m")
-    # Proto floats: the op computes with their float32 values.
     pct = float(np.float32(longitudinal_tolerance_percentage))
     min_m = float(np.float32(min_longitudinal_tolerance_meter))
-    return np.ascontiguousarray(sensor), pct, min_m
+    return np.array([sensor[0], sensor[1], sensor[2], pct, min_m], dtype=np.float64)
 
 
 def let_pair_matrices(
@@ -192,8 +205,8 @@ def let_pair_matrices(
         ground truth centre; ``affinity`` (P, G) float32 in [0, 1]: ``1 - min(|longitudinal error| / tolerance,
         1)``. Types are ignored here (the evaluator only pairs boxes of one type).
     """
-    sensor, pct, min_m = _config(sensor_location, longitudinal_tolerance_percentage, min_longitudinal_tolerance_meter)
-    return _pair_matrices(_boxes(pred_boxes, "predictions"), _boxes(gt_boxes, "ground truth"), sensor, pct, min_m)
+    cfg = _config(sensor_location, longitudinal_tolerance_percentage, min_longitudinal_tolerance_meter)
+    return _pair_matrices(checked_boxes(pred_boxes, "predictions"), checked_boxes(gt_boxes, "ground truth"), cfg)
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -202,92 +215,64 @@ def let_pair_matrices(
 
 
 @numba.njit(cache=True)
-def _let_measure_all(
-    gt_off,
-    gt_box,
-    gt_type,
-    gt_lvl,
-    gt_rng,
-    pd_off,
-    pd_box,
-    pd_type,
-    pd_k,
-    pd_nlz,
-    pd_rng,
-    thr32,
-    n_cut,
-    sensor,
-    pct,
-    min_m,
-    with_range,
-    t_pairs,
-    pairs_only,
-):
-    """Like waymo's ``_measure_all`` with LET pairs: returns TP, FP, FN1, FN2, sum of heading accuracy, of affinity.
+def _measure_let(gt_off, gt_box, gt_type, gt_lvl, gt_rng, pd_off, pd_box, pd_type, pd_k, pd_nlz, pd_rng, thr32, n_cut,
+                 cfg, with_range, t_pairs, pairs_only):  # fmt: skip
+    # measure_frames with the LET pair; the RANGE breakdown only if asked (it doubles the matching time).
+    return measure_frames(
+        gt_off, gt_box, gt_type, gt_lvl, gt_rng, pd_off, pd_box, pd_type, pd_k, pd_nlz, pd_rng, thr32, n_cut,
+        _let_pair, cfg, with_range, t_pairs, pairs_only,
+    )  # fmt: skip
 
-    ``t_pairs[0]`` receives the number of box pairs; with ``pairs_only`` the pass stops after the pair matrices.
-    """
-    tp = np.zeros((_NUM_SHARDS, n_cut), dtype=np.int64)
-    fp = np.zeros((_NUM_SHARDS, n_cut), dtype=np.int64)
-    fn1 = np.zeros((_NUM_SHARDS, n_cut), dtype=np.int64)
-    fn2 = np.zeros((_NUM_SHARDS, n_cut), dtype=np.int64)
-    sha = np.zeros((_NUM_SHARDS, n_cut), dtype=np.float32)
-    sla = np.zeros((_NUM_SHARDS, n_cut), dtype=np.float32)
-    bp = np.empty(7)
-    bg = np.empty(7)
-    n_frames = gt_off.shape[0] - 1
-    for f in range(n_frames):
-        g0, g1 = gt_off[f], gt_off[f + 1]
-        p0, p1 = pd_off[f], pd_off[f + 1]
-        ng = g1 - g0
-        npd = p1 - p0
-        if ng == 0 and npd == 0:
-            continue
-        adm = np.zeros((npd, ng), dtype=np.bool_)
-        wq = np.zeros((npd, ng), dtype=np.int64)
-        ha32 = np.zeros((npd, ng), dtype=np.float32)
-        la32 = np.zeros((npd, ng), dtype=np.float32)
-        for a in range(npd):
-            for b in range(ng):
-                if pd_type[p0 + a] != gt_type[g0 + b]:
-                    continue
-                x, la = _let_pair(pd_box[p0 + a], gt_box[g0 + b], sensor, pct, min_m, bp, bg, True)
-                # Beyond the tolerance (affinity 0) a pair never matches, however well it overlaps once aligned.
-                if la > 0 and x >= thr32[pd_type[p0 + a]]:
-                    adm[a, b] = True
-                    la32[a, b] = la
-                    wq[a, b] = _quantize(np.float32(x * la))
-                    if x > 0:
-                        ha32[a, b] = _heading_accuracy32(pd_box[p0 + a, 6], gt_box[g0 + b, 6])
-        t_pairs[0] += npd * ng
-        if pairs_only:
-            continue
-        _measure_frame(
-            g0,
-            ng,
-            p0,
-            npd,
-            gt_type,
-            gt_rng,
-            pd_type,
-            pd_rng,
-            adm,
-            wq,
-            ha32,
-            la32,
-            pd_k[p0:p1],
-            pd_nlz[p0:p1],
-            gt_lvl[g0:g1],
-            n_cut,
-            tp,
-            fp,
-            fn1,
-            fn2,
-            sha,
-            sla,
-            with_range,
-        )
-    return tp, fp, fn1, fn2, sha, sla
+
+def _shard_metrics(counts: tuple[np.ndarray, ...], fn: np.ndarray, s: int, cut: np.ndarray, recall_delta: float):
+    # LET-AP / APL / APH of shard s at one level (fn: its false negatives), and its curves.
+    tp, fp, _, _, sha, sla = counts
+    cur = pr_curves(tp[s], fp[s], fn[s], sha[s])
+    prec_la = pr_curves(tp[s], fp[s], fn[s], sla[s])["precision_ha"]  # the same formula, affinity for heading
+    out = {
+        "LET-AP": mean_average_precision(cur["precision"], cur["recall"], recall_delta),
+        "LET-APL": mean_average_precision(prec_la, cur["recall"], recall_delta),
+        "LET-APH": mean_average_precision(cur["precision_ha"], cur["recall"], recall_delta),
+    }
+    pr = {
+        "score_cutoffs": cut.tolist(),
+        "precision": cur["precision"].tolist(),
+        "precision_la": prec_la.tolist(),
+        **{k: cur[k].tolist() for k in ("precision_ha", "recall", "tp", "fp", "fn")},
+    }
+    return out, pr
+
+
+def _result(
+    counts: tuple[np.ndarray, ...],
+    d: PreparedInputs,
+    types: Sequence[str],
+    recall_delta: float,
+    ranges: bool,
+    curves: bool,
+) -> dict[str, Any]:
+    # The result dict of evaluate_let_arrays from the measurement.
+    result: dict[str, Any] = {}
+    pr_all: dict[str, Any] = {}
+    for level, fn in (("LEVEL_2", counts[3]), ("LEVEL_1", counts[2])):
+        result[level] = {}
+        pr_all[level] = {}
+        for name in types:
+            t = TYPE_IDS[str(name).upper()]
+            entry, pr = _shard_metrics(counts, fn, t - 1, d.cutoffs, recall_delta)
+            if ranges:
+                entry["range"] = {}
+                pr["range"] = {}
+                for rb, rname in enumerate(RANGE_NAMES):
+                    entry["range"][rname], pr["range"][rname] = _shard_metrics(
+                        counts, fn, range_shard(t, rb), d.cutoffs, recall_delta
+                    )
+            result[level][name] = entry
+            pr_all[level][name] = pr
+    result["iou"] = {name: d.chosen[str(name).upper()] for name in types}
+    if curves:
+        result["pr"] = pr_all
+    return result
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -361,8 +346,8 @@ def evaluate_let_arrays(
         "recall", "tp", "fp", "fn"}}}`` as lists.
     """
     t0 = time.perf_counter()
-    sensor, pct, min_m = _config(sensor_location, longitudinal_tolerance_percentage, min_longitudinal_tolerance_meter)
-    d = _prepare(
+    cfg = _config(sensor_location, longitudinal_tolerance_percentage, min_longitudinal_tolerance_meter)
+    d = prepare_inputs(
         gt_frame,
         gt_boxes,
         gt_types,
@@ -377,85 +362,26 @@ def evaluate_let_arrays(
         cutoffs,
         LET_IOU,
     )
-    n_cut = int(d.cutoffs.size)
-    args = (
-        d.gt_off,
-        d.gt_box,
-        d.gt_type,
-        d.gt_lvl,
-        _range_bin(d.gt_box),
-        d.pd_off,
-        d.pd_box,
-        d.pd_type,
-        d.pd_k,
-        d.pd_nlz,
-        _range_bin(d.pd_box),
-        d.thr,
-        n_cut,
-        sensor,
-        pct,
-        min_m,
-        bool(ranges),
-    )
     t1 = time.perf_counter()
-    pairs = np.zeros(1, dtype=np.int64)
-    t_pairs = 0.0
-    if timings is not None:  # profiling: the same pass stopped after the pair matrices
-        _let_measure_all(*args, np.zeros(1, dtype=np.int64), True)
-        t_pairs = time.perf_counter() - t1
-        t1 = time.perf_counter()
-    tp, fp, fn1, fn2, sha, sla = _let_measure_all(*args, pairs, False)
+    args = (*measurement_args(d), cfg, bool(ranges))
+    counts, t_pairs, t_full, n_pairs = measure_timed(_measure_let, args, timings is not None)
     t2 = time.perf_counter()
-
-    def metrics(s: int, fn: np.ndarray) -> tuple[dict[str, float], dict[str, list]]:
-        cur = _curves(tp[s], fp[s], fn[s], sha[s])
-        prec_la = _curves(tp[s], fp[s], fn[s], sla[s])["precision_ha"]  # the same formula, affinity for heading
-        out = {
-            "LET-AP": mean_average_precision(cur["precision"], cur["recall"], recall_delta),
-            "LET-APL": mean_average_precision(prec_la, cur["recall"], recall_delta),
-            "LET-APH": mean_average_precision(cur["precision_ha"], cur["recall"], recall_delta),
-        }
-        pr = {
-            "score_cutoffs": d.cutoffs.tolist(),
-            "precision": cur["precision"].tolist(),
-            "precision_la": prec_la.tolist(),
-            **{k: cur[k].tolist() for k in ("precision_ha", "recall", "tp", "fp", "fn")},
-        }
-        return out, pr
-
-    result: dict[str, Any] = {}
-    pr_all: dict[str, Any] = {}
-    for level, fn in (("LEVEL_2", fn2), ("LEVEL_1", fn1)):
-        result[level] = {}
-        pr_all[level] = {}
-        for name in types:
-            t = TYPE_IDS[str(name).upper()]
-            entry, pr = metrics(t - 1, fn)
-            if ranges:
-                entry["range"] = {}
-                pr["range"] = {}
-                for rb, rname in enumerate(RANGE_NAMES):
-                    entry["range"][rname], pr["range"][rname] = metrics(_NUM_TYPES + 3 * (t - 1) + rb, fn)
-            result[level][name] = entry
-            pr_all[level][name] = pr
-    result["iou"] = {name: d.chosen[str(name).upper()] for name in types}
-    if curves:
-        result["pr"] = pr_all
+    result = _result(counts, d, types, recall_delta, ranges, curves)
     if timings is not None:
-        timings["prepare"] = t1 - t0 - t_pairs
+        timings["prepare"] = t1 - t0
         timings["pairs"] = t_pairs
-        timings["match"] = max(t2 - t1 - t_pairs, 0.0)  # the full pass less its pair matrices, as waymo.py
+        timings["match"] = max(t_full - t_pairs, 0.0)  # the full pass less its pair matrices, as waymo.py
         timings["curves"] = time.perf_counter() - t2
-        timings["n_pairs"] = float(pairs[0])
+        timings["n_pairs"] = float(n_pairs)
     return result
 
 
-def evaluate_let(frames: Iterable[WaymoFrame], **kwargs: Any) -> dict[str, Any]:
+def evaluate_let(frames: Iterable[FrameBoxes], **kwargs: Any) -> dict[str, Any]:
     """LET-3D-AP / APL / APH over frames (see :func:`evaluate_let_arrays` for the options and the output).
 
     Parameters
     ----------
-    frames : iterable of WaymoFrame
+    frames : iterable of FrameBoxes
         Each frame once (distinct, mutually comparable ids), boxes in the frame's vehicle frame; the result does
         not depend on the order of the frames.
     **kwargs
@@ -463,7 +389,7 @@ def evaluate_let(frames: Iterable[WaymoFrame], **kwargs: Any) -> dict[str, Any]:
         ``min_longitudinal_tolerance_meter``, ``cutoffs``, ``recall_delta``, ``types``, ``ranges``, ``curves``,
         ``timings``.
     """
-    args, extra = _frame_arrays(frames)
+    args, extra = frame_arrays(frames)
     return evaluate_let_arrays(*args, **extra, **kwargs)
 
 

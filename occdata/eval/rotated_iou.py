@@ -29,7 +29,15 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["CRITERIA", "bev_intersection", "bev_iou", "box3d_iou"]
+__all__ = [
+    "CRITERIA",
+    "bev_intersection",
+    "bev_iou",
+    "box3d_intersection",
+    "box3d_iou",
+    "rect_intersection",
+    "vertical_overlap",
+]
 
 CRITERIA = (-1, 0, 1, 2)
 
@@ -87,15 +95,19 @@ def _clip(px, py, n, ax, ay, bx, by, qx, qy):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def rect_intersection(x1, y1, l1, w1, yaw1, x2, y2, l2, w2, yaw2, buf):  # pragma: no cover - compiled
-    """Area of the intersection of two rectangles; ``buf`` is scratch space, a (6, 64) float64 array."""
+def rect_intersection(x1, y1, l1, w1, yaw1, x2, y2, l2, w2, yaw2, origin_x, origin_y, buf):  # pragma: no cover
+    """Area of the intersection of two rectangles; ``buf`` is scratch space, a (6, 64) float64 array or larger.
+
+    The corners are computed relative to ``(origin_x, origin_y)``: the KITTI metric passes the first centre
+    (coordinates stay small, rounding stays relative to the boxes' size), the Waymo metrics the frame's origin
+    (0, 0), the coordinates their numbers have always been computed in.
+    """
     l1 = abs(l1)
     w1 = abs(w1)
     l2 = abs(l2)
     w2 = abs(w2)
     if l1 == 0.0 or w1 == 0.0 or l2 == 0.0 or w2 == 0.0:
         return 0.0
-    # Work relative to the first centre: coordinates stay small, rounding stays relative to the boxes' size.
     dx = x2 - x1
     dy = y2 - y1
     r = 0.5 * (np.sqrt(l1 * l1 + w1 * w1) + np.sqrt(l2 * l2 + w2 * w2))
@@ -105,10 +117,10 @@ def rect_intersection(x1, y1, l1, w1, yaw1, x2, y2, l2, w2, yaw2, buf):  # pragm
     py = buf[1]
     qx = buf[2]
     qy = buf[3]
-    _corners(0.0, 0.0, l1, w1, yaw1, px, py)
+    _corners(x1 - origin_x, y1 - origin_y, l1, w1, yaw1, px, py)
     cx = buf[4]
     cy = buf[5]
-    _corners(dx, dy, l2, w2, yaw2, cx, cy)
+    _corners(x2 - origin_x, y2 - origin_y, l2, w2, yaw2, cx, cy)
     n = 4
     for e in range(4):
         f = (e + 1) % 4
@@ -146,8 +158,9 @@ def _bev_matrix(a, b, criterion, out):  # pragma: no cover - compiled
     for i in range(a.shape[0]):
         area_a = abs(a[i, 2] * a[i, 3])
         for j in range(b.shape[0]):
+            ai, bj = a[i], b[j]
             inter = rect_intersection(
-                a[i, 0], a[i, 1], a[i, 2], a[i, 3], a[i, 4], b[j, 0], b[j, 1], b[j, 2], b[j, 3], b[j, 4], buf
+                ai[0], ai[1], ai[2], ai[3], ai[4], bj[0], bj[1], bj[2], bj[3], bj[4], ai[0], ai[1], buf
             )
             out[i, j] = _ratio(inter, area_a, abs(b[j, 2] * b[j, 3]), criterion)
 
@@ -163,15 +176,19 @@ def vertical_overlap(za, ha, zb, hb):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def box3d_overlap(a, i, b, j, criterion, buf):  # pragma: no cover - compiled
-    """Overlap of box ``a[i]`` and ``b[j]`` ((., 7) sample-frame boxes) under ``criterion``."""
-    ih = vertical_overlap(a[i, 2], a[i, 5], b[j, 2], b[j, 5])
+def box3d_intersection(a, b, origin_x, origin_y, buf):  # pragma: no cover - compiled
+    """Intersection volume of two upright boxes ``a``, ``b`` ((7,) (x, y, z, l, w, h, yaw)): the BEV
+    intersection (:func:`rect_intersection` about the origin given) times the vertical overlap; 0 if disjoint."""
+    ih = vertical_overlap(a[2], a[5], b[2], b[5])
     if ih <= 0.0:
         return 0.0
-    inter = (
-        rect_intersection(a[i, 0], a[i, 1], a[i, 3], a[i, 4], a[i, 6], b[j, 0], b[j, 1], b[j, 3], b[j, 4], b[j, 6], buf)
-        * ih
-    )
+    return rect_intersection(a[0], a[1], a[3], a[4], a[6], b[0], b[1], b[3], b[4], b[6], origin_x, origin_y, buf) * ih
+
+
+@numba.njit(cache=True)
+def box3d_overlap(a, i, b, j, criterion, buf):  # pragma: no cover - compiled
+    """Overlap of box ``a[i]`` and ``b[j]`` ((., 7) sample-frame boxes) under ``criterion``."""
+    inter = box3d_intersection(a[i], b[j], a[i, 0], a[i, 1], buf)
     vol_a = abs(a[i, 3] * a[i, 4] * a[i, 5])
     vol_b = abs(b[j, 3] * b[j, 4] * b[j, 5])
     return _ratio(inter, vol_a, vol_b, criterion)
