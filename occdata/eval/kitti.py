@@ -551,6 +551,73 @@ def _frame_counts(
 
 
 @numba.njit(cache=True)
+def _kept_rows(ign, start, n, out):  # pragma: no cover - compiled
+    """Writes to ``out`` the frame-local indices of the rows ``start .. start + n - 1`` that the devkit does not
+    skip (``ign != -1``), in order; returns how many."""
+    k = 0
+    for i in range(n):
+        if ign[start + i] != -1:
+            out[k] = i
+            k += 1
+    return k
+
+
+@numba.njit(cache=True)
+def _candidates(ov, base, ng, rel_g, n_g, rel_d, n_d, min_overlap, cand_off, cand, cand_ov):  # pragma: no cover
+    """For each kept ground truth, the kept detections overlapping it by more than ``min_overlap``, in order."""
+    n_c = 0
+    for ii in range(n_g):
+        cand_off[ii] = n_c
+        for jj in range(n_d):
+            o = ov[base + rel_d[jj] * ng + rel_g[ii]]
+            if o > min_overlap:
+                cand[n_c] = jj
+                cand_ov[n_c] = o
+                n_c += 1
+    cand_off[n_g] = n_c
+
+
+@numba.njit(cache=True)
+def _dontcare_hits(dcov, cbase, nc, rel_d, n_d, use_dc, min_overlap, dc_hit):  # pragma: no cover - compiled
+    """``dc_hit[jj]``: kept detection jj covers a DontCare region by more than ``min_overlap`` of its area."""
+    for jj in range(n_d):
+        hit = False
+        if use_dc:
+            for c in range(nc):
+                if dcov[cbase + rel_d[jj] * nc + c] > min_overlap:
+                    hit = True
+                    break
+        dc_hit[jj] = hit
+
+
+@numba.njit(cache=True)
+def _scores_decreasing(scores, d0, rel_d, n_d, active):  # pragma: no cover - compiled
+    # The scores of the frame's kept detections, decreasing (insertion sort: a few dozen values).
+    for jj in range(n_d):
+        s = scores[d0 + rel_d[jj]]
+        k = jj
+        while k > 0 and active[k - 1] < s:
+            active[k] = active[k - 1]
+            k -= 1
+        active[k] = s
+
+
+@numba.njit(cache=True)
+def _add_frame(pr, sim_comp, t, tp, fp, fn, sim):  # pragma: no cover - compiled
+    # pr[t] += (tp, fp, fn, sim), the similarity with Neumaier's compensation kept in sim_comp[t].
+    pr[t, 0] += tp
+    pr[t, 1] += fp
+    pr[t, 2] += fn
+    total = pr[t, 3]
+    new = total + sim
+    if abs(total) >= abs(sim):
+        sim_comp[t] += (total - new) + sim
+    else:
+        sim_comp[t] += (sim - new) + total
+    pr[t, 3] = new
+
+
+@numba.njit(cache=True)
 def _pr_counts(
     gt_off,
     dt_off,
@@ -596,47 +663,14 @@ def _pr_counts(
         ng = gt_off[f + 1] - g0
         d0 = dt_off[f]
         nd = dt_off[f + 1] - d0
-        base = ov_off[f]
-        n_g = 0
-        for i in range(ng):
-            if ign_gt[g0 + i] != -1:
-                rel_g[n_g] = i
-                n_g += 1
-        n_d = 0
-        for j in range(nd):
-            if ign_dt[d0 + j] != -1:
-                rel_d[n_d] = j
-                n_d += 1
+        n_g = _kept_rows(ign_gt, g0, ng, rel_g)
+        n_d = _kept_rows(ign_dt, d0, nd, rel_d)
         if n_g == 0 and n_d == 0:
             continue
-        n_c = 0
-        for ii in range(n_g):
-            cand_off[ii] = n_c
-            for jj in range(n_d):
-                o = ov[base + rel_d[jj] * ng + rel_g[ii]]
-                if o > min_overlap:
-                    cand[n_c] = jj
-                    cand_ov[n_c] = o
-                    n_c += 1
-        cand_off[n_g] = n_c
+        _candidates(ov, ov_off[f], ng, rel_g, n_g, rel_d, n_d, min_overlap, cand_off, cand, cand_ov)
         nc = dc_off[f + 1] - dc_off[f]
-        cbase = dcov_off[f]
-        for jj in range(n_d):
-            hit = False
-            if use_dc:
-                for c in range(nc):
-                    if dcov[cbase + rel_d[jj] * nc + c] > min_overlap:
-                        hit = True
-                        break
-            dc_hit[jj] = hit
-        # the scores of the frame's detections, decreasing (insertion sort: a few dozen values)
-        for jj in range(n_d):
-            s = scores[d0 + rel_d[jj]]
-            k = jj
-            while k > 0 and active[k - 1] < s:
-                active[k] = active[k - 1]
-                k -= 1
-            active[k] = s
+        _dontcare_hits(dcov, dcov_off[f], nc, rel_d, n_d, use_dc, min_overlap, dc_hit)
+        _scores_decreasing(scores, d0, rel_d, n_d, active)
         n_active = 0
         prev_active = -1
         tp = 0
@@ -671,16 +705,7 @@ def _pr_counts(
                     compute_aos,
                     thresh,
                 )
-            pr[t, 0] += tp
-            pr[t, 1] += fp
-            pr[t, 2] += fn
-            total = pr[t, 3]
-            new = total + sim
-            if abs(total) >= abs(sim):
-                sim_comp[t] += (total - new) + sim
-            else:
-                sim_comp[t] += (sim - new) + total
-            pr[t, 3] = new
+            _add_frame(pr, sim_comp, t, tp, fp, fn, sim)
     for t in range(nt):
         pr[t, 3] += sim_comp[t]
 
@@ -787,6 +812,113 @@ def _safe_div(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+def _overlaps(p: _Packed) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    # Every frame's (D, G) overlaps by metric and (D, R) detection-over-DontCare, flat, with their offsets.
+    g_n = np.diff(p.gt_off)
+    d_n = np.diff(p.dt_off)
+    c_n = np.diff(p.dc_off)
+    ov_off = _offsets((g_n * d_n).tolist())
+    dcov_off = _offsets((c_n * d_n).tolist())
+    ov = {m: np.zeros(ov_off[-1]) for m in METRICS}
+    dcov = np.zeros(dcov_off[-1])
+    _all_overlaps(
+        p.gt_off,
+        p.dt_off,
+        ov_off,
+        p.dc_off,
+        dcov_off,
+        p.gt_box2d,
+        p.dt_box2d,
+        p.gt_box3d,
+        p.dt_box3d,
+        p.dc_box2d,
+        ov["bbox"],
+        ov["bev"],
+        ov["3d"],
+        dcov,
+    )
+    return ov_off, ov, dcov_off, dcov
+
+
+def _ignore_flags(
+    p: _Packed, cls_code: int, nb_code: int, d: int, g_height: np.ndarray, d_height: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    # clean_data for one class and difficulty: 0 counts, 1 ignored (neither TP nor FN), -1 another class (skipped)
+    g_valid = np.where(p.gt_code == cls_code, 1, np.where(p.gt_code == nb_code, 0, -1))
+    ignore = (p.gt_occ > MAX_OCCLUSION[d]) | (p.gt_trunc > MAX_TRUNCATION[d]) | (g_height <= MIN_HEIGHT[d])
+    ign_gt = np.where((g_valid == 1) & ~ignore, 0, np.where((g_valid == 0) | (g_valid == 1), 1, -1))
+    ign_dt = np.where(d_height < MIN_HEIGHT[d], 1, np.where(p.dt_code == cls_code, 0, -1))
+    return ign_gt.astype(np.int8), ign_dt.astype(np.int8)
+
+
+def _statistics(
+    p: _Packed,
+    overlaps: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    use_dc: bool,
+    ign: tuple[np.ndarray, np.ndarray],
+    n_valid: int,
+    dt_alpha: np.ndarray,
+    aos: bool,
+    min_ov: float,
+    tp_buf: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The devkit's two passes for one class, difficulty, metric and overlap: its thresholds (T,) and
+    ``pr`` (T, 4) (tp, fp, fn, similarity) at each; ``overlaps`` are (ov_off, ov of the metric, dcov_off, dcov)."""
+    ov_off, ov, dcov_off, dcov = overlaps
+    ign_gt, ign_dt = ign
+    n_tp = _tp_scores(p.gt_off, p.dt_off, ov_off, ov, ign_gt, ign_dt, p.dt_score, min_ov, tp_buf)
+    th = _thresholds(tp_buf[:n_tp].copy(), n_valid) if n_tp else np.zeros(0)
+    th = th[:N_SAMPLE_PTS]  # cannot exceed 41 (the port would fail on an index past 40)
+    pr = np.zeros((len(th), 4))
+    if len(th):
+        _pr_counts(
+            p.gt_off,
+            p.dt_off,
+            ov_off,
+            ov,
+            p.dc_off,
+            dcov_off,
+            dcov,
+            use_dc,
+            ign_gt,
+            ign_dt,
+            p.dt_score,
+            p.gt_alpha,
+            dt_alpha,
+            aos,
+            min_ov,
+            th,
+            pr,
+        )
+    return th, pr
+
+
+def _store_curve(
+    curves: dict[str, dict[str, np.ndarray]],
+    orientation: np.ndarray | None,
+    m: str,
+    at: tuple[int, int, int],
+    th: np.ndarray,
+    pr: np.ndarray,
+) -> None:
+    # Writes one curve (class, difficulty, overlap set ``at``) of metric m: recall and precision with the
+    # maximum to the right, the measured recall, the thresholds, and the AOS curve when ``orientation`` is given.
+    n = len(th)
+    tp, fp, fn = pr[:, 0], pr[:, 1], pr[:, 2]
+    rec = curves["recall"][m][at]
+    prec = curves["precision"][m][at]
+    rec[:n] = _safe_div(tp, tp + fn)
+    curves["measured"][m][at][:n] = rec[:n]
+    prec[:n] = _safe_div(tp, tp + fp)
+    _max_to_right(rec, n)
+    _max_to_right(prec, n)
+    curves["thresholds"][m][at][:n] = th
+    if orientation is not None:
+        o = orientation[at]
+        o[:n] = _safe_div(pr[:, 3], tp + fp)
+        _max_to_right(o, n)
+
+
 def kitti_pr_curves(
     gt: Sequence[Mapping],
     dt: Sequence[Mapping],
@@ -812,38 +944,17 @@ def kitti_pr_curves(
     names, mo = _resolve_classes(classes, min_overlaps)
     p = _pack(gt, dt)
     t1 = time.perf_counter()
-    n_f = len(p.gt_off) - 1
-    g_n = np.diff(p.gt_off)
-    d_n = np.diff(p.dt_off)
-    c_n = np.diff(p.dc_off)
-    ov_off = _offsets((g_n * d_n).tolist())
-    dcov_off = _offsets((c_n * d_n).tolist())
-    ov = {m: np.zeros(ov_off[-1]) for m in METRICS}
-    dcov = np.zeros(dcov_off[-1])
-    _all_overlaps(
-        p.gt_off,
-        p.dt_off,
-        ov_off,
-        p.dc_off,
-        dcov_off,
-        p.gt_box2d,
-        p.dt_box2d,
-        p.gt_box3d,
-        p.dt_box3d,
-        p.dc_box2d,
-        ov["bbox"],
-        ov["bev"],
-        ov["3d"],
-        dcov,
-    )
+    ov_off, ov, dcov_off, dcov = _overlaps(p)
     t2 = time.perf_counter()
 
     n_c = len(names)
     shape = (n_c, 3, 2, N_SAMPLE_PTS)
-    precision = {m: np.zeros(shape) for m in METRICS}
-    recall = {m: np.zeros(shape) for m in METRICS}
-    measured = {m: np.zeros(shape) for m in METRICS}
-    thresholds = {m: np.full(shape, np.nan) for m in METRICS}
+    curves = {
+        "precision": {m: np.zeros(shape) for m in METRICS},
+        "recall": {m: np.zeros(shape) for m in METRICS},
+        "measured": {m: np.zeros(shape) for m in METRICS},
+        "thresholds": {m: np.full(shape, np.nan) for m in METRICS},
+    }
     compute_aos = p.dt_alpha is not None
     orientation = np.zeros(shape) if compute_aos else None
     dt_alpha = p.dt_alpha if compute_aos else np.zeros(len(p.dt_score))
@@ -857,64 +968,33 @@ def kitti_pr_curves(
         key = name.lower()
         cls_code = code.get(key, -1)
         nb_code = code.get(_NEIGHBOURS.get(key, ""), -2)
-        g_valid = np.where(p.gt_code == cls_code, 1, np.where(p.gt_code == nb_code, 0, -1))
         for d in range(3):
-            # clean_data: 0 counts, 1 ignored (neither TP nor FN), -1 another class (skipped)
-            ignore = (p.gt_occ > MAX_OCCLUSION[d]) | (p.gt_trunc > MAX_TRUNCATION[d]) | (g_height <= MIN_HEIGHT[d])
-            ign_gt = np.where((g_valid == 1) & ~ignore, 0, np.where((g_valid == 0) | (g_valid == 1), 1, -1))
-            ign_dt = np.where(d_height < MIN_HEIGHT[d], 1, np.where(p.dt_code == cls_code, 0, -1))
-            ign_gt = ign_gt.astype(np.int8)
-            ign_dt = ign_dt.astype(np.int8)
-            n_valid = int(np.count_nonzero(ign_gt == 0))
+            ign = _ignore_flags(p, cls_code, nb_code, d, g_height, d_height)
+            n_valid = int(np.count_nonzero(ign[0] == 0))
             num_valid[c, d] = n_valid
             for m_i, m in enumerate(METRICS):
                 aos_here = compute_aos and m == "bbox"
                 for k in range(2):
                     ts = time.perf_counter()
+                    overlaps = (ov_off, ov[m], dcov_off, dcov)
                     min_ov = float(mo[k, m_i, c])
-                    n_tp = _tp_scores(p.gt_off, p.dt_off, ov_off, ov[m], ign_gt, ign_dt, p.dt_score, min_ov, tp_buf)
-                    th = _thresholds(tp_buf[:n_tp].copy(), n_valid) if n_tp else np.zeros(0)
-                    th = th[:N_SAMPLE_PTS]  # cannot exceed 41 (the port would fail on an index past 40)
-                    pr = np.zeros((len(th), 4))
-                    if len(th):
-                        _pr_counts(
-                            p.gt_off,
-                            p.dt_off,
-                            ov_off,
-                            ov[m],
-                            p.dc_off,
-                            dcov_off,
-                            dcov,
-                            m == "bbox",
-                            ign_gt,
-                            ign_dt,
-                            p.dt_score,
-                            p.gt_alpha,
-                            dt_alpha,
-                            aos_here,
-                            min_ov,
-                            th,
-                            pr,
-                        )
+                    th, pr = _statistics(p, overlaps, m == "bbox", ign, n_valid, dt_alpha, aos_here, min_ov, tp_buf)
                     t_stats += time.perf_counter() - ts
-                    n = len(th)
-                    tp, fp, fn = pr[:, 0], pr[:, 1], pr[:, 2]
-                    rec = recall[m][c, d, k]
-                    prec = precision[m][c, d, k]
-                    rec[:n] = _safe_div(tp, tp + fn)
-                    measured[m][c, d, k, :n] = rec[:n]
-                    prec[:n] = _safe_div(tp, tp + fp)
-                    _max_to_right(rec, n)
-                    _max_to_right(prec, n)
-                    thresholds[m][c, d, k, :n] = th
-                    if aos_here:
-                        o = orientation[c, d, k]
-                        o[:n] = _safe_div(pr[:, 3], tp + fp)
-                        _max_to_right(o, n)
+                    _store_curve(curves, orientation if aos_here else None, m, (c, d, k), th, pr)
     t3 = time.perf_counter()
     if timings is not None:
+        n_f = len(p.gt_off) - 1
         timings.update(pack=t1 - t0, iou=t2 - t1, statistics=t_stats, curves=(t3 - t2) - t_stats, frames=float(n_f))
-    return KittiCurves(tuple(names), mo, precision, recall, measured, thresholds, orientation, num_valid)
+    return KittiCurves(
+        tuple(names),
+        mo,
+        curves["precision"],
+        curves["recall"],
+        curves["measured"],
+        curves["thresholds"],
+        orientation,
+        num_valid,
+    )
 
 
 def _ap_r11(prec: np.ndarray) -> float:
