@@ -4,9 +4,10 @@
 (``add``), or the files users already have (KITTI folders, Waymo ``metrics_pb2.Objects``). The metrics are pure
 functions on numpy arrays: :mod:`occdata.eval.kitti` (the KITTI devkit's AP_R40 / AP_R11 and AOS) and
 :mod:`occdata.eval.waymo` (Waymo's 3D detection AP / APH), :mod:`occdata.eval.let` (Waymo's camera-only
-LET-3D-AP / APL / APH); :mod:`occdata.eval.rotated_iou` holds the exact
-rotated-box intersections of the KITTI metric; :mod:`occdata.eval.kitti_files` and
-:mod:`occdata.eval.waymo_files` the prediction files.
+LET-3D-AP / APL / APH), both on one engine, :mod:`occdata.eval.waymo_matching` (per-frame Hungarian matching at
+every score cutoff, the integration), and the inputs of :mod:`occdata.eval.waymo_inputs`;
+:mod:`occdata.eval.rotated_iou` holds the exact rotated-box intersections of all three; :mod:`occdata.eval.kitti_files`
+and :mod:`occdata.eval.waymo_files` the prediction files.
 """
 
 from occdata.eval.evaluator import METRICS, Evaluator
