@@ -226,20 +226,26 @@ CONVERTERS = "occdata.converters"
 owns (``occdata.formats``, ``occdata.pipeline``, ``occdata.geometry``)."""
 
 
+def _within(name: str, package: str) -> bool:
+    return name == package or name.startswith(package + ".")
+
+
+def imports_across(graph: dict[str, list[Edge]], source: str, target: str, allowed: tuple[str, ...] = ()) -> list[Edge]:
+    """The edges from a module of package ``source`` (but those of the ``allowed`` packages, and the target's
+    own) to a module of package ``target``, in source order."""
+    return [
+        e
+        for module, edges in sorted(graph.items())
+        if _within(module, source) and not _within(module, target) and not any(_within(module, a) for a in allowed)
+        for e in edges
+        if _within(e.target, target)
+    ]
+
+
 def core_imports_of_converters(graph: dict[str, list[Edge]]) -> list[Edge]:
     """The edges from a module of the core (``occdata`` but ``occdata.converters.*`` and ``occdata.cli.*``) to a
     converter module, in source order."""
-
-    def within(name: str, package: str) -> bool:
-        return name == package or name.startswith(package + ".")
-
-    return [
-        e
-        for source, edges in sorted(graph.items())
-        if not within(source, CONVERTERS) and not within(source, "occdata.cli")
-        for e in edges
-        if within(e.target, CONVERTERS)
-    ]
+    return imports_across(graph, "occdata", CONVERTERS, allowed=("occdata.cli",))
 
 
 def test_core_imports_no_converter():
@@ -249,6 +255,55 @@ def test_core_imports_no_converter():
     if wrong:
         listed = "\n".join(f"    {e.source} -> {e.target}  at {e.where()}" for e in wrong)
         pytest.fail(f"the core imports the converters (only occdata.cli may):\n{listed}", pytrace=False)
+
+
+LAYERS = [
+    ("occdata.transforms", "occdata.labels", "transforms move geometry only; the label stage makes the labels"),
+    ("occdata.transforms", "occdata.store", "transforms are pure functions of a sample"),
+    ("occdata.sample", "occdata.labels", "a sample's leaves are plain data, below the labels made from them"),
+    ("occdata.sample", "occdata.store", "a sample's leaves are plain data (occdata.sample_reader reads them)"),
+    ("occdata.labels", "occdata.transforms", "labels are pure functions of the final leaves"),
+    ("occdata.labels", "occdata.store", "labels are pure functions; the store keeps them"),
+    ("occdata.labels", "occdata.dataset", "labels are pure functions; the dataset calls them"),
+    ("occdata.geometry", "occdata.labels", "geometry is the bottom floor"),
+    ("occdata.geometry", "occdata.store", "geometry is the bottom floor"),
+    ("occdata.store", "occdata.dataset", "the store knows no dataset"),
+    ("occdata.store", "occdata.transforms", "the store knows no augmentation"),
+    ("occdata.eval", "occdata.dataset", "evaluation reads the store, not training samples"),
+]
+"""(package, package it must not import, why): the one direction the layers point."""
+
+
+@pytest.mark.parametrize(("source", "target", "why"), LAYERS, ids=[f"{s}-{t}" for s, t, _ in LAYERS])
+def test_layers_point_one_way(source, target, why):
+    graph = import_graph(find_modules(ROOTS))
+    assert any(_within(m, source) for m in graph) and any(_within(m, target) for m in graph)
+    wrong = imports_across(graph, source, target)
+    if wrong:
+        listed = "\n".join(f"    {e.source} -> {e.target}  at {e.where()}" for e in wrong)
+        pytest.fail(f"{source} must not import {target} ({why}):\n{listed}", pytrace=False)
+
+
+def private_imports(modules: dict[str, Path]) -> list[str]:
+    """``from <a module of ours> import _name`` statements: a module's underscore names are its own."""
+    known = set(modules)
+    found = []
+    for module, path in sorted(modules.items()):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), filename=str(path))):
+            if isinstance(node, ast.ImportFrom):
+                base = _resolve(node.module, node.level, module, path.name == "__init__.py")
+                if base in known or any(f"{base}.{a.name}" in known for a in node.names):
+                    found += [
+                        f"{path.relative_to(REPO)}:{node.lineno}: {base} {a.name}"
+                        for a in node.names
+                        if a.name.startswith("_") and not a.name.startswith("__") and f"{base}.{a.name}" not in known
+                    ]
+    return found
+
+
+def test_no_module_imports_another_modules_private_names():
+    wrong = private_imports(find_modules(ROOTS))
+    assert not wrong, "underscore names imported from another module:\n" + "\n".join(wrong)
 
 
 def test_converter_rule_on_a_synthetic_package(tmp_path):

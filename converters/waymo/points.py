@@ -30,7 +30,7 @@ from occdata.geometry.slab import clip_to_slab
 from occdata.labels import LabelConfig
 
 from .model import WaymoFrame
-from .range_image import _sensor_to_frame_time, beam_inclinations, check_scans, column_azimuths, range_image_to_points
+from .range_image import beam_inclinations, check_scans, column_azimuths, range_image_to_points, sensor_to_frame_time
 
 __all__ = [
     "CAMERA_WINDOW_MARGIN",
@@ -133,7 +133,7 @@ def _column_tables(range_image: np.ndarray, calib, pixel_pose, frame_pose, sourc
         pp = np.asarray(pixel_pose)
         if pp.shape != (H, W, 6) or not np.array_equal(pp, np.broadcast_to(pp[:1], pp.shape)):
             return None  # the reference handles per-pixel poses (and reports a bad shape)
-        A = _sensor_to_frame_time(E, pp[0].astype(np.float64), frame_pose)
+        A = sensor_to_frame_time(E, pp[0].astype(np.float64), frame_pose)
     cos_az, sin_az = cos(az), sin(az)
     a = np.ascontiguousarray(A[:, :, 0] * cos_az[:, None] + A[:, :, 1] * sin_az[:, None])
     b, o = np.ascontiguousarray(A[:, :, 2]), np.ascontiguousarray(A[:, :, 3])

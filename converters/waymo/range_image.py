@@ -306,7 +306,7 @@ def pixel_pose_transforms(pixel_pose: np.ndarray) -> np.ndarray:
     return T
 
 
-def _sensor_to_frame_time(E: np.ndarray, poses: np.ndarray, frame_pose: np.ndarray) -> np.ndarray:
+def sensor_to_frame_time(E: np.ndarray, poses: np.ndarray, frame_pose: np.ndarray) -> np.ndarray:
     """(K, 3, 4) LiDAR -> vehicle (frame time) transforms from K pixel poses (K, 6) (roll, pitch, yaw, xyz).
 
     vehicle(t_pixel) -> world -> vehicle(t_frame) composed with the extrinsic E (3, 4). The world translation
@@ -383,9 +383,9 @@ def range_image_to_points(
             raise ValueError("frame_pose is required with pixel_pose")
         if np.array_equal(pp, np.broadcast_to(pp[:1], pp.shape)):
             # The usual case: all beams of a column are measured at one instant, hence share one pose.
-            A = _sensor_to_frame_time(E, pp[0].astype(np.float64), frame_pose)
+            A = sensor_to_frame_time(E, pp[0].astype(np.float64), frame_pose)
         else:
-            A = _sensor_to_frame_time(E, pp[rows, cols].astype(np.float64), frame_pose)
+            A = sensor_to_frame_time(E, pp[rows, cols].astype(np.float64), frame_pose)
             per_point = True
     # With d = (cos az cos incl, sin az cos incl, sin incl) the beam direction,
     # p = r (cos incl (M[:, 0] cos az + M[:, 1] sin az) + sin incl M[:, 2]) + o: the bracketed terms depend on

@@ -84,7 +84,7 @@ class Evaluator:
         self._waymo = self.dataset == "waymo"
         self.split = split
         self.classes = tuple(classes) if classes is not None else DEFAULT_CLASSES.get(self.dataset, ())
-        from occdata.dataset import split_rows  # the splits a split name stands for, as the dataset reads them
+        from occdata.store.selection import split_rows  # the splits a split name stands for, as the dataset reads them
 
         self._rows = split_rows(store, split)
         ids = store.column("frame_id").astype(str)
