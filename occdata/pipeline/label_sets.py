@@ -18,12 +18,13 @@ from __future__ import annotations
 
 import pickle
 from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 
 import numpy as np
 
 from occdata.errors import StoreError
 from occdata.labels.config import LabelConfig
-from occdata.pipeline.loop import ConvertReport, FrameJob, PartResult, fill_part, refuse_other_config, run_parts
+from occdata.pipeline.loop import ConvertReport, PartResult, fill_part, refuse_other_config, run_parts
 from occdata.store import manifest as mf
 from occdata.store.parts import PartBuilder
 from occdata.store.reader import Store
@@ -99,7 +100,7 @@ def add_label_set(
         parallel = workers is not None and workers > 1 and len(todo) > 1
         if parallel:
             _check_picklable(compute, name)
-        jobs = [(store, name, config, compute, specs, durable, p) for p in todo]
+        jobs = [(LabelPartJob(store, name, config, compute, specs, durable, p),) for p in todo]
         bar = _Bar(progress) if progress is not None else None
         run_parts(writer, label_part, jobs, ConvertReport(), bar=bar, workers=int(workers) if parallel else 1)
         writer.commit_label_set(name, config)
@@ -107,34 +108,55 @@ def add_label_set(
     return True
 
 
-def label_part(
-    store: Store,
-    name: str,
-    config: LabelConfig,
-    compute: Callable,
-    specs: tuple,
-    durable: bool,
-    p: int,
-    progress: Callable[[int], object] | None = None,
-) -> PartResult:
-    """A task of the loop: compute part p's label set into a staging folder of the part (not published: the
-    lock holder does that)."""
-    part = store.manifest["parts"][p]
-    start, n = part["frame_start"], part["n_frames"]
-    where = f"label set {name!r}, part {part['name']!r}"
-    builder = PartBuilder.label_set(
-        store.root / part["path"], part["name"], name, config, specs=specs, frame_start=start, durable=durable
-    )
+@dataclass(frozen=True)
+class LabelPartJob:
+    """A task's job: label set ``name`` (``config``) of part ``p`` of ``store``, each frame's labels from
+    ``compute(store, i)``; staged with ``specs``, fsynced if ``durable``. Pickled to worker processes."""
 
-    def labels_of(i: int) -> dict:
-        out = compute(store, i)
+    store: Store
+    name: str
+    config: LabelConfig
+    compute: Callable[[Store, int], dict[str, np.ndarray]]
+    specs: tuple
+    durable: bool
+    p: int
+
+
+@dataclass(frozen=True)
+class LabelFrame:
+    """One frame of a label part, as :func:`~occdata.pipeline.loop.fill_part` makes it: its labels are its
+    record; a failure propagates (no frame of a committed store is skipped)."""
+
+    job: LabelPartJob
+    i: int
+
+    def record(self) -> dict[str, np.ndarray]:
+        out = self.job.compute(self.job.store, self.i)
+        where = f"label set {self.job.name!r}, frame {self.i}"
         if not isinstance(out, dict):
             raise StoreError(f"{where}: compute() must return a dict of arrays, got {type(out).__name__}")
         if not out:
             raise StoreError(f"{where}: compute() returned no arrays")
         return out
 
-    frames = (FrameJob(lambda i=i: labels_of(i)) for i in range(start, start + n))
+    bad = None
+
+
+def label_part(job: LabelPartJob, progress: Callable[[int], object] | None = None) -> PartResult:
+    """A task of the loop: compute one part's label set into a staging folder of the part (not published:
+    the lock holder does that)."""
+    part = job.store.manifest["parts"][job.p]
+    start, n = part["frame_start"], part["n_frames"]
+    builder = PartBuilder.label_set(
+        job.store.root / part["path"],
+        part["name"],
+        job.name,
+        job.config,
+        specs=job.specs,
+        frame_start=start,
+        durable=job.durable,
+    )
+    frames = (LabelFrame(job, i) for i in range(start, start + n))
     return fill_part(builder, frames, skip_bad=False, progress=progress)
 
 

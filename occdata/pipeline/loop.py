@@ -35,7 +35,6 @@ from occdata.store.writer import StoreWriter
 __all__ = [
     "BadFrame",
     "ConvertReport",
-    "FrameJob",
     "PartResult",
     "Sample",
     "check_committed",
@@ -87,24 +86,12 @@ class BadFrame:
 
 class Sample(Protocol):
     """One sample of a part, as :func:`fill_part` makes it: ``record()`` reads its input and makes its record
-    (raising InputError for bad input), ``bad(e)`` says how a failure is reported (a :class:`BadFrame`)."""
+    (raising InputError for bad input), ``bad(e)`` says how a failure is reported (a :class:`BadFrame`); a
+    sample whose ``bad`` is None lets the error propagate."""
 
     def record(self) -> Any: ...
 
     def bad(self, error: InputError) -> BadFrame: ...
-
-
-@dataclass(frozen=True)
-class FrameJob:
-    """A :class:`Sample` made of functions: ``make()`` returns its record, ``bad(e)`` says how a failure is
-    reported (None: the error propagates)."""
-
-    make: Callable[[], Any]
-    bad: Callable[[InputError], BadFrame] | None = None
-
-    def record(self) -> Any:
-        """``make()``."""
-        return self.make()
 
 
 @dataclass
