@@ -12,8 +12,9 @@ import numpy as np
 # masks of a zoom-out crop (image_valid, valid_cells) are drawn when the dataset offers them
 _NOT_DRAWN = ("points", "frustum_occupancy")
 
-LOADER_FIELDS = ("image", "objects", "depth_index", "voxel_occupancy", "valid_cells")
-"""What the throughput run's loader loads (and batch.png draws): OccDataset's default fields and valid_cells."""
+LOADER_FIELDS = ("image", "objects", "depth_index", "voxel_occupancy_packed", "valid_cells")
+"""What the throughput run's loader loads (and batch.png draws): OccDataset's default fields (the voxel grid at
+2 bits a voxel, expanded where training runs) and valid_cells."""
 
 
 def _positive(text: str) -> int:
@@ -70,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
     from occdata.converters.kitti.convert import convert_kitti
     from occdata.dataset import ALL_FIELDS, EpochSampler, OccDataset
     from occdata.demo import demo_kitti_root
+    from occdata.labels.packing import unpack_voxel_occupancy
     from occdata.store import Store
     from occdata.transforms import Compose, RandomCropScale, RandomFlip
     from occdata.viz import save
@@ -144,10 +146,15 @@ def run(args: argparse.Namespace) -> int:
         ", ".join(
             f"{k} {'x'.join(map(str, s))}"
             for k, s in shapes.items()
-            if k in ("image", "boxes_3d", "depth_index", "frustum_occupancy", "voxel_occupancy")
+            if k in ("image", "boxes_3d", "depth_index", "voxel_occupancy_packed")
         ),
     )
-    occ = batch["voxel_occupancy"].numpy()
+    # the training side: the packed grids expanded in torch (on the GPU in a real run)
+    occ = unpack_voxel_occupancy(batch["voxel_occupancy_packed"], train.label_config.grid.shape).numpy()
+    print(
+        f"voxel grids: {batch['voxel_occupancy_packed'][0].numel() / 1e6:.2f} MB a sample from the loader at 2 bits "
+        f"a voxel, {occ[0].nbytes / 1e6:.2f} MB as int8 after unpack_voxel_occupancy ({'x'.join(map(str, occ.shape))})"
+    )
     print(
         "voxel states in the last batch: "
         + ", ".join(
