@@ -15,34 +15,40 @@ in the same order, one epoch (the ``trainval`` split: all of them), through a ``
 with ``--batch-size`` and each ``--workers`` count, in the same run:
 
 * **ours**: ``OccDataset(store, "trainval", transforms=Compose([RandomFlip(0.5), RandomCropScale(p=0.5,
-  out_size=(384, 1280))]))`` with its default fields (image, objects, depth_index, voxel_occupancy; the
-  frustum occupancy is made on the training side from the batch's depth index, timed apart below),
-  ``collate_fn=OccDataset.collate``;
+  out_size=(384, 1280))]))`` with its default fields (image, objects, depth_index, voxel_occupancy_packed: the
+  voxel grid at 2 bits a voxel; the frustum occupancy and the int8 grid are made on the training side from the
+  batch, timed apart below), ``collate_fn=OccDataset.collate``;
+* **ours, int8 voxel grid**: the same with ``voxel_occupancy`` (int8, 2.6 MB) asked for in place of the packed
+  grid: what a sample sent before the grid was packed;
 * **raw folder, numpy labels**: what a user has without this project: each sample reads KITTI's files
-  (``cv2.imread`` of the PNG, ``np.fromfile`` of the velodyne scan, the calib and label_2 text), makes the
-  voxel occupancy from the points on the fly with the straightforward vectorised-numpy implementation of the
-  same exact semantics (``benchmarks/numpy_baseline.py``, the baseline of ``benchmarks/labels.py``: no exact
-  label code exists outside this project, the anchors approximate on the GPU), applies the same augmentation
-  with the same random parameters, makes the depth-index map of the augmented image (numpy too), then the
-  tensors exactly as ours. ~2 s a sample: measured on ``--numpy-samples`` samples;
-* **raw folder, occdata's kernels**: the same with occdata's own (numba) label kernels, and without the
-  pre-augmentation depth-index map that the augmentation would throw away: an optimistic stand-in, the
-  fastest a raw-folder pipeline can be (it needs occdata). Both raw-folder pipelines' samples are checked
-  equal to ours (printed);
+  (``cv2.imread`` of the PNG, ``np.fromfile`` of the velodyne scan, the calib and label_2 text) into a typed
+  sample (``occdata.sample``: the leaves the store gives ours), applies the same augmentation with the same
+  random parameters, then makes the labels from the augmented points with the straightforward
+  vectorised-numpy implementation of the same exact semantics (``benchmarks/numpy_baseline.py``, the baseline
+  of ``benchmarks/labels.py``: no exact label code exists outside this project, the anchors approximate on the
+  GPU): the voxel occupancy from the (mirrored) points and their origins, the depth-index map of the augmented
+  image; then the voxel grid packed and the tensors exactly as ours. ~2 s a sample: measured on
+  ``--numpy-samples`` samples;
+* **raw folder, occdata's kernels**: the same with occdata's label stage (``occdata.labels.stage.make_labels``,
+  the numba kernels) after the transforms: an optimistic stand-in, the fastest a raw-folder pipeline can be (it
+  needs occdata). Both raw-folder pipelines' samples are checked equal to ours (printed: the stage makes a
+  flipped sample's grid again from the mirrored points, ours mirrors the stored grid, so this checks the
+  mirror too);
 * **decode floor**: ``cv2.imread`` of the PNG and BGR -> RGB, nothing else (batches are lists).
 
 Samples per second are steady-state: from the first batch's arrival to the last (worker start-up and the
 first batch excluded; the rate including them is printed too), best of ``--repeat`` runs (the machine is
 shared). Ratios: ours / raw folder with numpy labels (goal >= 10x), ours / raw folder with occdata's
 kernels (no goal: the share of a sample that a store saves when the labels are fast anyway), ours / decode
-floor (goal >= 0.8x, at 2 workers under the load of this shared machine).
+floor (goal >= 1.2x at 2 workers, issue 20; >= 0.8x before it).
 
 Last, the time of each stage of one OccDataset sample, following ``OccDataset.load_numpy`` (median over the
-frames, one process, flip and crop both forced so that every stage runs): tables, read image, read points,
-read the voxel labels, flip (image, voxels, points), crop (warp), the depth index made once after the
-transforms, to_tensors, collate; the bytes a sample sends from a worker; the frustum occupancy made from a
-batch's depth index with ``frustum_occupancy_batch`` (what the training side does) against the numpy field;
-and ``ours[i]`` itself as drawn.
+frames, one process, flip and crop both forced so that every stage runs): ``read_sample`` (tables and camera,
+image, objects, points, stored labels), the transforms (RandomFlip, RandomCropScale, by leaf), the label stage
+(depth index made once after the transforms, the stored voxel grid mirrored, packed), ``sample_fields``,
+``to_tensors``, collate; the bytes a sample sends from a worker with the default fields and with the int8 grid;
+on the training side, the frustum occupancy made from a batch's depth index with ``frustum_occupancy_batch``
+and the grid unpacked with ``unpack_voxel_occupancy``; and ``ours[i]`` itself as drawn.
 """
 
 from __future__ import annotations
@@ -66,17 +72,20 @@ from numpy_baseline import depth_index_map_numpy, voxel_occupancy_numpy  # noqa:
 
 from occdata.converters.kitti.parse import read_calib, read_labels  # noqa: E402
 from occdata.converters.kitti.records import keep_points, objects_columns  # noqa: E402
-from occdata.dataset import OccDataset, to_tensors  # noqa: E402
+from occdata.dataset import DEFAULT_FIELDS, OccDataset, sample_fields, to_tensors  # noqa: E402
 from occdata.geometry import invert, kitti_frame, transform_points  # noqa: E402
-from occdata.labels import frustum_occupancy, voxel_occupancy  # noqa: E402
+from occdata.labels import frustum_occupancy  # noqa: E402
 from occdata.labels.frustum_torch import frustum_occupancy_batch  # noqa: E402
-from occdata.labels.image_content import full_extent  # noqa: E402
-from occdata.labels.make import make_image_labels, ray_origins  # noqa: E402
-from occdata.relabel import frame_points  # noqa: E402
+from occdata.labels.packing import pack_voxel_occupancy, unpack_voxel_occupancy  # noqa: E402
+from occdata.labels.stage import LABELS, made_from, make_labels, ray_origins  # noqa: E402
+from occdata.sample import Camera, IgnoreRegions, Image, LidarPose, Objects, Points, StoredLabels  # noqa: E402
+from occdata.sample_reader import OBJECT_COLUMNS, read_camera, read_objects, read_points  # noqa: E402
 from occdata.transforms import Compose, RandomCropScale, RandomFlip  # noqa: E402
-from occdata.transforms.functional import affine_sample_leaves, flip_sample_leaves  # noqa: E402
+from occdata.transforms import functional as F  # noqa: E402
 
 OUT_SIZE = (384, 1280)
+INT8_FIELDS = tuple("voxel_occupancy" if f == "voxel_occupancy_packed" else f for f in DEFAULT_FIELDS)
+"""The default fields with the int8 voxel grid in place of the packed one (what a sample sent before)."""
 
 
 def augmentation() -> Compose:
@@ -97,7 +106,7 @@ class RawFolderDataset(torch.utils.data.Dataset):
         self.labels = labels
         store = ours.store
         self.items = []  # (store frame index: the augmentation's seed, image, velodyne, calib, label)
-        for idx in ours._indices:
+        for idx in ours.indices:
             fid = store.frame_id(int(idx))
             base = Path(kitti_root) / "training"
             self.items.append(
@@ -107,12 +116,14 @@ class RawFolderDataset(torch.utils.data.Dataset):
         self.transforms = transforms
         self.classes = ours.classes
         self.config = ours.label_config
+        self.fields = ours.fields
         self.seed, self.epoch = ours.seed, 0
 
     def __len__(self) -> int:
         return len(self.items)
 
-    def load_numpy(self, i: int) -> dict:
+    def read_sample(self, i: int) -> dict:
+        """Sample i as the typed leaves ``occdata.sample_reader.read_sample`` gives ours, from KITTI's files."""
         idx, image_path, velo_path, calib_path, label_path = self.items[i]
         bgr = cv2.imread(str(image_path), cv2.IMREAD_COLOR)
         image = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
@@ -120,53 +131,49 @@ class RawFolderDataset(torch.utils.data.Dataset):
         g = kitti_frame(read_calib(calib_path))
         points = transform_points(g.lidar_to_frame, raw[:, :3])
         points = points[keep_points(points, g.lidar_origin)]
-        sample = {
-            "index": idx,
-            "frame_id": image_path.stem,
-            "K": g.K,
-            "cam_to_frame": g.cam_to_frame,
-            "lidar_to_frame": g.lidar_to_frame,
-            "image_size": image.shape[:2],
-            "label_config": self.config,
-            "image": image,
-            "points": points,
-            "point_origins": g.lidar_origin.copy(),
-        }
         cols = objects_columns(read_labels(label_path), g.rect_to_frame, points, image_path.stem)
         names = np.asarray(cols["class_name"]).astype(str)
         labels = np.array([self.classes.index(n) if n in self.classes else -1 for n in names], dtype=np.int64)
         keep = (labels >= 0) & ~cols["ignore"]
-        for key, col in (("boxes_3d", "box_3d"), ("boxes_2d", "box_2d"), ("difficulty", "difficulty"),
-                         ("truncation", "truncation"), ("occlusion", "occlusion"), ("alpha", "alpha"),
-                         ("rotation_y", "rotation_y"), ("num_points", "num_lidar_points")):  # fmt: skip
-            sample[key] = np.asarray(cols[col])[keep]
-        sample["labels"] = labels[keep]
-        sample["ignore_boxes_2d"] = np.asarray(cols["box_2d"], dtype=np.float64)[cols["ignore"]].reshape(-1, 4)
-        origins = ray_origins(self.config, g.lidar_origin, g.cam_to_frame)
-        grid = self.config.grid
+        columns = {name: np.asarray(cols[col])[keep] for name, col in OBJECT_COLUMNS.items()}
+        columns["labels"] = labels[keep]
+        return {
+            "index": idx,
+            "frame_id": image_path.stem,
+            "camera": Camera(g.K, g.cam_to_frame, image.shape[:2]),
+            "lidar_pose": LidarPose(g.lidar_to_frame),
+            "image": Image(image),
+            "objects": Objects(columns),
+            "ignore_regions": IgnoreRegions(
+                np.asarray(cols["box_2d"], dtype=np.float64)[cols["ignore"]].reshape(-1, 4)
+            ),
+            "points": Points(points, g.lidar_origin.copy()),
+        }
+
+    def load_numpy(self, i: int) -> dict:
+        sample = self.read_sample(i)
+        sample = self.transforms(sample, np.random.default_rng([self.seed, self.epoch, sample["index"]]))
+        # every label made once, after the transforms, from the final points and camera (no store: nothing
+        # stored to mirror)
+        camera, points = sample["camera"], sample["points"]
+        wanted = [f for f in self.fields if f in LABELS]
         if self.labels == "numpy":
-            sample["voxel_occupancy"] = voxel_occupancy_numpy(points, origins, grid.origin, grid.size, grid.shape)[0]
-        else:
-            sample["voxel_occupancy"] = voxel_occupancy(points, origins, grid)
-        sample["source_extent"] = full_extent(image.shape[:2])
-        sample = self.transforms(sample, np.random.default_rng([self.seed, self.epoch, idx]))
-        # made once, from the points with the final camera, image size and extent (as OccDataset does)
-        size = sample["image"].shape[:2]
-        extent = sample.pop("source_extent")
-        if self.labels == "numpy":
-            b = self.config.bins
-            cam = transform_points(invert(sample["cam_to_frame"]), sample["points"])
-            cam = cam[_on_image_content(cam, sample["K"], extent)]
-            sample["depth_index"] = depth_index_map_numpy(
-                cam, sample["K"], size, self.config.stride, b.mode, b.num_bins, b.depth_min, b.depth_max
+            made = {}
+            grid, b = self.config.grid, self.config.bins
+            vox = voxel_occupancy_numpy(points.xyz, ray_origins(self.config, points.origins, camera.cam_to_frame),
+                                        grid.origin, grid.size, grid.shape)[0]  # fmt: skip
+            made["voxel_occupancy" if "voxel_occupancy" in wanted else "voxel_occupancy_packed"] = (
+                vox if "voxel_occupancy" in wanted else pack_voxel_occupancy(vox)
             )
-        else:
-            sample["depth_index"] = make_image_labels(
-                sample["points"], sample["K"], size, sample["cam_to_frame"], self.config, extent
+            cam = transform_points(invert(camera.cam_to_frame), points.xyz)
+            cam = cam[_on_image_content(cam, camera.K, camera.source_extent)]
+            made["depth_index"] = depth_index_map_numpy(
+                cam, camera.K, camera.image_size, self.config.stride, b.mode, b.num_bins, b.depth_min, b.depth_max
             )
-        sample.pop("points")
-        sample.pop("point_origins")
-        return sample
+            made = {k: made[k] for k in wanted}
+        else:
+            made = make_labels(wanted, self.config, camera, points, sample["lidar_pose"])
+        return sample_fields(sample, made, self.fields)
 
     def __getitem__(self, i: int) -> dict:
         return to_tensors(self.load_numpy(int(i)))
@@ -224,59 +231,43 @@ def check_same(ours: OccDataset, raw: RawFolderDataset, count: int) -> list[str]
     problems = []
     for i in range(min(count, len(ours))):
         a, b = ours.load_numpy(i, epoch=0), raw.load_numpy(i)
-        if set(a) - {"label_config"} != set(b) - {"label_config"}:
+        if set(a) != set(b):
             problems.append(f"sample {i}: keys differ: {sorted(set(a) ^ set(b))}")
-        for key in ("image", "K", "depth_index", "voxel_occupancy", "labels"):
+            continue
+        for key in ("image", "K", "cam_to_frame", "lidar_to_frame", "labels", *(f for f in ours.fields if f in LABELS)):
             if not np.array_equal(a[key], b[key]):
                 problems.append(f"sample {i}: {key} differs")
-        for key in ("boxes_3d", "boxes_2d"):
+        for key in ("boxes_3d", "boxes_2d", "ignore_boxes_2d"):
             if a[key].shape != b[key].shape or not np.allclose(a[key], b[key], rtol=0, atol=1e-9):
                 problems.append(f"sample {i}: {key} differs")
     return problems
 
 
-def _metadata(ours: OccDataset, store, idx: int) -> dict:
-    return {
-        "index": idx,
-        "frame_id": store.frame_id(idx),
-        "K": store.matrix("K", idx),
-        "cam_to_frame": store.matrix("cam_to_frame", idx),
-        "lidar_to_frame": store.matrix("lidar_to_frame", idx),
-        "image_size": store.image_size(idx),
-        "label_config": ours.label_config,
-        **ours._objects(store, idx),
-    }
-
-
-def _flip_image_numpy(image: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(image[:, ::-1])  # the pixels flip_sample_leaves gives, by numpy
-
-
-def _flip_voxels(vox: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(vox[:, ::-1, :])
-
-
-def _warp(image: np.ndarray, matrix: np.ndarray) -> np.ndarray:
-    return cv2.warpAffine(image, matrix[:2], (OUT_SIZE[1], OUT_SIZE[0]), flags=cv2.INTER_LINEAR,
-                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)  # fmt: skip
+def sent_bytes(tensors: dict) -> int:
+    """Bytes of a sample's tensors: what a worker sends of it (the collate writes them into shared memory)."""
+    return sum(v.numel() * v.element_size() for v in tensors.values() if isinstance(v, torch.Tensor))
 
 
 def stage_times(ours: OccDataset, batch_size: int) -> list[tuple[str, float]]:
     """Median ms of each stage of one OccDataset sample (flip and crop forced), in one process.
 
     Top-level stages are what ``load_numpy`` + ``to_tensors`` do, in order; their per-sample sum is the
-    "one sample" row. Indented rows ("of which") are parts of a stage, timed again on their own.
+    "one sample" row. Indented rows ("of which") are parts of a stage, timed again on their own; rows in
+    parentheses are not part of a sample (sizes, or the training side).
     """
     store = ours.store
-    label_set = ours.label_set
-    bins = ours.label_config.bins.num_bins
+    config = ours.label_config
+    bins = config.bins.num_bins
+    labels = [f for f in ours.fields if f in LABELS]
+    stored_names = made_from(labels)
+    flip = RandomFlip(p=1.0)
     crop = RandomCropScale(p=1.0, out_size=OUT_SIZE)
     steps: dict[str, list[float]] = {}
     total_key = "= one sample (sum of the stages above, not of the parts)"
 
-    def timed(name, fn, *a, top=True):
+    def timed(name, fn, *a, top=True, **kw):
         t = time.perf_counter()
-        r = fn(*a)
+        r = fn(*a, **kw)
         ms = (time.perf_counter() - t) * 1e3
         steps.setdefault(name, []).append(ms)
         if top:
@@ -286,40 +277,63 @@ def stage_times(ours: OccDataset, batch_size: int) -> list[tuple[str, float]]:
             steps[total_key][-1] += ms
         return r
 
+    def read_stored(idx: int, camera: Camera, pose: LidarPose) -> StoredLabels:
+        arrays = {name: store.read(idx, f"labels/{ours.label_set}/{name}") for name in stored_names}
+        return StoredLabels(camera, pose.lidar_to_frame, **arrays)
+
     for i in range(len(ours)):
-        idx = int(ours._indices[i])
+        idx = int(ours.indices[i])
         rng = np.random.default_rng([0, 0, idx])
-        sample = timed("tables: ids, matrices, objects", _metadata, ours, store, idx)
-        sample["image"] = timed("read image (Blosc lz4, 1.4 MB)", store.image, idx)
-        sample["points"], sample["point_origins"] = timed("read points, to the sample frame", frame_points, store, idx)
-        timed("  of which read points", store.read, idx, "points", top=False)
-        sample["voxel_occupancy"] = timed(
-            "read voxel_occupancy", store.read, idx, f"labels/{label_set}/voxel_occupancy"
+        # read_sample, piece by piece
+        camera = timed("read_sample: ids, camera, pose (tables)", read_camera, store, idx)
+        pose = LidarPose(store.matrix("lidar_to_frame", idx))
+        sample = {"index": idx, "frame_id": store.frame_id(idx), "camera": camera, "lidar_pose": pose}
+        sample["image"] = Image(timed("read_sample: image (Blosc lz4, 1.4 MB)", store.image, idx))
+        sample["objects"], sample["ignore_regions"] = timed(
+            "read_sample: objects (table)", read_objects, store, idx, ours.classes
         )
-        flipped = timed("RandomFlip (fired)", flip_sample_leaves, sample)
-        timed("  of which image flip (cv2.flip, what the transform does)", cv2.flip, sample["image"], 1, top=False)
-        timed("    (negative-stride numpy copy, the same pixels, for comparison)", _flip_image_numpy,
-              sample["image"], top=False)  # fmt: skip
-        timed("  of which voxel flip", _flip_voxels, sample["voxel_occupancy"], top=False)
-        params = crop.sample_params(flipped, rng)
-        out = timed("RandomCropScale", affine_sample_leaves, flipped, params["matrix"], params["out_size"],
-                    crop.min_visible)  # fmt: skip
-        timed("  of which warpAffine of the image", _warp, flipped["image"], params["matrix"], top=False)
-        out["depth_index"] = timed(
-            "depth index, once after the transforms", make_image_labels, out["points"], out["K"],
-            out["image"].shape[:2], out["cam_to_frame"], ours.label_config, out.pop("source_extent", None),
-        )  # fmt: skip
+        sample["points"] = timed(
+            "read_sample: points, to the sample frame", read_points, store, idx, camera.cam_to_frame
+        )
+        timed("  of which read points", store.read, idx, "points", top=False)
+        sample["stored_labels"] = timed(
+            f"read_sample: stored {', '.join(stored_names)}", read_stored, idx, camera, pose
+        )
+        # the transforms
+        flipped = timed("RandomFlip (fired)", flip, sample, rng)
+        timed("  of which image flip (cv2.flip)", F.flip, sample["image"], camera.image_size[1], top=False)
+        timed("  of which points flip", F.flip, sample["points"], camera.image_size[1], top=False)
+        out = timed("RandomCropScale (fired)", crop, flipped, rng)
+        params = crop.sample_params(flipped, np.random.default_rng([0, 0, idx]))
+        timed("  of which warpAffine of the image", F.affine, flipped["image"], params["matrix"], params["out_size"],
+              top=False)  # fmt: skip
+        # the label stage
+        args = (config, out["camera"], out["points"], out["lidar_pose"], out["stored_labels"])
+        made = timed(f"make_labels ({', '.join(labels)})", make_labels, labels, *args)
+        timed("  of which depth index, once after the transforms", make_labels, ["depth_index"], *args, top=False)
+        timed("  of which voxel grid (stored, mirrored)", make_labels, ["voxel_occupancy"], *args, top=False)
+        timed("  of which packing it (2 bits a voxel)", pack_voxel_occupancy,
+              make_labels(["voxel_occupancy"], *args)["voxel_occupancy"], top=False)  # fmt: skip
         timed("  (frustum occupancy in numpy, 80 x 96 x 320 int8: not a default field)", frustum_occupancy,
-              out["depth_index"], bins, top=False)  # fmt: skip
-        out.pop("points")
-        out.pop("point_origins")
-        tensors = timed("to_tensors", to_tensors, out)
-        sent = sum(v.numel() * v.element_size() for v in tensors.values() if isinstance(v, torch.Tensor))
-        steps.setdefault("  (KB a sample sends from a worker)", []).append(sent / 1e3)
+              made["depth_index"], bins, top=False)  # fmt: skip
+        fields = timed("sample_fields", sample_fields, out, made, ours.fields)
+        tensors = timed("to_tensors", to_tensors, fields)
+        steps.setdefault("  (KB a sample sends from a worker, default fields: packed voxels)", []).append(
+            sent_bytes(tensors) / 1e3
+        )
+        int8 = sample_fields(out, make_labels([f for f in INT8_FIELDS if f in LABELS], *args), INT8_FIELDS)
+        steps.setdefault("  (KB a sample sends from a worker, int8 voxel_occupancy asked for)", []).append(
+            sent_bytes(to_tensors(int8)) / 1e3
+        )
         di = torch.stack([tensors["depth_index"]] * batch_size)
         fb = f"  (frustum_occupancy_batch of a batch of {batch_size} in torch, per sample: the training side)"
         timed(fb, frustum_occupancy_batch, di, bins, top=False)
         steps[fb][-1] /= batch_size
+        if "voxel_occupancy_packed" in tensors:
+            packed = torch.stack([tensors["voxel_occupancy_packed"]] * batch_size)
+            ub = f"  (unpack_voxel_occupancy of a batch of {batch_size} in torch, per sample: the training side)"
+            timed(ub, unpack_voxel_occupancy, packed, config.grid.shape, top=False)
+            steps[ub][-1] /= batch_size
         collate_key = f"collate (batch of {batch_size}), per sample, {torch.get_num_threads()} torch threads"
         timed(collate_key, OccDataset.collate, [tensors] * batch_size, top=False)
         steps[collate_key][-1] /= batch_size
@@ -373,6 +387,7 @@ def main(argv: list[str] | None = None) -> int:
 
         print(f"load average before: {' '.join(f'{v:.2f}' for v in os.getloadavg())} ({os.cpu_count()} cores)")
         ours = OccDataset(scratch / "store", split="trainval", transforms=augmentation())
+        ours_int8 = OccDataset(scratch / "store", split="trainval", transforms=augmentation(), fields=INT8_FIELDS)
         raw = RawFolderDataset(root, ours, augmentation())
         raw_numpy = RawFolderDataset(root, ours, augmentation(), labels="numpy")
         floor = DecodeFloor(raw)
@@ -381,6 +396,7 @@ def main(argv: list[str] | None = None) -> int:
 
         n_numpy = min(args.numpy_samples, len(ours))
         pipelines = (("ours (OccDataset)", ours, OccDataset.collate, args.repeat),
+                     ("ours, int8 voxel_occupancy asked for", ours_int8, OccDataset.collate, args.repeat),
                      (f"raw folder, numpy labels ({n_numpy} samples)",
                       torch.utils.data.Subset(raw_numpy, range(n_numpy)), OccDataset.collate, 1),
                      ("raw folder, occdata's kernels", raw, OccDataset.collate, args.repeat),
@@ -401,13 +417,13 @@ def main(argv: list[str] | None = None) -> int:
                     f"{args.repeat} (numpy labels: 1 run)"))  # fmt: skip
         ratio_rows = []
         for w in args.workers:
-            o, n, r, f = (rates[(p[0], w)][0] for p in pipelines)
+            o, o8, n, r, f = (rates[(p[0], w)][0] for p in pipelines)
             ratio_rows.append([w, f"{o / n:.1f}x", "yes" if o / n >= 10 else "no", f"{o / r:.2f}x",
-                               f"{o / f:.2f}x", "yes" if o / f >= 0.8 else "no"])  # fmt: skip
+                               f"{o / f:.2f}x", "yes" if o / f >= 1.2 else "no", f"{o8 / f:.2f}x"])  # fmt: skip
         print()
         print(table(["workers", "ours / raw folder (numpy labels)", ">= 10x",
-                     "ours / raw folder (occdata's kernels)", "ours / decode floor", ">= 0.8x"], ratio_rows,
-                    "Ratios (steady state)"))  # fmt: skip
+                     "ours / raw folder (occdata's kernels)", "ours / decode floor", ">= 1.2x",
+                     "ours with int8 voxels / decode floor"], ratio_rows, "Ratios (steady state)"))  # fmt: skip
         print()
         stages = stage_times(ours, args.batch_size)
         stages.append(("ours[i] as drawn (flip and crop each p = 0.5), median", getitem_time(ours)))
