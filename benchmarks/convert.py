@@ -111,8 +111,8 @@ def stage_profile(root: Path, repeat: int = 3) -> list[tuple[str, float]]:
     from occdata.converters.kitti.records import frame_record, keep_points, objects_columns
     from occdata.geometry import kitti_frame, transform_points
     from occdata.labels import LabelConfig
-    from occdata.labels.make import make_image_labels, ray_origins
-    from occdata.labels.voxel_labels import voxel_occupancy
+    from occdata.labels.stage import make_labels
+    from occdata.sample import Camera, Points
     from occdata.store import StoreWriter
 
     cfg = LabelConfig.paper_default("kitti")
@@ -138,14 +138,9 @@ def stage_profile(root: Path, repeat: int = 3) -> list[tuple[str, float]]:
             pts = transform_points(g.lidar_to_frame, raw[:, :3])
             pts = pts[keep_points(pts, g.lidar_origin)]
             steps.setdefault("points to the sample frame, x > 0", []).append(time.perf_counter() - t)
-            timed("depth-index map", make_image_labels, pts, g.K, image.shape[:2], g.cam_to_frame, cfg)
-            timed(
-                "voxel occupancy",
-                voxel_occupancy,
-                pts,
-                ray_origins(cfg, g.lidar_origin, g.cam_to_frame),
-                cfg.grid,
-            )
+            camera, points = Camera(g.K, g.cam_to_frame, image.shape[:2]), Points(pts, g.lidar_origin)
+            timed("depth-index map", make_labels, ["depth_index"], cfg, camera, points)
+            timed("voxel occupancy", make_labels, ["voxel_occupancy"], cfg, camera, points)
             if e.label is not None:
                 timed(
                     "objects (boxes, points in boxes)",

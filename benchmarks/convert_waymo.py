@@ -70,7 +70,8 @@ from occdata.converters.waymo.tfrecord import read_record, scan_records, write_t
 from occdata.converters.waymo.v1 import frame_from_proto, parse_frame, read_v1_frames
 from occdata.geometry import transform_points
 from occdata.labels import LabelConfig, voxel_occupancy
-from occdata.labels.make import make_image_labels
+from occdata.labels.stage import make_labels
+from occdata.sample import Camera, Points
 from occdata.store import StoreWriter
 from occdata.synth import waymo as ws
 
@@ -221,9 +222,9 @@ def stages(sim, repeat: int, options) -> dict[str, float]:
     cam_sel = (flags[labelled] & np.uint32(P.camera_bit(0))) != 0
     grid_sel = (flags[labelled] & np.uint32(P.grid_bit(0))) != 0
     voxel_occupancy(pf[:10], o[:10], config.grid)  # numba: load the kernel before timing
+    camera = Camera(scaled.K, scaled.cam_to_frame, (scaled.height, scaled.width))
     out["depth index"], _ = best_ms(
-        lambda: make_image_labels(pf[cam_sel], scaled.K, (scaled.height, scaled.width), scaled.cam_to_frame, config),
-        repeat,
+        lambda: make_labels(["depth_index"], config, camera, Points(pf[cam_sel], o[cam_sel])), repeat
     )
     out["voxel occupancy"], _ = best_ms(lambda: voxel_occupancy(pf[grid_sel], o[grid_sel], config.grid), repeat)
     ctx = R.SegmentContext(options)

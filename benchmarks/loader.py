@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import shutil
 import statistics
 import sys
@@ -208,8 +209,17 @@ def as_list(batch: list) -> list:
 # measuring
 
 
-def measure(dataset, collate, workers: int, batch_size: int) -> tuple[float, float]:
-    """(steady-state samples/s from the first batch to the last, samples/s including start-up) of one epoch."""
+def cpu_seconds() -> float:
+    """CPU seconds (user + system) of this process and of its children that have ended (loader workers)."""
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+def measure(dataset, collate, workers: int, batch_size: int) -> tuple[float, float, float]:
+    """(steady-state samples/s from the first batch to the last, samples/s including start-up, CPU ms a sample
+    of the main process and the workers together, start-up included) of one epoch. The CPU time is what a
+    shared machine's load leaves alone: at 2 workers on 2 busy cores the rate follows it."""
+    cpu0 = cpu_seconds()
     loader = torch.utils.data.DataLoader(
         dataset, batch_size=batch_size, shuffle=False, num_workers=workers, collate_fn=collate
     )
@@ -223,7 +233,8 @@ def measure(dataset, collate, workers: int, batch_size: int) -> tuple[float, flo
         pass
     t2 = time.perf_counter()
     steady = (n - first_n) / (t2 - t1) if n > first_n else float("nan")
-    return steady, n / (t2 - t0)
+    del it, loader  # the workers end here: their CPU time is counted once they have
+    return steady, n / (t2 - t0), (cpu_seconds() - cpu0) * 1e3 / n
 
 
 def check_same(ours: OccDataset, raw: RawFolderDataset, count: int) -> list[str]:
@@ -402,17 +413,20 @@ def main(argv: list[str] | None = None) -> int:
                      ("raw folder, occdata's kernels", raw, OccDataset.collate, args.repeat),
                      ("decode floor (imread + RGB)", floor, as_list, args.repeat))  # fmt: skip
         rates: dict[tuple[str, int], tuple[float, float]] = {}
+        cpu: dict[tuple[str, int], float] = {}
         for w in args.workers:
             for name, ds, collate, repeat in pipelines:
                 runs = [measure(ds, collate, w, args.batch_size) for _ in range(repeat)]
-                rates[(name, w)] = max(runs)
+                rates[(name, w)] = max(r[:2] for r in runs)
+                cpu[(name, w)] = min(r[2] for r in runs)
         rows = []
         for w in args.workers:
             for name, *_ in pipelines:
                 steady, total = rates[(name, w)]
-                rows.append([w, name, f"{steady:.1f}", f"{total:.1f}", f"{1e3 / steady:.1f}"])
+                rows.append([w, name, f"{steady:.1f}", f"{total:.1f}", f"{1e3 / steady:.1f}", f"{cpu[(name, w)]:.1f}"])
         print()
-        print(table(["workers", "pipeline", "samples/s", "samples/s incl. start-up", "ms/sample"], rows,
+        print(table(["workers", "pipeline", "samples/s", "samples/s incl. start-up", "ms/sample",
+                     "CPU ms/sample (main + workers)"], rows,
                     f"Samples per second, batch {args.batch_size}, {len(ours)} samples an epoch, best of "
                     f"{args.repeat} (numpy labels: 1 run)"))  # fmt: skip
         ratio_rows = []

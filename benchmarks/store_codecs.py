@@ -31,7 +31,9 @@ from pathlib import Path
 import numpy as np
 
 from occdata.geometry import kitti_frame, transform_points
-from occdata.labels import LabelConfig, make_labels
+from occdata.labels import LabelConfig
+from occdata.labels.stage import STORED_LABELS, make_labels
+from occdata.sample import Camera, Points
 from occdata.store.shards import _blosc_decode, decode_chunk, encode_chunk
 from occdata.store.specs import DEFAULT_CHUNK_ROWS, codecs_from_json, describe_codecs
 
@@ -101,7 +103,8 @@ def load_frames(root: Path) -> list[dict]:
         image = np.ascontiguousarray(_decode_png(png)[:, :, ::-1])
         pts = transform_points(geo.lidar_to_frame, raw[:, :3].astype(np.float64))
         keep = np.all(np.isfinite(raw), axis=1) & (pts[:, 0] > 0)  # what the KITTI converter keeps
-        labels = make_labels(pts[keep], geo.lidar_origin, geo.K, image.shape[:2], geo.cam_to_frame, config)
+        camera = Camera(geo.K, geo.cam_to_frame, image.shape[:2])
+        labels = make_labels(STORED_LABELS, config, camera, Points(pts[keep], geo.lidar_origin))
         frames.append(
             {
                 "voxel_occupancy": labels["voxel_occupancy"],
