@@ -3,7 +3,8 @@
 Converts one raw frame (a real KITTI frame of ../shared/data, or the shipped sample; a simulated Waymo v1
 frame) in this process, then loads one batch of it through ``OccDataset`` with a random flip and a
 crop-scale (both forced on) and the default fields, and lists the project's ``.py`` files whose functions
-ran, by tracing every Python call (functions only: a module or class body run on import is not counted). Package ``__init__`` files and the CLI are not counted (they run on any
+ran, by tracing every Python call (functions only: a module or class body run on import is not
+counted). Package ``__init__`` files and the CLI are not counted (they run on any
 path). The list is printed with the count; the goal of issue 20 is at most 28 files for KITTI, 36 for Waymo.
 
     python benchmarks/files_run.py [--source kitti|waymo|both] [--list]

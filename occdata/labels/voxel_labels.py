@@ -152,7 +152,22 @@ def _occupancy_kernel(points, origins, lo, hi, vs, shape, out):  # pragma: no co
                     break
                 f += stz
                 tnz = (planes_z[np.uint64(iz + (stz > 0))] - oz) / dz
-    # Occupied last, so that it wins over free. A point whose origin is not finite is dropped entirely.
+    # Occupied last, so that it wins over free.
+    _mark_occupied(points, origins, lo, vs, shape, flat)
+    return steps, dropped, rays
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _mark_occupied(points, origins, lo, vs, shape, flat):  # pragma: no cover - compiled
+    """Mark 1 the voxel of every finite point of finite origin (a point whose origin is not finite is dropped
+    entirely, as its ray is)."""
+    n = points.shape[0]
+    per_point_origin = origins.shape[0] != 1
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    lox, loy, loz = lo[0], lo[1], lo[2]
+    vsx, vsy, vsz = vs[0], vs[1], vs[2]
+    sx = ny * nz
+    sy = nz
     for k in range(n):
         j = k if per_point_origin else 0
         px, py, pz = points[k, 0], points[k, 1], points[k, 2]
@@ -170,7 +185,6 @@ def _occupancy_kernel(points, origins, lo, hi, vs, shape, out):  # pragma: no co
         fz = np.floor((pz - loz) / vsz)
         if 0 <= fx < nx and 0 <= fy < ny and 0 <= fz < nz:
             flat[int(fx) * sx + int(fy) * sy + int(fz)] = 1
-    return steps, dropped, rays
 
 
 def _check_points(points: np.ndarray, name: str) -> np.ndarray:
