@@ -19,6 +19,9 @@ def test_round_trip_of_every_state_at_every_position(shape):
     assert packed.dtype == np.uint8 and packed.shape == (packed_size(shape),) == (-(-grid.size // 4),)
     np.testing.assert_array_equal(unpack_voxel_occupancy(torch.from_numpy(packed), shape).numpy(), grid)
     # the layout written in the module docstring: voxel k at bits 2 (k mod 4) of byte k // 4, UNKNOWN as 3
+    # mirror_y packs the grid reversed along Y, in the same pass
+    mirrored = unpack_voxel_occupancy(torch.from_numpy(pack_voxel_occupancy(grid, mirror_y=True)), shape).numpy()
+    np.testing.assert_array_equal(mirrored, grid[:, ::-1, :])
     codes = {-1: 3, 0: 0, 1: 1}
     flat = grid.reshape(-1)
     for k in range(flat.size):
@@ -28,6 +31,8 @@ def test_round_trip_of_every_state_at_every_position(shape):
 def test_refuses_what_it_cannot_pack_or_unpack():
     with pytest.raises(ValueError, match="int8"):
         pack_voxel_occupancy(np.zeros((2, 2, 2), np.int16))
+    with pytest.raises(ValueError, match=r"\(X, Y, Z\)"):
+        pack_voxel_occupancy(np.zeros((2, 2), np.int8))
     with pytest.raises(ValueError, match="bytes"):
         unpack_voxel_occupancy(torch.zeros(3, dtype=torch.uint8), (2, 2, 2))
     with pytest.raises(TypeError, match="uint8"):

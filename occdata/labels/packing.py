@@ -11,6 +11,7 @@ order is bits 2 (k mod 4) .. 2 (k mod 4) + 1 of byte k // 4; the last byte's unu
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 
@@ -19,16 +20,40 @@ def packed_size(grid_shape: tuple[int, ...]) -> int:
     return -(-int(np.prod(grid_shape)) // 4)
 
 
-def pack_voxel_occupancy(occupancy: np.ndarray) -> np.ndarray:
-    """(X, Y, Z) int8 in {-1, 0, 1} -> (ceil(X Y Z / 4),) uint8, four voxels a byte (module docstring)."""
+def pack_voxel_occupancy(occupancy: np.ndarray, mirror_y: bool = False) -> np.ndarray:
+    """(X, Y, Z) int8 in {-1, 0, 1} -> (ceil(X Y Z / 4),) uint8, four voxels a byte (module docstring).
+
+    ``mirror_y``: the packed grid of ``occupancy[:, ::-1, :]`` (a flipped sample's), made in the same one pass
+    without the mirrored copy.
+    """
     occupancy = np.asarray(occupancy)
-    if occupancy.dtype != np.int8:
-        raise ValueError(f"voxel occupancy must be int8, got {occupancy.dtype}")
-    codes = occupancy.reshape(-1).view(np.uint8) & np.uint8(3)  # -1 (0xff) -> 3, 0 -> 0, 1 -> 1
-    padded = np.zeros(packed_size(occupancy.shape) * 4, dtype=np.uint8)
-    padded[: codes.size] = codes
-    quads = padded.reshape(-1, 4)
-    return (quads[:, 0] | (quads[:, 1] << 2) | (quads[:, 2] << 4) | (quads[:, 3] << 6)).astype(np.uint8)
+    if occupancy.dtype != np.int8 or occupancy.ndim != 3:
+        raise ValueError(f"voxel occupancy must be an (X, Y, Z) int8 grid, got {occupancy.dtype} {occupancy.shape}")
+    out = np.empty(packed_size(occupancy.shape), dtype=np.uint8)
+    _pack_kernel(np.ascontiguousarray(occupancy), bool(mirror_y), out)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _pack_kernel(occupancy, mirror_y, out):  # pragma: no cover - compiled
+    # the grid's bytes in packed order (rows of Z in reverse Y for a mirror), then four voxels a byte from each
+    # little-endian 32-bit word by word-wide bit operations: a bit buffer filled voxel by voxel is 2x slower
+    nx, ny, nz = occupancy.shape
+    n = nx * ny * nz
+    ordered = np.empty(out.size * 4, dtype=np.uint8)
+    ordered[n:] = 0  # the last byte's unused voxels
+    if mirror_y:
+        rows = occupancy.reshape(nx * ny, nz).view(np.uint8)
+        for ix in range(nx):
+            for jy in range(ny):
+                k = (ix * ny + jy) * nz
+                ordered[k : k + nz] = rows[ix * ny + ny - 1 - jy]
+    else:
+        ordered[:n] = occupancy.reshape(-1).view(np.uint8)
+    words = ordered.view(np.uint32)
+    for j in range(out.size):
+        w = words[j] & np.uint32(0x03030303)  # each voxel's code: -1 (0xff) -> 3, 0 -> 0, 1 -> 1
+        out[j] = np.uint8((w | (w >> np.uint32(6)) | (w >> np.uint32(12)) | (w >> np.uint32(18))) & np.uint32(0xFF))
 
 
 def unpack_voxel_occupancy(packed, grid_shape: tuple[int, int, int]):

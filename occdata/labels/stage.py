@@ -92,18 +92,27 @@ def _valid_cells(inputs: LabelInputs) -> np.ndarray:
     return valid_cells(inputs.camera.source_extent, inputs.camera.image_size, inputs.config.stride)
 
 
+def _stored_voxels(inputs: LabelInputs) -> tuple[np.ndarray, bool] | None:
+    """(the stored grid, whether to reverse it along Y) when it gives the sample's grid exactly, else None."""
+    stored, grid = inputs.stored, inputs.config.grid
+    if stored is None or stored.voxel_occupancy is None:
+        return None
+    if stored.voxel_occupancy.shape != grid.shape:
+        raise ValueError(f"the stored voxel grid is {stored.voxel_occupancy.shape}, the label set's {grid.shape}")
+    pose = stored.lidar_to_frame if inputs.pose is None else inputs.pose.lidar_to_frame
+    if np.array_equal(pose, stored.lidar_to_frame):
+        return stored.voxel_occupancy, False
+    if np.array_equal(pose, MIRROR_Y @ stored.lidar_to_frame) and grid.is_y_symmetric() and not inputs.recompute_voxels:
+        return stored.voxel_occupancy, True
+    return None
+
+
 def _voxel_occupancy(inputs: LabelInputs) -> np.ndarray:
     """(X, Y, Z) int8, CONVENTIONS 'Voxel occupancy': stored, mirrored or made again (module docstring)."""
-    stored, grid = inputs.stored, inputs.config.grid
-    if stored is not None and stored.voxel_occupancy is not None:
-        if stored.voxel_occupancy.shape != grid.shape:
-            raise ValueError(f"the stored voxel grid is {stored.voxel_occupancy.shape}, the label set's {grid.shape}")
-        pose = stored.lidar_to_frame if inputs.pose is None else inputs.pose.lidar_to_frame
-        if np.array_equal(pose, stored.lidar_to_frame):
-            return stored.voxel_occupancy
-        if np.array_equal(pose, MIRROR_Y @ stored.lidar_to_frame) and grid.is_y_symmetric():
-            if not inputs.recompute_voxels:
-                return np.ascontiguousarray(stored.voxel_occupancy[:, ::-1, :])
+    stored = _stored_voxels(inputs)
+    if stored is not None:
+        grid, mirrored = stored
+        return np.ascontiguousarray(grid[:, ::-1, :]) if mirrored else grid
     points = inputs.need_points("voxel_occupancy")
     if not points.complete:
         raise ValueError(
@@ -113,11 +122,15 @@ def _voxel_occupancy(inputs: LabelInputs) -> np.ndarray:
             "recompute_voxels)"
         )
     origins = ray_origins(inputs.config, points.origins, inputs.camera.cam_to_frame)
-    return voxel_occupancy(np.asarray(points.xyz, dtype=np.float64)[:, :3], origins, grid)
+    return voxel_occupancy(np.asarray(points.xyz, dtype=np.float64)[:, :3], origins, inputs.config.grid)
 
 
 def _voxel_occupancy_packed(inputs: LabelInputs) -> np.ndarray:
-    """(ceil(X Y Z / 4),) uint8: the voxel grid at 2 bits a voxel (:mod:`occdata.labels.packing`)."""
+    """(ceil(X Y Z / 4),) uint8: the voxel grid at 2 bits a voxel (:mod:`occdata.labels.packing`); a stored grid
+    is packed straight from the store's, mirrored in the same pass."""
+    stored = None if "voxel_occupancy" in inputs.made else _stored_voxels(inputs)
+    if stored is not None:
+        return pack_voxel_occupancy(*stored)
     return pack_voxel_occupancy(inputs.label("voxel_occupancy"))
 
 
