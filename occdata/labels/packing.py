@@ -40,16 +40,20 @@ def _pack_kernel(occupancy, mirror_y, out):  # pragma: no cover - compiled
     # little-endian 32-bit word by word-wide bit operations: a bit buffer filled voxel by voxel is 2x slower
     nx, ny, nz = occupancy.shape
     n = nx * ny * nz
-    ordered = np.empty(out.size * 4, dtype=np.uint8)
-    ordered[n:] = 0  # the last byte's unused voxels
-    if mirror_y:
-        rows = occupancy.reshape(nx * ny, nz).view(np.uint8)
-        for ix in range(nx):
-            for jy in range(ny):
-                k = (ix * ny + jy) * nz
-                ordered[k : k + nz] = rows[ix * ny + ny - 1 - jy]
+    flat = occupancy.reshape(-1).view(np.uint8)
+    if not mirror_y and n % 4 == 0:
+        ordered = flat  # already in packed order, whole words: no copy
     else:
-        ordered[:n] = occupancy.reshape(-1).view(np.uint8)
+        ordered = np.empty(out.size * 4, dtype=np.uint8)
+        ordered[n:] = 0  # the last byte's unused voxels
+        if mirror_y:
+            rows = occupancy.reshape(nx * ny, nz).view(np.uint8)
+            for ix in range(nx):
+                for jy in range(ny):
+                    k = (ix * ny + jy) * nz
+                    ordered[k : k + nz] = rows[ix * ny + ny - 1 - jy]
+        else:
+            ordered[:n] = flat
     words = ordered.view(np.uint32)
     for j in range(out.size):
         w = words[j] & np.uint32(0x03030303)  # each voxel's code: -1 (0xff) -> 3, 0 -> 0, 1 -> 1
