@@ -94,8 +94,8 @@ def one_waymo_frame(folder: Path) -> Path:
     return folder
 
 
-def files_from_frame_to_batch(source: str, work: Path) -> list[str]:
-    """The project files run converting one ``source`` frame and loading a batch of it (sorted)."""
+def files_from_frame_to_batch(source: str, work: Path) -> tuple[list[str], list[str]]:
+    """The project files run converting one ``source`` frame, and those run loading a batch of it (sorted)."""
     import torch
 
     from occdata.cli.main import main
@@ -105,14 +105,15 @@ def files_from_frame_to_batch(source: str, work: Path) -> list[str]:
     raw = (one_kitti_frame if source == "kitti" else one_waymo_frame)(work / "raw")
     store = work / "store"
     split = "train" if source == "kitti" else "val"
-    with CallTracer() as tracer:
+    with CallTracer() as converting:
         if main(["convert", source, str(raw), str(store), "--no-progress"]) != 0:
             raise SystemExit(f"converting {raw} failed")
+    with CallTracer() as loading:
         transforms = Compose([RandomFlip(p=1.0), RandomCropScale(p=1.0)])
         dataset = OccDataset(store, split=split, transforms=transforms)
         loader = torch.utils.data.DataLoader(dataset, batch_size=1, collate_fn=OccDataset.collate)
         next(iter(loader))
-    return sorted(tracer.files)
+    return sorted(converting.files), sorted(loading.files)
 
 
 GOALS = {"kitti": 28, "waymo": 36}
@@ -126,13 +127,18 @@ def main() -> None:
     for source in ("kitti", "waymo") if args.source == "both" else (args.source,):
         work = Path(tempfile.mkdtemp(prefix=f"files-run-{source}-"))
         try:
-            files = files_from_frame_to_batch(source, work)
+            converting, loading = files_from_frame_to_batch(source, work)
         finally:
             shutil.rmtree(work, ignore_errors=True)
-        print(f"{source}: {len(files)} files run from a raw frame to a batch (goal <= {GOALS[source]})")
+        files = sorted(set(converting) | set(loading))
+        print(
+            f"{source}: {len(files)} files run from a raw frame to a batch (goal <= {GOALS[source]}): "
+            f"{len(converting)} converting the frame, {len(loading)} loading the batch"
+        )
         if args.list:
             for f in files:
-                print(f"  {f}")
+                where = "both" if f in converting and f in loading else "convert" if f in converting else "load"
+                print(f"  {f:45s} {where}")
 
 
 if __name__ == "__main__":
