@@ -26,8 +26,8 @@ from pathlib import Path
 
 import pytest
 
-from occdata.converters.waymo import schema
-from occdata.converters.waymo.tfrecord import iter_records_with_spans
+from occdata.formats import waymo_protos as schema
+from occdata.formats.tfrecord import iter_records_with_spans
 from occdata.synth import waymo as ws
 
 TESTS = Path(__file__).resolve().parent

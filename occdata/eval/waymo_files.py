@@ -3,7 +3,7 @@
 Each ``Object`` holds a ``Label`` (its 3D box in the vehicle frame at the frame's timestamp: centre, length,
 width, height, heading; its type), a score in [0, 1], ``context_name`` (the segment),
 ``frame_timestamp_micros`` and, for camera predictions, ``camera_name``. Read and written with the project's
-own protobuf schema (:mod:`occdata.converters.waymo.schema`), no TensorFlow. A frame is keyed as the store keys
+own protobuf schema (:mod:`occdata.formats.waymo_protos`), no TensorFlow. A frame is keyed as the store keys
 it: ``"<context_name>/<frame_timestamp_micros>"``.
 """
 

@@ -79,9 +79,22 @@ def unpack_voxel_occupancy(packed, grid_shape: tuple[int, int, int]):
     n = packed_size(grid_shape)
     if packed.dim() < 1 or packed.shape[-1] != n:
         raise ValueError(f"a packed grid of {tuple(grid_shape)} has {n} bytes, got shape {tuple(packed.shape)}")
-    shifts = torch.tensor([0, 2, 4, 6], dtype=torch.uint8, device=packed.device)
-    codes = (packed.unsqueeze(-1) >> shifts) & 3  # (..., n, 4)
-    states = codes.to(torch.int8)
-    states = torch.where(states == 3, torch.tensor(-1, dtype=torch.int8, device=packed.device), states)
+    # each byte's four states from a (256, 4) table: one gather, faster than shifting and masking (benchmarks/README.md)
+    states = torch.index_select(_byte_states(packed.device), 0, packed.reshape(-1).to(torch.int32))
     voxels = int(np.prod(grid_shape))
-    return states.flatten(-2)[..., :voxels].reshape(*packed.shape[:-1], *grid_shape)
+    return states.reshape(*packed.shape[:-1], n * 4)[..., :voxels].reshape(*packed.shape[:-1], *grid_shape)
+
+
+_TABLES: dict = {}
+
+
+def _byte_states(device):
+    """(256, 4) int8 on ``device``: the states of a packed byte's four voxels (code 2 is never written)."""
+    table = _TABLES.get(device)
+    if table is None:
+        import torch
+
+        codes = torch.tensor([0, 1, -1, -1], dtype=torch.int8)
+        byte = torch.arange(256)
+        table = _TABLES[device] = torch.stack([codes[(byte >> s) & 3] for s in (0, 2, 4, 6)], dim=1).to(device)
+    return table
