@@ -44,7 +44,7 @@ def _fail_on_3(x: int, progress=None) -> int:
     return x
 
 
-def _open_files(progress=None) -> list[str]:
+def _open_files(job=None, progress=None) -> list[str]:
     out = []
     for fd in os.listdir("/proc/self/fd"):
         try:
@@ -54,7 +54,8 @@ def _open_files(progress=None) -> list[str]:
     return out
 
 
-def _sleep_and_record(folder: str, k: int, progress=None) -> int:
+def _sleep_and_record(job: tuple[str, int], progress=None) -> int:
+    folder, k = job
     Path(folder, f"worker-{k}.pid").write_text(str(os.getpid()))
     time.sleep(60)
     return k
@@ -68,7 +69,7 @@ class _Bar:
         self.n += n
 
 
-JOBS = [(x,) for x in range(5)]
+JOBS = list(range(5))
 
 
 @pytest.mark.parametrize("workers", [1, 2])
@@ -82,7 +83,7 @@ def test_results_come_back_with_their_index(workers):
     assert (pids == {os.getpid()}) == (workers == 1)
     unordered = list(run_tasks(_square, JOBS, workers=workers))
     assert sorted(i for i, _ in unordered) == [0, 1, 2, 3, 4]
-    assert all(r["x"] == JOBS[i][0] for i, r in unordered)
+    assert all(r["x"] == JOBS[i] for i, r in unordered)
 
 
 def test_one_and_two_workers_give_the_same_results():
@@ -94,7 +95,7 @@ def test_one_and_two_workers_give_the_same_results():
 
 @pytest.mark.parametrize("workers", [1, 2])
 def test_a_task_exception_is_raised_with_its_message(workers):
-    results = run_tasks(_fail_on_3, [(x,) for x in range(6)], workers=workers, ordered=True)
+    results = run_tasks(_fail_on_3, list(range(6)), workers=workers, ordered=True)
     seen = []
     try:
         with pytest.raises(ValueError, match="task 3 could not read its input"):
@@ -112,7 +113,7 @@ def test_workers_do_not_inherit_the_store_lock(tmp_path):
             StoreLock(tmp_path).acquire()  # it is held
         here = _open_files()
         assert lock_path in here  # the caller holds it open
-        listings = [r for _, r in run_tasks(_open_files, [(), ()], workers=2)]
+        listings = [r for _, r in run_tasks(_open_files, [None, None], workers=2)]
         assert len(listings) == 2
         for files in listings:
             assert files and lock_path not in files, files

@@ -209,7 +209,7 @@ def convert(
             report.seconds = time.perf_counter() - t0
             return report  # a finished store: nothing to write, nothing to commit
         store = os.path.abspath(writer.root)  # tasks may run in other processes
-        jobs = [(PartJob(source, part, label_sets, skip_bad, store),) for _, part in todo]
+        jobs = [PartJob(source, part, label_sets, skip_bad, store) for _, part in todo]
         total = sum(part.n_samples for _, part in todo)
         desc = f"convert {source.dataset}"
         with progress_bar(total=total, unit=source.unit, desc=desc, enabled=progress) as bar:
@@ -224,7 +224,7 @@ def convert(
                 ordered=source.ordered,
                 dask=dask,
                 dask_processes=dask_processes,
-                name=lambda job: f"{source.dataset}-{job[0].part.name}",
+                name=lambda job: f"{source.dataset}-{job.part.name}",
             )
         source.check_written(writer, report)
         writer.commit(

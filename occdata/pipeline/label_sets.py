@@ -100,7 +100,7 @@ def add_label_set(
         parallel = workers is not None and workers > 1 and len(todo) > 1
         if parallel:
             _check_picklable(compute, name)
-        jobs = [(LabelPartJob(store, name, config, compute, specs, durable, p),) for p in todo]
+        jobs = [LabelPartJob(store, name, config, compute, specs, durable, p) for p in todo]
         bar = _Bar(progress) if progress is not None else None
         run_parts(writer, label_part, jobs, ConvertReport(), bar=bar, workers=int(workers) if parallel else 1)
         writer.commit_label_set(name, config)

@@ -335,15 +335,15 @@ def run_parts(
     ordered: bool = False,
     dask: str | None = None,
     dask_processes: bool = True,
-    name: Callable[[tuple], str] | None = None,
+    name: Callable[[object], str] | None = None,
 ) -> None:
-    """Run ``task(*job)`` for every job and publish each part it makes, as it arrives.
+    """Run ``task(job)`` for every job and publish each part it makes, as it arrives.
 
     Parameters
     ----------
     writer : the store's writer (this process holds it).
     task : a module-level function returning a :class:`PartResult` (see :func:`run_tasks`).
-    jobs : its arguments, one tuple per part.
+    jobs : one job per part (see :func:`run_tasks`).
     report : what is written and skipped is added to it.
     bar : the progress bar (``update(n)``), moved per frame.
     skip_bad : a part whose input failed as a whole is recorded and left out; else its error is raised.

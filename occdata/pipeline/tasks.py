@@ -2,7 +2,8 @@
 
 The one runner of the conversion loop (:mod:`occdata.pipeline.loop`: KITTI parts, Waymo segments, label-set
 parts of ``occdata labels``). A task is a picklable module-level function called as
-``fn(*job, progress=callback)``; ``progress(n)`` says that n more items (frames) are done, and the task
+``fn(job, progress=callback)``, the job one object (a frozen dataclass of what the task needs);
+``progress(n)`` says that n more items (frames) are done, and the task
 returns a SMALL picklable summary: what it makes goes to the file system (a part staged with
 :class:`occdata.store.parts.PartBuilder`), not back through a pipe.
 :func:`run_tasks` runs the tasks and yields ``(job index, summary)`` to the process holding the store's
@@ -85,13 +86,13 @@ def _queue_progress(n: int) -> None:
         _WORKER_QUEUE.put(n)
 
 
-def _pool_call(fn: Callable, job: tuple):
-    return fn(*job, progress=_queue_progress)
+def _pool_call(fn: Callable, job: object):
+    return fn(job, progress=_queue_progress)
 
 
-def _dask_call(fn: Callable, job: tuple):
+def _dask_call(fn: Callable, job: object):
     _single_thread()
-    return fn(*job, progress=None)
+    return fn(job, progress=None)
 
 
 def check_runner(dask: str | None) -> None:
@@ -119,7 +120,7 @@ class _NoBar:
 
 def run_tasks(
     fn: Callable,
-    jobs: Sequence[tuple],
+    jobs: Sequence[object],
     *,
     workers: int = 1,
     bar=None,
@@ -127,14 +128,14 @@ def run_tasks(
     dask: str | None = None,
     dask_processes: bool = True,
     count: Callable[[object], int] | None = None,
-    name: Callable[[tuple], str] | None = None,
+    name: Callable[[object], str] | None = None,
 ) -> Iterator[tuple[int, object]]:
-    """Run ``fn(*job, progress=...)`` for every job; yield ``(index of the job, its result)``.
+    """Run ``fn(job, progress=...)`` for every job; yield ``(index of the job, its result)``.
 
     Parameters
     ----------
     fn : a module-level function (it is pickled by reference to the worker processes).
-    jobs : the positional arguments of each call (picklable).
+    jobs : each call's job, one object (picklable).
     workers : processes (1: here, serially).
     bar : anything with ``update(n)`` (a tqdm bar), moved per item; None for none.
     ordered : yield in job order (else in order of completion).
@@ -159,7 +160,7 @@ def run_tasks(
         yield from _run_processes(fn, jobs, workers, bar, ordered)
     else:
         for i, job in enumerate(jobs):
-            yield i, fn(*job, progress=bar.update)
+            yield i, fn(job, progress=bar.update)
 
 
 def _in_order(results: Iterator[tuple[int, object]]) -> Iterator[tuple[int, object]]:
@@ -175,7 +176,7 @@ def _in_order(results: Iterator[tuple[int, object]]) -> Iterator[tuple[int, obje
         results.close()
 
 
-def _run_processes(fn: Callable, jobs: list[tuple], workers: int, bar, ordered: bool) -> Iterator[tuple[int, object]]:
+def _run_processes(fn: Callable, jobs: list, workers: int, bar, ordered: bool) -> Iterator[tuple[int, object]]:
     ctx = multiprocessing.get_context(
         "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
     )
@@ -221,7 +222,7 @@ def _run_processes(fn: Callable, jobs: list[tuple], workers: int, bar, ordered: 
 
 def _run_dask(
     fn: Callable,
-    jobs: list[tuple],
+    jobs: list,
     address: str,
     workers: int,
     bar,
