@@ -751,3 +751,31 @@ def test_affine_refuses_a_non_positive_scale(kitti):
     sample, _ = kitti["000000"]
     with pytest.raises(ValueError, match="positive"):
         warp(sample, flip_matrix(1224), (370, 1224))
+
+
+def test_stored_labels_serve_only_the_camera_and_pose_they_were_made_with(kitti):
+    """A transform of the user's that moves the LiDAR (points and pose) but not the camera: the stored depth
+    index and voxel grid no longer hold, and the stage makes both again from the moved points."""
+    sample, raw = kitti["000003"]
+    shift = np.eye(4)
+    shift[0, 3] = 1.5  # the scan 1.5 m further forward
+
+    class ShiftLidar(Transform):
+        def transform(self, leaf, params):
+            if isinstance(leaf, LidarPose):
+                return LidarPose(shift @ leaf.lidar_to_frame)
+            if isinstance(leaf, Points):
+                return Points(transform_points(shift, leaf.xyz), transform_points(shift, leaf.origins[None])[0])
+            return leaf
+
+    moved = ShiftLidar()(sample, rng(0))
+    out = labelled(moved)
+    expected = fresh_labels(CHECKED_LABELS, sample["camera"], shift @ sample["lidar_pose"].lidar_to_frame, raw.velo)
+    for name in CHECKED_LABELS:
+        np.testing.assert_array_equal(out[name], expected[name], err_msg=name)
+    stored = sample["stored_labels"]
+    assert not np.array_equal(out["depth_index"], stored.depth_index)
+    assert not np.array_equal(out["voxel_occupancy"], stored.voxel_occupancy)
+    # untouched, the stored labels are the sample's, as they are
+    untouched = labelled(sample)
+    assert untouched["depth_index"] is stored.depth_index and untouched["voxel_occupancy"] is stored.voxel_occupancy

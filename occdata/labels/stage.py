@@ -6,10 +6,10 @@ a new label set with it, and the dataset calls it after the transforms. The tran
 reads what they left:
 
 - the **image labels** (depth index, frustum occupancy, valid pixels and cells) come from the points as the
-  image shows them, with the sample's K, image size and source extent. A stored depth index is used only while
-  the camera is still the one it was made with (every value equal); otherwise it is made again: a warped or
-  mirrored label map is not exact (a flip moves the cell boundaries whenever W is not a multiple of the
-  stride, a resize moves them always);
+  image shows them, with the sample's K, image size and source extent. A stored depth index is used only
+  while the camera and the pose are still those it was made with (every value equal); otherwise it is made
+  again: a warped or mirrored label map is not exact (a flip moves the cell boundaries whenever W is not a
+  multiple of the stride, a resize moves them always);
 - the **voxel grid**: the stored one while the pose is the stored pose; after a mirror (the pose is
   ``MIRROR_Y`` times the stored one) the stored grid reversed along Y where that is exact (a y-symmetric grid:
   voxel iy covers [ymin + iy s, ymin + (iy + 1) s), its mirror voxel Y - 1 - iy, and the ray origins mirror
@@ -66,10 +66,22 @@ def ray_origins(config: LabelConfig, point_origins: np.ndarray, cam_to_frame: np
     return np.asarray(point_origins, dtype=np.float64)
 
 
+def _pose(inputs: LabelInputs) -> np.ndarray:
+    """The sample's LiDAR pose (4, 4): its LidarPose's, else the stored one (a sample that holds none)."""
+    if inputs.pose is not None:
+        return inputs.pose.lidar_to_frame
+    return inputs.stored.lidar_to_frame
+
+
 def _depth_index(inputs: LabelInputs) -> np.ndarray:
     """(ceil(H/s), ceil(W/s)) int16, CONVENTIONS 'Depth-index map'."""
     camera, stored = inputs.camera, inputs.stored
-    if stored is not None and stored.depth_index is not None and camera.same_as(stored.camera):
+    if (
+        stored is not None
+        and stored.depth_index is not None
+        and camera.same_as(stored.camera)
+        and np.array_equal(_pose(inputs), stored.lidar_to_frame)  # the points where they were
+    ):
         return stored.depth_index
     points = inputs.need_points("depth_index")
     points_cam = transform_points(invert(camera.cam_to_frame), np.asarray(points.in_image, dtype=np.float64)[:, :3])
@@ -99,7 +111,7 @@ def _stored_voxels(inputs: LabelInputs) -> tuple[np.ndarray, bool] | None:
         return None
     if stored.voxel_occupancy.shape != grid.shape:
         raise ValueError(f"the stored voxel grid is {stored.voxel_occupancy.shape}, the label set's {grid.shape}")
-    pose = stored.lidar_to_frame if inputs.pose is None else inputs.pose.lidar_to_frame
+    pose = _pose(inputs)
     if np.array_equal(pose, stored.lidar_to_frame):
         return stored.voxel_occupancy, False
     if np.array_equal(pose, MIRROR_Y @ stored.lidar_to_frame) and grid.is_y_symmetric() and not inputs.recompute_voxels:
