@@ -18,7 +18,7 @@ import torch
 
 from occdata.classes import DATASET_CLASSES, DEFAULT_CLASSES, check_classes
 from occdata.labels.config import LabelConfig
-from occdata.labels.stage import LABELS, made_from, sample_labels
+from occdata.labels.stage import LABELS, POINT_LABELS, made_from, sample_labels
 from occdata.sample import Camera, IgnoreRegions, Image, LidarPose, Objects, Points, StoredLabels
 from occdata.sample_reader import OBJECT_KEYS, read_sample
 from occdata.store import Store
@@ -28,6 +28,7 @@ ALL_FIELDS = (
     "image",
     "objects",
     "depth_index",
+    "depth_map",
     "frustum_occupancy",
     "voxel_occupancy",
     "voxel_occupancy_packed",
@@ -38,7 +39,9 @@ ALL_FIELDS = (
 """What a sample can hold. ``objects`` covers boxes_3d, boxes_2d, labels, difficulty and the ignore regions;
 ``voxel_occupancy_packed`` is the voxel grid at 2 bits a voxel (a quarter of ``voxel_occupancy``'s bytes),
 expanded on the training device by :func:`occdata.labels.packing.unpack_voxel_occupancy`; ``image_valid`` /
-``valid_cells`` say where the image shows the source image (not padding); ``points`` adds the LiDAR points
+``valid_cells`` say where the image shows the source image (not padding); ``depth_map`` is the sparse LiDAR
+depth of each pixel (metres, 0 where no point), made after the transforms like the depth index; ``points``
+adds the LiDAR points
 (sample frame) and their origins. Calibration is always there."""
 
 DEFAULT_FIELDS = ("image", "objects", "depth_index", "voxel_occupancy_packed")
@@ -93,7 +96,8 @@ class OccDataset(torch.utils.data.Dataset):
     (KITTI 0/1/2 easy/moderate/hard, -1 none; Waymo 1/2 LEVEL_1/LEVEL_2), ``truncation``, ``alpha``,
     ``rotation_y`` float32 (M,), ``occlusion`` int8 (M,), ``num_points`` int32 (M,) and, after a crop,
     ``visible_fraction`` float32 (M,); ``ignore_boxes_2d`` float32 (G, 4); ``depth_index`` int16 (Hf, Wf),
-    ``voxel_occupancy_packed`` uint8 (ceil(X Y Z / 4),), ``frustum_occupancy`` int8 (D, Hf, Wf),
+    ``voxel_occupancy_packed`` uint8 (ceil(X Y Z / 4),), ``depth_map`` float32 (H, W) metres (0: no point),
+    ``frustum_occupancy`` int8 (D, Hf, Wf),
     ``voxel_occupancy`` int8 (X, Y, Z), ``image_valid`` bool (H, W),
     ``valid_cells`` bool (Hf, Wf) when asked for; and ``frame_id`` (str, the dataset's own id), ``index``
     (int, row in the store).
@@ -206,7 +210,7 @@ class OccDataset(torch.utils.data.Dataset):
             self.label_set,
             image="image" in self.fields,
             classes=self.classes if "objects" in self.fields else None,
-            points="points" in self.fields or (transformed and bool(stored)),
+            points="points" in self.fields or any(f in POINT_LABELS for f in labels) or (transformed and bool(stored)),
             stored=stored,
         )
         if transformed:

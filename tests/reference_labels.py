@@ -392,3 +392,27 @@ def load_kitti_sample(root: str | Path, frame_id: str, split: str = "training") 
         image_size=png_size(base / "image_2" / f"{frame_id}.png"),
         labels=labels,
     )
+
+
+def ref_depth_map(points_cam: np.ndarray, K: np.ndarray, image_size: tuple[int, int], valid=None) -> np.ndarray:
+    """Smallest z of the points of each pixel, 0 where none; (H, W) float32, by a loop.
+
+    ``valid`` (H, W) bool: the pixels that may hold a point (the image's content after a zoom-out); default all.
+    """
+    h, w = int(image_size[0]), int(image_size[1])
+    best = np.full((h, w), np.inf)
+    p = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
+    Km = np.asarray(K, dtype=np.float64)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        hom = p @ Km.T
+        u, v = hom[:, 0] / hom[:, 2], hom[:, 1] / hom[:, 2]
+        ok = np.all(np.isfinite(p), axis=1) & (p[:, 2] > 0) & np.isfinite(u) & np.isfinite(v)
+        r = np.where(ok, np.floor(v + 0.5), -1.0)
+        c = np.where(ok, np.floor(u + 0.5), -1.0)
+    ok &= (r >= 0) & (r < h) & (c >= 0) & (c < w)
+    for i in np.flatnonzero(ok):
+        ri, ci = int(r[i]), int(c[i])
+        if valid is not None and not valid[ri, ci]:
+            continue
+        best[ri, ci] = min(best[ri, ci], p[i, 2])
+    return np.where(np.isinf(best), 0.0, best).astype(np.float32)

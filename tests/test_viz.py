@@ -24,6 +24,7 @@ from occdata.transforms import Compose, RandomCropScale, RandomFlip, Resize
 from occdata.viz import (
     CLASS_COLOURS,
     DONTCARE_RGB,
+    DRAWN_FIELDS,
     bev_panel,
     bev_view,
     depth_bin_colours,
@@ -39,7 +40,7 @@ from occdata.viz.image import HATCH_RGB, depth_ticks
 from occdata.viz.text import hatch
 
 ALL_KITTI = ("Car", "Van", "Truck", "Pedestrian", "Person_sitting", "Cyclist", "Tram", "Misc")
-FIELDS = ("image", "objects", "depth_index", "voxel_occupancy", "image_valid", "valid_cells")
+FIELDS = DRAWN_FIELDS  # what `occdata show` and the demo draw
 
 
 @pytest.fixture(scope="module")
@@ -428,3 +429,27 @@ def test_demo_batch_picture_hatches_the_padding_the_loader_batch_holds(tmp_path,
     plain = draw({k: v for k, v in batch.items() if k != "valid_cells"}, ds, title="last loader batch")
     hatched, bare = (int(np.all(p == on_black, axis=-1).sum()) for p in (picture, plain))
     assert hatched > 0.5 * 2 * padded * 16 * 2 / 9 and bare < 0.01 * hatched
+
+
+def test_the_depth_map_panel_paints_each_point_in_its_depths_colour(plain):
+    from occdata.viz import depth_bin_colours, depth_map_overlay
+
+    s = plain.load_numpy(_position(plain, "000003"))
+    dm = s["depth_map"]
+    bins = plain.label_config.bins
+    out = depth_map_overlay(s["image"], dm, bins)
+    table = depth_bin_colours(bins.num_bins)
+    # a pixel whose 3 x 3 neighbourhood holds one point only: its colour is that point's depth's
+    rows, cols = np.nonzero(dm > 0)
+    lonely = [(r, c) for r, c in zip(rows, cols, strict=True) if 0 < r < dm.shape[0] - 1 and 0 < c < dm.shape[1] - 1
+              and (dm[r - 1 : r + 2, c - 1 : c + 2] > 0).sum() == 1]  # fmt: skip
+    assert len(lonely) > 100
+    for r, c in lonely[:200]:
+        k = int(np.clip(np.floor(bins.continuous_index(np.array([float(dm[r, c])]))[0]), 0, bins.num_bins - 1))
+        np.testing.assert_array_equal(out[r, c], table[k])
+    # far from every point, the image darkened
+    near = cv2.dilate((dm > 0).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    assert (out[~near] <= s["image"][~near]).all() and (out[~near] < s["image"][~near]).any()
+    # the figure holds the panel when the sample holds the map
+    without = {k: v for k, v in s.items() if k != "depth_map"}
+    assert draw(s, plain).shape[0] > draw(without, plain).shape[0] + dm.shape[0]

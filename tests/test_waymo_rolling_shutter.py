@@ -23,7 +23,7 @@ from occdata.converters.waymo.v1 import read_v1_frames
 from occdata.dataset import OccDataset
 from occdata.geometry import transform_points
 from occdata.geometry import waymo_camera as cm
-from occdata.labels.depth_index import depth_index_map
+from occdata.labels.depth_index import depth_index_map, depth_map
 from occdata.store import Store
 from occdata.synth import waymo as ws
 from occdata.transforms import RandomFlip
@@ -63,8 +63,9 @@ def stores(tmp_path_factory):
     return out
 
 
-def _official_depth_index(store: Store, i: int, frame) -> np.ndarray:
-    """The depth index made from the official model's projections of frame i's stored points."""
+def _official_points_cv(store: Store, i: int, frame) -> np.ndarray:
+    """Frame i's stored points where the official model's rolling-shutter projection puts them, in the OpenCV
+    image camera at each point's capture (x right, y down, z forward), (N', 3)."""
     calib, image = frame.camera_calibrations[1], frame.images[1]
     inputs = cm.camera_model_inputs(calib, image)
     points = store.read(i, "points")[:, :3].astype(np.float64)
@@ -74,9 +75,31 @@ def _official_depth_index(store: Store, i: int, frame) -> np.ndarray:
     seen = (uv[:, 2] > 0) & np.isfinite(q[:, 0])
     u_n, v_n = cm.image_to_direction(inputs["intrinsic"], uv[seen, 0], uv[seen, 1])
     depth = q[seen, 0]  # Waymo camera x: the depth at capture time
-    points_cv = np.stack([u_n * depth, v_n * depth, depth], axis=1)  # OpenCV: x right, y down, z forward
+    return np.stack([u_n * depth, v_n * depth, depth], axis=1)  # OpenCV: x right, y down, z forward
+
+
+def _official_depth_index(store: Store, i: int, frame) -> np.ndarray:
+    """The depth index made from the official model's projections of frame i's stored points."""
     config = store.label_sets[store.default_label_set]
+    points_cv = _official_points_cv(store, i, frame)
     return depth_index_map(points_cv, store.matrix("K", i), store.image_size(i), config.stride, config.bins)
+
+
+def test_depth_map_is_that_of_the_official_projections(stores):
+    """The sparse depth map of a moving rolling-shutter sample: each point at its capture, where the official
+    camera model projects it, its depth at that time; plain and flipped."""
+    store = Store(stores[("moving", "rolling")])
+    frames = list(read_v1_frames(next((stores[("moving", "root")] / "validation").glob("*.tfrecord"))))
+    plain = OccDataset(store.root, split="val", fields=("depth_map",))
+    flipped = OccDataset(store.root, split="val", fields=("depth_map",), transforms=RandomFlip(p=1.0))
+    for i, frame in enumerate(frames):
+        official = depth_map(_official_points_cv(store, i, frame), store.matrix("K", i), store.image_size(i))
+        got = plain.load_numpy(i)["depth_map"]
+        assert got.dtype == np.float32 and got.shape == store.image_size(i) and (got > 0).sum() > 2000
+        assert np.array_equal(got > 0, official > 0), f"frame {i}: {((got > 0) != (official > 0)).sum()} pixels"
+        np.testing.assert_allclose(got, official, rtol=1e-6, atol=0)
+        # a flip mirrors the image and the scene: the same depths, each pixel u at W - 1 - u
+        np.testing.assert_allclose(flipped.load_numpy(i, epoch=0)["depth_map"][:, ::-1], official, rtol=1e-6, atol=0)
 
 
 def test_stored_labels_are_those_of_the_official_projections(stores):

@@ -8,10 +8,6 @@ from pathlib import Path
 
 import numpy as np
 
-# what the pictures show: all but the raw points and the frustum (a function of the depth index); the padding
-# masks of a zoom-out crop (image_valid, valid_cells) are drawn when the dataset offers them
-_NOT_DRAWN = ("points", "frustum_occupancy")
-
 LOADER_FIELDS = ("image", "objects", "depth_index", "voxel_occupancy_packed", "valid_cells")
 """What the throughput run's loader loads (and batch.png draws): OccDataset's default fields (the voxel grid at
 2 bits a voxel, expanded where training runs) and valid_cells."""
@@ -69,12 +65,12 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from occdata.converters.kitti.convert import convert_kitti
-    from occdata.dataset import ALL_FIELDS, EpochSampler, OccDataset
+    from occdata.dataset import EpochSampler, OccDataset
     from occdata.demo import demo_kitti_root
     from occdata.labels.packing import unpack_voxel_occupancy
     from occdata.store import Store
     from occdata.transforms import Compose, RandomCropScale, RandomFlip
-    from occdata.viz import save
+    from occdata.viz import DRAWN_FIELDS, save
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -91,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
         return Compose([RandomFlip(p=0.5), RandomCropScale(p=0.5, out_size=(384, 1280))])
 
     # every frame converted, split by split (the testing frame has no labels: its pictures show no boxes)
-    fields = [f for f in ALL_FIELDS if f not in _NOT_DRAWN]
+    fields = DRAWN_FIELDS
     written = []
     for split in _splits_in_order(Store(store_root)):
         plain = OccDataset(store_root, split=split, fields=fields)

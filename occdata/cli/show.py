@@ -10,10 +10,6 @@ import numpy as np
 from occdata.errors import OccDataError
 from occdata.store import Store
 
-# Fields a picture needs: everything but the raw points and the frustum (a function of the depth index that
-# the picture does not show); new fields of the dataset (e.g. the padding masks) are drawn when present.
-_NOT_DRAWN = ("points", "frustum_occupancy")
-
 CLOSE_MATCHES = 3
 """Ids suggested for an id not found."""
 
@@ -107,12 +103,12 @@ def figure_of(
     ``all_classes`` draws every class of the store (the default ones first, then the others by name);
     otherwise those OccDataset loads by default.
     """
-    from occdata.dataset import ALL_FIELDS, OccDataset  # torch: imported only when a picture is drawn
-    from occdata.viz import draw
+    from occdata.dataset import OccDataset  # torch: imported only when a picture is drawn
+    from occdata.viz import DRAWN_FIELDS, draw
 
     store = Store(store_root)
     split = str(store.column("split")[index])
-    fields = [f for f in ALL_FIELDS if f not in _NOT_DRAWN]
+    fields = DRAWN_FIELDS
     ds = OccDataset(store_root, split=split, label_set=label_set, fields=fields)
     if all_classes:
         extra = sorted(store_classes(store) - set(ds.classes))

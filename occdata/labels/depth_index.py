@@ -1,4 +1,10 @@
-"""Depth-index map and frustum occupancy, CONVENTIONS.md 'Depth-index map and frustum occupancy'."""
+"""The labels of the points' camera depths in the image: the depth-index map and the frustum occupancy it
+implies (CONVENTIONS.md 'Depth-index map and frustum occupancy'), and the sparse depth map.
+
+Both maps put a point in the pixel (floor(v + 0.5), floor(u + 0.5)) of its projection, when it lies in front
+of the camera, inside the image, and the pixel shows the source image (its centre inside the extent); the
+depth map keeps each pixel's smallest depth, the depth-index map each cell's smallest valid bin.
+"""
 
 from __future__ import annotations
 
@@ -81,6 +87,48 @@ def _min_reduce(cell, index, flat):  # pragma: no cover - compiled
             f = cell[k]
             if flat[f] < 0 or b < flat[f]:
                 flat[f] = b
+
+
+def depth_map(points_cam: np.ndarray, K: np.ndarray, image_size, extent=None) -> np.ndarray:
+    """Smallest camera depth z of the points falling in each pixel (the sparse LiDAR depth map).
+
+    Parameters
+    ----------
+    points_cam : (N, 3) float
+        Points in the OpenCV image-camera frame, metres. Points with non-positive or non-finite depth, or
+        that project outside the image, are ignored.
+    K : (3, 3) float
+        Intrinsics of the image.
+    image_size : (H, W)
+        Image size in pixels.
+    extent : (4,) float, optional
+        The source image's extent (see :func:`depth_index_map`); default: the whole image.
+
+    Returns
+    -------
+    (H, W) float32, metres: the smallest z (float64, then rounded once to float32) of the points whose pixel
+    is (r, c), 0 where none. Every depth range counts (no bins); the pixel rule is the depth-index map's, so
+    ``depth_index`` of a cell is the bin of the smallest nonzero ``depth_map`` value of its pixels whenever
+    that depth lies in the bins' range.
+    """
+    h, w = check_image_size(image_size)
+    x1, y1, x2, y2 = full_extent((h, w)) if extent is None else check_extent(extent)
+    uv, depth = project(points_cam, K)
+    pixel = np.empty(len(depth), dtype=np.int64)
+    _cells(uv, depth, h, w, 1, w, x1, y1, x2, y2, pixel)
+    flat = np.full(h * w, np.inf, dtype=np.float64)
+    _min_depth(pixel, depth, flat)
+    flat[np.isinf(flat)] = 0.0
+    return flat.astype(np.float32).reshape(h, w)
+
+
+@numba.njit(cache=True, nogil=True)
+def _min_depth(pixel, depth, flat):  # pragma: no cover - compiled
+    """flat[pixel] = the smallest depth among the points of the pixel (those with pixel >= 0)."""
+    for k in range(pixel.shape[0]):
+        f = pixel[k]
+        if f >= 0 and depth[k] < flat[f]:
+            flat[f] = depth[k]
 
 
 def frustum_occupancy(depth_index: np.ndarray, num_bins: int) -> np.ndarray:

@@ -28,7 +28,7 @@ import numpy as np
 
 from occdata.geometry.rigid import MIRROR_Y, invert, transform_points
 from occdata.labels.config import LabelConfig
-from occdata.labels.depth_index import depth_index_map, frustum_occupancy
+from occdata.labels.depth_index import depth_index_map, depth_map, frustum_occupancy
 from occdata.labels.image_content import valid_cells, valid_pixels
 from occdata.labels.packing import pack_voxel_occupancy
 from occdata.labels.voxel_labels import voxel_occupancy
@@ -46,11 +46,19 @@ class LabelInputs:
     stored: StoredLabels | None = None
     recompute_voxels: bool = False
     made: dict[str, np.ndarray] = field(default_factory=dict)
+    _in_camera: np.ndarray | None = None
 
     def need_points(self, label: str) -> Points:
         if self.points is None:
             raise ValueError(f"{label} must be made from the sample's points, and the sample holds none")
         return self.points
+
+    def points_in_camera(self, label: str) -> np.ndarray:
+        """(N', 3) float64: the points as the image shows them, in the image camera's frame (made once)."""
+        if self._in_camera is None:
+            xyz = np.asarray(self.need_points(label).in_image, dtype=np.float64)[:, :3]
+            self._in_camera = transform_points(invert(self.camera.cam_to_frame), xyz)
+        return self._in_camera
 
     def label(self, name: str) -> np.ndarray:
         """Label ``name``, made once (a label may need another: the frustum needs the depth index)."""
@@ -83,10 +91,16 @@ def _depth_index(inputs: LabelInputs) -> np.ndarray:
         and np.array_equal(_pose(inputs), stored.lidar_to_frame)  # the points where they were
     ):
         return stored.depth_index
-    points = inputs.need_points("depth_index")
-    points_cam = transform_points(invert(camera.cam_to_frame), np.asarray(points.in_image, dtype=np.float64)[:, :3])
+    points_cam = inputs.points_in_camera("depth_index")
     config = inputs.config
     return depth_index_map(points_cam, camera.K, camera.image_size, config.stride, config.bins, camera.source_extent)
+
+
+def _depth_map(inputs: LabelInputs) -> np.ndarray:
+    """(H, W) float32 metres, 0 where no point: the sparse depth map (:func:`~.depth_index.depth_map`), made
+    from the points as the image shows them (a rolling-shutter image: each at its capture), never stored."""
+    camera = inputs.camera
+    return depth_map(inputs.points_in_camera("depth_map"), camera.K, camera.image_size, camera.source_extent)
 
 
 def _frustum_occupancy(inputs: LabelInputs) -> np.ndarray:
@@ -148,6 +162,7 @@ def _voxel_occupancy_packed(inputs: LabelInputs) -> np.ndarray:
 
 LABELS: dict[str, Callable[[LabelInputs], np.ndarray]] = {
     "depth_index": _depth_index,
+    "depth_map": _depth_map,
     "frustum_occupancy": _frustum_occupancy,
     "image_valid": _image_valid,
     "valid_cells": _valid_cells,
@@ -167,9 +182,14 @@ _MADE_FROM = {
 }
 
 
+POINT_LABELS = ("depth_map",)
+"""Labels no store keeps: always made from the sample's points."""
+
+
 def made_from(wanted: Iterable[str]) -> tuple[str, ...]:
-    """The stored labels (of :data:`STORED_LABELS`) the ``wanted`` labels are made from; the labels not
-    listed here (valid pixels and cells) need only the camera."""
+    """The stored labels (of :data:`STORED_LABELS`) the ``wanted`` labels are made from while the sample's
+    camera and pose are the stored ones; :data:`POINT_LABELS` need the points, and the labels in neither
+    (valid pixels and cells) only the camera."""
     needed = {_MADE_FROM[w] for w in wanted if w in _MADE_FROM}
     return tuple(name for name in STORED_LABELS if name in needed)
 

@@ -12,11 +12,13 @@ panels), :mod:`~occdata.viz.bev` (bird's-eye view), :mod:`~occdata.viz.text` (ca
 
 from occdata.viz.bev import BevView, bev_panel, bev_view, column_states
 from occdata.viz.colours import CLASS_COLOURS, DONTCARE_RGB, class_colour, depth_bin_colours
-from occdata.viz.figure import as_numpy_sample, draw, is_batch, sample_figure, save, unbatch
-from occdata.viz.image import depth_colour_bar, depth_overlay, draw_boxes
+from occdata.viz.figure import DRAWN_FIELDS, as_numpy_sample, draw, is_batch, sample_figure, save, unbatch
+from occdata.viz.image import depth_colour_bar, depth_map_overlay, depth_overlay, draw_boxes
 from occdata.viz.text import caption, grid, stack_vertical, write_png
 
 __all__ = [
+    "DRAWN_FIELDS",
+    "depth_map_overlay",
     "CLASS_COLOURS",
     "DONTCARE_RGB",
     "BevView",

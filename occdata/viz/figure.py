@@ -36,8 +36,12 @@ from occdata.viz.colours import (
     UNKNOWN_RGB,
     class_colour,
 )
-from occdata.viz.image import HATCH_RGB, depth_colour_bar, depth_overlay, draw_boxes, upsample_cells
+from occdata.viz.image import HATCH_RGB, depth_colour_bar, depth_map_overlay, depth_overlay, draw_boxes, upsample_cells
 from occdata.viz.text import Key, caption, grid, hatch, stack_vertical, write_png
+
+DRAWN_FIELDS = ("image", "objects", "depth_index", "depth_map", "voxel_occupancy", "image_valid", "valid_cells")
+"""The dataset fields a picture draws (``OccDataset(fields=DRAWN_FIELDS)``): all but the raw points, the frustum
+(a function of the depth index) and the packed voxel grid (the picture expands it when it is all there is)."""
 
 _FLOAT_KEYS = ("K", "cam_to_frame", "lidar_to_frame", "boxes_3d", "boxes_2d", "ignore_boxes_2d")
 _COUNT_KEYS = ("num_objects", "num_ignore", "object_mask")
@@ -173,7 +177,8 @@ def sample_figure(
        DontCare regions (grey) and a legend of the classes with their counts;
     2. the depth-index map over the darkened image with a colour bar in metres (``depth_index``), padding
        that is not the source image hatched (``image_valid`` / ``valid_cells``, when the sample has them);
-    3. a bird's-eye view of the voxel grid (``voxel_occupancy``): metre axes, ego vehicle, field of view.
+    3. the sparse depth map over the darkened image (``depth_map``), same colours and bar;
+    4. a bird's-eye view of the voxel grid (``voxel_occupancy``): metre axes, ego vehicle, field of view.
 
     Panels whose fields the sample lacks are left out. Returns (H, W, 3) uint8 RGB, W the image's width.
     """
@@ -230,6 +235,16 @@ def sample_figure(
             f"{bins.depth_min:g} - {bins.depth_max:g} m"
         )
         panels.append(caption(np.concatenate([overlay, depth_colour_bar(w, bins)], axis=0), text, legend))
+    if image is not None and sample.get("depth_map") is not None:
+        dm = np.asarray(sample["depth_map"])
+        overlay = depth_map_overlay(image, dm, config.bins, invalid)
+        has = dm > 0
+        span = f", {dm[has].min():.1f} - {dm[has].max():.1f} m" if has.any() else ""
+        text = (
+            f"sparse depth map: each pixel holding LiDAR points in the colour of its nearest point's depth "
+            f"({int(has.sum())} of {dm.size} pixels{span}; drawn 3 x 3 px)"
+        )
+        panels.append(caption(np.concatenate([overlay, depth_colour_bar(w, config.bins)], axis=0), text, []))
     if sample.get("voxel_occupancy") is not None:
         vo = np.asarray(sample["voxel_occupancy"])
         g = config.grid

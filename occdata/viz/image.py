@@ -177,6 +177,38 @@ def depth_overlay(
     return out
 
 
+def depth_map_overlay(
+    image: np.ndarray, depth_map: np.ndarray, bins: DepthBins, invalid: np.ndarray | None = None
+) -> np.ndarray:
+    """The image darkened, each pixel with a LiDAR depth painted in its depth's colour, 3 x 3 px so that a
+    point shows (the nearest wins where two squares meet).
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 RGB.
+    depth_map : (H, W) float, metres, 0 where no point.
+    bins : the colours' scale (the depth-index map's bins: near red, far blue; depths beyond the range take
+        the end colours).
+    invalid : (H, W) bool or None: pixels that do not show the source image (padding), hatched.
+
+    Returns
+    -------
+    (H, W, 3) uint8 RGB.
+    """
+    dm = np.asarray(depth_map, dtype=np.float32)
+    near = np.where(dm > 0, dm, np.inf)
+    near = cv2.erode(near, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=np.inf)
+    has = np.isfinite(near)
+    table = depth_bin_colours(bins.num_bins)
+    k = np.zeros(dm.shape, dtype=np.int64)
+    k[has] = np.clip(np.floor(bins.continuous_index(near[has].astype(np.float64))), 0, bins.num_bins - 1)
+    out = (np.asarray(image, dtype=np.float32) * _DIM).astype(np.uint8)
+    out[has] = table[k[has]]
+    if invalid is not None:
+        hatch(out, np.asarray(invalid, dtype=bool), HATCH_RGB)
+    return out
+
+
 _BAR_LABEL = "depth"
 _BAR_TOP, _BAR_BOTTOM = 8, 24  # rows of the bar in the colour bar's strip
 
