@@ -116,19 +116,21 @@ def depth_map(points_cam: np.ndarray, K: np.ndarray, image_size, extent=None) ->
     uv, depth = project(points_cam, K)
     pixel = np.empty(len(depth), dtype=np.int64)
     _cells(uv, depth, h, w, 1, w, x1, y1, x2, y2, pixel)
-    flat = np.full(h * w, np.inf, dtype=np.float64)
+    flat = np.zeros(h * w, dtype=np.float32)
     _min_depth(pixel, depth, flat)
-    flat[np.isinf(flat)] = 0.0
-    return flat.astype(np.float32).reshape(h, w)
+    return flat.reshape(h, w)
 
 
 @numba.njit(cache=True, nogil=True)
 def _min_depth(pixel, depth, flat):  # pragma: no cover - compiled
-    """flat[pixel] = the smallest depth among the points of the pixel (those with pixel >= 0)."""
+    """flat[pixel] = the smallest depth among the points of the pixel (those with pixel >= 0), in float32; 0
+    stays where none. Rounding is monotonic, so the smallest of the rounded depths is the rounded smallest."""
     for k in range(pixel.shape[0]):
         f = pixel[k]
-        if f >= 0 and depth[k] < flat[f]:
-            flat[f] = depth[k]
+        if f >= 0:
+            z = max(np.float32(depth[k]), np.float32(1e-45))  # a positive depth stays a point
+            if flat[f] == 0 or z < flat[f]:
+                flat[f] = z
 
 
 def frustum_occupancy(depth_index: np.ndarray, num_bins: int) -> np.ndarray:
