@@ -29,6 +29,7 @@ ALL_FIELDS = (
     "objects",
     "depth_index",
     "depth_map",
+    "depth_dense",
     "frustum_occupancy",
     "voxel_occupancy",
     "voxel_occupancy_packed",
@@ -40,7 +41,8 @@ ALL_FIELDS = (
 ``voxel_occupancy_packed`` is the voxel grid at 2 bits a voxel (a quarter of ``voxel_occupancy``'s bytes),
 expanded on the training device by :func:`occdata.labels.packing.unpack_voxel_occupancy`; ``image_valid`` /
 ``valid_cells`` say where the image shows the source image (not padding); ``depth_map`` is the sparse LiDAR
-depth of each pixel (metres, 0 where no point), made after the transforms like the depth index; ``points``
+depth of each pixel (metres, 0 where no point), made after the transforms like the depth index, and
+``depth_dense`` its classical completion (:mod:`occdata.labels.depth_completion`); ``points``
 adds the LiDAR points
 (sample frame) and their origins. Calibration is always there."""
 
@@ -96,7 +98,8 @@ class OccDataset(torch.utils.data.Dataset):
     (KITTI 0/1/2 easy/moderate/hard, -1 none; Waymo 1/2 LEVEL_1/LEVEL_2), ``truncation``, ``alpha``,
     ``rotation_y`` float32 (M,), ``occlusion`` int8 (M,), ``num_points`` int32 (M,) and, after a crop,
     ``visible_fraction`` float32 (M,); ``ignore_boxes_2d`` float32 (G, 4); ``depth_index`` int16 (Hf, Wf),
-    ``voxel_occupancy_packed`` uint8 (ceil(X Y Z / 4),), ``depth_map`` float32 (H, W) metres (0: no point),
+    ``voxel_occupancy_packed`` uint8 (ceil(X Y Z / 4),), ``depth_map`` and ``depth_dense`` float32 (H, W)
+    metres (0: no value),
     ``frustum_occupancy`` int8 (D, Hf, Wf),
     ``voxel_occupancy`` int8 (X, Y, Z), ``image_valid`` bool (H, W),
     ``valid_cells`` bool (Hf, Wf) when asked for; and ``frame_id`` (str, the dataset's own id), ``index``

@@ -28,6 +28,7 @@ import numpy as np
 
 from occdata.geometry.rigid import MIRROR_Y, invert, transform_points
 from occdata.labels.config import LabelConfig
+from occdata.labels.depth_completion import complete_depth
 from occdata.labels.depth_index import depth_index_map, depth_map, frustum_occupancy
 from occdata.labels.image_content import valid_cells, valid_pixels
 from occdata.labels.packing import pack_voxel_occupancy
@@ -103,6 +104,12 @@ def _depth_map(inputs: LabelInputs) -> np.ndarray:
     return depth_map(inputs.points_in_camera("depth_map"), camera.K, camera.image_size, camera.source_extent)
 
 
+def _depth_dense(inputs: LabelInputs) -> np.ndarray:
+    """(H, W) float32 metres, 0 where none: the completion of the final sparse map (the sparse value where a
+    point is, IP-Basic's fast completion elsewhere in the valid pixels; :mod:`.depth_completion`)."""
+    return complete_depth(inputs.label("depth_map"), inputs.label("image_valid"))
+
+
 def _frustum_occupancy(inputs: LabelInputs) -> np.ndarray:
     """(D, Hf, Wf) int8, CONVENTIONS 'Depth-index map and frustum occupancy'."""
     return frustum_occupancy(inputs.label("depth_index"), inputs.config.bins.num_bins)
@@ -163,6 +170,7 @@ def _voxel_occupancy_packed(inputs: LabelInputs) -> np.ndarray:
 LABELS: dict[str, Callable[[LabelInputs], np.ndarray]] = {
     "depth_index": _depth_index,
     "depth_map": _depth_map,
+    "depth_dense": _depth_dense,
     "frustum_occupancy": _frustum_occupancy,
     "image_valid": _image_valid,
     "valid_cells": _valid_cells,
@@ -182,7 +190,7 @@ _MADE_FROM = {
 }
 
 
-POINT_LABELS = ("depth_map",)
+POINT_LABELS = ("depth_map", "depth_dense")
 """Labels no store keeps: always made from the sample's points."""
 
 

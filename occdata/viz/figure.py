@@ -39,7 +39,16 @@ from occdata.viz.colours import (
 from occdata.viz.image import HATCH_RGB, depth_colour_bar, depth_map_overlay, depth_overlay, draw_boxes, upsample_cells
 from occdata.viz.text import Key, caption, grid, hatch, stack_vertical, write_png
 
-DRAWN_FIELDS = ("image", "objects", "depth_index", "depth_map", "voxel_occupancy", "image_valid", "valid_cells")
+DRAWN_FIELDS = (
+    "image",
+    "objects",
+    "depth_index",
+    "depth_map",
+    "depth_dense",
+    "voxel_occupancy",
+    "image_valid",
+    "valid_cells",
+)
 """The dataset fields a picture draws (``OccDataset(fields=DRAWN_FIELDS)``): all but the raw points, the frustum
 (a function of the depth index) and the packed voxel grid (the picture expands it when it is all there is)."""
 
@@ -177,7 +186,8 @@ def sample_figure(
        DontCare regions (grey) and a legend of the classes with their counts;
     2. the depth-index map over the darkened image with a colour bar in metres (``depth_index``), padding
        that is not the source image hatched (``image_valid`` / ``valid_cells``, when the sample has them);
-    3. the sparse depth map over the darkened image (``depth_map``), same colours and bar;
+    3. the sparse depth map over the darkened image (``depth_map``), same colours and bar, and the dense one
+       (``depth_dense``);
     4. a bird's-eye view of the voxel grid (``voxel_occupancy``): metre axes, ego vehicle, field of view.
 
     Panels whose fields the sample lacks are left out. Returns (H, W, 3) uint8 RGB, W the image's width.
@@ -243,6 +253,14 @@ def sample_figure(
         text = (
             f"sparse depth map: each pixel holding LiDAR points in the colour of its nearest point's depth "
             f"({int(has.sum())} of {dm.size} pixels{span}; drawn 3 x 3 px)"
+        )
+        panels.append(caption(np.concatenate([overlay, depth_colour_bar(w, config.bins)], axis=0), text, []))
+    if image is not None and sample.get("depth_dense") is not None:
+        dd = np.asarray(sample["depth_dense"])
+        overlay = depth_map_overlay(image, dd, config.bins, invalid, dot=1)
+        text = (
+            f"dense depth map (IP-Basic's fast completion of the sparse map): {_pct(100 * float((dd > 0).mean()))} "
+            "of the pixels given a depth"
         )
         panels.append(caption(np.concatenate([overlay, depth_colour_bar(w, config.bins)], axis=0), text, []))
     if sample.get("voxel_occupancy") is not None:

@@ -178,10 +178,10 @@ def depth_overlay(
 
 
 def depth_map_overlay(
-    image: np.ndarray, depth_map: np.ndarray, bins: DepthBins, invalid: np.ndarray | None = None
+    image: np.ndarray, depth_map: np.ndarray, bins: DepthBins, invalid: np.ndarray | None = None, dot: int = 3
 ) -> np.ndarray:
-    """The image darkened, each pixel with a LiDAR depth painted in its depth's colour, 3 x 3 px so that a
-    point shows (the nearest wins where two squares meet).
+    """The image darkened, each pixel with a depth painted in its depth's colour, ``dot`` x ``dot`` px so that
+    a sparse map's point shows (the nearest wins where two squares meet; ``dot=1`` for a dense map).
 
     Parameters
     ----------
@@ -197,7 +197,8 @@ def depth_map_overlay(
     """
     dm = np.asarray(depth_map, dtype=np.float32)
     near = np.where(dm > 0, dm, np.inf)
-    near = cv2.erode(near, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=np.inf)
+    if dot > 1:
+        near = cv2.erode(near, np.ones((dot, dot), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=np.inf)
     has = np.isfinite(near)
     table = depth_bin_colours(bins.num_bins)
     k = np.zeros(dm.shape, dtype=np.int64)
