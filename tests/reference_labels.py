@@ -215,6 +215,19 @@ def ref_depth_bins(depths, mode: str, num_bins: int, depth_min: float, depth_max
 # Depth-index map and frustum occupancy
 
 
+def ref_pixels(p: np.ndarray, K: np.ndarray, image_size: tuple[int, int]):
+    """(row, col, ok) of camera-frame points (N, 3): the projection (u, v, 1) ~ K p, vectorised, then the pixel
+    (floor(v + 0.5), floor(u + 0.5)); ``ok`` where the point is finite, in front and inside the image."""
+    h, w = image_size
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        hom = p @ np.asarray(K, dtype=np.float64).T
+        u, v = hom[:, 0] / hom[:, 2], hom[:, 1] / hom[:, 2]
+        ok = np.all(np.isfinite(p), axis=1) & (p[:, 2] > 0) & np.isfinite(u) & np.isfinite(v)
+        r = np.where(ok, np.floor(v + 0.5), -1.0)
+        c = np.where(ok, np.floor(u + 0.5), -1.0)
+    return r, c, ok & (r >= 0) & (r < h) & (c >= 0) & (c < w)
+
+
 def ref_depth_index_map(
     points_cam: np.ndarray,
     K: np.ndarray,
@@ -235,15 +248,7 @@ def ref_depth_index_map(
     hf, wf = (h + s - 1) // s, (w + s - 1) // s
     out = np.full((hf, wf), -1, dtype=np.int16)
     p = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
-    Km = np.asarray(K, dtype=np.float64)
-    # projection, vectorised: (u, v, 1) ~ K p, then pixel (floor(v + 0.5), floor(u + 0.5)) inside the image
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        hom = p @ Km.T
-        u, v = hom[:, 0] / hom[:, 2], hom[:, 1] / hom[:, 2]
-        ok = np.all(np.isfinite(p), axis=1) & (p[:, 2] > 0) & np.isfinite(u) & np.isfinite(v)
-        r = np.where(ok, np.floor(v + 0.5), -1.0)
-        c = np.where(ok, np.floor(u + 0.5), -1.0)
-    ok &= (r >= 0) & (r < h) & (c >= 0) & (c < w)
+    r, c, ok = ref_pixels(p, K, (h, w))
     for i in np.flatnonzero(ok):
         if bins_of_points is not None:
             k = int(bins_of_points[i])
@@ -402,14 +407,7 @@ def ref_depth_map(points_cam: np.ndarray, K: np.ndarray, image_size: tuple[int, 
     h, w = int(image_size[0]), int(image_size[1])
     best = np.full((h, w), np.inf)
     p = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
-    Km = np.asarray(K, dtype=np.float64)
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        hom = p @ Km.T
-        u, v = hom[:, 0] / hom[:, 2], hom[:, 1] / hom[:, 2]
-        ok = np.all(np.isfinite(p), axis=1) & (p[:, 2] > 0) & np.isfinite(u) & np.isfinite(v)
-        r = np.where(ok, np.floor(v + 0.5), -1.0)
-        c = np.where(ok, np.floor(u + 0.5), -1.0)
-    ok &= (r >= 0) & (r < h) & (c >= 0) & (c < w)
+    r, c, ok = ref_pixels(p, K, (h, w))
     for i in np.flatnonzero(ok):
         ri, ci = int(r[i]), int(c[i])
         if valid is not None and not valid[ri, ci]:
