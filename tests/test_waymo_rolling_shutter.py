@@ -21,6 +21,7 @@ from occdata.converters.waymo.range_image import point_camera_projection
 from occdata.converters.waymo.rolling_shutter import CAPTURE_TIME_QUANTUM
 from occdata.converters.waymo.v1 import read_v1_frames
 from occdata.dataset import OccDataset
+from occdata.formats import waymo_protos as wp
 from occdata.geometry import transform_points
 from occdata.geometry import waymo_camera as cm
 from occdata.labels.depth_index import depth_index_map, depth_map
@@ -63,10 +64,11 @@ def stores(tmp_path_factory):
     return out
 
 
-def _official_points_cv(store: Store, i: int, frame) -> np.ndarray:
-    """Frame i's stored points where the official model's rolling-shutter projection puts them, in the OpenCV
-    image camera at each point's capture (x right, y down, z forward), (N', 3)."""
-    calib, image = frame.camera_calibrations[1], frame.images[1]
+def _official_points_cv(store: Store, i: int, frame, camera: str = "FRONT") -> np.ndarray:
+    """Store row i's points where the official model's rolling-shutter projection into ``camera`` of
+    ``frame`` puts them, in the OpenCV image camera at each point's capture (x right, y down, z forward)."""
+    name = wp.CameraName[camera]  # the frame's calibrations and images are keyed by the camera's number
+    calib, image = frame.camera_calibrations[name], frame.images[name]
     inputs = cm.camera_model_inputs(calib, image)
     points = store.read(i, "points")[:, :3].astype(np.float64)
     world = transform_points(np.asarray(frame.pose), points)
@@ -209,3 +211,54 @@ def test_the_simulated_camera_projections_are_the_rolling_shutter_model(stores):
     near = np.linalg.norm(pc.xyz[seen], axis=1) < 25.0
     miss = np.abs(one_pose[:, 0] - rolling[:, 0])
     assert (side & near).sum() > 50 and np.median(miss[side & near]) > 3.0
+
+
+@pytest.fixture(scope="module")
+def five_cameras(tmp_path_factory, shared_data):
+    """A moving rolling-shutter segment seen by all five cameras (the real frame's calibrations), converted
+    with ``--cameras all --points all``: (store, the segment's frames)."""
+    from test_machine_settings import _add_cameras
+
+    from occdata.formats.tfrecord import iter_records_with_spans
+
+    real = shared_data / "waymo" / "v1" / "pvps_data_one_frame.tfrecord"
+    ((_, data),) = list(iter_records_with_spans(real))
+    real_frame = wp.Frame()
+    real_frame.ParseFromString(data)
+    calibrations = real_frame.context.camera_calibrations
+    sims = [
+        ws.with_readout(
+            _add_cameras(
+                ws.simulate_frame(
+                    top_width=240, side_shape=(12, 40), segment=SEGMENT, timestamp_micros=T0 + 100_000 * k
+                ),
+                calibrations,
+            ),
+            SPEED,
+            YAW_RATE,
+        )
+        for k in range(2)
+    ]
+    root = tmp_path_factory.mktemp("five") / "root"
+    (root / "validation").mkdir(parents=True)
+    tfrecord = root / "validation" / f"segment-{SEGMENT}_with_camera_labels.tfrecord"
+    ws.write_v1(tfrecord, sims)
+    store = root.parent / "store"
+    args = ["convert", "waymo", str(root), str(store), "--cameras", "all", "--points", "all", "--no-progress"]
+    assert main(args) == 0
+    return Store(store), list(read_v1_frames(tfrecord))
+
+
+def test_depth_map_of_every_camera_is_that_of_the_official_projections(five_cameras):
+    store, frames = five_cameras
+    ds = OccDataset(store.root, split="val", fields=("depth_map",))
+    cameras = store.column("camera").astype(str)
+    assert sorted(set(cameras)) == ["FRONT", "FRONT_LEFT", "FRONT_RIGHT", "SIDE_LEFT", "SIDE_RIGHT"]
+    for position, row in enumerate(ds.indices):
+        frame = frames[int(store.column("frame_in_segment")[row])]
+        points_cv = _official_points_cv(store, int(row), frame, cameras[row])
+        official = depth_map(points_cv, store.matrix("K", int(row)), store.image_size(int(row)))
+        got = ds.load_numpy(position)["depth_map"]
+        assert (got > 0).sum() > 200, cameras[row]
+        assert np.array_equal(got > 0, official > 0), f"{cameras[row]}: {((got > 0) != (official > 0)).sum()} px"
+        np.testing.assert_allclose(got, official, rtol=1e-6, atol=0, err_msg=cameras[row])
