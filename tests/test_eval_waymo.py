@@ -237,6 +237,13 @@ def test_hungarian_leaves_pairs_under_threshold_unmatched():
     assert pm.tolist() == [-1, -1, 1] and gm.tolist() == [-1, 2]
 
 
+def test_hungarian_without_predictions_or_without_ground_truth():
+    pm, gm = match_hungarian(np.zeros((0, 3)), 0.5)
+    assert pm.shape == (0,) and gm.tolist() == [-1, -1, -1]
+    pm, gm = match_hungarian(np.zeros((2, 0)), 0.5)
+    assert pm.tolist() == [-1, -1] and gm.shape == (0,)
+
+
 def test_level_2_contains_level_1():
     # A LEVEL_2 vehicle missed: not a false negative at LEVEL_1, one at LEVEL_2; a matched LEVEL_2 box is a true
     # positive at both levels (the official rule).

@@ -207,7 +207,9 @@ def match_hungarian(iou: np.ndarray, threshold: float) -> tuple[np.ndarray, np.n
         ``pred_match`` (P,) int64, the matched ground truth index or -1, and ``gt_match`` (G,) int64, the
         matched prediction index or -1.
     """
-    iou32 = np.asarray(iou, dtype=np.float32).reshape(np.shape(iou)[0] if np.ndim(iou) else 0, -1)
+    iou32 = np.asarray(iou, dtype=np.float32)
+    if iou32.ndim != 2:  # a (P,) row of IoUs with one ground truth; a (0, G) matrix stays as it is
+        iou32 = iou32.reshape(iou32.shape[0] if iou32.ndim else 0, -1)
     thr = np.float32(threshold)
     q = np.floor(np.float32(iou32 * np.float32(MAX_IOU)).astype(np.float64) + 0.5).astype(np.int64)
     w = np.where(iou32 >= thr, q, 0).astype(np.int64)
