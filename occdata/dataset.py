@@ -42,9 +42,8 @@ ALL_FIELDS = (
 expanded on the training device by :func:`occdata.labels.packing.unpack_voxel_occupancy`; ``image_valid`` /
 ``valid_cells`` say where the image shows the source image (not padding); ``depth_map`` is the sparse LiDAR
 depth of each pixel (metres, 0 where no point), made after the transforms like the depth index, and
-``depth_dense`` its classical completion (:mod:`occdata.labels.depth_completion`); ``points``
-adds the LiDAR points
-(sample frame) and their origins. Calibration is always there."""
+``depth_dense`` its classical completion (:mod:`occdata.labels.depth_completion`); ``points`` adds the LiDAR
+points (sample frame) and their origins. Calibration is always there."""
 
 DEFAULT_FIELDS = ("image", "objects", "depth_index", "voxel_occupancy_packed")
 """The fields loaded unless ``fields=`` says otherwise: the labels as compact as their information until the
@@ -99,9 +98,8 @@ class OccDataset(torch.utils.data.Dataset):
     ``rotation_y`` float32 (M,), ``occlusion`` int8 (M,), ``num_points`` int32 (M,) and, after a crop,
     ``visible_fraction`` float32 (M,); ``ignore_boxes_2d`` float32 (G, 4); ``depth_index`` int16 (Hf, Wf),
     ``voxel_occupancy_packed`` uint8 (ceil(X Y Z / 4),), ``depth_map`` and ``depth_dense`` float32 (H, W)
-    metres (0: no value),
-    ``frustum_occupancy`` int8 (D, Hf, Wf),
-    ``voxel_occupancy`` int8 (X, Y, Z), ``image_valid`` bool (H, W),
+    metres (0: no value), ``frustum_occupancy`` int8 (D, Hf, Wf), ``voxel_occupancy`` int8 (X, Y, Z),
+    ``image_valid`` bool (H, W),
     ``valid_cells`` bool (Hf, Wf) when asked for; and ``frame_id`` (str, the dataset's own id), ``index``
     (int, row in the store).
     """

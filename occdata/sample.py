@@ -142,8 +142,8 @@ class IgnoreRegions:
 class StoredLabels:
     """The labels the store holds for this frame, and the camera and LiDAR pose they were made with.
 
-    Never transformed: the label stage uses a stored label only while the sample's camera (image labels) or
-    pose (voxel grid) is still the one it was made with, and makes it again otherwise
+    Never transformed: the label stage uses a stored label only while the sample's camera and pose (image
+    labels) or pose (voxel grid) are still those it was made with, and makes it again otherwise
     (:func:`occdata.labels.stage.make_labels`).
     """
 
@@ -156,12 +156,19 @@ class StoredLabels:
 LEAF_TYPES = (Image, Camera, LidarPose, Points, Objects, IgnoreRegions, StoredLabels)
 
 
+def find_leaf(sample: Mapping[str, Any], leaf_type: type) -> Any:
+    """The sample's leaf of ``leaf_type``, None if it holds none; a sample holds at most one of each type."""
+    leaves = [v for v in sample.values() if isinstance(v, leaf_type)]
+    if len(leaves) > 1:
+        raise ValueError(f"a sample holds at most one {leaf_type.__name__} leaf, this one {len(leaves)}")
+    return leaves[0] if leaves else None
+
+
 def sample_camera(sample: Mapping[str, Any]) -> Camera:
     """The sample's :class:`Camera` (every sample has exactly one), checked against its image's size."""
-    cameras = [v for v in sample.values() if isinstance(v, Camera)]
-    if len(cameras) != 1:
-        raise ValueError(f"a sample holds one Camera leaf, this one {len(cameras)} (keys {sorted(sample)})")
-    camera = cameras[0]
+    camera = find_leaf(sample, Camera)
+    if camera is None:
+        raise ValueError(f"a sample holds one Camera leaf, this one none (keys {sorted(sample)})")
     for v in sample.values():
         if isinstance(v, Image) and v.size != camera.image_size:
             raise ValueError(f"the image is {v.size} (H, W) but the camera's image size {camera.image_size}")
@@ -189,5 +196,6 @@ __all__ = [
     "Points",
     "StoredLabels",
     "check_sample",
+    "find_leaf",
     "sample_camera",
 ]

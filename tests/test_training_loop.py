@@ -18,9 +18,10 @@ from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
 import occdata
 from occdata.converters.kitti.convert import convert_kitti
 from occdata.geometry import invert, transform_points
+from occdata.geometry.camera import full_extent
 from occdata.labels import frustum_occupancy
 from occdata.labels.frustum_torch import frustum_occupancy_batch
-from occdata.labels.image_content import full_extent, valid_cells, valid_pixels
+from occdata.labels.image_content import valid_cells, valid_pixels
 from occdata.sample import Image
 from occdata.transforms import Compose, RandomCropScale, RandomFlip, Resize
 

@@ -11,9 +11,9 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from occdata.geometry.camera import check_image_size, feature_shape, project
+from occdata.geometry.camera import check_image_size, feature_shape, full_extent, project
 from occdata.labels.depth_bins import DepthBins
-from occdata.labels.image_content import check_extent, full_extent
+from occdata.labels.image_content import check_extent
 
 NO_POINT = -1
 

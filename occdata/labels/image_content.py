@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from occdata.geometry.camera import check_image_size, feature_shape, full_extent  # noqa: F401 - named here too
+from occdata.geometry.camera import check_image_size, feature_shape
 
 
 def check_extent(extent) -> np.ndarray:

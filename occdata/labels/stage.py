@@ -33,7 +33,7 @@ from occdata.labels.depth_index import depth_index_map, depth_map, frustum_occup
 from occdata.labels.image_content import valid_cells, valid_pixels
 from occdata.labels.packing import pack_voxel_occupancy
 from occdata.labels.voxel_labels import voxel_occupancy
-from occdata.sample import Camera, LidarPose, Points, StoredLabels, sample_camera
+from occdata.sample import Camera, LidarPose, Points, StoredLabels, find_leaf, sample_camera
 
 
 @dataclass
@@ -105,8 +105,8 @@ def _depth_map(inputs: LabelInputs) -> np.ndarray:
 
 
 def _depth_dense(inputs: LabelInputs) -> np.ndarray:
-    """(H, W) float32 metres, 0 where none: the completion of the final sparse map (the sparse value where a
-    point is, IP-Basic's fast completion elsewhere in the valid pixels; :mod:`.depth_completion`)."""
+    """(H, W) float32 metres, 0 where none: IP-Basic's fast completion of the final sparse map in the valid
+    pixels (:mod:`.depth_completion`)."""
     return complete_depth(inputs.label("depth_map"), inputs.label("image_valid"))
 
 
@@ -242,20 +242,13 @@ def sample_labels(
     sample: Mapping[str, Any], wanted: Iterable[str], config: LabelConfig, recompute_voxels: bool = False
 ) -> dict[str, np.ndarray]:
     """:func:`make_labels` of a typed sample (:mod:`occdata.sample`): its Camera, and its Points, LidarPose
-    and StoredLabels if it holds them, each found by its type (a sample holds at most one of each)."""
-
-    def the_one(leaf_type: type):
-        leaves = [v for v in sample.values() if isinstance(v, leaf_type)]
-        if len(leaves) > 1:
-            raise ValueError(f"a sample holds at most one {leaf_type.__name__}, this one {len(leaves)}")
-        return leaves[0] if leaves else None
-
+    and StoredLabels if it holds them, each found by its type (:func:`~occdata.sample.find_leaf`)."""
     return make_labels(
         wanted,
         config,
         sample_camera(sample),
-        the_one(Points),
-        the_one(LidarPose),
-        the_one(StoredLabels),
+        find_leaf(sample, Points),
+        find_leaf(sample, LidarPose),
+        find_leaf(sample, StoredLabels),
         recompute_voxels,
     )
