@@ -217,10 +217,14 @@ def ref_depth_bins(depths, mode: str, num_bins: int, depth_min: float, depth_max
 
 def ref_pixels(p: np.ndarray, K: np.ndarray, image_size: tuple[int, int]):
     """(row, col, ok) of camera-frame points (N, 3): the projection (u, v, 1) ~ K p, vectorised, then the pixel
-    (floor(v + 0.5), floor(u + 0.5)); ``ok`` where the point is finite, in front and inside the image."""
+    (floor(v + 0.5), floor(u + 0.5)); ``ok`` where the point is finite, in front and inside the image.
+
+    K p is written out term by term (elementwise products and sums in one order), not as a matrix product: a
+    BLAS kernel's summation order or FMA may differ by machine, and a pixel's edge is decided by the last bit."""
     h, w = image_size
+    Km = np.asarray(K, dtype=np.float64)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        hom = p @ np.asarray(K, dtype=np.float64).T
+        hom = p[:, 0:1] * Km[:, 0] + p[:, 1:2] * Km[:, 1] + p[:, 2:3] * Km[:, 2]
         u, v = hom[:, 0] / hom[:, 2], hom[:, 1] / hom[:, 2]
         ok = np.all(np.isfinite(p), axis=1) & (p[:, 2] > 0) & np.isfinite(u) & np.isfinite(v)
         r = np.where(ok, np.floor(v + 0.5), -1.0)

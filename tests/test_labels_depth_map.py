@@ -64,8 +64,11 @@ def test_depth_map_after_each_augmentation_is_the_loop_over_the_final_points(kit
     ds = OccDataset(kitti_sample_store, split="trainval", transforms=AUGMENTATIONS[aug], fields=fields)
     for i in range(len(ds)):
         s = ds.load_numpy(i, epoch=0)
-        C = np.linalg.inv(s["cam_to_frame"])  # the loop's own camera transform (numpy, not occdata's)
-        points_cam = s["points"][:, :3] @ C[:3, :3].T + C[:3, 3]
+        # the loop's own camera transform, not occdata's: the rigid inverse (p - t) R, written out term by term
+        # (no BLAS or LAPACK kernel, whose summation order may differ by machine)
+        R, t = s["cam_to_frame"][:3, :3], s["cam_to_frame"][:3, 3]
+        d = s["points"][:, :3] - t
+        points_cam = d[:, 0:1] * R[0] + d[:, 1:2] * R[1] + d[:, 2:3] * R[2]
         size = s["depth_map"].shape
         want = ref_depth_map(points_cam, s["K"], size, s["image_valid"])
         got = s["depth_map"]
