@@ -14,7 +14,8 @@ depth-completion benchmark (a denser input, the official split) are MAE 0.30 m, 
 
 **Speed.** The sparse map and the dense map of a KITTI sample (median of repeats, one process), and
 OccDataset at ``--workers`` workers with flip and crop-scale, the default fields with and without
-``depth_dense``, on ``--loader-frames`` frames repeating the real ones (best of ``--repeat`` epochs).
+``depth_map`` and ``depth_dense``, on ``--loader-frames`` frames repeating the real ones (best of ``--repeat``
+epochs, the three loaders' epochs interleaved).
 """
 
 from __future__ import annotations
@@ -82,29 +83,34 @@ def median_ms(fn, repeat: int = 30) -> float:
     return float(np.median(times) * 1e3)
 
 
-def loader_rate(store: Path, fields: tuple[str, ...], workers: int, repeat: int) -> float:
+def loader_rates(store: Path, variants: dict[str, tuple[str, ...]], workers: int, repeat: int) -> dict[str, float]:
+    """Steady-state samples/s of OccDataset with each variant's fields: best of ``repeat`` epochs, the variants'
+    epochs interleaved (one loader each, persistent workers) so that the machine's drift falls on all alike."""
     import torch
 
     from occdata.dataset import EpochSampler, OccDataset
     from occdata.transforms import Compose, RandomCropScale, RandomFlip
 
-    ds = OccDataset(store, "trainval", transforms=Compose([RandomFlip(0.5), RandomCropScale(p=0.5)]), fields=fields)
-    sampler = EpochSampler(ds)
-    loader = torch.utils.data.DataLoader(
-        ds, batch_size=2, sampler=sampler, num_workers=workers, collate_fn=OccDataset.collate,
-        persistent_workers=workers > 0,
-    )  # fmt: skip
-    best = 0.0
+    loaders = {}
+    for name, fields in variants.items():
+        ds = OccDataset(store, "trainval", transforms=Compose([RandomFlip(0.5), RandomCropScale(p=0.5)]), fields=fields)
+        sampler = EpochSampler(ds)
+        loaders[name] = sampler, torch.utils.data.DataLoader(
+            ds, batch_size=2, sampler=sampler, num_workers=workers, collate_fn=OccDataset.collate,
+            persistent_workers=workers > 0,
+        )  # fmt: skip
+    best = dict.fromkeys(variants, 0.0)
     for epoch in range(repeat + 1):  # the first epoch starts the workers
-        sampler.set_epoch(epoch)
-        it = iter(loader)
-        first = next(it)
-        n, t = 0, time.perf_counter()
-        for batch in it:
-            n += len(batch["frame_id"])
-        if epoch:
-            best = max(best, n / (time.perf_counter() - t))
-        del first
+        for name, (sampler, loader) in loaders.items():
+            sampler.set_epoch(epoch)
+            it = iter(loader)
+            first = next(it)
+            n, t = 0, time.perf_counter()
+            for batch in it:
+                n += len(batch["frame_id"])
+            if epoch:
+                best[name] = max(best[name], n / (time.perf_counter() - t))
+            del first, it
     return best
 
 
@@ -134,7 +140,7 @@ def main() -> None:
     print(table(["stage, one KITTI frame (full scan)", "ms"], [
         ["depth_map (projection, per-pixel minimum)", f"{median_ms(lambda: depth_map(points, K, size)):.2f}"],
         ["depth_dense (complete_depth)", f"{median_ms(lambda: complete_depth(sparse)):.2f}"],
-        ["  of which IP-Basic's fast completion", f"{median_ms(lambda: ip_basic_fast(sparse)):.2f}"],
+        ["IP-Basic's fast completion of the whole map", f"{median_ms(lambda: ip_basic_fast(sparse)):.2f}"],
     ]))  # fmt: skip
 
     with tempfile.TemporaryDirectory(prefix="occdata-bench-depth-") as tmp:
@@ -145,9 +151,13 @@ def main() -> None:
             raise SystemExit("conversion failed")
         from occdata.dataset import DEFAULT_FIELDS
 
-        plain = loader_rate(Path(tmp) / "store", DEFAULT_FIELDS, args.workers, args.repeat)
-        dense = loader_rate(Path(tmp) / "store", (*DEFAULT_FIELDS, "depth_dense"), args.workers, args.repeat)
-        sparse_rate = loader_rate(Path(tmp) / "store", (*DEFAULT_FIELDS, "depth_map"), args.workers, args.repeat)
+        variants = {
+            "plain": DEFAULT_FIELDS,
+            "sparse": (*DEFAULT_FIELDS, "depth_map"),
+            "dense": (*DEFAULT_FIELDS, "depth_dense"),
+        }
+        rates = loader_rates(Path(tmp) / "store", variants, args.workers, args.repeat)
+        plain, sparse_rate, dense = rates["plain"], rates["sparse"], rates["dense"]
     print()
     print(table([f"OccDataset, {args.workers} workers, flip + crop-scale", "samples/s", "/ default fields"], [
         ["default fields", f"{plain:.1f}", "1.00x"],

@@ -95,3 +95,41 @@ def test_in_the_dataset_it_completes_the_final_sparse_map_and_leaves_padding_emp
         np.testing.assert_array_equal(s["depth_dense"], complete_depth(s["depth_map"], s["image_valid"]))
         assert (~s["image_valid"]).sum() > 10_000 and (s["depth_dense"][~s["image_valid"]] == 0).all()
         assert (s["depth_dense"] > 0).sum() > 3 * (s["depth_map"] > 0).sum()
+
+
+def whole_map_completion(sparse: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+    """complete_depth's definition written plainly: IP-Basic's fast completion of the whole map, masked."""
+    full = ip_basic_fast(sparse)
+    keep = full > 0.1 if valid is None else (full > 0.1) & valid
+    return np.where(keep, full, np.float32(0))
+
+
+@pytest.mark.parametrize("frame_id", ["000000", "000003", "000006"])
+def test_completing_the_band_of_rows_with_points_equals_completing_the_whole_map(kitti_root, frame_id):
+    s = load_kitti_sample(kitti_root, frame_id)
+    sparse = depth_map(transform_points(invert(s.frame.cam_to_frame), s.points_frame), s.frame.K, s.image_size)
+    rows = np.flatnonzero(sparse.any(axis=1))
+    assert rows[0] > 50  # the real scan leaves the top of the image empty: the band is a part of the map
+    valid = np.ones(sparse.shape, dtype=bool)
+    valid[:, :40] = False
+    for v in (None, valid):
+        np.testing.assert_array_equal(complete_depth(sparse, v), whole_map_completion(sparse, v))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_band_is_exact_wherever_the_points_lie(seed):
+    rng = np.random.default_rng(seed)
+    sparse = np.zeros((120, 200), dtype=np.float32)
+    lo = int(rng.integers(0, 100))
+    hi = int(rng.integers(lo + 1, 121))
+    pick = rng.random((hi - lo, 200)) < 0.08
+    values = rng.choice([0.05, 3.0, 12.5, 99.95, 100.0, 130.0], size=pick.shape).astype(np.float32)
+    values *= rng.uniform(0.9, 1.1, size=pick.shape).astype(np.float32) ** (values < 99)
+    sparse[lo:hi][pick] = values[pick]
+    sparse[int(rng.integers(0, 120)), int(rng.integers(0, 200))] = 100.0  # inverted to 0: no value of its own
+    np.testing.assert_array_equal(complete_depth(sparse), whole_map_completion(sparse))
+
+
+def test_a_map_without_points_completes_to_zeros():
+    assert not complete_depth(np.zeros((40, 60), np.float32)).any()
+    assert not complete_depth(np.full((40, 60), 100.0, np.float32)).any()

@@ -59,6 +59,23 @@ def ip_basic_fast(depth_map: np.ndarray, max_depth: float = MAX_DEPTH) -> np.nda
     return d
 
 
+_BAND_MARGIN = 16
+"""Rows kept around the rows holding values. The filters' reaches add up to 13 rows (dilation 2, closing 2 + 2,
+hole fill 3, median 2, bilateral 2), and the band's edge rows that a kernel reads past the band (at most 3) must
+still be zero at every step, so that OpenCV's borders at the band's edge give what the zeros beyond it give;
+the bilateral filter's range table is built from the map's minimum and maximum, which the band keeps (its
+edge rows are zero)."""
+
+
+def _band_rows(nonzero: np.ndarray) -> tuple[int, int]:
+    """The rows [lo, hi) the completion can give a value: the rows where the inverted map is nonzero (``nonzero``,
+    (H, W) bool), widened by :data:`_BAND_MARGIN`; (0, 0) for none."""
+    rows = np.flatnonzero(nonzero.any(axis=1))
+    if rows.size == 0:
+        return 0, 0
+    return max(int(rows[0]) - _BAND_MARGIN, 0), min(int(rows[-1]) + 1 + _BAND_MARGIN, nonzero.shape[0])
+
+
 def complete_depth(depth_map: np.ndarray, valid_pixels: np.ndarray | None = None) -> np.ndarray:
     """The dense depth map of a sparse one (module docstring).
 
@@ -71,11 +88,23 @@ def complete_depth(depth_map: np.ndarray, valid_pixels: np.ndarray | None = None
     -------
     (H, W) float32 metres: IP-Basic's fast completion in the valid pixels, 0 where it gives none (a value of
     0.1 m or less) and outside the valid pixels.
+
+    Notes
+    -----
+    Only the band of rows that hold points, widened by every filter's reach, is completed (the rows above a
+    LiDAR's highest beam stay 0 through every filter): the same values as :func:`ip_basic_fast` of the whole
+    map, to the bit (``tests/test_labels_depth_dense.py``), in less time where the scan leaves the top of the
+    image empty (benchmarks/README.md, ``depth.py``).
     """
     sparse = _check_map(depth_map)
-    dense = ip_basic_fast(sparse)
-    # the inversion's "empty" threshold leaves tiny values where the filters smeared zeros: no depth there
-    keep = dense > _VALID
-    if valid_pixels is not None:
-        keep &= np.asarray(valid_pixels, dtype=bool)
-    return np.where(keep, dense, np.float32(0))
+    dense = np.zeros_like(sparse)
+    # the inversion leaves a value nonzero unless it is 0 or exactly MAX_DEPTH
+    lo, hi = _band_rows((sparse != 0) & (sparse != MAX_DEPTH))
+    if hi > lo:
+        band = ip_basic_fast(sparse[lo:hi])
+        # the inversion's "empty" threshold leaves tiny values where the filters smeared zeros: no depth there
+        keep = band > _VALID
+        if valid_pixels is not None:
+            keep &= np.asarray(valid_pixels, dtype=bool)[lo:hi]
+        np.copyto(dense[lo:hi], band, where=keep)
+    return dense
