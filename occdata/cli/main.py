@@ -11,7 +11,7 @@ from occdata import __version__
 from occdata.errors import OccDataError
 
 # subcommand name -> module under occdata.cli; imported lazily so that `occdata --help` stays fast
-SUBCOMMANDS = ("convert", "labels", "info", "show", "eval", "verify", "demo", "synth")
+SUBCOMMANDS = ("convert", "labels", "info", "show", "eval", "export", "verify", "demo", "synth")
 
 DESCRIPTION = """\
 occdata: exact occupancy labels for monocular 3D detection (OccupancyM3D), from KITTI and Waymo.
@@ -24,6 +24,7 @@ occdata: exact occupancy labels for monocular 3D detection (OccupancyM3D), from 
   occdata labels STORE --voxel-size 0.2 add a label set from the stored points
   occdata verify STORE                  check manifest, tables, arrays and checksums
   occdata eval STORE PREDICTIONS        score predictions (KITTI AP_R40, Waymo AP / APH, LET)
+  occdata export kitti STORE OUT        write a store as a KITTI object folder (image_2, calib, velodyne, label_2)
 """
 
 

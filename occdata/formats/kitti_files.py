@@ -200,7 +200,9 @@ def read_calib(path: str | Path) -> KittiCalibration:
     return KittiCalibration(**{k: found[k][0] for k in CALIB_KEYS})
 
 
-def write_calib(path: str | Path, calib: KittiCalibration, extra: Mapping[str, np.ndarray] | None = None) -> None:
+def write_calib(
+    path: str | Path, calib: KittiCalibration, extra: Mapping[str, np.ndarray] | None = None, exact: bool = False
+) -> None:
     """Write a calibration in KITTI's exact text format (``KEY: `` then values in ``%.12e``).
 
     Parameters
@@ -212,6 +214,9 @@ def write_calib(path: str | Path, calib: KittiCalibration, extra: Mapping[str, n
     extra
         Further entries written after the six, in order (e.g. ``{"Tr_imu_to_velo": (3, 4) array}``), so that
         a KITTI file can be reproduced byte for byte. Their values are written row-major.
+    exact
+        Write each value in the shortest form that reads back to the same float64 (``repr``) instead of
+        ``%.12e``: for numbers that are not KITTI's 7-digit ones (a Waymo camera's K, a composed transform).
 
     Notes
     -----
@@ -223,18 +228,18 @@ def write_calib(path: str | Path, calib: KittiCalibration, extra: Mapping[str, n
         a = np.asarray(getattr(calib, key), dtype=np.float64)
         if a.shape != _CALIB_SHAPES[key]:
             raise ValueError(f"calib.{key} must have shape {_CALIB_SHAPES[key]}, got {a.shape}")
-        lines.append(_calib_line(key, a))
+        lines.append(_calib_line(key, a, exact))
     for key, value in (extra or {}).items():
         if not key or ":" in key or any(c.isspace() for c in key):
             raise ValueError(f"calibration key {key!r} must be a non-empty word without ':'")
-        lines.append(_calib_line(key, np.asarray(value, dtype=np.float64)))
+        lines.append(_calib_line(key, np.asarray(value, dtype=np.float64), exact))
     _write_text(Path(path), "\n".join(lines) + "\n\n")
 
 
-def _calib_line(key: str, a: np.ndarray) -> str:
+def _calib_line(key: str, a: np.ndarray, exact: bool = False) -> str:
     if not np.all(np.isfinite(a)):
         raise ValueError(f"calibration entry {key} has non-finite values")
-    return key + ": " + " ".join(f"{v:.12e}" for v in a.reshape(-1))
+    return key + ": " + " ".join(repr(float(v)) if exact else f"{v:.12e}" for v in a.reshape(-1))
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -378,11 +383,12 @@ def read_labels(path: str | Path) -> KittiObjects:
     )
 
 
-def write_labels(path: str | Path, objects: KittiObjects) -> None:
+def write_labels(path: str | Path, objects: KittiObjects, digits: int | None = 2) -> None:
     """Write objects in KITTI's label_2 text format.
 
-    Floats have 2 decimals and ``occluded`` is an integer, as in KITTI's files; a row with a finite score
-    gets it as a 16th field (result files). DontCare rows write their integral placeholder values (-1, -10,
+    Floats have ``digits`` decimals (2, as in KITTI's files; None: the shortest form that reads back to the
+    same float64) and ``occluded`` is an integer; a row with a finite score gets it as a 16th field (result
+    files). DontCare rows write their integral placeholder values (-1, -10,
     -1000) as integers, as KITTI does, so a KITTI label file is reproduced byte for byte. An empty
     ``objects`` writes an empty file.
 
@@ -402,7 +408,7 @@ def write_labels(path: str | Path, objects: KittiObjects) -> None:
         ]  # fmt: skip
         if not all(math.isfinite(v) for v in values):
             raise ValueError(f"object {i} ({t}) has non-finite values")
-        text = [f"{v:.2f}" for v in values]
+        text = [_label_number(v, digits) for v in values]
         if t == "DontCare":
             # every field but the 2D box
             for j in (0, 1, 6, 7, 8, 9, 10, 11, 12):
@@ -411,10 +417,75 @@ def write_labels(path: str | Path, objects: KittiObjects) -> None:
         fields = [t, text[0], str(int(objects.occluded[i])), *text[1:]]
         score = float(objects.score[i])
         if math.isfinite(score):
-            fields.append(f"{score:.2f}")
+            fields.append(_label_number(score, digits))
         out.append(" ".join(fields) + "\n")
     _write_text(Path(path), "".join(out))
 
 
+def _label_number(v: float, digits: int | None) -> str:
+    return repr(v) if digits is None else f"{v:.{digits}f}"
+
+
 # --------------------------------------------------------------------------------------------------------
-# velodyne
+# velodyne, split lists
+
+
+def write_velodyne(path: str | Path, points: np.ndarray) -> None:
+    """Write a ``velodyne/*.bin`` scan: (N, 4) x, y, z, intensity as little-endian float32, row after row.
+
+    Raises
+    ------
+    ValueError
+        ``points`` is not (N, 4), or not float32 (a float64 scan would be rounded here, silently).
+    """
+    a = np.asarray(points)
+    if a.ndim != 2 or a.shape[1] != 4 or a.dtype != np.float32:
+        raise ValueError(f"a velodyne scan is (N, 4) float32 x, y, z, intensity, got {a.dtype} {a.shape}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(np.ascontiguousarray(a, dtype="<f4").tobytes())
+
+
+def write_image_png(path: str | Path, rgb: np.ndarray) -> None:
+    """Write an ``image_2/*.png``: (H, W, 3) uint8 RGB, losslessly (PNG, zlib level 1: fast, as OpenCV's default)."""
+
+    a = np.asarray(rgb)
+    if a.ndim != 3 or a.shape[2] != 3 or a.dtype != np.uint8:
+        raise ValueError(f"an image_2 image is (H, W, 3) uint8 RGB, got {a.dtype} {a.shape}")
+    _write_png(Path(path), np.ascontiguousarray(a[:, :, ::-1]))
+
+
+DEPTH_PNG_SCALE = 256.0
+"""KITTI depth maps (``depth_2``, the depth-completion benchmark's format, as CaDDN reads them): uint16 PNG of
+depth x 256, 0 where no depth; so at most 65535 / 256 = 255.996 m, in steps of 1/256 m."""
+
+
+def write_depth_png(path: str | Path, depth: np.ndarray) -> None:
+    """Write a ``depth_2/*.png``: (H, W) depth in metres (0: none) as uint16 of round(depth x 256).
+
+    A positive depth that would round to 0 is written 1 (a point stays a point); depths beyond 255.996 m are
+    refused, not clipped.
+    """
+    d = np.asarray(depth, dtype=np.float64)
+    if d.ndim != 2 or not np.all(np.isfinite(d)) or (d < 0).any():
+        raise ValueError(f"a depth map is (H, W) finite metres >= 0, got {np.asarray(depth).dtype} {d.shape}")
+    q = np.rint(d * DEPTH_PNG_SCALE)
+    if q.max(initial=0) > 65535:
+        raise ValueError(f"depth {d.max():.3f} m exceeds the depth_2 format's {65535 / DEPTH_PNG_SCALE:.3f} m")
+    q[(d > 0) & (q == 0)] = 1
+    _write_png(Path(path), q.astype(np.uint16))
+
+
+def _write_png(path: Path, pixels: np.ndarray) -> None:
+    import cv2
+
+    ok, png = cv2.imencode(".png", pixels, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise ValueError(f"OpenCV could not encode {path} as PNG")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(png.tobytes())
+
+
+def write_image_set(path: str | Path, frame_ids: list[str]) -> None:
+    """Write an ``ImageSets/*.txt`` split list: one six-digit id a line, no final newline (as KITTI's)."""
+    _write_text(Path(path), "\n".join(frame_ids))

@@ -61,7 +61,14 @@ import numba
 import numpy as np
 
 from occdata.errors import OccDataError
-from occdata.formats.kitti_files import KittiObjects, write_calib, write_labels
+from occdata.formats.kitti_files import (
+    KittiObjects,
+    write_calib,
+    write_image_png,
+    write_image_set,
+    write_labels,
+    write_velodyne,
+)
 from occdata.geometry import KittiCalibration, KittiFrame, box_corners, kitti_frame, wrap_angle
 from occdata.geometry.rigid import invert
 
@@ -728,11 +735,8 @@ def _write_frame(job: tuple[str, int, int, int, int]) -> tuple[int, int]:
     folder, frame_id = _frame_place(index, frames, test_frames)
     frame = generate_frame(index, seed)
     base = root / folder
-    ok, png = cv2.imencode(".png", frame.image[:, :, ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 1])
-    if not ok:
-        raise OccDataError(f"OpenCV could not encode the image of synthetic frame {index}")
-    (base / "image_2" / f"{frame_id}.png").write_bytes(png.tobytes())
-    frame.points.astype("<f4").tofile(base / "velodyne" / f"{frame_id}.bin")
+    write_image_png(base / "image_2" / f"{frame_id}.png", frame.image)
+    write_velodyne(base / "velodyne" / f"{frame_id}.bin", frame.points.astype(np.float32))
     write_calib(base / "calib" / f"{frame_id}.txt", frame.calib)
     if folder == "training":
         write_labels(base / "label_2" / f"{frame_id}.txt", frame.labels)
@@ -855,8 +859,6 @@ def _write_split_lists(root: Path, n_train: int, test_frames: int) -> dict[str, 
         "trainval": [f"{i:06d}" for i in range(n_train)],
         "test": [f"{i:06d}" for i in range(test_frames)],
     }
-    (root / "ImageSets").mkdir(parents=True, exist_ok=True)
     for split, ids in lists.items():
-        # KITTI's lists have no final newline
-        (root / "ImageSets" / f"{split}.txt").write_text("\n".join(ids), encoding="ascii")
+        write_image_set(root / "ImageSets" / f"{split}.txt", ids)
     return lists
