@@ -262,3 +262,42 @@ def test_depth_map_of_every_camera_is_that_of_the_official_projections(five_came
         assert (got > 0).sum() > 200, cameras[row]
         assert np.array_equal(got > 0, official > 0), f"{cameras[row]}: {((got > 0) != (official > 0)).sum()} px"
         np.testing.assert_allclose(got, official, rtol=1e-6, atol=0, err_msg=cameras[row])
+
+
+def test_export_camera_points_project_with_one_pose_where_the_official_model_puts_them(five_cameras, tmp_path):
+    """``occdata export kitti --camera-points``: a KITTI pipeline projecting the exported velodyne with the
+    exported calib (one pose) gets each camera's rolling-shutter depth labels: the official model's pixels and
+    depths, and the store's depth index; without the option it does not."""
+    store, frames = five_cameras
+    config = store.label_sets[store.default_label_set]
+    for option in (["--camera-points"], []):
+        out = tmp_path / f"out{len(option)}"
+        assert main(["export", "kitti", str(store.root), str(out), "--no-progress", *option]) == 0
+        ids = dict(line.split(" ", 1) for line in (out / "frame_ids.txt").read_text().splitlines())
+        fids = [store.frame_id(k) for k in range(len(store))]
+        differ = 0
+        for kid, fid in ids.items():
+            i = fids.index(fid)
+            calib = {}
+            for line in (out / "training" / "calib" / f"{kid}.txt").read_text().splitlines():
+                if ":" in line:
+                    key, values = line.split(":", 1)
+                    calib[key] = np.array(values.split(), dtype=float)
+            P2, Tr = calib["P2"].reshape(3, 4), calib["Tr_velo_to_cam"].reshape(3, 4)
+            velo = np.fromfile(out / "training" / "velodyne" / f"{kid}.bin", dtype="<f4").reshape(-1, 4)
+            cam = velo[:, :3].astype(np.float64) @ Tr[:, :3].T + Tr[:, 3]
+            got = depth_index_map(cam, P2[:, :3], store.image_size(i), config.stride, config.bins)
+            stored = store.label(i, "depth_index")
+            differ += int((got != stored).sum())
+            if option:
+                camera = str(store.column("camera")[i])
+                frame = frames[int(store.column("frame_in_segment")[i])]
+                official = depth_map(_official_points_cv(store, i, frame, camera), P2[:, :3], store.image_size(i))
+                ours = depth_map(cam, P2[:, :3], store.image_size(i))
+                assert np.array_equal(ours > 0, official > 0), camera
+                np.testing.assert_allclose(ours, official, rtol=1e-6, atol=0, err_msg=camera)
+                assert (stored >= 0).sum() > 200
+        if option:
+            assert differ == 0
+        else:
+            assert differ > 100  # the stored points projected with one pose miss the moving camera's labels

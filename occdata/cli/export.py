@@ -39,6 +39,13 @@ def add_parser(sub) -> None:
         default=None,
         help="also write depth_2: the sparse LiDAR depth map, or its dense completion (depth_map / depth_dense)",
     )
+    k.add_argument(
+        "--camera-points",
+        action="store_true",
+        help="rolling-shutter stores: write each point where the camera saw it (its capture-time position, as the "
+        "labels place it), so that a KITTI pipeline's one-pose projection gives the store's depth labels; the "
+        "velodyne is then not one instant's cloud",
+    )
     k.add_argument("--workers", type=int, default=1, metavar="N", help="processes writing frames (default 1)")
     k.add_argument("--overwrite", action="store_true", help="replace OUT (the old folder stays until the new is done)")
     k.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -54,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
         splits=args.split,
         cameras=args.cameras,
         depth=args.depth,
+        camera_points=args.camera_points,
         workers=args.workers,
         overwrite=args.overwrite,
         progress=not args.no_progress,

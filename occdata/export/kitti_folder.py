@@ -28,6 +28,11 @@ One KITTI frame per store row (a Waymo store of several cameras: one per camera 
 - ``label_2_extra``: one line per label_2 line, in its order, what label_2 cannot say: ``difficulty`` (KITTI
   0 easy, 1 moderate, 2 hard, -1 none; Waymo 1 LEVEL_1, 2 LEVEL_2), ``num_lidar_points``, the Waymo
   ``object_id`` and ``speed`` (x, y, z m/s, vehicle frame); ``-`` where the store has none.
+- ``velodyne`` with ``--camera-points`` (a rolling-shutter store): each point where the camera saw it, its
+  position at its capture time (the solve the store's labels use), the points the camera did not see left out:
+  a KITTI pipeline's one-pose projection then gives the store's rolling-shutter depth labels. The points are no
+  longer one instant's cloud (each is where it was when its image row was read): for the camera's labels, not
+  for a LiDAR method.
 - ``depth_2`` (``--depth sparse|dense``): the depth map of the stored frame (``depth_map`` or ``depth_dense`` of
   :mod:`occdata.labels.stage`, a rolling-shutter image's points where the camera saw them) as KITTI's
   depth-completion PNG: uint16 of metres x 256, 0 where none.
@@ -63,10 +68,10 @@ from occdata.formats.kitti_files import (
 from occdata.geometry.boxes import boxes_to_kitti
 from occdata.geometry.fixed_order import matmul
 from occdata.geometry.frame import KittiCalibration
-from occdata.geometry.rigid import invert
+from occdata.geometry.rigid import invert, transform_points
 from occdata.labels.stage import make_labels
 from occdata.progress import progress_bar
-from occdata.sample_reader import read_sample
+from occdata.sample_reader import read_points, read_sample
 from occdata.store import Store
 from occdata.store.atomic import publish_dir, remove_tree, staging_name
 from occdata.store.selection import camera_rows, split_rows
@@ -102,6 +107,7 @@ class ExportJob:
     staging: str
     frames: tuple[ExportFrame, ...]
     depth: str | None
+    camera_points: bool = False
 
 
 @dataclass(frozen=True)
@@ -197,7 +203,22 @@ def _extra_line(cols: dict, r: int) -> str:
     return f"{value('difficulty')} {value('num_lidar_points')} {value('object_id')} {speed}"
 
 
-def write_frame(store: Store, frame: ExportFrame, out: Path, depth: str | None) -> None:
+def velodyne_points(store: Store, i: int, camera_points: bool = False) -> np.ndarray:
+    """(N, 4) float32 x, y, z (the raw LiDAR frame: KITTI velodyne, Waymo vehicle), intensity: the stored points;
+    with ``camera_points``, a rolling-shutter image's points where the camera saw them (each at its capture,
+    :func:`occdata.sample_reader.read_points`), those it did not see left out."""
+    raw = store.read(i, "points")
+    if raw.shape[1] < 4:
+        raise OccDataError(f"{store.root}: frame {store.frame_id(i)}'s points have no intensity column")
+    if not camera_points or "capture_time" not in store.arrays:
+        return np.ascontiguousarray(raw[:, :4])
+    seen = read_points(store, i, store.matrix("cam_to_frame", i)).seen
+    xyz = transform_points(invert(store.matrix("lidar_to_frame", i)), seen)
+    intensity = raw[np.isfinite(store.read(i, "capture_time")), 3]
+    return np.column_stack([xyz, intensity]).astype(np.float32)
+
+
+def write_frame(store: Store, frame: ExportFrame, out: Path, depth: str | None, camera_points: bool = False) -> None:
     """Write one frame's files into the folder ``out`` (module docstring)."""
     i, name, base = frame.row, frame.kitti_id, out / frame.folder
     if "image_bytes" in store.arrays and (data := store.read(i, "image_bytes").tobytes()).startswith(_PNG_SIGNATURE):
@@ -207,10 +228,7 @@ def write_frame(store: Store, frame: ExportFrame, out: Path, depth: str | None) 
         write_image_png(base / "image_2" / f"{name}.png", store.image(i))
     calib, extra, exact = kitti_calibration(store, i)
     write_calib(base / "calib" / f"{name}.txt", calib, extra, exact=exact)
-    points = store.read(i, "points")
-    if points.shape[1] < 4:
-        raise OccDataError(f"{store.root}: frame {frame.frame_id}'s points have no intensity column")
-    write_velodyne(base / "velodyne" / f"{name}.bin", np.ascontiguousarray(points[:, :4]))
+    write_velodyne(base / "velodyne" / f"{name}.bin", velodyne_points(store, i, camera_points))
     if frame.folder == "training":
         objects, lines, digits = kitti_objects(store, i)
         write_labels(base / "label_2" / f"{name}.txt", objects, digits=digits)
@@ -228,7 +246,7 @@ def export_frames(job: ExportJob, progress=None) -> int:
     """A task: write the job's frames (:func:`write_frame`); returns how many."""
     store = Store(job.store)
     for frame in job.frames:
-        write_frame(store, frame, Path(job.staging), job.depth)
+        write_frame(store, frame, Path(job.staging), job.depth, job.camera_points)
         if progress is not None:
             progress(1)
     return len(job.frames)
@@ -240,6 +258,7 @@ def export_kitti(
     splits: Sequence[str] | None = None,
     cameras: Sequence[str] | None = None,
     depth: str | None = None,
+    camera_points: bool = False,
     workers: int = 1,
     overwrite: bool = False,
     progress: bool = True,
@@ -251,6 +270,7 @@ def export_kitti(
     splits : the splits to export (default: all); "trainval" is train and val.
     cameras : the cameras to export (a Waymo store of several; default: all).
     depth : "sparse" or "dense" to write ``depth_2`` maps; None for none.
+    camera_points : write a rolling-shutter image's points where the camera saw them (:func:`velodyne_points`).
     workers : processes writing frames.
     overwrite : replace an existing ``out`` (the old folder stays until the new one is complete).
 
@@ -275,7 +295,7 @@ def export_kitti(
     start = time.perf_counter()
     try:
         jobs = [
-            ExportJob(str(store.root), str(staging), tuple(frames[k : k + FRAMES_PER_JOB]), depth)
+            ExportJob(str(store.root), str(staging), tuple(frames[k : k + FRAMES_PER_JOB]), depth, camera_points)
             for k in range(0, len(frames), FRAMES_PER_JOB)
         ]
         with progress_bar(len(frames), "frame", f"export {out.name}", progress) as bar:
