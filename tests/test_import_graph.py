@@ -270,6 +270,10 @@ LAYERS = [
     ("occdata.store", "occdata.dataset", "the store knows no dataset"),
     ("occdata.store", "occdata.transforms", "the store knows no augmentation"),
     ("occdata.eval", "occdata.dataset", "evaluation reads the store, not training samples"),
+    ("occdata.export", "occdata.dataset", "an export writes the store's frames, not training samples"),
+    ("occdata.export", "occdata.transforms", "an export writes the frames as stored"),
+    ("occdata.store", "occdata.export", "the store knows no export"),
+    ("occdata.labels", "occdata.export", "labels are pure functions; the export calls them"),
 ]
 """(package, package it must not import, why): the one direction the layers point."""
 
