@@ -27,18 +27,34 @@ def add_parser(sub) -> None:
         "without TensorFlow; the result is the official 3D detection AP and APH at LEVEL_1 and LEVEL_2, by type "
         "and by range (0-30, 30-50, 50+ m), at IoU 0.7 Vehicle / 0.5 Pedestrian and Cyclist (--iou to change); "
         "--metric waymo-let gives the camera-only LET-3D-AP, LET-3D-APL and LET-3D-APH (longitudinal tolerance "
-        "max(0.1 x range, 0.5 m) from the camera at (1.43, 0, 2.18), LET-IoU 0.5 / 0.3 / 0.3).",
+        "max(0.1 x range, 0.5 m) from the camera at (1.43, 0, 2.18), LET-IoU 0.5 / 0.3 / 0.3). "
+        "A store exported by `occdata export kitti STORE OUT`: PREDICTIONS is a folder of NNNNNN.txt in label_2's "
+        "columns with the score as the 16th, and --frame-ids OUT/frame_ids.txt maps each NNNNNN to its store "
+        "frame; a Waymo store's predictions (Car, Pedestrian, Cyclist) are then scored on the Waymo metrics, "
+        "their boxes moved back to the vehicle frame as the export defines them.",
     )
     p.add_argument("store", metavar="STORE")
     p.add_argument(
-        "predictions", metavar="PREDICTIONS", help="KITTI: a folder of <frame_id>.txt; Waymo: an Objects file"
+        "predictions",
+        metavar="PREDICTIONS",
+        help="KITTI: a folder of <frame_id>.txt; Waymo: an Objects file; with --frame-ids: a folder of NNNNNN.txt",
+    )
+    p.add_argument(
+        "--frame-ids",
+        metavar="FILE",
+        default=None,
+        help="the frame_ids.txt of an `occdata export kitti` folder (lines 'NNNNNN <store frame id>'): "
+        "PREDICTIONS is a folder of NNNNNN.txt, each scored as the store frame the file maps it to (a Waymo "
+        "store: Car as Vehicle, Pedestrian, Cyclist; boxes back to the vehicle frame); a malformed or duplicate "
+        "line or a frame the store does not hold is refused, files the mapping does not name are counted and named",
     )
     p.add_argument("--split", default="val", help="the split to score (default: val)")
     p.add_argument(
         "--metric",
         default=None,
         choices=("kitti", "waymo", "waymo-let"),
-        help="default: the store's dataset's (waymo for Waymo stores)",
+        help="default: the store's dataset's (waymo for Waymo stores; kitti needs a KITTI store: Waymo's objects "
+        "have no KITTI difficulty)",
     )
     p.add_argument(
         "--iou",
@@ -68,7 +84,11 @@ def run(args: argparse.Namespace) -> int:
 
     ev = Evaluator(args.store, split=args.split, metric=args.metric, iou=_iou(args.iou))
     waymo = ev.metric in ("waymo", "waymo-let")
-    (ev.add_waymo_objects if waymo else ev.add_kitti_folder)(args.predictions, args.drop_unknown_classes)
+    if args.frame_ids is not None or (waymo and Path(args.predictions).is_dir()):
+        # an exported folder of NNNNNN.txt (a Waymo store's folder is refused without its mapping)
+        ev.add_kitti_folder(args.predictions, args.drop_unknown_classes, frame_ids=args.frame_ids)
+    else:
+        (ev.add_waymo_objects if waymo else ev.add_kitti_folder)(args.predictions, args.drop_unknown_classes)
     print(ev.report())
     if not ev.predictions:
         raise OccDataError(f"{args.predictions}: no prediction names a frame of split {args.split!r}")

@@ -23,7 +23,13 @@ import numpy as np
 from occdata.classes import DEFAULT_CLASSES
 from occdata.errors import OccDataError
 from occdata.eval.kitti import KittiCurves, kitti_ap, kitti_pr_curves, observation_angle, project_boxes_2d
-from occdata.eval.kitti_files import read_kitti_folder, write_kitti_folder
+from occdata.eval.kitti_files import (
+    KNOWN_CLASSES,
+    WAYMO_CLASS_OF_KITTI_NAME,
+    read_frame_ids,
+    read_kitti_folder,
+    write_kitti_folder,
+)
 from occdata.eval.let import LET_IOU, evaluate_let
 from occdata.eval.waymo import WAYMO_IOU, FrameBoxes, evaluate_waymo
 from occdata.eval.waymo_files import CAMERA_NUMBERS, TYPE_OF_CLASS, read_waymo_objects, write_waymo_objects
@@ -74,6 +80,14 @@ class Evaluator:
         self.metric = metric or self.dataset
         if self.metric not in METRICS:
             raise OccDataError(f"unknown metric {self.metric!r}; this evaluator computes {', '.join(METRICS)}")
+        if self.metric == "kitti" and self.dataset == "waymo":
+            # the devkit's Easy / Moderate / Hard need occlusion (Waymo labels none: the export writes 0),
+            # truncation (0) and 2D heights whose 40 / 25 px bounds are for KITTI's 375-px images
+            raise OccDataError(
+                f"{self.root} is a waymo store: the kitti metric needs KITTI's difficulty (occlusion, truncation, "
+                "2D height bounds for KITTI's images), which Waymo's objects do not have; score a Waymo store's "
+                "KITTI-format predictions with --metric waymo or waymo-let (LEVEL_1 / LEVEL_2)"
+            )
         if METRICS[self.metric] != self.dataset:
             raise OccDataError(
                 f"{self.root} is a {self.dataset} store: the {self.metric} metric needs {METRICS[self.metric]} "
@@ -92,6 +106,8 @@ class Evaluator:
         self._store: Store | None = store
         self.predictions: dict[str, dict[str, np.ndarray]] = {}
         self.unmatched: list[str] = []
+        self.unmapped: list[str] = []
+        """KITTI-format prediction files (their stems) that the ``frame_ids.txt`` given does not name."""
         self.other_camera = 0
         self.dropped: Counter = Counter()
         """Prediction lines (KITTI) or objects (Waymo) of unknown classes left out, by class name."""
@@ -222,25 +238,63 @@ class Evaluator:
         if self.metric != metric:
             raise OccDataError(f"{metric} files need a {metric} evaluator; this one scores {self.metric}")
 
-    def add_kitti_folder(self, folder: str | Path, drop_unknown_classes: bool = False) -> None:
+    def add_kitti_folder(
+        self, folder: str | Path, drop_unknown_classes: bool = False, frame_ids: str | Path | None = None
+    ) -> None:
         """Add every ``<frame_id>.txt`` of a KITTI prediction folder (label_2 columns and the score).
 
-        A line of a class the devkit does not know (:data:`occdata.eval.kitti_files.KNOWN_CLASSES`) is refused,
-        or with ``drop_unknown_classes`` left out and counted in :attr:`dropped`. Nothing is added unless the
-        whole folder reads."""
-        self._require("kitti")
+        Parameters
+        ----------
+        folder : the prediction folder.
+        drop_unknown_classes : a line of a class the metric does not know is refused, or with this left out and
+            counted in :attr:`dropped`. Known: a KITTI store's
+            :data:`~occdata.eval.kitti_files.KNOWN_CLASSES`; a Waymo store's ``Car`` (Vehicle), ``Pedestrian``,
+            ``Cyclist`` (:data:`~occdata.eval.kitti_files.WAYMO_CLASS_OF_KITTI_NAME`).
+        frame_ids : the ``frame_ids.txt`` of an ``occdata export kitti`` folder
+            (:func:`~occdata.eval.kitti_files.read_frame_ids`): a file ``NNNNNN.txt`` is then the store frame the
+            mapping gives ``NNNNNN``; files it does not name are counted in :attr:`unmapped`, never scored.
+            Without it a file's stem is the store frame id (a KITTI store only: Waymo frame ids name no file).
+
+        A Waymo store's boxes go back as the export defines them: to the sample frame with
+        ``kitti_to_boxes(location, dimensions_hwl, rotation_y, cam_to_frame)``, then to the vehicle frame with
+        the inverse of ``lidar_to_frame`` (:meth:`add`). Nothing is added unless the mapping and the whole folder
+        read."""
+        if self._waymo and frame_ids is None:
+            raise OccDataError(
+                f"{folder}: KITTI-format predictions of a Waymo store need the export's mapping (--frame-ids "
+                "OUT/frame_ids.txt): a Waymo frame id names no file"
+            )
+        mapping = None
+        if frame_ids is not None:
+            mapping = read_frame_ids(frame_ids, self.store.column("frame_id").astype(str).tolist())
         dropped: Counter = Counter()
-        read = read_kitti_folder(folder, drop_unknown_classes, dropped)
-        self.dropped.update(dropped)
-        for frame_id, p in read.items():
-            if frame_id not in self._row_of:
-                self.unmatched.append(frame_id)
+        known = WAYMO_CLASS_OF_KITTI_NAME if self._waymo else KNOWN_CLASSES
+        read = read_kitti_folder(folder, drop_unknown_classes, dropped, known)
+        unmapped, unmatched, frames = [], [], {}
+        for stem, p in read.items():
+            if mapping is not None and stem not in mapping:
+                unmapped.append(stem)
                 continue
-            rect_to_frame = self._rect_to_frame(self._row_of[frame_id])
+            frame_id = stem if mapping is None else mapping[stem]
+            if frame_id not in self._row_of:
+                unmatched.append(frame_id)
+                continue
+            row = self._row_of[frame_id]
+            rect_to_frame = self.store.matrix("cam_to_frame", row) if self._waymo else self._rect_to_frame(row)
+            boxes = kitti_to_boxes(p["location"], p["dimensions_hwl"], p["rotation_y"], rect_to_frame)
+            frames[frame_id] = {**p, "boxes_3d": check_boxes(boxes)}
+        self.dropped.update(dropped)
+        self.unmapped.extend(unmapped)
+        self.unmatched.extend(unmatched)
+        for frame_id, p in frames.items():
+            if self._waymo:
+                names = np.asarray([WAYMO_CLASS_OF_KITTI_NAME[n] for n in p["names"].tolist()], dtype=str)
+                self.add(frame_id, p["boxes_3d"], p["scores"], names)
+                continue
             self.predictions[frame_id] = {
                 "names": p["names"],
                 "scores": p["scores"],
-                "boxes_3d": kitti_to_boxes(p["location"], p["dimensions_hwl"], p["rotation_y"], rect_to_frame),
+                "boxes_3d": p["boxes_3d"],
                 "boxes_2d": p["boxes_2d"],
                 "alpha": p["alpha"],
             }
@@ -272,6 +326,7 @@ class Evaluator:
             raise OccDataError("can only merge evaluators of the same store, split and metric")
         self.predictions.update(other.predictions)
         self.unmatched.extend(other.unmatched)
+        self.unmapped.extend(other.unmapped)
         self.other_camera += other.other_camera
         self.dropped.update(other.dropped)
         return self
@@ -284,11 +339,13 @@ class Evaluator:
         if not (dist.is_available() and dist.is_initialized()):
             return self
         states: list = [None] * dist.get_world_size()
-        dist.all_gather_object(states, (self.predictions, self.unmatched, self.other_camera, self.dropped))
-        self.predictions, self.unmatched, self.other_camera, self.dropped = {}, [], 0, Counter()
-        for predictions, unmatched, other_camera, dropped in states:
+        mine = (self.predictions, self.unmatched, self.unmapped, self.other_camera, self.dropped)
+        dist.all_gather_object(states, mine)
+        self.predictions, self.unmatched, self.unmapped, self.other_camera, self.dropped = {}, [], [], 0, Counter()
+        for predictions, unmatched, unmapped, other_camera, dropped in states:
             self.predictions.update(predictions)
             self.unmatched.extend(unmatched)
+            self.unmapped.extend(unmapped)
             self.other_camera += other_camera
             self.dropped.update(dropped)
         return self
@@ -339,6 +396,9 @@ class Evaluator:
             parts.append(f"{self.dropped.total()} prediction {what} dropped ({names})")
         if self.other_camera:
             parts.append(f"{self.other_camera} predictions of cameras the store does not hold left out")
+        if self.unmapped:
+            ex = ", ".join(f"{stem}.txt" for stem in sorted(set(self.unmapped))[:_EXAMPLES])
+            parts.append(f"{len(set(self.unmapped))} prediction files are not in frame_ids.txt (e.g. {ex}): not scored")
         if self.unmatched:
             ex = ", ".join(sorted(set(self.unmatched))[:_EXAMPLES])
             parts.append(f"{len(set(self.unmatched))} predicted frame ids are not in the split (e.g. {ex}): not scored")
