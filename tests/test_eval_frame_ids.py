@@ -124,6 +124,7 @@ def test_read_frame_ids_gives_the_mapping_and_refuses_bad_lines_by_name(tmp_path
         "000001 ": "'000001 ' is not a line",
         "000001  000001": "'000001  000001': a store frame id holds no space",
         "000001 000001 x": "'000001 000001 x': a store frame id holds no space",
+        "000001 0000\x0b01": r"'000001 0000\\x0b01': a store frame id holds no space or control character",
         "000000 000003": "KITTI id 000000 is given frame '000003' here and '000000' on line 1: a duplicate id",
         "000004 000000": "store frame '000000' is given KITTI id 000004 here and 000000 on line 1: a duplicate frame",
     }
@@ -131,6 +132,8 @@ def test_read_frame_ids_gives_the_mapping_and_refuses_bad_lines_by_name(tmp_path
         path = _write_frame_ids(tmp_path, ["000000 000000", "000002 000002", line])
         with pytest.raises(InputError, match=rf"^{path}, line 3: {message}"):
             read_frame_ids(path)
+    path.write_bytes(b"000000 000000\r\n000001 seg_1/155/FRONT\r\n")  # CRLF line ends
+    assert read_frame_ids(path) == {"000000": "000000", "000001": "seg_1/155/FRONT"}
     path.write_text("\n\n")
     with pytest.raises(InputError, match=r"frame_ids.txt: holds no line"):
         read_frame_ids(path)
@@ -371,3 +374,21 @@ def test_help_documents_the_option(capsys):
         main(["eval", "--help"])
     printed = " ".join(capsys.readouterr().out.split())
     assert "--frame-ids FILE" in printed and "frame_ids.txt of an `occdata export kitti` folder" in printed
+
+
+def test_fuzzed_frame_ids_evaluate_or_are_refused_by_file(kitti_sample_store, tmp_path, capsys):
+    from test_eval_fuzz import MUTATIONS, _fuzz, _judge, mutate
+
+    pred, frame_ids = _export_kitti_ground_truth(kitti_sample_store, tmp_path)
+    good = frame_ids.read_bytes()
+    args = ["eval", str(kitti_sample_store), str(pred), "--frame-ids", str(frame_ids), "--split", "trainval"]
+    assert main(args) == 0  # the unmutated mapping evaluates
+    capsys.readouterr()
+
+    def one(kind, rng, outcome):
+        frame_ids.write_bytes(mutate(good, kind, rng))
+        code = main(args)
+        return _judge(code, capsys.readouterr().err, f"occdata eval: error: {frame_ids}", outcome)
+
+    # a mutation of a 5-line mapping of 6-digit ids almost always breaks a line or names a frame the store lacks
+    assert _fuzz(4 * len(MUTATIONS), 20250612, one)["refused"] > 0

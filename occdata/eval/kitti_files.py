@@ -174,9 +174,9 @@ def read_frame_ids(path: str | Path, store_frame_ids: Collection[str] | None = N
 
     The file (``OUT/frame_ids.txt`` of ``occdata export kitti``) holds one line per exported frame,
     ``NNNNNN <store frame id>``: six digits, one space, the store's ``frame_id`` (``000003 000003`` for KITTI,
-    ``000000 <segment>/<timestamp>/FRONT`` for Waymo). Blank lines are skipped. A line repeated word for word is
-    the same mapping said twice (a KITTI store's training and testing frames may share an id, and an export of
-    both lists it once per frame): it is kept once.
+    ``000000 <segment>/<timestamp>/FRONT`` for Waymo). Blank lines are skipped, CRLF line ends read as LF. A line
+    repeated word for word is the same mapping said twice (a KITTI store's training and testing frames may share
+    an id, and an export of both lists it once per frame): it is kept once.
 
     Parameters
     ----------
@@ -200,6 +200,7 @@ def read_frame_ids(path: str | Path, store_frame_ids: Collection[str] | None = N
     kitti_of_store: dict[str, str] = {}
     known = None if store_frame_ids is None else set(store_frame_ids)
     for number, line in enumerate(read_text(path).split("\n"), start=1):
+        line = line.removesuffix("\r")  # a file written with CRLF line ends
         if not line.strip():
             continue
         kitti_id, space, frame_id = line.partition(" ")
@@ -211,7 +212,10 @@ def read_frame_ids(path: str | Path, store_frame_ids: Collection[str] | None = N
             )
         if any(c.isspace() for c in frame_id):
             raise InputError(
-                path, f"{excerpt(line, 100)}: a store frame id holds no space (one space after the KITTI id)", number
+                path,
+                f"{excerpt(line, 100)}: a store frame id holds no space or control character (one space after the "
+                "KITTI id)",
+                number,
             )
         if kitti_id in out:
             if out[kitti_id] == frame_id:
