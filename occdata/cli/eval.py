@@ -44,7 +44,7 @@ def add_parser(sub) -> None:
         metavar="FILE",
         default=None,
         help="the frame_ids.txt of an `occdata export kitti` folder (lines 'NNNNNN <store frame id>'): "
-        "PREDICTIONS is a folder of NNNNNN.txt, each scored as the store frame the file maps it to (a Waymo "
+        "PREDICTIONS is a folder of NNNNNN.txt, each scored as the store frame the mapping gives NNNNNN (a Waymo "
         "store: Car as Vehicle, Pedestrian, Cyclist; boxes back to the vehicle frame); a malformed or duplicate "
         "line or a frame the store does not hold is refused, files the mapping does not name are counted and named",
     )
@@ -68,7 +68,8 @@ def add_parser(sub) -> None:
         action="store_true",
         help="leave out (and count) prediction lines of a class the metric does not know, instead of refusing "
         "the file: KITTI names other than Car, Pedestrian, Cyclist, Van, Truck, Person_sitting, Tram, Misc, "
-        "DontCare (e.g. Vehicle, car); Waymo objects of TYPE_UNKNOWN or a number outside Label.Type",
+        "DontCare (e.g. Vehicle, car); Waymo objects of TYPE_UNKNOWN or a number outside Label.Type; a Waymo store's "
+        "KITTI-format lines (--frame-ids) other than Car, Pedestrian, Cyclist",
     )
     p.add_argument("--json", metavar="OUT.json", default=None, help="also write the result as JSON")
     p.add_argument(

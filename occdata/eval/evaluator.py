@@ -2,7 +2,8 @@
 
 Predictions come in the sample frame exactly as :class:`~occdata.OccDataset` gives its (un-augmented) samples,
 one call of :meth:`Evaluator.add` per frame, or from the files users already have (a KITTI folder of
-``<frame_id>.txt``, a Waymo ``metrics_pb2.Objects`` file). KITTI predictions are kept in the sample frame,
+``<frame_id>.txt``, a Waymo ``metrics_pb2.Objects`` file, or the ``NNNNNN.txt`` of a store exported by ``occdata
+export kitti`` with its ``frame_ids.txt``, on either store). KITTI predictions are kept in the sample frame,
 Waymo ones in the vehicle frame (the frame of their files and of the official metric), so that a file read
 and written again is the same file. Frame ids that match nothing in the split are counted and shown, never
 scored as misses; frames of the split without predictions are scored as frames without detections (and counted too).
