@@ -14,6 +14,13 @@ KITTI_CLASSES = ("Car", "Van", "Truck", "Pedestrian", "Person_sitting", "Cyclist
 WAYMO_CLASS_OF_TYPE = {1: "Vehicle", 2: "Pedestrian", 3: "Sign", 4: "Cyclist"}
 """Waymo ``Label.Type`` number -> the class name stored (Waymo's own names; type 0, unknown, is not stored)."""
 
+KITTI_NAME_OF_WAYMO_CLASS = {"Vehicle": "Car", "Pedestrian": "Pedestrian", "Cyclist": "Cyclist"}
+"""The Waymo classes a KITTI folder of a Waymo store holds, and their KITTI names (CaDDN's and DID-M3D's Waymo
+protocol: Vehicle written ``Car``; Sign has no KITTI class)."""
+
+WAYMO_CLASS_OF_KITTI_NAME = {kitti: waymo for waymo, kitti in KITTI_NAME_OF_WAYMO_CLASS.items()}
+"""The inverse: the Waymo class of each KITTI name such a folder (or a prediction of it) may hold."""
+
 DATASET_CLASSES = {
     "kitti": tuple(c for c in KITTI_CLASSES if c != "DontCare"),
     "waymo": tuple(WAYMO_CLASS_OF_TYPE.values()),

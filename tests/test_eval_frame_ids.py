@@ -392,3 +392,32 @@ def test_fuzzed_frame_ids_evaluate_or_are_refused_by_file(kitti_sample_store, tm
 
     # a mutation of a 5-line mapping of 6-digit ids almost always breaks a line or names a frame the store lacks
     assert _fuzz(4 * len(MUTATIONS), 20250612, one)["refused"] > 0
+
+
+# --- with the real exporter ---------------------------------------------------------------------------------
+
+
+def _labels_as_predictions(out: Path, pred: Path) -> Path:
+    """The export's label_2 files given back as predictions: each line with a score (DontCare left out)."""
+    pred.mkdir(parents=True)
+    for f in sorted((out / "training" / "label_2").glob("*.txt")):
+        lines = [line for line in f.read_text().splitlines() if not line.startswith("DontCare")]
+        (pred / f.name).write_text("".join(f"{line} 0.9\n" for line in lines))
+    return pred
+
+
+def test_the_exported_folders_ground_truth_given_back_scores_one(waymo_store, kitti_sample_store, tmp_path, capsys):
+    """``occdata export kitti`` then ``occdata eval --frame-ids``: its label_2 as predictions score 1 (Waymo, both
+    metrics) and the highest AP (KITTI)."""
+    assert main(["export", "kitti", str(waymo_store), str(tmp_path / "w"), "--no-progress"]) == 0
+    pred = _labels_as_predictions(tmp_path / "w", tmp_path / "wp")
+    for metric in _NAMES:
+        ev = Evaluator(waymo_store, split="val", metric=metric)
+        ev.add_kitti_folder(pred, frame_ids=tmp_path / "w" / "frame_ids.txt")
+        assert len(ev.predictions) == len(Store(waymo_store).frame_indices("val"))
+        assert_scores_one(ev, waymo_store)
+    assert main(["export", "kitti", str(kitti_sample_store), str(tmp_path / "k"), "--no-progress"]) == 0
+    pred = _labels_as_predictions(tmp_path / "k", tmp_path / "kp")
+    args = ["eval", str(kitti_sample_store), str(pred), "--frame-ids", str(tmp_path / "k" / "frame_ids.txt")]
+    assert main([*args, "--split", "trainval", "--json", str(tmp_path / "r.json")]) == 0
+    assert _assert_highest(json.loads((tmp_path / "r.json").read_text())) >= 3

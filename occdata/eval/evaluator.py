@@ -21,12 +21,11 @@ from typing import Any
 
 import numpy as np
 
-from occdata.classes import DEFAULT_CLASSES
+from occdata.classes import DEFAULT_CLASSES, WAYMO_CLASS_OF_KITTI_NAME
 from occdata.errors import OccDataError
 from occdata.eval.kitti import KittiCurves, kitti_ap, kitti_pr_curves, observation_angle, project_boxes_2d
 from occdata.eval.kitti_files import (
     KNOWN_CLASSES,
-    WAYMO_CLASS_OF_KITTI_NAME,
     read_frame_ids,
     read_kitti_folder,
     write_kitti_folder,
@@ -250,7 +249,7 @@ class Evaluator:
         drop_unknown_classes : a line of a class the metric does not know is refused, or with this left out and
             counted in :attr:`dropped`. Known: a KITTI store's
             :data:`~occdata.eval.kitti_files.KNOWN_CLASSES`; a Waymo store's ``Car`` (Vehicle), ``Pedestrian``,
-            ``Cyclist`` (:data:`~occdata.eval.kitti_files.WAYMO_CLASS_OF_KITTI_NAME`).
+            ``Cyclist`` (:data:`occdata.classes.WAYMO_CLASS_OF_KITTI_NAME`).
         frame_ids : the ``frame_ids.txt`` of an ``occdata export kitti`` folder
             (:func:`~occdata.eval.kitti_files.read_frame_ids`): a file ``NNNNNN.txt`` is then the store frame the
             mapping gives ``NNNNNN``; files it does not name are counted in :attr:`unmapped`, never scored.

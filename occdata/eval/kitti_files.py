@@ -33,10 +33,6 @@ KNOWN_CLASSES = KITTI_CLASSES
 reads and leaves out (Van, Truck, Person_sitting, Tram, Misc, DontCare). Spelled exactly so: the devkit compares
 case-insensitively, but a ``car`` or a ``Vehicle`` is a sign of the wrong class map, not a KITTI file."""
 
-WAYMO_CLASS_OF_KITTI_NAME = {"Car": "Vehicle", "Pedestrian": "Pedestrian", "Cyclist": "Cyclist"}
-"""The Waymo class of each name a KITTI-format prediction of a Waymo store's export may hold (Vehicle written
-``Car``: the CaDDN / DID-M3D Waymo protocol the export follows). Other names have no Waymo type."""
-
 FIELDS = ("names", "boxes_2d", "alpha", "dimensions_hwl", "location", "rotation_y", "scores")
 """The arrays of one frame's predictions (see :func:`parse_kitti_predictions`)."""
 
@@ -56,7 +52,7 @@ def parse_kitti_predictions(
     drop_unknown_classes : leave out lines whose class is not one of ``known_classes`` (refused otherwise).
     dropped : if given, counts the lines left out, by class name.
     known_classes : the class names a line may hold (default :data:`KNOWN_CLASSES`; a Waymo store's export:
-        the keys of :data:`WAYMO_CLASS_OF_KITTI_NAME`).
+        the keys of :data:`occdata.classes.WAYMO_CLASS_OF_KITTI_NAME`).
 
     Returns
     -------

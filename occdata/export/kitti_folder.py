@@ -54,6 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
+from occdata.classes import KITTI_NAME_OF_WAYMO_CLASS
 from occdata.errors import OccDataError
 from occdata.formats.kitti_files import (
     CALIB_KEYS,
@@ -75,9 +76,6 @@ from occdata.sample_reader import read_points, read_sample
 from occdata.store import Store
 from occdata.store.atomic import publish_dir, remove_tree, staging_name
 from occdata.store.selection import camera_rows, split_rows
-
-WAYMO_TO_KITTI = {"Vehicle": "Car", "Pedestrian": "Pedestrian", "Cyclist": "Cyclist"}
-"""The Waymo classes a KITTI folder holds, and their KITTI names (CaDDN's and DID-M3D's Waymo protocol)."""
 
 DEPTH_LABELS = {"sparse": "depth_map", "dense": "depth_dense"}
 """``--depth`` -> the label of :mod:`occdata.labels.stage` written as ``depth_2``."""
@@ -184,11 +182,12 @@ def kitti_objects(store: Store, i: int) -> tuple[KittiObjects, list[str], int | 
         )  # fmt: skip
         rows, digits = np.arange(m), 2
     else:
-        rows = np.flatnonzero(np.isin(names, list(WAYMO_TO_KITTI)))
+        rows = np.flatnonzero(np.isin(names, list(KITTI_NAME_OF_WAYMO_CLASS)))
         location, hwl, ry = boxes_to_kitti(np.asarray(cols["box_3d"])[rows], store.matrix("cam_to_frame", i))
+        kitti_names = [KITTI_NAME_OF_WAYMO_CLASS[n] for n in names[rows]]
         objects = KittiObjects.from_columns(
-            [WAYMO_TO_KITTI[n] for n in names[rows]], np.asarray(cols["truncation"])[rows], np.zeros(len(rows)),
-            np.asarray(cols["alpha"])[rows], np.asarray(cols["box_2d"])[rows], hwl, location, ry,
+            kitti_names, np.asarray(cols["truncation"])[rows], np.zeros(len(rows)), np.asarray(cols["alpha"])[rows],
+            np.asarray(cols["box_2d"])[rows], hwl, location, ry,
         )  # fmt: skip
         digits = None
     extra = [_extra_line(cols, int(r)) for r in rows]
