@@ -238,11 +238,11 @@ def test_the_export_appears_only_when_complete(kitti_sample_store, tmp_path, mon
     real = kitti_folder.write_frame
     calls = []
 
-    def failing(store, frame, out, depth):
+    def failing(store, frame, out, depth, camera_points=False):
         calls.append(frame.kitti_id)
         if len(calls) == 3:
             raise OSError("disk full (simulated)")
-        real(store, frame, out, depth)
+        real(store, frame, out, depth, camera_points)
 
     monkeypatch.setattr(kitti_folder, "write_frame", failing)
     with pytest.raises(OSError):
