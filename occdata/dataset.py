@@ -17,9 +17,20 @@ import numpy as np
 import torch
 
 from occdata.classes import DATASET_CLASSES, DEFAULT_CLASSES, check_classes
+from occdata.geometry import boxes_to_kitti, level_camera_projection, level_camera_to_frame, wrap_angle
 from occdata.labels.config import LabelConfig
 from occdata.labels.stage import LABELS, POINT_LABELS, made_from, sample_labels
-from occdata.sample import Camera, IgnoreRegions, Image, LidarPose, Objects, Points, StoredLabels
+from occdata.sample import (
+    Camera,
+    IgnoreRegions,
+    Image,
+    LidarPose,
+    Objects,
+    Points,
+    StoredLabels,
+    find_leaf,
+    sample_camera,
+)
 from occdata.sample_reader import OBJECT_KEYS, read_sample
 from occdata.store import Store
 from occdata.store.selection import SPLIT_UNIONS, camera_rows, split_rows  # noqa: F401 - part of this module's API
@@ -36,6 +47,8 @@ ALL_FIELDS = (
     "image_valid",
     "valid_cells",
     "points",
+    "P2",
+    "boxes_kitti",
 )
 """What a sample can hold. ``objects`` covers boxes_3d, boxes_2d, labels, difficulty and the ignore regions;
 ``voxel_occupancy_packed`` is the voxel grid at 2 bits a voxel (a quarter of ``voxel_occupancy``'s bytes),
@@ -43,7 +56,9 @@ expanded on the training device by :func:`occdata.labels.packing.unpack_voxel_oc
 ``valid_cells`` say where the image shows the source image (not padding); ``depth_map`` is the sparse LiDAR
 depth of each pixel (metres, 0 where no point), made after the transforms like the depth index, and
 ``depth_dense`` its classical completion (:mod:`occdata.labels.depth_completion`); ``points`` adds the LiDAR
-points (sample frame) and their origins. Calibration is always there."""
+points (sample frame) and their origins; ``P2`` and ``boxes_kitti`` are KITTI's projection matrix and
+boxes (bottom centre, h, w, l, ry) of the final sample (:func:`kitti_fields`; asking for ``boxes_kitti``
+reads the objects). Calibration is always there."""
 
 DEFAULT_FIELDS = ("image", "objects", "depth_index", "voxel_occupancy_packed")
 """The fields loaded unless ``fields=`` says otherwise: the labels as compact as their information until the
@@ -100,8 +115,9 @@ class OccDataset(torch.utils.data.Dataset):
     ``voxel_occupancy_packed`` uint8 (ceil(X Y Z / 4),), ``depth_map`` and ``depth_dense`` float32 (H, W)
     metres (0: no value), ``frustum_occupancy`` int8 (D, Hf, Wf), ``voxel_occupancy`` int8 (X, Y, Z),
     ``image_valid`` bool (H, W),
-    ``valid_cells`` bool (Hf, Wf) when asked for; and ``frame_id`` (str, the dataset's own id), ``index``
-    (int, row in the store).
+    ``valid_cells`` bool (Hf, Wf), ``P2`` float32 (3, 4) and per object ``boxes_kitti`` float32 (M, 7) (x, y, z
+    bottom centre, h, w, l, ry: KITTI's boxes of the final sample, :func:`kitti_fields`) when asked for; and
+    ``frame_id`` (str, the dataset's own id), ``index`` (int, row in the store).
     """
 
     def __init__(
@@ -210,7 +226,7 @@ class OccDataset(torch.utils.data.Dataset):
             idx,
             self.label_set,
             image="image" in self.fields,
-            classes=self.classes if "objects" in self.fields else None,
+            classes=self.classes if "objects" in self.fields or "boxes_kitti" in self.fields else None,
             points="points" in self.fields or any(f in POINT_LABELS for f in labels) or (transformed and bool(stored)),
             stored=stored,
         )
@@ -227,8 +243,8 @@ class OccDataset(torch.utils.data.Dataset):
     def collate(samples: list[dict]) -> dict:
         """Batch samples with different object counts: per-object fields are padded and counted.
 
-        Per-object tensors (boxes_3d, boxes_2d, labels, difficulty, ...) become (B, M_max, ...) padded with 0
-        (labels with -1), with ``num_objects`` (B,) int64 and ``object_mask`` (B, M_max) bool;
+        Per-object tensors (boxes_3d, boxes_2d, boxes_kitti, labels, difficulty, ...) become (B, M_max, ...)
+        padded with 0 (labels with -1), with ``num_objects`` (B,) int64 and ``object_mask`` (B, M_max) bool;
         ``ignore_boxes_2d`` likewise with ``num_ignore``. Images must share a size (use Resize or
         RandomCropScale, which warp to ``out_size``). ``frame_id`` and ``index`` become lists.
         """
@@ -287,7 +303,8 @@ def sample_fields(sample: dict, labels: dict[str, np.ndarray], fields: Sequence[
     """A typed sample and its labels as the named numpy arrays of ``load_numpy`` (the class docstring's keys).
 
     Every leaf type of :mod:`occdata.sample` has its names here; a leaf of another type, or metadata, keeps
-    its key. The stored labels are not a field (the label stage has used them); points only if asked for.
+    its key. The stored labels are not a field (the label stage has used them); points, ``P2`` and
+    ``boxes_kitti`` (:func:`kitti_fields`, from the final camera and objects) only if asked for.
     """
     out: dict = {}
     for key, leaf in sample.items():
@@ -306,7 +323,52 @@ def sample_fields(sample: dict, labels: dict[str, np.ndarray], fields: Sequence[
                 out.update(points=leaf.xyz, point_origins=leaf.origins)
         elif not isinstance(leaf, StoredLabels):  # used by the label stage, not a field
             out[key] = leaf
+    out.update(kitti_fields(sample, fields))
     out.update(labels)
+    return out
+
+
+def kitti_fields(sample: dict, fields: Sequence[str]) -> dict[str, np.ndarray]:
+    """KITTI's projection matrix and boxes of a typed sample, those of ``fields`` ("P2", "boxes_kitti").
+
+    Both are pure functions of the sample's final :class:`~occdata.sample.Camera` and
+    :class:`~occdata.sample.Objects`, so they are moved exactly with the rest by any flip, crop or resize. They
+    are given in the sample's *level camera* (:func:`occdata.geometry.level_camera_to_frame`): the image
+    camera's optical centre, x right, y down along the boxes' height, z forward: the image camera itself for
+    KITTI; for a Waymo camera the image camera turned about its x axis by its pitch against the vehicle's
+    up (a fraction of a degree), since a KITTI box stands along its camera's y axis.
+
+    Returns
+    -------
+    P2 : (3, 4) float64
+        ``K' [R | 0]``, K' the sample's final K and R the level camera -> image camera rotation: it projects
+        points of the level camera to the image's pixels (``u = (P2 X)[0] / (P2 X)[2]``). KITTI: R = I, so
+        ``P2 = [K' | 0]`` exactly. A KITTI store's original ``P2 = K [I | t]`` projects points of the rectified
+        reference camera (t: the reference camera to camera 2, ``t = K^-1 P2[:, 3]``); a sample's has no
+        translation, because its boxes are given in the image camera's own centre: that stays exact after a
+        flip, which mirrors the scene about the image camera's vertical plane (the reference camera's offset
+        would be mirrored to the other side). Without transforms ``boxes_kitti[:, :3]`` is label_2's
+        location + t.
+    boxes_kitti : (M, 7) float64
+        x, y, z of each box's bottom centre in the level camera (m), then h, w, l (m) and ry (rad, yaw about
+        the level camera's y axis, in [-pi, pi)): :func:`occdata.geometry.boxes_to_kitti` of the final
+        ``boxes_3d``. Its corners (:func:`occdata.geometry.kitti_corners_rect`) projected with P2 are those of
+        ``boxes_3d`` projected with K and cam_to_frame. ry is KITTI's ``rotation_y`` (a flip makes it
+        pi - ry, wrapped); a Waymo ``rotation_y`` is taken in the image camera instead, and differs from it
+        by a fraction of a milliradian.
+    """
+    out: dict[str, np.ndarray] = {}
+    if "P2" not in fields and "boxes_kitti" not in fields:
+        return out
+    camera = sample_camera(sample)
+    if "P2" in fields:
+        out["P2"] = level_camera_projection(camera.K, camera.cam_to_frame)
+    if "boxes_kitti" in fields:
+        objects = find_leaf(sample, Objects)
+        if objects is None or "boxes_3d" not in objects.columns:
+            raise ValueError("boxes_kitti are made from the sample's objects (boxes_3d), and this sample has none")
+        location, hwl, ry = boxes_to_kitti(objects.columns["boxes_3d"], level_camera_to_frame(camera.cam_to_frame))
+        out["boxes_kitti"] = np.concatenate([location, hwl, wrap_angle(ry)[:, None]], axis=1)
     return out
 
 
@@ -314,8 +376,10 @@ _FLOAT32 = (
     "K",
     "cam_to_frame",
     "lidar_to_frame",
+    "P2",
     "boxes_3d",
     "boxes_2d",
+    "boxes_kitti",
     "ignore_boxes_2d",
     "alpha",
     "rotation_y",
@@ -378,7 +442,7 @@ def collate(samples: list[dict]) -> dict:
         else:
             batch[key] = values
     if "num_objects" in counts:
-        plan["object_mask"] = ((len(samples), plan["labels"][0][1] if "labels" in plan else 0), torch.bool)
+        plan["object_mask"] = ((len(samples), max(counts["num_objects"])), torch.bool)
         batch["object_mask"] = None
     out = _allocate(plan)
     for key, dest in out.items():

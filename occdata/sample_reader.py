@@ -28,7 +28,7 @@ OBJECT_COLUMNS = {
 }
 """The per-object columns of a sample (sample name -> objects-table column), besides ``labels``."""
 
-OBJECT_KEYS = (*OBJECT_COLUMNS, "labels", "visible_fraction")
+OBJECT_KEYS = (*OBJECT_COLUMNS, "labels", "visible_fraction", "boxes_kitti")
 """The per-object fields of a sample, (M, ...) each, as the dataset names them (``collate`` pads them)."""
 
 
