@@ -336,7 +336,7 @@ def kitti_fields(sample: dict, fields: Sequence[str]) -> dict[str, np.ndarray]:
     are given in the sample's *level camera* (:func:`occdata.geometry.level_camera_to_frame`): the image
     camera's optical centre, x right, y down along the boxes' height, z forward: the image camera itself for
     KITTI; for a Waymo camera the image camera turned about its x axis by its pitch against the vehicle's
-    up (a fraction of a degree), since a KITTI box stands along its camera's y axis.
+    up (up to 1.4 degrees), since a KITTI box stands along its camera's y axis.
 
     Returns
     -------
@@ -354,8 +354,8 @@ def kitti_fields(sample: dict, fields: Sequence[str]) -> dict[str, np.ndarray]:
         the level camera's y axis, in [-pi, pi)): :func:`occdata.geometry.boxes_to_kitti` of the final
         ``boxes_3d``. Its corners (:func:`occdata.geometry.kitti_corners_rect`) projected with P2 are those of
         ``boxes_3d`` projected with K and cam_to_frame. ry is KITTI's ``rotation_y`` (a flip makes it
-        pi - ry, wrapped); a Waymo ``rotation_y`` is taken in the image camera instead, and differs from it
-        by a fraction of a milliradian.
+        pi - ry, wrapped); a Waymo ``rotation_y`` is taken in the pitched image camera instead, and differs
+        from it to second order in the pitch.
     """
     out: dict[str, np.ndarray] = {}
     if "P2" not in fields and "boxes_kitti" not in fields:

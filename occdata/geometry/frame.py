@@ -135,7 +135,7 @@ def level_camera_to_frame(cam_to_frame: np.ndarray) -> np.ndarray:
     itself, :func:`cam_to_frame_from_up`), y = -z_frame (down, along the boxes' height), z = x_frame. It is
     the image camera turned about its own x axis until y points straight down: for KITTI (a frame that is
     the camera's axes permuted) the turn is zero and the level camera is the image camera, exactly; for a
-    Waymo camera it is the camera's pitch against the vehicle's up, a fraction of a degree. A flip leaves it
+    Waymo camera it is the camera's pitch against the vehicle's up (up to 1.4 degrees). A flip leaves it
     unchanged, as it does ``cam_to_frame``.
 
     Parameters
