@@ -125,6 +125,7 @@ def frame_to_cam(cam_to_frame: np.ndarray) -> np.ndarray:
 
 LEVEL_CAMERA_AXES = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 """Rows: the sample frame's x, y, z axes in the level camera (x = -y_frame, y = -z_frame, z = x_frame)."""
+LEVEL_CAMERA_AXES.setflags(write=False)
 
 
 def level_camera_to_frame(cam_to_frame: np.ndarray) -> np.ndarray:
