@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from occdata.classes import DATASET_CLASSES, DEFAULT_CLASSES, check_classes
-from occdata.geometry import boxes_to_kitti, level_camera_projection, level_camera_to_frame, wrap_angle
+from occdata.geometry import boxes_to_kitti, wrap_angle
 from occdata.labels.config import LabelConfig
 from occdata.labels.stage import LABELS, POINT_LABELS, made_from, sample_labels
 from occdata.sample import (
@@ -332,42 +332,41 @@ def kitti_fields(sample: dict, fields: Sequence[str]) -> dict[str, np.ndarray]:
     """KITTI's projection matrix and boxes of a typed sample, those of ``fields`` ("P2", "boxes_kitti").
 
     Both are pure functions of the sample's final :class:`~occdata.sample.Camera` and
-    :class:`~occdata.sample.Objects`, so they are moved exactly with the rest by any flip, crop or resize. They
-    are given in the sample's *level camera* (:func:`occdata.geometry.level_camera_to_frame`): the image
-    camera's optical centre, x right, y down along the boxes' height, z forward: the image camera itself for
-    KITTI; for a Waymo camera the image camera turned about its x axis by its pitch against the vehicle's
-    up (up to 1.4 degrees), since a KITTI box stands along its camera's y axis.
+    :class:`~occdata.sample.Objects`, so they are moved exactly with the rest by any flip, crop or resize, and
+    they are what ``occdata export kitti`` writes (calib's P2, label_2's boxes) for the frame as stored.
 
     Returns
     -------
     P2 : (3, 4) float64
-        ``K' [R | 0]``, K' the sample's final K and R the level camera -> image camera rotation: it projects
-        points of the level camera to the image's pixels (``u = (P2 X)[0] / (P2 X)[2]``). KITTI: R = I, so
-        ``P2 = [K' | 0]`` exactly. A KITTI store's original ``P2 = K [I | t]`` projects points of the rectified
-        reference camera (t: the reference camera to camera 2, ``t = K^-1 P2[:, 3]``); a sample's has no
-        translation, because its boxes are given in the image camera's own centre: that stays exact after a
-        flip, which mirrors the scene about the image camera's vertical plane (the reference camera's offset
-        would be mirrored to the other side). Without transforms ``boxes_kitti[:, :3]`` is label_2's
-        location + t.
+        ``[K' | 0]``, K' the sample's final K: it projects points of the image camera (OpenCV axes, KITTI's
+        camera axes) to the image's pixels, and ``P2[:, :3]`` is the intrinsics a head decodes with. A KITTI
+        store's original ``P2 = K [I | t]`` projects points of the rectified reference camera (t: the reference
+        camera to camera 2, ``t = K^-1 P2[:, 3]``); a sample's has no translation, because its boxes are given
+        in the image camera's own centre: that stays exact after a flip, which mirrors the scene about the image
+        camera's vertical plane (the reference camera's offset would be mirrored to the other side). Without
+        transforms ``boxes_kitti[:, :3]`` is label_2's location + t.
     boxes_kitti : (M, 7) float64
-        x, y, z of each box's bottom centre in the level camera (m), then h, w, l (m) and ry (rad, yaw about
-        the level camera's y axis, in [-pi, pi)): :func:`occdata.geometry.boxes_to_kitti` of the final
-        ``boxes_3d``. Its corners (:func:`occdata.geometry.kitti_corners_rect`) projected with P2 are those of
-        ``boxes_3d`` projected with K and cam_to_frame. ry is KITTI's ``rotation_y`` (a flip makes it
-        pi - ry, wrapped); a Waymo ``rotation_y`` is taken in the pitched image camera instead, and differs
-        from it to second order in the pitch.
+        x, y, z of each box's bottom centre in the image camera (m), then h, w, l (m) and ry (rad, yaw about the
+        camera's y axis, in [-pi, pi)): :func:`occdata.geometry.boxes_to_kitti` of the final ``boxes_3d`` with
+        ``cam_to_frame``. A KITTI box stands along its camera's y axis. For KITTI that is the sample frame's
+        up, and the corners (:func:`occdata.geometry.kitti_corners_rect`) projected with P2 are those of
+        ``boxes_3d``. A Waymo camera pitches against the vehicle's up (0.04 to 1.4 degrees on the five cameras
+        of the real frame): the KITTI box has the same centre and size, its corners are turned by that pitch
+        (at most the corner's distance from the centre times the angle: 5 mm on a car at 0.1 degree). A P2 that
+        turned the boxes upright would not be a pinhole matrix, and a head back-projecting with its intrinsics
+        would miss by the pitch at every depth.
     """
     out: dict[str, np.ndarray] = {}
     if "P2" not in fields and "boxes_kitti" not in fields:
         return out
     camera = sample_camera(sample)
     if "P2" in fields:
-        out["P2"] = level_camera_projection(camera.K, camera.cam_to_frame)
+        out["P2"] = np.concatenate([np.asarray(camera.K, dtype=np.float64), np.zeros((3, 1))], axis=1)
     if "boxes_kitti" in fields:
         objects = find_leaf(sample, Objects)
         if objects is None or "boxes_3d" not in objects.columns:
             raise ValueError("boxes_kitti are made from the sample's objects (boxes_3d), and this sample has none")
-        location, hwl, ry = boxes_to_kitti(objects.columns["boxes_3d"], level_camera_to_frame(camera.cam_to_frame))
+        location, hwl, ry = boxes_to_kitti(objects.columns["boxes_3d"], camera.cam_to_frame)
         out["boxes_kitti"] = np.concatenate([location, hwl, wrap_angle(ry)[:, None]], axis=1)
     return out
 

@@ -114,39 +114,46 @@ def wrap(a: np.ndarray) -> np.ndarray:
 
 
 @pytest.mark.parametrize("aug", list(AUGMENTATIONS))
-@pytest.mark.parametrize("store", list(STORES))
-def test_kitti_box_corners_projected_with_p2_are_the_sample_box_corners(request, store, aug):
-    samples = samples_of(request, store, aug)
-    assert sum(len(s["boxes_3d"]) for s in samples) >= (7 if store == "kitti" else 2)
+def test_kitti_box_corners_projected_with_p2_are_the_sample_box_corners(request, aug):
+    samples = samples_of(request, "kitti", aug)
+    assert sum(len(s["boxes_3d"]) for s in samples) >= 7
     for s in samples:
         assert s["P2"].shape == (3, 4) and s["boxes_kitti"].shape == (len(s["boxes_3d"]), 7)
         assert len(s["boxes_3d"]) > 0, s["frame_id"]  # every frame keeps an object: no check is empty
         expected = sample_box_pixels(s)
         got = kitti_box_pixels(s["P2"], s["boxes_kitti"])
         np.testing.assert_allclose(got, expected, rtol=0, atol=PIXEL_RTOL * np.abs(expected).max(), err_msg=aug)
-        np.testing.assert_array_equal(s["P2"][:, 3], 0.0)
         np.testing.assert_allclose(s["boxes_kitti"][:, 3:6], s["boxes_3d"][:, [5, 4, 3]], rtol=0, atol=0)
         assert np.all((-np.pi <= s["boxes_kitti"][:, 6]) & (s["boxes_kitti"][:, 6] < np.pi))
 
 
 @pytest.mark.parametrize("aug", list(AUGMENTATIONS))
-def test_kitti_p2_is_the_final_k_with_a_zero_column(request, aug):
-    """KITTI's sample frame is its camera's axes permuted: the level camera is the image camera, P2 = [K' | 0]."""
-    for s in samples_of(request, "kitti", aug):
+def test_waymo_boxes_keep_their_centre_and_size_and_turn_by_the_camera_pitch(request, aug):
+    """A KITTI box stands along the camera's y axis, a Waymo box along the vehicle's up: the same centre and
+    size, each corner within its distance from the centre times the camera's pitch of the one of boxes_3d."""
+    samples = samples_of(request, "waymo", aug)
+    assert sum(len(s["boxes_3d"]) for s in samples) >= 2
+    for s in samples:
+        to_cam = invert(s["cam_to_frame"])
+        up = to_cam[:3, :3] @ np.array([0.0, 0.0, 1.0])
+        pitch = float(np.arccos(min(1.0, -up[1])))
+        assert pitch > 1e-4  # a real difference: the simulated FRONT camera's ~0.1 degree
+        theirs = transform_points(to_cam, box_corners(s["boxes_3d"]).reshape(-1, 3)).reshape(-1, 8, 3)
+        b = s["boxes_kitti"]
+        ours = kitti_corners_rect(b[:, :3], b[:, 3:6], b[:, 6])
+        np.testing.assert_allclose(ours.mean(axis=1), theirs.mean(axis=1), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(b[:, 3:6], s["boxes_3d"][:, [5, 4, 3]], rtol=0, atol=0)
+        reach = 0.5 * np.linalg.norm(b[:, 3:6], axis=1)[:, None]
+        nearest = np.linalg.norm(ours[:, :, None] - theirs[:, None], axis=3).min(axis=2)
+        assert np.all(nearest <= reach * pitch * 1.001 + 1e-9)
+
+
+@pytest.mark.parametrize("aug", list(AUGMENTATIONS))
+@pytest.mark.parametrize("store", list(STORES))
+def test_p2_is_the_final_k_with_a_zero_column(request, store, aug):
+    """The intrinsics a head decodes with, and no translation: the boxes are in the image camera itself."""
+    for s in samples_of(request, store, aug):
         np.testing.assert_array_equal(s["P2"], np.concatenate([s["K"], np.zeros((3, 1))], axis=1))
-
-
-def test_waymo_p2_turns_the_level_camera_about_x_by_the_camera_pitch(request):
-    """A Waymo camera pitches against the vehicle's up: P2 = K [R | 0], R a rotation about the camera's x axis
-    taking the frame's down (-z_frame) to the level camera's y axis."""
-    for s in samples_of(request, "waymo", "none"):
-        R = np.linalg.solve(s["K"], s["P2"][:, :3])
-        assert_close(R @ R.T, np.eye(3), ulps=64)
-        assert np.linalg.det(R) == pytest.approx(1.0, rel=1e-12)
-        assert_close(R[:, 0], [1.0, 0.0, 0.0], ulps=64)  # about x: x_level is x_cam
-        down_cam = invert(s["cam_to_frame"])[:3, :3] @ [0.0, 0.0, -1.0]
-        assert_close(R[:, 1], down_cam, ulps=64)
-        assert np.arccos(R[1, 1]) > 1e-4  # a real turn (the simulated FRONT camera's ~0.1 degree pitch)
 
 
 # --- KITTI without transforms: the raw label_2 rows and calibration -----------------------------------------

@@ -27,8 +27,6 @@ from occdata.geometry.frame import (
     cam_to_frame_from_up,
     frame_to_cam,
     kitti_frame,
-    level_camera_projection,
-    level_camera_to_frame,
 )
 from occdata.geometry.rigid import MIRROR_Y, homogeneous, invert, transform_points
 
@@ -54,8 +52,6 @@ __all__ = [
     "kitti_corners_rect",
     "kitti_frame",
     "kitti_to_boxes",
-    "level_camera_projection",
-    "level_camera_to_frame",
     "pixel_of",
     "points_in_boxes",
     "project",

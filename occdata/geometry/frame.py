@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from occdata.geometry.fixed_order import matmul, norm, solve3
-from occdata.geometry.rigid import check_transform, homogeneous, invert
+from occdata.geometry.rigid import homogeneous, invert
 
 
 def cam_to_frame_from_up(up_cam: np.ndarray, reference_origin_cam: np.ndarray) -> np.ndarray:
@@ -121,42 +121,3 @@ def kitti_frame(calib: KittiCalibration) -> KittiFrame:
 def frame_to_cam(cam_to_frame: np.ndarray) -> np.ndarray:
     """Inverse of ``cam_to_frame``: sample frame -> OpenCV image camera."""
     return invert(cam_to_frame)
-
-
-LEVEL_CAMERA_AXES = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-"""Rows: the sample frame's x, y, z axes in the level camera (x = -y_frame, y = -z_frame, z = x_frame)."""
-LEVEL_CAMERA_AXES.setflags(write=False)
-
-
-def level_camera_to_frame(cam_to_frame: np.ndarray) -> np.ndarray:
-    """The level camera of a sample -> the sample frame: (4, 4) float64.
-
-    The level camera is the frame in which KITTI's box convention (bottom centre, h, w, l, yaw about y) holds
-    for the sample's boxes: its origin is the image camera's optical centre, x = -y_frame (which is x_cam
-    itself, :func:`cam_to_frame_from_up`), y = -z_frame (down, along the boxes' height), z = x_frame. It is
-    the image camera turned about its own x axis until y points straight down: for KITTI (a frame that is
-    the camera's axes permuted) the turn is zero and the level camera is the image camera, exactly; for a
-    Waymo camera it is the camera's pitch against the vehicle's up (up to 1.4 degrees). A flip leaves it
-    unchanged, as it does ``cam_to_frame``.
-
-    Parameters
-    ----------
-    cam_to_frame : (4, 4) image camera (OpenCV axes) -> sample frame.
-    """
-    C = check_transform(cam_to_frame, "cam_to_frame")
-    return homogeneous(LEVEL_CAMERA_AXES, C[:3, 3])
-
-
-def level_camera_projection(K: np.ndarray, cam_to_frame: np.ndarray) -> np.ndarray:
-    """The (3, 4) float64 projection ``K [R | 0]`` of points given in the level camera to the image's pixels.
-
-    R (3, 3) turns the level camera (:func:`level_camera_to_frame`) into the image camera; both share their
-    origin, hence the zero column. For KITTI R is the identity and the projection is ``[K | 0]``, exactly.
-
-    Parameters
-    ----------
-    K : (3, 3) intrinsics of the image.
-    cam_to_frame : (4, 4) image camera (OpenCV axes) -> sample frame.
-    """
-    R = matmul(frame_to_cam(cam_to_frame)[:3, :3], LEVEL_CAMERA_AXES)
-    return np.concatenate([matmul(np.asarray(K, dtype=np.float64), R), np.zeros((3, 1))], axis=1)
