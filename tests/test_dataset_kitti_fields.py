@@ -185,7 +185,7 @@ def test_kitti_boxes_are_the_label_2_rows_moved_by_the_camera_offset(request, ki
 
 @pytest.mark.parametrize("store", list(STORES))
 def test_flip_mirrors_the_bottom_centre_and_takes_ry_to_pi_minus_ry(request, store):
-    """CONVENTIONS: rotation_y -> pi - rotation_y (wrapped); the level camera's x (the image's u) changes sign."""
+    """CONVENTIONS: rotation_y -> pi - rotation_y (wrapped); the bottom centre's x (the image's u) changes sign."""
     for plain, flipped in zip(samples_of(request, store, "none"), samples_of(request, store, "flip"), strict=True):
         a, b = plain["boxes_kitti"], flipped["boxes_kitti"]
         assert len(a) == len(b) > 0

@@ -447,7 +447,7 @@ def write_velodyne(path: str | Path, points: np.ndarray) -> None:
 
 
 def write_image_png(path: str | Path, rgb: np.ndarray) -> None:
-    """Write an ``image_2/*.png``: (H, W, 3) uint8 RGB, losslessly (PNG, zlib level 1: fast, as OpenCV's default)."""
+    """Write an ``image_2/*.png``: (H, W, 3) uint8 RGB, losslessly (PNG: zlib level 1, run-length strategy)."""
 
     a = np.asarray(rgb)
     if a.ndim != 3 or a.shape[2] != 3 or a.dtype != np.uint8:
@@ -479,7 +479,10 @@ def write_depth_png(path: str | Path, depth: np.ndarray) -> None:
 def _write_png(path: Path, pixels: np.ndarray) -> None:
     import cv2
 
-    ok, png = cv2.imencode(".png", pixels, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    # level 1 with the run-length strategy: faster and smaller than OpenCV's default filtering on real KITTI
+    # images (benchmarks/README.md, export.py)
+    options = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
+    ok, png = cv2.imencode(".png", pixels, options)
     if not ok:
         raise ValueError(f"OpenCV could not encode {path} as PNG")
     path.parent.mkdir(parents=True, exist_ok=True)
