@@ -301,3 +301,10 @@ def test_export_camera_points_project_with_one_pose_where_the_official_model_put
             assert differ == 0
         else:
             assert differ > 100  # the stored points projected with one pose miss the moving camera's labels
+    # one KITTI frame per camera sample, of the cameras asked for
+    out = tmp_path / "two"
+    assert main(["export", "kitti", str(store.root), str(out), "--cameras", "FRONT", "SIDE_LEFT", "--no-progress"]) == 0
+    exported = [line.split(" ", 1)[1] for line in (out / "frame_ids.txt").read_text().splitlines()]
+    held = store.column("camera").astype(str)
+    assert exported == [store.frame_id(i) for i in range(len(store)) if held[i] in ("FRONT", "SIDE_LEFT")]
+    assert len(exported) == 4 and len(list((out / "training" / "image_2").iterdir())) == 4
