@@ -12,7 +12,8 @@ finish (one atomic rename each), the progress bar moving per frame, and commits 
 at most the parts in flight.
 
 A published part is never redone: an interrupted conversion resumes at the parts not yet published (each
-checked against the plan: same frames, same label configuration and image format), and a finished store is
+checked against the plan: same frames, same label configuration, image format and point selection), and a
+finished store is
 left as it is. Without ``skip_bad`` the first bad file (in plan order) stops the conversion with an
 :class:`InputError` naming the file and line, nothing of its part is published, and nothing is committed;
 with it, bad frames are left out and recorded in the manifest's ``skipped`` list. Staged parts nobody
@@ -25,15 +26,17 @@ import os
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+
+import pyarrow.parquet as pq
 
 from occdata.converters.kitti.layout import KittiEntry, plan_splits
-from occdata.converters.kitti.records import frame_record
+from occdata.converters.kitti.records import POINT_SELECTIONS, frame_record
 from occdata.errors import InputError, OccDataError
 from occdata.labels.config import LabelConfig
 from occdata.pipeline.convert import Part, convert
 from occdata.pipeline.loop import BadFrame, ConvertReport
 from occdata.store import StoreWriter
+from occdata.store.manifest import TABLE_FILES
 
 DEFAULT_FRAMES_PER_PART = 64
 """Frames per part: a crash or a bad file costs at most this many frames per worker (a worker holds one
@@ -69,10 +72,11 @@ class KittiFrame:
     entry: KittiEntry
     label_sets: Mapping[str, LabelConfig]
     image_format: str
+    points: str = "front"
 
     def record(self) -> dict:
         """The frame's record (:func:`.records.frame_record`); InputError for a bad file."""
-        return frame_record(self.entry, self.label_sets, self.image_format)
+        return frame_record(self.entry, self.label_sets, self.image_format, self.points)
 
     def bad(self, error: InputError) -> BadFrame:
         """The bad file, and the manifest's skip record (plain values: they cross the process boundary)."""
@@ -90,6 +94,8 @@ class KittiSource:
     image_format : "raw" or "png" (:func:`.records.frame_record`).
     label_set, config : the label set the records hold (a reused part must hold it too).
     splits : the split rule, as the manifest records it.
+    points : the velodyne rows stored, "front" or "all" (:func:`.records.frame_record`); the manifest's
+        ``extra.points`` records "all" only, so that a default store is what it was before the option.
     """
 
     root: str
@@ -97,22 +103,31 @@ class KittiSource:
     label_set: str
     config: LabelConfig
     splits: str
+    points: str = "front"
     dataset: str = "kitti"
     kind: str = "kitti"
     unit: str = "frame"
     ordered: bool = True
 
-    def committed_options(self) -> dict[str, tuple[Any, str]]:
-        return {"image_format": (self.image_format, "the store holds images as {held!r}, not {asked!r} as asked now")}
+    def committed_options(self) -> dict[str, tuple]:
+        return {
+            "image_format": (self.image_format, "the store holds images as {held!r}, not {asked!r} as asked now"),
+            "points": (
+                self.points,
+                "the store holds the velodyne points of --points {held}, not --points {asked} as asked now",
+                "front",  # a manifest without the entry: a store of the default
+            ),
+        }
 
     def check_reused(self, writer: StoreWriter, part: Part) -> None:
         _check_reused_part(writer, part.name, part.items, self.label_set, self.config, self.image_format)
+        _check_reused_points(writer, part.name, self.points)
 
     def builder_options(self) -> dict:
         return {}
 
     def samples(self, part: Part, label_sets: Mapping[str, LabelConfig]) -> Iterator[KittiFrame]:
-        return (KittiFrame(entry, label_sets, self.image_format) for entry in part.items)
+        return (KittiFrame(entry, label_sets, self.image_format, self.points) for entry in part.items)
 
     def bad_part(self, part: Part, error: InputError) -> BadFrame:  # pragma: no cover - a list of frames is read
         skipped = {"split": part.items[0].split, "frame_id": "", "reason": str(error)}
@@ -122,7 +137,10 @@ class KittiSource:
         pass  # every part holds the frames it was planned with, or the run failed
 
     def commit_extra(self) -> dict:
-        return {"source": self.root, "image_format": self.image_format, "splits": self.splits}
+        extra = {"source": self.root, "image_format": self.image_format, "splits": self.splits}
+        if self.points != "front":
+            extra["points"] = self.points
+        return extra
 
 
 def convert_kitti(
@@ -136,6 +154,7 @@ def convert_kitti(
     overwrite: bool = False,
     skip_bad: bool = False,
     image_format: str = "raw",
+    points: str = "front",
     frames_per_part: int = DEFAULT_FRAMES_PER_PART,
     progress: bool = True,
     split_lists: str | Path | None = None,
@@ -156,6 +175,10 @@ def convert_kitti(
     overwrite : replace an existing store (the old one stays readable until the new one commits).
     skip_bad : convert the rest when a frame's files are bad, and record the skipped frames in the manifest.
     image_format : "raw" (decoded pixels, compressed) or "png" (the original bytes).
+    points : "front" (the velodyne rows whose segment from the sensor reaches x > 0, all that a grid in front
+        of the sensor needs) or "all" (every row of each velodyne file, in file order, so that the file can
+        be given back; its frames record ``point_selection = "all"``). The labels are made from the stored
+        points (the same labels on any grid in front of the sensor).
     frames_per_part : frames per atomically published part (a task of one worker).
     progress : show a progress bar on stderr.
     split_lists : a folder of split lists (train.txt, val.txt, trainval.txt, test.txt) to use instead of
@@ -163,6 +186,8 @@ def convert_kitti(
     notice : called, before any work, with the line saying which split rule was used ("splits: ..."), and
         with one naming the frames on disk that no list names, if any.
     """
+    if points not in POINT_SELECTIONS:
+        raise ValueError(f"points must be one of {', '.join(POINT_SELECTIONS)}, got {points!r}")
     config = label_config or LabelConfig.paper_default("kitti")
     plan = plan_splits(kitti_root, None if splits is None else tuple(splits), split_lists, skip_bad)
     # frames an own list names but the folder lacks (skip_bad): recorded as skipped, never read
@@ -180,7 +205,7 @@ def convert_kitti(
         )
     parts = [Part(name, tuple(items), len(items)) for name, items in plan_parts(entries, frames_per_part)]
     root = os.fspath(Path(kitti_root).resolve())
-    source = KittiSource(root, image_format, label_set, config, report.splits)
+    source = KittiSource(root, image_format, label_set, config, report.splits, points)
     return convert(
         source,
         parts,
@@ -240,4 +265,23 @@ def _check_reused_part(
             f"{sorted(arrays)}) than this run asks (image format {image_format!r}, label set "
             f"{label_set!r} on a {'x'.join(map(str, grid))} grid); use --overwrite to start again ('occdata "
             "labels' adds a label set to a committed store)"
+        )
+
+
+def _check_reused_points(writer: StoreWriter, name: str, points: str) -> None:
+    """Refuse to reuse a published part whose velodyne rows are another selection than ``points``.
+
+    The part's frames table says: a ``point_selection`` column ("all"), or none (a part of the default).
+    """
+    if not writer.part_info(name).get("n_frames"):
+        return
+    path = writer.part_path(name) / TABLE_FILES["frames"]
+    held = {"front"}
+    if "point_selection" in pq.read_schema(path).names:
+        held = set(pq.read_table(path, columns=["point_selection"]).column(0).to_pylist())
+    if held != {points}:
+        raise OccDataError(
+            f"{path}: the published part {name!r} holds the velodyne points of --points {', '.join(sorted(held))}, "
+            f"this run asks --points {points}; re-run with --points {', '.join(sorted(held))}, or use "
+            "--overwrite to start again"
         )

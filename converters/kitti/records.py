@@ -46,8 +46,14 @@ def kitti_difficulty(bbox: np.ndarray, occluded: np.ndarray, truncated: np.ndarr
     return out
 
 
+POINT_SELECTIONS = ("front", "all")
+"""Which velodyne rows a record stores (``occdata convert kitti --points``): ``front`` (default) those of
+:func:`keep_points`, ``all`` every row of the file, in file order."""
+
+
 def keep_points(points_frame: np.ndarray, origin_frame: np.ndarray) -> np.ndarray:
-    """Mask of the points kept in the store: those whose segment from the sensor reaches x > 0.
+    """Mask of the points kept in the store by default (``--points front``): those whose segment from the
+    sensor reaches x > 0.
 
     x > 0 is the half-space in front of the sample frame's origin; it contains every forward grid (the paper's
     start at x = 2 m) and everything the camera sees, so any such label set can be made again from the store.
@@ -88,7 +94,9 @@ def objects_columns(
     }
 
 
-def frame_record(entry: KittiEntry, label_sets: dict[str, LabelConfig], image_format: str = "raw") -> dict:
+def frame_record(
+    entry: KittiEntry, label_sets: dict[str, LabelConfig], image_format: str = "raw", points: str = "front"
+) -> dict:
     """Read and convert one KITTI frame.
 
     Parameters
@@ -96,6 +104,10 @@ def frame_record(entry: KittiEntry, label_sets: dict[str, LabelConfig], image_fo
     entry : the frame's files.
     label_sets : name -> configuration of every label set to make.
     image_format : "raw" (decoded RGB pixels, compressed by the store) or "png" (the original file bytes).
+    points : which velodyne rows to store (:data:`POINT_SELECTIONS`): "front" (:func:`keep_points`) or "all"
+        (every row, in file order; the frame row then records ``point_selection = "all"``). The labels and
+        the objects' point counts are made from the stored points: for every grid in front of the sensor
+        (the paper's) the points ``all`` adds change none of them (their segments never reach x > 0).
 
     Returns
     -------
@@ -111,24 +123,29 @@ def frame_record(entry: KittiEntry, label_sets: dict[str, LabelConfig], image_fo
     bad = ~(np.isfinite(raw[:, 0]) & np.isfinite(raw[:, 1]) & np.isfinite(raw[:, 2]) & np.isfinite(raw[:, 3]))
     if np.any(bad):
         raise InputError(entry.velodyne, f"{int(bad.sum())} of {len(raw)} points have NaN or infinite values")
+    if points not in POINT_SELECTIONS:
+        raise ValueError(f"points must be one of {', '.join(POINT_SELECTIONS)}, got {points!r}")
     image = read_image(entry.image)
     height, width = image.shape[:2]
     points_frame = transform_points(geometry.lidar_to_frame, raw[:, :3])
     origin = geometry.lidar_origin
-    keep = keep_points(points_frame, origin)
-    points_frame = points_frame[keep]
+    if points == "front":
+        keep = keep_points(points_frame, origin)
+        points_frame, stored = points_frame[keep], np.ascontiguousarray(raw[keep])
+    else:
+        stored = raw  # every row, as the file holds it
     objects = read_labels(entry.label) if entry.label is not None else None
 
-    arrays: dict[str, np.ndarray] = {"points": np.ascontiguousarray(raw[keep])}
+    arrays: dict[str, np.ndarray] = {"points": stored}
     if image_format == "png":
         arrays["image_bytes"] = np.frombuffer(Path(entry.image).read_bytes(), dtype=np.uint8)
     elif image_format == "raw":
         arrays["image"] = image
     else:
         raise ValueError(f"image_format must be 'raw' or 'png', got {image_format!r}")
-    camera, points = Camera(geometry.K, geometry.cam_to_frame, (height, width)), Points(points_frame, origin)
+    camera, lidar = Camera(geometry.K, geometry.cam_to_frame, (height, width)), Points(points_frame, origin)
     for name, config in label_sets.items():
-        labels = make_labels(STORED_LABELS, config, camera, points)
+        labels = make_labels(STORED_LABELS, config, camera, lidar)
         for key, value in labels.items():
             arrays[f"labels/{name}/{key}"] = value
 
@@ -143,7 +160,7 @@ def frame_record(entry: KittiEntry, label_sets: dict[str, LabelConfig], image_fo
         "lidar_to_frame": geometry.lidar_to_frame,
         "cam_to_frame": geometry.cam_to_frame,
         "lidar_origins": origin.reshape(1, 3),
-        "num_points": np.int64(keep.sum()),
+        "num_points": np.int64(len(stored)),
         "num_points_raw": np.int64(len(raw)),
         "num_objects": np.int32(0 if objects is None else len(objects)),
         "source_image": str(Path(entry.image).name),
@@ -151,6 +168,8 @@ def frame_record(entry: KittiEntry, label_sets: dict[str, LabelConfig], image_fo
         "source_calib": str(Path(entry.calib).name),
         "source_label": "" if entry.label is None else str(Path(entry.label).name),
     }
+    if points == "all":  # a default store has no such column (its rows as before): absent means "front"
+        frame["point_selection"] = points
     calibration = {
         "frame_id": entry.frame_id,
         "P0": calib.P0,

@@ -43,6 +43,16 @@ def add_parser(which) -> None:
         default="raw",
         help="store decoded pixels, compressed (fast to load; default) or the original PNG bytes",
     )
+    k.add_argument(
+        "--points",
+        choices=("front", "all"),
+        default="front",
+        help="which velodyne points to store. front (default): those whose segment from the sensor reaches "
+        "x > 0 in the sample frame (ahead of the velodyne), every point a grid in front of the sensor and the "
+        "camera need (about half the file); all: every row of each velodyne file, bit for bit and in file "
+        "order, so that the file can be given back. The labels are made from the stored points, the same on "
+        "any grid in front of the sensor (the paper's)",
+    )
     add_common(k)
     k.set_defaults(run=run_kitti)
 
@@ -61,6 +71,7 @@ def run_kitti(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         skip_bad=args.skip_bad,
         image_format=args.image_format,
+        points=args.points,
         progress=not args.no_progress,
         split_lists=args.split_lists,
         notice=functools.partial(print, flush=True),  # before the progress bar, and before the work

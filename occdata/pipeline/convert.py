@@ -83,7 +83,7 @@ class Source(Protocol):
     unit: str
     ordered: bool
 
-    def committed_options(self) -> Mapping[str, tuple[Any, str]]:
+    def committed_options(self) -> Mapping[str, tuple[Any, ...]]:
         """The manifest's ``extra`` entries a continued store must hold (see :func:`~.loop.check_committed`)."""
 
     def check_reused(self, writer: StoreWriter, part: Part) -> None:

@@ -271,7 +271,7 @@ def check_committed(
     writer: StoreWriter,
     label_set: str,
     config: LabelConfig,
-    options: Mapping[str, tuple[Any, str]],
+    options: Mapping[str, tuple[Any, ...]],
 ) -> None:
     """Refuse, before any part is written, to continue a committed store with other options.
 
@@ -281,15 +281,16 @@ def check_committed(
     Parameters
     ----------
     options : key of the manifest's ``extra`` -> (the value asked now, the sentence's start when it differs,
-        e.g. ``"the store holds images as {held!r}, not {asked!r} as asked now"``).
+        e.g. ``"the store holds images as {held!r}, not {asked!r} as asked now"``[, the value a manifest
+        without the key holds: an option recorded only when it is not the default]).
     """
     prev = writer.committed
     if prev is None:
         return  # nothing committed, or overwrite: a new generation
     where = writer.root / "manifest.json"
     refuse_other_config(prev, label_set, config, where)
-    for key, (asked, sentence) in options.items():
-        held = prev.get("extra", {}).get(key)
+    for key, (asked, sentence, *absent) in options.items():
+        held = prev.get("extra", {}).get(key, absent[0] if absent else None)
         if held is not None and held != asked:
             raise OccDataError(f"{where}: {sentence.format(held=held, asked=asked)}; use --overwrite to replace it")
 

@@ -126,11 +126,15 @@ SCHEMA: dict = {
             "tables": {
                 "frames": {
                     "columns": {
-                        "num_points_raw": _col("int64", "points in the velodyne file, before keeping x > 0"),
+                        "num_points_raw": _col("int64", "points in the velodyne file (num_points: those kept)"),
                         "source_image": _col("string", "image_2 file name", True),
                         "source_velodyne": _col("string", "velodyne file name", True),
                         "source_calib": _col("string", "calib file name", True),
                         "source_label": _col("string", "label_2 file name ('' for the test split)", True),
+                        "point_selection": _col(
+                            "string",
+                            "'all': every velodyne row, in file order; no column: the x > 0 rows (--points front)",
+                        ),
                     }
                 },
                 "calibration": {
