@@ -30,7 +30,15 @@ from occdata.store import Store
 from occdata.synth.kitti import write_synthetic_kitti
 
 FRAMES_BY_SPLIT = {"train": ["000000", "000003"], "val": ["000001", "000006"], "test": ["000000"]}
-CALIB_SHAPES = {"P0": (3, 4), "P1": (3, 4), "P2": (3, 4), "P3": (3, 4), "R0_rect": (3, 3), "Tr_velo_to_cam": (3, 4)}
+CALIB_SHAPES = {
+    "P0": (3, 4),
+    "P1": (3, 4),
+    "P2": (3, 4),
+    "P3": (3, 4),
+    "R0_rect": (3, 3),
+    "Tr_velo_to_cam": (3, 4),
+    "Tr_imu_to_velo": (3, 4),
+}
 PAPER = LabelConfig.paper_default("kitti")
 OTHER_BINS = LabelConfig(grid=PAPER.grid, bins=DepthBins("UD", 80, 2.0, 46.8))  # same grid, other bins
 
@@ -44,7 +52,7 @@ def folder_of(split: str) -> str:
 
 
 def raw_calib(path: Path) -> dict[str, np.ndarray]:
-    """The six matrices of a KITTI calib file, parsed here without the converter's reader."""
+    """The matrices of a KITTI calib file (the six and Tr_imu_to_velo), parsed here without the converter's reader."""
     out = {}
     for line in path.read_text().splitlines():
         key, _, rest = line.partition(":")

@@ -1,14 +1,17 @@
-"""``occdata convert kitti --points {front,all}`` on the real KITTI frames of ../shared/data.
+"""``occdata convert kitti --points {front,all}`` and the stored ``Tr_imu_to_velo``, on the real KITTI frames of
+../shared/data.
 
 ``all`` stores every row of each velodyne file, bit for bit and in file order; ``front`` (the default) the rows
 whose segment from the sensor reaches x > 0, as before the option (its stores are the golden record's,
 tests/test_store_golden.py). Both make the labels from the points they store, and on the paper's grid those
 are the same labels to the bit: checked here frame by frame. A conversion continued with another ``--points``
-is refused, whether it resumes unpublished parts or continues a committed store.
+is refused, whether it resumes unpublished parts or continues a committed store. The calibration table keeps
+the calib file's ``Tr_imu_to_velo`` (NaN where the file has none).
 """
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -138,6 +141,44 @@ def test_both_stores_are_complete_for_the_reader_and_for_new_label_sets(front_st
         s = Store(root)
         assert read_points(s, 0, s.matrix("cam_to_frame", 0)).complete
         assert uncovered_reason(LabelConfig.paper_default("kitti"), s) is None
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Tr_imu_to_velo
+
+
+def calib_numbers(path: Path, key: str) -> np.ndarray:
+    """One calib entry's values, parsed here (not by the converter's reader)."""
+    for line in path.read_text().splitlines():
+        if line.startswith(key + ":"):
+            return np.array([float(v) for v in line.split(":", 1)[1].split()])
+    raise AssertionError(f"{key} not in {path}")
+
+
+def test_calibration_keeps_tr_imu_to_velo_as_the_file_gives_it(front_store, kitti):
+    s = Store(front_store)
+    assert s.calibration.schema.field("Tr_imu_to_velo").type.list_size == 12
+    for i in range(len(s)):
+        folder = "testing" if s.column("split")[i] == "test" else "training"
+        path = kitti / folder / "calib" / str(s.column("source_calib")[i])
+        got = s.matrix("Tr_imu_to_velo", i, "calibration")
+        assert got.shape == (3, 4) and got.dtype == np.float64
+        assert np.array_equal(got.reshape(-1), calib_numbers(path, "Tr_imu_to_velo")), f"frame {i}"
+        assert np.array_equal(s.calibration_of(i)["Tr_velo_to_cam"].reshape(-1), calib_numbers(path, "Tr_velo_to_cam"))
+
+
+def test_a_calib_file_without_tr_imu_to_velo_stores_nan(kitti_root, tmp_path):
+    root = tmp_path / "kitti"
+    shutil.copytree(kitti_root, root)
+    calib = root / "training" / "calib" / "000003.txt"
+    lines = calib.read_text().split("\n")
+    calib.write_text("\n".join(ln for ln in lines if not ln.startswith("Tr_imu_to_velo:")))
+    convert_kitti(root, tmp_path / "store", splits=["train"], progress=False)
+    s = Store(tmp_path / "store")
+    by_id = {f: i for i, f in enumerate(s.column("frame_id"))}
+    assert np.all(np.isnan(s.matrix("Tr_imu_to_velo", by_id["000003"], "calibration")))
+    kept = s.matrix("Tr_imu_to_velo", by_id["000000"], "calibration")
+    assert np.array_equal(kept.reshape(-1), calib_numbers(root / "training" / "calib" / "000000.txt", "Tr_imu_to_velo"))
 
 
 # ---------------------------------------------------------------------------------------------------------

@@ -39,7 +39,7 @@ def test_calib_values_equal_the_file(kitti_root, frame_id):
     path = kitti_root / "training" / "calib" / f"{frame_id}.txt"
     calib = read_calib(path)
     for key, shape in (("P0", (3, 4)), ("P1", (3, 4)), ("P2", (3, 4)), ("P3", (3, 4)), ("R0_rect", (3, 3)),
-                       ("Tr_velo_to_cam", (3, 4))):  # fmt: skip
+                       ("Tr_velo_to_cam", (3, 4)), ("Tr_imu_to_velo", (3, 4))):  # fmt: skip
         value = getattr(calib, key)
         assert value.shape == shape and value.dtype == np.float64
         np.testing.assert_array_equal(value.reshape(-1), _numbers(path, key))
@@ -60,7 +60,7 @@ def test_calib_round_trip_is_byte_exact(kitti_root, tmp_path):
     write_calib(out, calib, extra=extra)
     assert out.read_bytes() == src.read_bytes()
     again = read_calib(out)
-    for key in ("P0", "P1", "P2", "P3", "R0_rect", "Tr_velo_to_cam"):
+    for key in ("P0", "P1", "P2", "P3", "R0_rect", "Tr_velo_to_cam", "Tr_imu_to_velo"):
         np.testing.assert_array_equal(getattr(again, key), getattr(calib, key))
 
 
@@ -122,6 +122,28 @@ def test_calib_non_numeric_or_non_finite(kitti_root, tmp_path, value):
     with pytest.raises(InputError) as e:
         read_calib(bad)
     assert e.value.path == str(bad) and e.value.line == 6 and "Tr_velo_to_cam" in e.value.reason
+
+
+def test_calib_without_tr_imu_to_velo_reads_none(kitti_root, tmp_path):
+    # some KITTI-style exports write the six matrices only
+    lines = [ln for ln in _calib_lines(kitti_root) if not ln.startswith("Tr_imu_to_velo:")]
+    assert len(lines) < len(_calib_lines(kitti_root))
+    (tmp_path / "c.txt").write_text("\n".join(lines) + "\n")
+    got, ref = read_calib(tmp_path / "c.txt"), read_calib(kitti_root / "training" / "calib" / "000001.txt")
+    assert got.Tr_imu_to_velo is None and ref.Tr_imu_to_velo is not None
+    np.testing.assert_array_equal(got.Tr_velo_to_cam, ref.Tr_velo_to_cam)
+
+
+def test_calib_tr_imu_to_velo_with_11_values(kitti_root, tmp_path):
+    lines = _calib_lines(kitti_root)
+    lineno = next(i for i, ln in enumerate(lines) if ln.startswith("Tr_imu_to_velo:"))
+    lines[lineno] = " ".join(lines[lineno].split()[:-1])
+    bad = tmp_path / "calib.txt"
+    bad.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputError) as e:
+        read_calib(bad)
+    assert e.value.path == str(bad) and e.value.line == lineno + 1
+    assert "Tr_imu_to_velo must have 12 values, found 11" in e.value.reason
 
 
 def test_calib_missing_file(tmp_path):

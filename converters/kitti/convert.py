@@ -13,11 +13,10 @@ at most the parts in flight.
 
 A published part is never redone: an interrupted conversion resumes at the parts not yet published (each
 checked against the plan: same frames, same label configuration, image format and point selection), and a
-finished store is
-left as it is. Without ``skip_bad`` the first bad file (in plan order) stops the conversion with an
-:class:`InputError` naming the file and line, nothing of its part is published, and nothing is committed;
-with it, bad frames are left out and recorded in the manifest's ``skipped`` list. Staged parts nobody
-published are removed at the end of the run, or by the next writer after a crash.
+finished store is left as it is. Without ``skip_bad`` the first bad file (in plan order) stops the conversion
+with an :class:`InputError` naming the file and line, nothing of its part is published, and nothing is
+committed; with it, bad frames are left out and recorded in the manifest's ``skipped`` list. Staged parts
+nobody published are removed at the end of the run, or by the next writer after a crash.
 """
 
 from __future__ import annotations

@@ -178,6 +178,8 @@ def frame_record(
         "P3": calib.P3,
         "R0_rect": calib.R0_rect,
         "Tr_velo_to_cam": calib.Tr_velo_to_cam,
+        # NaN for a file without it: one column type for every row (an Arrow null would read back as zeros)
+        "Tr_imu_to_velo": np.full((3, 4), np.nan) if calib.Tr_imu_to_velo is None else calib.Tr_imu_to_velo,
     }
     if objects is None:
         objects = KittiObjects.empty()

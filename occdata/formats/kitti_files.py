@@ -8,8 +8,8 @@ do that (../shared/CONVENTIONS.md).
 
 Formats (KITTI object devkit, ``readme.txt``):
 
-- ``calib/*.txt``: lines ``KEY: v1 v2 ...``; P0..P3 are 3x4 row-major, R0_rect 3x3, Tr_velo_to_cam 3x4.
-  Other keys (Tr_imu_to_velo, calib_time, ...) are ignored.
+- ``calib/*.txt``: lines ``KEY: v1 v2 ...``; P0..P3 are 3x4 row-major, R0_rect 3x3, Tr_velo_to_cam 3x4, and
+  Tr_imu_to_velo 3x4 where given (optional). Other keys (calib_time, ...) are ignored.
 - ``label_2/*.txt``: one object per line, 15 whitespace-separated fields
   ``type truncated occluded alpha x1 y1 x2 y2 h w l x y z rotation_y``, plus a 16th ``score`` in result files.
 """
@@ -120,6 +120,9 @@ def _write_text(path: Path, text: str) -> None:
 CALIB_KEYS = ("P0", "P1", "P2", "P3", "R0_rect", "Tr_velo_to_cam")
 """The calibration entries read, in the order KITTI writes them."""
 
+OPTIONAL_CALIB_KEYS = ("Tr_imu_to_velo",)
+"""Entries read where given (KittiCalibration holds None for a file without them); KITTI writes them last."""
+
 _CALIB_SHAPES = {
     "P0": (3, 4),
     "P1": (3, 4),
@@ -127,6 +130,7 @@ _CALIB_SHAPES = {
     "P3": (3, 4),
     "R0_rect": (3, 3),
     "Tr_velo_to_cam": (3, 4),
+    "Tr_imu_to_velo": (3, 4),
 }
 # Spellings seen in the wild (KITTI raw and some tracking/odometry exports) -> the canonical key.
 _CALIB_ALIASES = {"R_rect": "R0_rect", "Tr_velo_cam": "Tr_velo_to_cam"}
@@ -146,15 +150,17 @@ def read_calib(path: str | Path) -> KittiCalibration:
     Returns
     -------
     KittiCalibration
-        P0..P3 (3, 4), R0_rect (3, 3), Tr_velo_to_cam (3, 4), float64, exactly the file's numbers.
+        P0..P3 (3, 4), R0_rect (3, 3), Tr_velo_to_cam (3, 4), float64, exactly the file's numbers, and
+        Tr_imu_to_velo (3, 4) likewise, or None when the file has no such line.
         P matrices map the rectified reference camera to pixels; Tr_velo_to_cam maps the velodyne frame to
-        the (unrectified) reference camera, metres.
+        the (unrectified) reference camera, Tr_imu_to_velo the IMU to the velodyne frame, metres.
 
     Raises
     ------
     InputError
-        A required key is missing or given twice, an entry has the wrong number of values, a value is not a
-        finite number, or P2's left 3x3 block is not a pinhole intrinsic matrix.
+        A required key is missing, a key is given twice, an entry (Tr_imu_to_velo included) has the wrong
+        number of values, a value is not a finite number, or P2's left 3x3 block is not a pinhole intrinsic
+        matrix.
     """
     path = Path(path)
     found: dict[str, tuple[np.ndarray, int]] = {}
@@ -167,7 +173,7 @@ def read_calib(path: str | Path) -> KittiCalibration:
             raise InputError(path, f"expected 'KEY: values', got {excerpt(line)}", line=lineno)
         key = _CALIB_ALIASES.get(key.strip(), key.strip())
         if key not in _CALIB_SHAPES:
-            continue  # Tr_imu_to_velo, calib_time, ...: not needed here
+            continue  # calib_time, ...: not needed here
         if key in found:
             raise InputError(path, f"{key} is given twice (first on line {found[key][1]})", line=lineno)
         shape = _CALIB_SHAPES[key]
@@ -197,7 +203,8 @@ def read_calib(path: str | Path) -> KittiCalibration:
             "P2[:, :3] is not a pinhole intrinsic matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]], fx, fy > 0",
             line=p2_line,
         )
-    return KittiCalibration(**{k: found[k][0] for k in CALIB_KEYS})
+    optional = {k: found[k][0] for k in OPTIONAL_CALIB_KEYS if k in found}
+    return KittiCalibration(**{k: found[k][0] for k in CALIB_KEYS}, **optional)
 
 
 def write_calib(path: str | Path, calib: KittiCalibration, extra: Mapping[str, np.ndarray] | None = None) -> None:

@@ -51,7 +51,9 @@ class KittiCalibration:
     """The KITTI calibration of one frame, as given in its ``calib/*.txt`` (all float64).
 
     P0..P3 : (3, 4) projection matrices of the rectified cameras; R0_rect : (3, 3);
-    Tr_velo_to_cam : (3, 4), velodyne -> reference camera (before rectification).
+    Tr_velo_to_cam : (3, 4), velodyne -> reference camera (before rectification), metres;
+    Tr_imu_to_velo : (3, 4), IMU (OXTS) -> velodyne, metres, or None when the file has none (some KITTI-style
+    exports lack it). No geometry here uses it: it is kept so that a calibration can be given back.
     """
 
     P0: np.ndarray
@@ -60,6 +62,7 @@ class KittiCalibration:
     P3: np.ndarray
     R0_rect: np.ndarray
     Tr_velo_to_cam: np.ndarray
+    Tr_imu_to_velo: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

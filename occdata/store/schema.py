@@ -145,6 +145,9 @@ SCHEMA: dict = {
                         "P3": _col("float64[3,4]", "projection matrix of rectified camera 3", True, "px"),
                         "R0_rect": _col("float64[3,3]", "rectifying rotation of the reference camera", True),
                         "Tr_velo_to_cam": _col("float64[3,4]", "velodyne -> reference camera", True, "m"),
+                        "Tr_imu_to_velo": _col(
+                            "float64[3,4]", "IMU (OXTS) -> velodyne; NaN where the calib file has none", False, "m"
+                        ),
                     }
                 },
                 "objects": {
