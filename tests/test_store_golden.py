@@ -24,7 +24,10 @@ points, labels and images, kept its digest), and the record holds under every se
 tests/test_machine_settings.py (``pytest -m slow`` runs this test under each). And once when every chunk
 gained its crc32c (zarr's codec at the end of the chunk chain) and stores their ``empty_views``: only the
 encoded chunk files changed (each 4 bytes longer; every decoded array and every table kept its digest) and
-waymo-v1's manifest (the real frame's empty range images: a sample with no LiDAR point in view). A deliberate
+waymo-v1's manifest (the real frame's empty range images: a sample with no LiDAR point in view). And once
+when KITTI stores kept the calib files' ``Tr_imu_to_velo`` (a calibration column): only the calibration
+table of ``kitti`` and ``kitti+labels`` changed (``--points all`` is not the default: the points, labels and
+frames table of the default kept their digests). A deliberate
 change of what a store holds (a new column, another codec) records the digests again: ``OCCDATA_RECORD_GOLDEN=1 pytest
 tests/test_store_golden.py``, and the commit says why.
 """
