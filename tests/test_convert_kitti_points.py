@@ -243,6 +243,12 @@ def test_overwrite_changes_the_selection(kitti_root, tmp_path, capsys):
     assert set(Store(root).column("point_selection").tolist()) == {"all"}
 
 
+def test_an_unknown_selection_is_refused_before_any_work(kitti_root, tmp_path):
+    with pytest.raises(ValueError, match="points must be one of front, all, got 'camera'"):
+        convert_kitti(kitti_root, tmp_path / "store", points="camera", progress=False)
+    assert not (tmp_path / "store").exists()
+
+
 def test_help_documents_points(capsys):
     with pytest.raises(SystemExit) as e:
         main(["convert", "kitti", "--help"])

@@ -29,7 +29,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 
 from occdata.converters.kitti.layout import KittiEntry, plan_splits
-from occdata.converters.kitti.records import POINT_SELECTIONS, frame_record
+from occdata.converters.kitti.records import check_point_selection, frame_record
 from occdata.errors import InputError, OccDataError
 from occdata.labels.config import LabelConfig
 from occdata.pipeline.convert import Part, convert
@@ -185,8 +185,7 @@ def convert_kitti(
     notice : called, before any work, with the line saying which split rule was used ("splits: ..."), and
         with one naming the frames on disk that no list names, if any.
     """
-    if points not in POINT_SELECTIONS:
-        raise ValueError(f"points must be one of {', '.join(POINT_SELECTIONS)}, got {points!r}")
+    check_point_selection(points)  # here, before any work, not in a worker
     config = label_config or LabelConfig.paper_default("kitti")
     plan = plan_splits(kitti_root, None if splits is None else tuple(splits), split_lists, skip_bad)
     # frames an own list names but the folder lacks (skip_bad): recorded as skipped, never read

@@ -51,6 +51,12 @@ POINT_SELECTIONS = ("front", "all")
 :func:`keep_points`, ``all`` every row of the file, in file order."""
 
 
+def check_point_selection(points: str) -> None:
+    """Raise ValueError unless ``points`` is one of :data:`POINT_SELECTIONS`."""
+    if points not in POINT_SELECTIONS:
+        raise ValueError(f"points must be one of {', '.join(POINT_SELECTIONS)}, got {points!r}")
+
+
 def keep_points(points_frame: np.ndarray, origin_frame: np.ndarray) -> np.ndarray:
     """Mask of the points kept in the store by default (``--points front``): those whose segment from the
     sensor reaches x > 0.
@@ -117,14 +123,13 @@ def frame_record(
     ------
     InputError naming the file, for any unreadable or inconsistent input (NaN points included).
     """
+    check_point_selection(points)
     calib = read_calib(entry.calib)
     geometry = kitti_frame(calib)
     raw = read_velodyne(entry.velodyne)
     bad = ~(np.isfinite(raw[:, 0]) & np.isfinite(raw[:, 1]) & np.isfinite(raw[:, 2]) & np.isfinite(raw[:, 3]))
     if np.any(bad):
         raise InputError(entry.velodyne, f"{int(bad.sum())} of {len(raw)} points have NaN or infinite values")
-    if points not in POINT_SELECTIONS:
-        raise ValueError(f"points must be one of {', '.join(POINT_SELECTIONS)}, got {points!r}")
     image = read_image(entry.image)
     height, width = image.shape[:2]
     points_frame = transform_points(geometry.lidar_to_frame, raw[:, :3])
