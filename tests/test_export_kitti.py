@@ -62,18 +62,19 @@ def corners_kitti_plain(h: float, w: float, l: float, xyz: np.ndarray, ry: float
 # --- KITTI ----------------------------------------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def real_kitti(shared_data, tmp_path_factory):
-    """The real KITTI frames of ../shared converted with the defaults, and their export."""
-    tmp = tmp_path_factory.mktemp("export-kitti")
+@pytest.fixture(scope="module", params=["front", "all"])
+def real_kitti(request, shared_data, tmp_path_factory):
+    """The real KITTI frames of ../shared converted with the default ``--points`` and with ``all``, and their
+    exports."""
+    tmp = tmp_path_factory.mktemp(f"export-kitti-{request.param}")
     src = shared_data / "kitti"
-    assert main(["convert", "kitti", str(src), str(tmp / "store"), "--no-progress"]) == 0
+    assert main(["convert", "kitti", str(src), str(tmp / "store"), "--points", request.param, "--no-progress"]) == 0
     assert main(["export", "kitti", str(tmp / "store"), str(tmp / "out"), "--no-progress", "--workers", "2"]) == 0
-    return src, tmp / "store", tmp / "out"
+    return src, tmp / "store", tmp / "out", request.param
 
 
 def test_a_kitti_store_gives_back_its_kitti_files(real_kitti):
-    src, store_root, out = real_kitti
+    src, store_root, out, points = real_kitti
     store = Store(store_root)
     assert len(store) == 11
     for i in range(len(store)):
@@ -85,16 +86,19 @@ def test_a_kitti_store_gives_back_its_kitti_files(real_kitti):
         # velodyne: the rows the store kept, byte for byte, in file order
         raw = np.fromfile(a / "velodyne" / f"{fid}.bin", dtype="<f4").reshape(-1, 4)
         assert (b / "velodyne" / f"{fid}.bin").read_bytes() == store.read(i, "points").tobytes()
-        kept = keep_points(
-            transform_points(store.matrix("lidar_to_frame", i), raw[:, :3].astype(np.float64)),
-            store.matrix("lidar_origins", i).reshape(-1, 3)[0],
+        kept = (
+            np.ones(len(raw), dtype=bool)
+            if points == "all"
+            else keep_points(
+                transform_points(store.matrix("lidar_to_frame", i), raw[:, :3].astype(np.float64)),
+                store.matrix("lidar_origins", i).reshape(-1, 3)[0],
+            )
         )
         np.testing.assert_array_equal(np.fromfile(b / "velodyne" / f"{fid}.bin", "<f4").reshape(-1, 4), raw[kept])
-        # calib: the six entries in the file's own text; label_2: the file itself (DontCare included)
-        ours = (b / "calib" / f"{fid}.txt").read_text().splitlines()
-        theirs = (a / "calib" / f"{fid}.txt").read_text().splitlines()
-        assert ours[:6] == theirs[:6]
-        assert ours[6].startswith("Tr_imu_to_velo: ")
+        if points == "all":  # every row back: the file itself
+            assert (b / "velodyne" / f"{fid}.bin").read_bytes() == (a / "velodyne" / f"{fid}.bin").read_bytes()
+        # calib and label_2: the files themselves (DontCare included)
+        assert (b / "calib" / f"{fid}.txt").read_bytes() == (a / "calib" / f"{fid}.txt").read_bytes()
         if folder == "training":
             assert (b / "label_2" / f"{fid}.txt").read_bytes() == (a / "label_2" / f"{fid}.txt").read_bytes()
             n = len((a / "label_2" / f"{fid}.txt").read_text().splitlines())
@@ -102,7 +106,7 @@ def test_a_kitti_store_gives_back_its_kitti_files(real_kitti):
 
 
 def test_the_split_lists_and_frame_ids_are_the_stores(real_kitti):
-    _, store_root, out = real_kitti
+    _, store_root, out, _ = real_kitti
     store = Store(store_root)
     splits = np.asarray(store.column("split")).astype(str)
     for split in ("train", "val", "test"):
@@ -122,15 +126,15 @@ def _training_first(store: Store) -> list[int]:
 
 
 def test_converting_the_export_again_gives_the_same_store(real_kitti, tmp_path):
-    _, store_root, out = real_kitti
-    assert main(["convert", "kitti", str(out), str(tmp_path / "again"), "--no-progress"]) == 0
+    _, store_root, out, points = real_kitti
+    assert main(["convert", "kitti", str(out), str(tmp_path / "again"), "--points", points, "--no-progress"]) == 0
     a, b = Store(store_root), Store(tmp_path / "again")
     assert len(a) == len(b)
     for table in ("frames", "calibration", "objects"):
         ta, tb = getattr(a, table), getattr(b, table)
         assert ta.column_names == tb.column_names
         for name in ta.column_names:
-            if table == "frames" and name == "num_points_raw":
+            if table == "frames" and name == "num_points_raw" and points == "front":
                 # the exported velodyne holds the rows the store kept: that is now the file's count
                 assert b.column(name).tolist() == a.column("num_points").tolist()
                 continue

@@ -11,10 +11,12 @@ The folder (``occdata export kitti STORE OUT``)::
 
 One KITTI frame per store row (a Waymo store of several cameras: one per camera sample). What each file holds:
 
-- **KITTI store**: the KITTI files back. ``image_2`` the stored PNG bytes when the store kept them (``--image-format
-  png``), else the stored pixels as PNG (the same pixels); ``velodyne`` the stored rows, byte for byte; ``calib`` the
-  stored calibration, written as KITTI writes it (``%.12e``: the file's own text); ``label_2`` the stored label_2
-  columns, DontCare included, with KITTI's 2 decimals (the file's own text). The ids are the store's frame ids.
+- **KITTI store**: the KITTI files back. ``image_2`` the stored PNG bytes when the store kept them
+  (``--image-format png``), else the stored pixels as PNG (the same pixels); ``velodyne`` the stored rows, byte
+  for byte (every row of the file for a store converted with ``--points all``, the x > 0 half-space by
+  default); ``calib`` the stored calibration with Tr_imu_to_velo (identity where the file had none), written as
+  KITTI writes it (``%.12e``: the file's own text); ``label_2`` the stored label_2 columns, DontCare included,
+  with KITTI's 2 decimals (the file's own text). The ids are the store's frame ids.
 - **Waymo store** (the CaDDN / DID-M3D protocol): ``image_2`` the stored (undistorted, scaled) image; ``calib`` P2 =
   [K | 0] with the stored K (P0, P1, P3 the same), R0_rect = I, Tr_velo_to_cam = the stored vehicle -> OpenCV
   camera transform ``inverse(cam_to_frame) @ lidar_to_frame`` (KITTI's camera axes), Tr_imu_to_velo = I (the
@@ -159,10 +161,11 @@ def kitti_calibration(store: Store, i: int) -> tuple[KittiCalibration, dict[str,
     """Frame i's calib file: (the six entries, Tr_imu_to_velo, whether to write the numbers exactly)."""
     if store.dataset == "kitti":
         calib = KittiCalibration(**{k: store.matrix(k, i, "calibration") for k in CALIB_KEYS})
-        # a store converted before the calibration kept Tr_imu_to_velo: identity (no KITTI mono codebase reads it)
+        # NaN: the file had no such line; a store converted before the column: unknown. Identity then, as for
+        # Waymo (mmdetection3d reads the line; the monocular codebases do not use it)
         held = "Tr_imu_to_velo" in store.calibration.column_names
-        imu = store.matrix("Tr_imu_to_velo", i, "calibration") if held else np.eye(3, 4)
-        return calib, {"Tr_imu_to_velo": imu}, False
+        imu = store.matrix("Tr_imu_to_velo", i, "calibration") if held else np.full((3, 4), np.nan)
+        return calib, {"Tr_imu_to_velo": imu if np.isfinite(imu).all() else np.eye(3, 4)}, False
     P = np.zeros((3, 4))
     P[:, :3] = store.matrix("K", i)
     velo_to_cam = matmul(invert(store.matrix("cam_to_frame", i)), store.matrix("lidar_to_frame", i))[:3]
