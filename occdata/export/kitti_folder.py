@@ -83,6 +83,7 @@ DEPTH_LABELS = {"sparse": "depth_map", "dense": "depth_dense"}
 """``--depth`` -> the label of :mod:`occdata.labels.stage` written as ``depth_2``."""
 
 FRAMES_PER_JOB = 32
+"""Frames a task writes at most; fewer when that leaves a worker without four tasks (the tasks then even out)."""
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _KITTI_ID = re.compile(r"\d{6}")
@@ -296,9 +297,10 @@ def export_kitti(
     staging.mkdir()
     start = time.perf_counter()
     try:
+        size = max(1, min(FRAMES_PER_JOB, -(-len(frames) // (4 * max(workers, 1)))))
         jobs = [
-            ExportJob(str(store.root), str(staging), tuple(frames[k : k + FRAMES_PER_JOB]), depth, camera_points)
-            for k in range(0, len(frames), FRAMES_PER_JOB)
+            ExportJob(str(store.root), str(staging), tuple(frames[k : k + size]), depth, camera_points)
+            for k in range(0, len(frames), size)
         ]
         with progress_bar(len(frames), "frame", f"export {out.name}", progress) as bar:
             tasks = run_tasks(export_frames, jobs, workers=workers, bar=bar)
@@ -309,14 +311,14 @@ def export_kitti(
                 tasks.close()
         _write_lists(staging, frames)
         _write_readme(staging, store)
-        size = sum(p.stat().st_size for p in staging.rglob("*") if p.is_file())
+        written = sum(p.stat().st_size for p in staging.rglob("*") if p.is_file())
         if overwrite and out.exists():
             remove_tree(out)
         publish_dir(staging, out)
     except BaseException:
         remove_tree(staging)
         raise
-    return ExportReport(out, len(frames), time.perf_counter() - start, size)
+    return ExportReport(out, len(frames), time.perf_counter() - start, written)
 
 
 def _write_lists(root: Path, frames: list[ExportFrame]) -> None:
