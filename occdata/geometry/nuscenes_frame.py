@@ -1,0 +1,126 @@
+"""The sample frame of a nuScenes camera sample, and the transforms that tie it to nuScenes' records.
+
+nuScenes gives every sensor reading (``sample_data``) its own sensor calibration (``calibrated_sensor``: sensor ->
+ego) and its own ego pose (``ego_pose``: ego -> global) at the reading's timestamp: the LiDAR sweep and each camera's
+image are taken at different times of a moving vehicle. A LiDAR point reaches a camera's image through
+
+    LIDAR_TOP -> ego at the LiDAR's time -> global -> ego at the camera's time -> camera,
+
+as the devkit's ``map_pointcloud_to_image`` defines it (which rounds the points to float32 at global coordinates,
+where a metre is 2^-14 m coarse at 1,000 m from the map's origin; composed here in float64, exactly). Leaving out the
+global step is not a rounding: it moves the points by the vehicle's motion between the two timestamps.
+
+A camera sample's frame is CONVENTIONS.md's sample frame with the **ego vehicle at the camera's timestamp** as the
+dataset's reference frame (x forward, y left, z up): up is the ego's z made orthogonal to the camera's x axis, the
+origin the ego origin moved along the camera's x axis onto the camera's vertical plane. nuScenes' camera frame is
+already OpenCV's (x right, y down, z forward). Boxes (global centre, size (w, l, h), rotation) keep their centre and
+size exactly in the sample frame; their yaw is the heading projected on the frame's x-y plane (an annotation's up is
+the global z, which the ego's tilts from by its pitch and roll).
+
+Pure functions of float64 arrays, in fixed order (:mod:`occdata.geometry.fixed_order`): the same bits on every machine.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from occdata.geometry.fixed_order import arctan2, matmul
+from occdata.geometry.frame import cam_to_frame_from_up
+from occdata.geometry.rigid import homogeneous, invert, transform_points
+
+
+def quaternion_rotation(q) -> np.ndarray:
+    """The rotation (3, 3) float64 of a quaternion (w, x, y, z), as nuScenes stores them (normalised here).
+
+    Raises ValueError for a quaternion that is not 4 finite numbers or is zero.
+    """
+    w, x, y, z = (float(v) for v in np.asarray(q, dtype=np.float64).reshape(4))
+    n2 = w * w + x * x + y * y + z * z
+    if not np.isfinite(n2) or n2 < 1e-12:
+        raise ValueError(f"a rotation quaternion must be 4 finite numbers, not zero: got {[w, x, y, z]}")
+    s = 2.0 / n2
+    return np.array(
+        [
+            [1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)],
+            [s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x)],
+            [s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y)],
+        ]
+    )
+
+
+def pose_matrix(translation, rotation) -> np.ndarray:
+    """(4, 4) float64 of a nuScenes record's ``translation`` (3,) metres and ``rotation`` quaternion (w, x, y, z):
+    a ``calibrated_sensor`` maps its sensor to the ego, an ``ego_pose`` the ego to the global frame."""
+    t = np.asarray(translation, dtype=np.float64).reshape(3)
+    if not np.isfinite(t).all():
+        raise ValueError(f"a translation must be 3 finite numbers, got {t.tolist()}")
+    return homogeneous(quaternion_rotation(rotation), t)
+
+
+@dataclass(frozen=True)
+class CameraSampleGeometry:
+    """What ties a camera sample's frame to nuScenes' records (all (4, 4) float64).
+
+    Attributes
+    ----------
+    cam_to_frame : the camera (OpenCV axes) -> the sample frame.
+    lidar_to_frame : the LiDAR sweep's sensor frame -> the sample frame, through the global frame (module docstring).
+    global_to_frame : the global frame -> the sample frame (the annotations' frame).
+    """
+
+    cam_to_frame: np.ndarray
+    lidar_to_frame: np.ndarray
+    global_to_frame: np.ndarray
+
+
+def camera_sample_geometry(
+    camera_to_ego: np.ndarray,
+    camera_ego_to_global: np.ndarray,
+    lidar_to_ego: np.ndarray,
+    lidar_ego_to_global: np.ndarray,
+) -> CameraSampleGeometry:
+    """The sample frame of one camera image and the transforms into it.
+
+    Parameters
+    ----------
+    camera_to_ego : (4, 4) the camera's ``calibrated_sensor`` (:func:`pose_matrix`).
+    camera_ego_to_global : (4, 4) the ``ego_pose`` of the camera's ``sample_data``.
+    lidar_to_ego : (4, 4) the LiDAR's ``calibrated_sensor``.
+    lidar_ego_to_global : (4, 4) the ``ego_pose`` of the LiDAR sweep's ``sample_data``.
+    """
+    ego_to_camera = invert(camera_to_ego)
+    up_cam = matmul(ego_to_camera[:3, :3], np.array([0.0, 0.0, 1.0]))
+    cam_to_frame = cam_to_frame_from_up(up_cam, ego_to_camera[:3, 3])
+    global_to_frame = matmul(matmul(cam_to_frame, ego_to_camera), invert(camera_ego_to_global))
+    lidar_to_frame = matmul(matmul(global_to_frame, lidar_ego_to_global), lidar_to_ego)
+    return CameraSampleGeometry(cam_to_frame, lidar_to_frame, global_to_frame)
+
+
+def annotation_boxes(
+    translations: np.ndarray, sizes_wlh: np.ndarray, rotations: np.ndarray, global_to_frame: np.ndarray
+) -> np.ndarray:
+    """``sample_annotation`` boxes in the sample frame, CONVENTIONS.md's (x, y, z, l, w, h, yaw): (M, 7) float64.
+
+    Parameters
+    ----------
+    translations : (M, 3) box centres in the global frame, metres.
+    sizes_wlh : (M, 3) nuScenes' size order: width, length, height, metres.
+    rotations : (M, 4) quaternions (w, x, y, z), box -> global.
+    global_to_frame : (4, 4) :attr:`CameraSampleGeometry.global_to_frame`.
+    """
+    t = np.asarray(translations, dtype=np.float64).reshape(-1, 3)
+    size = np.asarray(sizes_wlh, dtype=np.float64).reshape(-1, 3)
+    q = np.asarray(rotations, dtype=np.float64).reshape(-1, 4)
+    if not (len(t) == len(size) == len(q)):
+        raise ValueError(
+            f"translations, sizes and rotations must have one row a box, got {len(t)}, {len(size)}, {len(q)}"
+        )
+    out = np.empty((len(t), 7))
+    out[:, :3] = transform_points(global_to_frame, t)
+    out[:, 3], out[:, 4], out[:, 5] = size[:, 1], size[:, 0], size[:, 2]
+    for k in range(len(t)):
+        heading = matmul(global_to_frame[:3, :3], quaternion_rotation(q[k])[:, 0])  # the box's x: its length
+        out[k, 6] = float(arctan2(heading[1], heading[0]))
+    return out
