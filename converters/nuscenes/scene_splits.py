@@ -12,7 +12,7 @@ from importlib import resources
 
 from occdata.errors import OccDataError
 
-__all__ = ["SPLITS", "VERSION_SPLITS", "scene_split", "split_scenes"]
+__all__ = ["SPLITS", "VERSION_SPLITS", "mini_scenes_interleaved", "scene_split", "split_scenes"]
 
 SPLITS = ("train", "val", "test", "mini_train", "mini_val")
 """Every split with a list here."""
@@ -46,3 +46,13 @@ def scene_split(version: str, scene_name: str) -> str | None:
     """The split of scene ``scene_name`` (``"scene-0061"``) in ``version``, or None if no list of that version
     names it (a scene of one's own, or one of another version)."""
     return _version_index(version).get(scene_name)
+
+
+def mini_scenes_interleaved() -> list[str]:
+    """v1.0-mini's 10 scenes, mini_train and mini_val alternating while both last (scene-0061, scene-0103,
+    scene-0553, scene-0916, then the other mini_train scenes): the first n of them cover both splits for n >= 2."""
+    train, val = list(split_scenes("mini_train")), list(split_scenes("mini_val"))
+    out: list[str] = []
+    while train or val:
+        out.extend(s.pop(0) for s in (train, val) if s)
+    return out

@@ -80,6 +80,7 @@ __all__ = [
     "WALL0",
     "SynthFrame",
     "SynthSummary",
+    "cast_rays",
     "generate_frame",
     "lidar_directions",
     "synthetic_calibration",
@@ -328,7 +329,11 @@ def _pack_walls(scene: _Scene) -> np.ndarray:
 
 def _pack_boxes(scene: _Scene) -> np.ndarray:
     """(M, 8) float64: centre x, y, z; cos yaw, sin yaw; half l, w, h."""
-    b = scene.boxes
+    return _packed(scene.boxes)
+
+
+def _packed(b: np.ndarray) -> np.ndarray:
+    """(M, 7) boxes as the kernels take them: (M, 8) float64 centre x, y, z; cos yaw, sin yaw; half l, w, h."""
     return np.stack(
         [b[:, 0], b[:, 1], b[:, 2], np.cos(b[:, 6]), np.sin(b[:, 6]), b[:, 3] / 2, b[:, 4] / 2, b[:, 5] / 2],
         axis=1,
@@ -441,6 +446,32 @@ def _cast_rays(o, d, ground_z, walls, boxes):
         surface[i] = si
         cos_inc[i] = abs(nx * dx + ny * dy + nz * dz) / norm
     return dist, surface, cos_inc
+
+
+def cast_rays(
+    origin: np.ndarray, directions: np.ndarray, ground_z: float, boxes: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nearest hits of rays from one origin on the ground plane z = ``ground_z`` and upright boxes (no walls).
+
+    Parameters
+    ----------
+    origin : (3,) float64 ray origin (m).
+    directions : (N, 3) float64 unit directions.
+    ground_z : height of the ground plane (m).
+    boxes : (M, 7) boxes (x, y, z, l, w, h, yaw), M <= 62 (the kernel's bit mask of boxes).
+
+    Returns
+    -------
+    range : (N,) float64 distance to the hit (m), inf for none;
+    surface : (N,) int16 GROUND, BOX0 + m or SKY;
+    cos_incidence : (N,) float64 cosine of the angle between the ray and the surface normal.
+    """
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
+    if len(b) > 62:
+        raise ValueError(f"cast_rays takes at most 62 boxes, got {len(b)}")
+    o = np.ascontiguousarray(origin, dtype=np.float64)
+    d = np.ascontiguousarray(directions, dtype=np.float64)
+    return _cast_rays(o, d, float(ground_z), np.zeros((0, 6)), np.ascontiguousarray(_packed(b)))
 
 
 @numba.njit(cache=True, nogil=True)
