@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 from occdata.geometry import box_corners, transform_points
-from occdata.geometry.nuscenes_frame import annotation_boxes, camera_sample_geometry, pose_matrix, quaternion_rotation
+from occdata.geometry.nuscenes_frame import annotation_boxes, camera_sample_geometry
+from occdata.geometry.quaternion import pose_from_quaternion as pose_matrix
+from occdata.geometry.quaternion import quaternion_to_matrix as quaternion_rotation
 
 
 def about(axis: str, angle: float) -> np.ndarray:

@@ -28,35 +28,8 @@ import numpy as np
 
 from occdata.geometry.fixed_order import arctan2, matmul
 from occdata.geometry.frame import cam_to_frame_from_up
-from occdata.geometry.rigid import homogeneous, invert, transform_points
-
-
-def quaternion_rotation(q) -> np.ndarray:
-    """The rotation (3, 3) float64 of a quaternion (w, x, y, z), as nuScenes stores them (normalised here).
-
-    Raises ValueError for a quaternion that is not 4 finite numbers or is zero.
-    """
-    w, x, y, z = (float(v) for v in np.asarray(q, dtype=np.float64).reshape(4))
-    n2 = w * w + x * x + y * y + z * z
-    if not np.isfinite(n2) or n2 < 1e-12:
-        raise ValueError(f"a rotation quaternion must be 4 finite numbers, not zero: got {[w, x, y, z]}")
-    s = 2.0 / n2
-    return np.array(
-        [
-            [1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)],
-            [s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x)],
-            [s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y)],
-        ]
-    )
-
-
-def pose_matrix(translation, rotation) -> np.ndarray:
-    """(4, 4) float64 of a nuScenes record's ``translation`` (3,) metres and ``rotation`` quaternion (w, x, y, z):
-    a ``calibrated_sensor`` maps its sensor to the ego, an ``ego_pose`` the ego to the global frame."""
-    t = np.asarray(translation, dtype=np.float64).reshape(3)
-    if not np.isfinite(t).all():
-        raise ValueError(f"a translation must be 3 finite numbers, got {t.tolist()}")
-    return homogeneous(quaternion_rotation(rotation), t)
+from occdata.geometry.quaternion import quaternion_to_matrix
+from occdata.geometry.rigid import invert, transform_points
 
 
 @dataclass(frozen=True)
@@ -85,7 +58,7 @@ def camera_sample_geometry(
 
     Parameters
     ----------
-    camera_to_ego : (4, 4) the camera's ``calibrated_sensor`` (:func:`pose_matrix`).
+    camera_to_ego : (4, 4) the camera's ``calibrated_sensor`` (``pose_from_quaternion`` of its record).
     camera_ego_to_global : (4, 4) the ``ego_pose`` of the camera's ``sample_data``.
     lidar_to_ego : (4, 4) the LiDAR's ``calibrated_sensor``.
     lidar_ego_to_global : (4, 4) the ``ego_pose`` of the LiDAR sweep's ``sample_data``.
@@ -121,6 +94,6 @@ def annotation_boxes(
     out[:, :3] = transform_points(global_to_frame, t)
     out[:, 3], out[:, 4], out[:, 5] = size[:, 1], size[:, 0], size[:, 2]
     for k in range(len(t)):
-        heading = matmul(global_to_frame[:3, :3], quaternion_rotation(q[k])[:, 0])  # the box's x: its length
+        heading = matmul(global_to_frame[:3, :3], quaternion_to_matrix(q[k])[:, 0])  # the box's x: its length
         out[k, 6] = float(arctan2(heading[1], heading[0]))
     return out
