@@ -21,13 +21,24 @@ protocol: Vehicle written ``Car``; Sign has no KITTI class)."""
 WAYMO_CLASS_OF_KITTI_NAME = {kitti: waymo for waymo, kitti in KITTI_NAME_OF_WAYMO_CLASS.items()}
 """The inverse: the Waymo class of each KITTI name such a folder (or a prediction of it) may hold."""
 
+NUSCENES_DETECTION_CLASSES = (
+    "car", "truck", "bus", "trailer", "construction_vehicle", "pedestrian", "motorcycle", "bicycle",
+    "traffic_cone", "barrier",
+)  # fmt: skip
+"""nuScenes' detection classes (the devkit's detection_cvpr_2019 configuration), the class names its stores hold."""
+
 DATASET_CLASSES = {
     "kitti": tuple(c for c in KITTI_CLASSES if c != "DontCare"),
     "waymo": tuple(WAYMO_CLASS_OF_TYPE.values()),
+    "nuscenes": NUSCENES_DETECTION_CLASSES,
 }
 """The object classes of each dataset's stores."""
 
-DEFAULT_CLASSES = {"kitti": ("Car", "Pedestrian", "Cyclist"), "waymo": ("Vehicle", "Pedestrian", "Cyclist")}
+DEFAULT_CLASSES = {
+    "kitti": ("Car", "Pedestrian", "Cyclist"),
+    "waymo": ("Vehicle", "Pedestrian", "Cyclist"),
+    "nuscenes": NUSCENES_DETECTION_CLASSES,
+}
 """The classes a detector of the field trains on, per dataset (each dataset's own class names)."""
 
 

@@ -11,7 +11,7 @@ import json
 from dataclasses import dataclass, field
 
 from occdata.labels.depth_bins import DepthBins
-from occdata.labels.voxel_grid import KITTI_GRID, WAYMO_GRID, VoxelGrid
+from occdata.labels.voxel_grid import KITTI_GRID, NUSCENES_GRID, WAYMO_GRID, VoxelGrid
 
 RAY_ORIGINS = ("lidar", "camera")
 
@@ -79,4 +79,6 @@ class LabelConfig:
             return cls(grid=KITTI_GRID, bins=DepthBins("LID", 80, 2.0, 46.8))
         if dataset == "waymo":
             return cls(grid=WAYMO_GRID, bins=DepthBins("LID", 80, 2.0, 59.6))
-        raise ValueError(f"no paper default for dataset {dataset!r} (known: kitti, waymo)")
+        if dataset == "nuscenes":  # no paper setting: occdata's (NUSCENES_GRID), the bins to the grid's depth
+            return cls(grid=NUSCENES_GRID, bins=DepthBins("LID", 80, 2.0, 53.2))
+        raise ValueError(f"no paper default for dataset {dataset!r} (known: kitti, waymo, nuscenes)")

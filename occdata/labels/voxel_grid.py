@@ -109,3 +109,9 @@ KITTI_GRID = VoxelGrid((2.0, -30.08, -3.0), (46.8, 30.08, 1.0), (0.16, 0.16, 0.1
 
 WAYMO_GRID = VoxelGrid((2.0, -25.6, -2.0), (59.6, 25.6, 2.0), (0.16, 0.16, 0.16))
 """The paper's Waymo grid, 360 x 320 x 25 voxels of 0.16 m."""
+
+NUSCENES_GRID = VoxelGrid((2.0, -25.6, -1.0), (53.2, 25.6, 3.0), (0.16, 0.16, 0.16))
+"""occdata's nuScenes grid (the paper has none), 320 x 320 x 25 voxels of 0.16 m in each camera sample's frame:
+51.2 m of depth from 2 m covers the detection benchmark's class ranges (50 m for vehicles, 40 for pedestrians and
+cycles, 30 for barriers and cones); +-25.6 m across as the paper's Waymo grid; 4 m of height from 1 m below the
+ego origin, which nuScenes puts on the ground under the rear axle (the paper's grids: 4 m, 25 voxels)."""

@@ -1,0 +1,196 @@
+"""``occdata convert nuscenes`` on a set written in nuScenes' official layout from a simulated drive whose truth is
+known (``occdata synth nuscenes``): the points, boxes and labels of every camera sample against that truth and
+against the poses read here from the JSON tables with a quaternion formula of the test's own."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from occdata.cli.main import main
+from occdata.converters.nuscenes.scene_splits import mini_scenes_interleaved
+from occdata.dataset import OccDataset
+from occdata.geometry import box_corners, transform_points
+from occdata.labels import depth_index_map
+from occdata.store import Store
+from occdata.synth.nuscenes import load_truth, write_synthetic_nuscenes
+
+
+def pose(record: dict) -> np.ndarray:
+    """A record's 4 x 4 pose, the rotation from the quaternion by the axis-angle formula (not the library's)."""
+    w, x, y, z = record["rotation"]
+    n = math.sqrt(x * x + y * y + z * z)
+    angle = 2 * math.atan2(n, w)
+    axis = np.array([x, y, z]) / n if n else np.array([1.0, 0, 0])
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    T = np.eye(4)
+    T[:3, :3] = np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * k @ k
+    T[:3, 3] = record["translation"]
+    return T
+
+
+@pytest.fixture(scope="module")
+def nuscenes_set(tmp_path_factory):
+    """Two simulated scenes of 3 key frames (mini_train, mini_val) and their store, with and without sweeps."""
+    tmp = tmp_path_factory.mktemp("nuscenes")
+    write_synthetic_nuscenes(tmp / "root", mini_scenes_interleaved()[:2], samples=3, seed=5)
+    for name, extra in (("store", []), ("sweeps", ["--sweeps", "2", "--cameras", "CAM_FRONT", "CAM_BACK"])):
+        args = ["convert", "nuscenes", str(tmp / "root"), str(tmp / name), "--version", "v1.0-mini", "--no-progress"]
+        assert main([*args, *extra]) == 0
+    tables = {}
+    for table in ("sample_data", "calibrated_sensor", "ego_pose", "sample_annotation", "scene"):
+        tables[table] = {r["token"]: r for r in json.loads((tmp / "root" / "v1.0-mini" / f"{table}.json").read_text())}
+    return tmp / "root", Store(tmp / "store"), Store(tmp / "sweeps"), tables
+
+
+def global_to_camera(tables: dict, cam_token: str) -> np.ndarray:
+    sd = tables["sample_data"][cam_token]
+    ego = pose(tables["ego_pose"][sd["ego_pose_token"]])
+    cam = pose(tables["calibrated_sensor"][sd["calibrated_sensor_token"]])
+    return np.linalg.inv(ego @ cam)
+
+
+def truth_of(root: Path, store: Store, i: int) -> dict:
+    return load_truth(root, str(store.column("sequence")[i]))
+
+
+def test_every_camera_of_every_key_frame_is_a_sample(nuscenes_set):
+    _, store, sweeps, tables = nuscenes_set
+    cameras = store.column("camera").astype(str)
+    assert len(store) == 2 * 3 * 6 and sorted(set(cameras)) == sorted(
+        ["CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_RIGHT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_FRONT_LEFT"]
+    )
+    for i in range(len(store)):
+        assert store.frame_id(i) == f"{store.column('sample_token')[i]}/{cameras[i]}"
+    assert sorted(set(store.column("split").astype(str))) == ["mini_train", "mini_val"]
+    assert sorted(set(sweeps.column("camera").astype(str))) == ["CAM_BACK", "CAM_FRONT"] and len(sweeps) == 12
+
+
+def test_points_reach_the_sample_frame_through_each_readings_own_ego_pose(nuscenes_set):
+    root, store, _, tables = nuscenes_set
+    for i in range(len(store)):
+        truth = truth_of(root, store, i)["lidar"][str(store.column("lidar_token")[i])]["points_global"]
+        to_camera = global_to_camera(tables, str(store.column("camera_token")[i]))
+        in_camera = transform_points(np.linalg.inv(store.matrix("cam_to_frame", i)), transform_points(
+            store.matrix("lidar_to_frame", i), store.read(i, "points")[:, :3]))  # fmt: skip
+        expected = transform_points(to_camera, truth)
+        assert len(in_camera) == len(expected) > 1000
+        # the file holds float32 sensor coordinates (a 70 m range: 4 um steps); the chain itself is float64
+        np.testing.assert_allclose(in_camera, expected, rtol=0, atol=2e-5)
+
+
+def test_sweeps_are_moved_through_their_own_ego_poses(nuscenes_set):
+    root, _, store, tables = nuscenes_set
+    with_sweeps = 0
+    for i in range(len(store)):
+        laser = store.read(i, "laser")
+        origins = store.matrix("lidar_origins", i).reshape(-1, 3)
+        chain, token = [], str(store.column("lidar_token")[i])
+        while token and len(chain) < 3:  # the key sweep and up to 2 before it (a scene's first has none)
+            chain.append(token)
+            token = tables["sample_data"][token]["prev"]
+        assert set(np.unique(laser)) == set(range(len(origins))) and len(origins) == len(chain)
+        with_sweeps += len(chain) == 3
+        truth = truth_of(root, store, i)["lidar"]
+        points = transform_points(store.matrix("lidar_to_frame", i), store.read(i, "points")[:, :3])
+        to_frame = store.matrix("global_to_frame", i)
+        token = str(store.column("lidar_token")[i])
+        for k in range(len(origins)):
+            expected = transform_points(to_frame, truth[token]["points_global"])
+            np.testing.assert_allclose(points[laser == k], expected, rtol=0, atol=1e-4)
+            sensor = tables["sample_data"][token]
+            origin = pose(tables["ego_pose"][sensor["ego_pose_token"]]) @ pose(
+                tables["calibrated_sensor"][sensor["calibrated_sensor_token"]])  # fmt: skip
+            np.testing.assert_allclose(origins[k], transform_points(to_frame, origin[None, :3, 3])[0], atol=1e-9)
+            token = sensor["prev"]
+        # the previous sweeps were taken elsewhere: their origins are apart from the key sweep's
+        assert len(origins) == 1 or np.linalg.norm(origins[1] - origins[0]) > 0.05
+    assert with_sweeps >= 8
+
+
+def test_boxes_are_the_devkits_any_visible_annotations_in_the_sample_frame(nuscenes_set):
+    root, store, _, tables = nuscenes_set
+    checked = 0
+    for i in range(len(store)):
+        cols = store.objects_of(i)
+        to_camera = global_to_camera(tables, str(store.column("camera_token")[i]))
+        K = store.matrix("K", i)
+        h, w = store.image_size(i)
+        sample = str(store.column("sample_token")[i])
+        want = []
+        for token, a in tables["sample_annotation"].items():
+            if a["sample_token"] != sample:
+                continue
+            wd, ln, ht = a["size"]
+            signs = np.array([[sx, sy, sz] for sx in (1, -1) for sy in (1, -1) for sz in (1, -1)])
+            R = pose({"rotation": a["rotation"], "translation": a["translation"]})
+            corners = transform_points(to_camera @ R, signs * [ln / 2, wd / 2, ht / 2])
+            uv = corners @ K.T
+            u, v, z = uv[:, 0] / uv[:, 2], uv[:, 1] / uv[:, 2], corners[:, 2]
+            seen = (u > 0) & (u < w) & (v > 0) & (v < h) & (z > 1)
+            if seen.any() and (z > 0.1).all():
+                want.append(token)
+        assert sorted(cols["annotation_token"].astype(str)) == sorted(want)
+        for token, box in zip(cols["annotation_token"].astype(str), cols["box_3d"], strict=True):
+            a = tables["sample_annotation"][token]
+            centre = transform_points(store.matrix("cam_to_frame", i) @ to_camera, np.array([a["translation"]]))[0]
+            np.testing.assert_allclose(box[:3], centre, atol=1e-9)
+            np.testing.assert_array_equal(box[3:6], np.array(a["size"])[[1, 0, 2]])
+            # an annotation stands along the global z, the frame along the ego's made orthogonal to the camera's
+            # x: a corner is off by at most its distance from the centre times the angle between the two
+            to_frame = store.matrix("cam_to_frame", i) @ to_camera
+            tilt = math.acos(min(1.0, (to_frame[:3, :3] @ [0.0, 0.0, 1.0])[2]))
+            signs = np.array([[sx, sy, sz] for sx in (1, -1) for sy in (1, -1) for sz in (1, -1)])
+            truth = transform_points(to_frame @ pose(a), signs * np.array(a["size"])[[1, 0, 2]] / 2)
+            ours = box_corners(box[None])[0]
+            reach = 0.5 * np.linalg.norm(a["size"])
+            assert np.linalg.norm(ours[:, None] - truth[None], axis=2).min(axis=1).max() <= reach * tilt * 1.001 + 1e-9
+            checked += 1
+    assert checked > 20
+
+
+def test_labels_are_made_from_the_stored_points_with_the_cameras_geometry(nuscenes_set):
+    _, store, _, _ = nuscenes_set
+    config = store.label_sets["default"]
+    labelled = 0
+    for i in range(len(store)):
+        to_camera = np.linalg.inv(store.matrix("cam_to_frame", i)) @ store.matrix("lidar_to_frame", i)
+        cam = transform_points(to_camera, store.read(i, "points")[:, :3])
+        want = depth_index_map(cam, store.matrix("K", i), store.image_size(i), config.stride, config.bins)
+        np.testing.assert_array_equal(store.label(i, "depth_index"), want)
+        labelled += int((want >= 0).sum())
+        grid = store.label(i, "voxel_occupancy")
+        assert grid.shape == config.grid.shape and (grid == 1).any() and (grid == 0).any()
+    assert labelled > 1000
+
+
+def test_the_dataset_serves_a_nuscenes_store(nuscenes_set):
+    _, store, _, _ = nuscenes_set
+    ds = OccDataset(store.root, split="mini_train")
+    assert len(ds) == 18
+    batch = OccDataset.collate([ds[0], ds[1]])
+    assert batch["image"].shape == (2, 3, 900, 1600)
+    assert set(ds.classes) == {
+        "car", "truck", "bus", "trailer", "construction_vehicle", "pedestrian", "motorcycle", "bicycle",
+        "traffic_cone", "barrier",
+    }  # fmt: skip
+
+
+def test_bad_input_is_refused_by_file(nuscenes_set, tmp_path, capsys):
+    root, store, _, tables = nuscenes_set
+    broken = tmp_path / "root"
+    shutil.copytree(root, broken, ignore=shutil.ignore_patterns("truth"))
+    cam = next(sd for sd in tables["sample_data"].values() if sd["is_key_frame"] and "CAM_FRONT/" in sd["filename"])
+    (broken / cam["filename"]).write_bytes(b"not a jpeg")
+    args = ["convert", "nuscenes", str(broken), str(tmp_path / "s"), "--version", "v1.0-mini", "--no-progress"]
+    assert main(args) == 1
+    err = capsys.readouterr().err
+    assert cam["filename"].split("/")[-1] in err and "does not decode" in err and "Traceback" not in err
+    assert not (tmp_path / "s" / "manifest.json").exists()
+    assert main([*args[:-3], "--version", "v1.0-trainval", "--no-progress"]) == 1
+    assert "v1.0-trainval" in capsys.readouterr().err
