@@ -71,9 +71,9 @@ def _box_problem(box: Any, token: str) -> str | None:
             return f"field {key!r} is {_excerpt(v)}: NaN or infinite"
     if not all(x > 0 for x in box["size"]):
         return f"field 'size' is {box['size']}: every size must be > 0 m"
-    if box["detection_name"] not in _CLASS_ID:
+    if not isinstance(box["detection_name"], str) or box["detection_name"] not in _CLASS_ID:
         return f"field 'detection_name' is {_excerpt(box['detection_name'])}, not one of {', '.join(DETECTION_NAMES)}"
-    if box["attribute_name"] not in _ATTRIBUTE_ID:
+    if not isinstance(box["attribute_name"], str) or box["attribute_name"] not in _ATTRIBUTE_ID:
         names = ", ".join(ATTRIBUTE_NAMES)
         return f"field 'attribute_name' is {_excerpt(box['attribute_name'])}, not '' or one of {names}"
     score = box.get("detection_score", -1.0)
