@@ -7,7 +7,9 @@ functions on numpy arrays: :mod:`occdata.eval.kitti` (the KITTI devkit's AP_R40 
 LET-3D-AP / APL / APH), both on one engine, :mod:`occdata.eval.waymo_matching` (per-frame Hungarian matching at
 every score cutoff, the integration), and the inputs of :mod:`occdata.eval.waymo_inputs`;
 :mod:`occdata.eval.rotated_iou` holds the exact rotated-box intersections of all three; :mod:`occdata.eval.kitti_files`
-and :mod:`occdata.eval.waymo_files` the prediction files.
+and :mod:`occdata.eval.waymo_files` the prediction files. :mod:`occdata.eval.nuscenes` holds nuScenes' detection
+metrics (mAP, TP errors, NDS, as nuscenes-devkit's ``DetectionEval``) and :mod:`occdata.eval.nuscenes_files` its
+results JSON; no store feeds them yet.
 """
 
 from occdata.eval.evaluator import METRICS, Evaluator
