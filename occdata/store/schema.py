@@ -232,6 +232,50 @@ SCHEMA: dict = {
                 },
             },
         },
+        "nuscenes": {
+            "doc": "nuScenes, one sample per camera image of a key frame (id <sample_token>/<CHANNEL>)",
+            "tables": {
+                "frames": {
+                    "columns": {
+                        "camera": _col("string", "the camera channel: CAM_FRONT, CAM_FRONT_RIGHT, ..."),
+                        "global_to_frame": _col(
+                            "float64[4,4]", "global -> sample frame (the annotations' frame)", True, "m"
+                        ),
+                        "sample_token": _col("string", "the key frame's sample token", True),
+                        "camera_token": _col("string", "the camera image's sample_data token", True),
+                        "lidar_token": _col("string", "the key frame's LIDAR_TOP sample_data token", True),
+                        "lidar_timestamp": _col("int64", "the LiDAR key frame's time", False, "us"),
+                        "lidar_ego_translation": _col(
+                            "float64[3]", "the ego's global position at the LiDAR key frame (class ranges)", False, "m"
+                        ),
+                        "sweeps": _col("int32", "previous LiDAR sweeps added to the key frame's (laser 1..sweeps)"),
+                        "location": _col("string", "the log's location"),
+                    }
+                },
+                "calibration": {
+                    "columns": {
+                        "camera_to_ego": _col("float64[4,4]", "the camera's calibrated_sensor", False, "m"),
+                        "camera_ego_to_global": _col("float64[4,4]", "the ego_pose at the camera's time", False, "m"),
+                        "lidar_to_ego": _col("float64[4,4]", "LIDAR_TOP's calibrated_sensor", False, "m"),
+                        "lidar_ego_to_global": _col("float64[4,4]", "the ego_pose at the LiDAR's time", False, "m"),
+                    }
+                },
+                "objects": {
+                    "columns": {
+                        "category": _col("string", "the nuScenes category (class_name: its detection class)"),
+                        "attribute": _col("string", "the annotation's first attribute name, '' if none"),
+                        "visibility": _col("string", "the annotation's visibility level (v0-40 ... v80-100)"),
+                        "velocity": _col(
+                            "float64[3]", "the devkit's box_velocity in the sample frame, NaN where none", False, "m/s"
+                        ),
+                        "num_lidar_pts": _col("int32", "the annotation's LiDAR points (all sweeps of the dataset)"),
+                        "num_radar_pts": _col("int32", "the annotation's radar points"),
+                        "annotation_token": _col("string", "the sample_annotation token"),
+                        "instance_token": _col("string", "the instance token (one object across samples)"),
+                    }
+                },
+            },
+        },
     },
     "arrays": {
         "image": {
