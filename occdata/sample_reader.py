@@ -64,8 +64,12 @@ def read_points(store: Store, i: int, cam_to_frame: np.ndarray) -> Points:
 
 
 def read_objects(store: Store, i: int, classes: Sequence[str]) -> tuple[Objects, IgnoreRegions]:
-    """Frame i's objects of ``classes`` (``labels`` index into it) and its ignore regions (DontCare)."""
+    """Frame i's objects of ``classes`` (``labels`` index into it) and its ignore regions (DontCare): those its
+    image shows (a store whose rows also hold annotations out of the image flags them, ``in_image``: nuScenes)."""
     cols = store.objects_of(i)
+    if "in_image" in cols:
+        shown = np.asarray(cols["in_image"], dtype=bool)
+        cols = {name: np.asarray(col)[shown] for name, col in cols.items()}
     names = np.asarray(cols["class_name"]).astype(str)
     ignore = np.asarray(cols["ignore"], dtype=bool)
     class_index = {c: k for k, c in enumerate(classes)}

@@ -113,7 +113,7 @@ def test_sweeps_are_moved_through_their_own_ego_poses(nuscenes_set):
     assert with_sweeps >= 8
 
 
-def test_boxes_are_the_devkits_any_visible_annotations_in_the_sample_frame(nuscenes_set):
+def test_objects_are_the_annotations_flagged_where_the_devkits_any_rule_shows_them(nuscenes_set):
     root, store, _, tables = nuscenes_set
     checked = 0
     for i in range(len(store)):
@@ -135,7 +135,11 @@ def test_boxes_are_the_devkits_any_visible_annotations_in_the_sample_frame(nusce
             seen = (u > 0) & (u < w) & (v > 0) & (v < h) & (z > 1)
             if seen.any() and (z > 0.1).all():
                 want.append(token)
-        assert sorted(cols["annotation_token"].astype(str)) == sorted(want)
+        every = [t for t, a in tables["sample_annotation"].items() if a["sample_token"] == sample]
+        assert sorted(cols["annotation_token"].astype(str)) == sorted(every)  # all kept, for the evaluation
+        shown = cols["in_image"].astype(bool)
+        assert sorted(cols["annotation_token"].astype(str)[shown]) == sorted(want)
+        assert np.isnan(cols["box_2d"][~shown]).all() and np.isfinite(cols["box_2d"][shown]).all()
         for token, box in zip(cols["annotation_token"].astype(str), cols["box_3d"], strict=True):
             a = tables["sample_annotation"][token]
             centre = transform_points(store.matrix("cam_to_frame", i) @ to_camera, np.array([a["translation"]]))[0]
@@ -171,8 +175,12 @@ def test_labels_are_made_from_the_stored_points_with_the_cameras_geometry(nuscen
 
 def test_the_dataset_serves_a_nuscenes_store(nuscenes_set):
     _, store, _, _ = nuscenes_set
-    ds = OccDataset(store.root, split="mini_train")
+    ds = OccDataset(store.root, split="mini_train", fields=("image", "objects"))
     assert len(ds) == 18
+    for i in range(len(ds)):  # the objects the image shows, as the devkit's ANY rule keeps them
+        cols = store.objects_of(int(ds.indices[i]))
+        shown = cols["in_image"].astype(bool) & ~cols["ignore"].astype(bool)
+        np.testing.assert_array_equal(ds.load_numpy(i)["boxes_3d"], cols["box_3d"][shown])
     batch = OccDataset.collate([ds[0], ds[1]])
     assert batch["image"].shape == (2, 3, 900, 1600)
     assert set(ds.classes) == {

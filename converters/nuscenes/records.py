@@ -10,13 +10,15 @@ camera's vertical plane), points and labels:
   the key sweep's points, in chain order). ``laser`` is each point's sweep (0 the key sweep), ``lidar_origins`` each
   sweep's sensor origin in the sample frame: the voxel grid's rays start where each sweep was taken.
   ``lidar_to_frame`` maps the key sweep's sensor frame to the sample frame through the global frame.
-- **objects**: the sample's annotations that the devkit's ``get_sample_data(camera, BoxVisibility.ANY)`` keeps
-  (a corner at least 1 m in front inside the image, every corner 0.1 m in front), in the sample frame (centre and
-  size exact, yaw the heading projected); ``class_name`` the detection class (the devkit's category mapping), or
-  the category where it has none; the category, attribute, visibility level, ``num_lidar_pts``,
-  ``num_radar_pts``, the velocity as the devkit's ``box_velocity`` defines it (centred difference of the
-  instance's neighbouring annotations within 1.5 s, 3 s centred; NaN where none) turned into the sample frame,
-  the 2D box of the projected corners clipped to the image, and the annotation and instance tokens.
+- **objects**: every annotation of the sample, ``in_image`` where the devkit's ``get_sample_data(camera,
+  BoxVisibility.ANY)`` keeps it (a corner at least 1 m in front inside the image, every corner 0.1 m in front):
+  the dataset serves those, the evaluation scores whole samples. In the sample frame (centre and size exact,
+  yaw the heading projected), and as nuScenes gives them (global translation, size, rotation, velocity);
+  ``class_name`` the detection class (the devkit's category mapping), or the category where it has none
+  (``ignore`` then); the category, attribute, visibility level, ``num_lidar_pts``, ``num_radar_pts``, the
+  velocity as the devkit's ``box_velocity`` defines it (centred difference of the instance's neighbouring
+  annotations within 1.5 s, 3 s centred; NaN where none), the 2D box of the projected corners clipped to the
+  image, and the annotation and instance tokens.
 - **image**: the camera's JPEG, as published (``image_bytes``).
 """
 
@@ -174,20 +176,19 @@ def objects_columns(
     size: tuple[int, int],
     points_frame: np.ndarray,
 ) -> dict[str, np.ndarray]:
-    """The objects of one camera sample (module docstring): equal-length columns, M rows."""
+    """Every annotation of the sample, flagged ``in_image`` where the devkit's ANY rule keeps it for this camera
+    (module docstring): equal-length columns, M rows in the sample's annotation order. The annotations the
+    image does not show are kept for the evaluation, which scores a whole sample (the dataset serves only those
+    ``in_image``); their ``box_2d`` is NaN."""
     tokens = list(scene.annotations_of.get(sample_token, []))
     global_to_camera = matmul(invert(geometry.cam_to_frame), geometry.global_to_frame)
     corners = _box_corners_camera(scene, tokens, global_to_camera)
-    keep = visible_any(corners, K, size) if tokens else np.zeros(0, dtype=bool)
-    tokens = [t for t, k in zip(tokens, keep, strict=True) if k]
-    corners = corners[keep]
+    in_image = visible_any(corners, K, size) if tokens else np.zeros(0, dtype=bool)
     anns = [scene.sample_annotation[t] for t in tokens]
-    boxes = annotation_boxes(
-        np.array([a["translation"] for a in anns], dtype=np.float64).reshape(-1, 3),
-        np.array([a["size"] for a in anns], dtype=np.float64).reshape(-1, 3),
-        np.array([a["rotation"] for a in anns], dtype=np.float64).reshape(-1, 4),
-        geometry.global_to_frame,
-    )
+    translations = np.array([a["translation"] for a in anns], dtype=np.float64).reshape(-1, 3)
+    sizes = np.array([a["size"] for a in anns], dtype=np.float64).reshape(-1, 3)
+    rotations = np.array([a["rotation"] for a in anns], dtype=np.float64).reshape(-1, 4)
+    boxes = annotation_boxes(translations, sizes, rotations, geometry.global_to_frame)
     categories = [scene.category_name(t) for t in tokens]
     velocity = np.array([_velocity(scene, t) for t in tokens]).reshape(-1, 3)
     velocity_frame = matmul(velocity, geometry.global_to_frame[:3, :3].T) if len(tokens) else velocity
@@ -199,21 +200,26 @@ def objects_columns(
         [np.clip(u.min(axis=1), 0, w - 1), np.clip(v.min(axis=1), 0, h - 1),
          np.clip(u.max(axis=1), 0, w - 1), np.clip(v.max(axis=1), 0, h - 1)], axis=1,
     ).reshape(-1, 4)  # fmt: skip
-    inside = points_in_boxes(points_frame, boxes)
+    box_2d[~in_image] = np.nan
     attributes = [scene.attribute_names(t) for t in tokens]
     return {
         "class_name": np.array([DETECTION_NAME_OF_CATEGORY.get(c, c) for c in categories], dtype=object),
         "category": np.array(categories, dtype=object),
         "box_3d": boxes,
         "box_2d": box_2d,
+        "in_image": in_image,
         "ignore": np.array([c not in DETECTION_NAME_OF_CATEGORY for c in categories], dtype=bool),
         "difficulty": np.full(len(tokens), -1, dtype=np.int8),
-        "num_lidar_points": np.asarray(inside, dtype=np.int32),
+        "num_lidar_points": np.asarray(points_in_boxes(points_frame, boxes), dtype=np.int32),
         "num_lidar_pts": np.array([a["num_lidar_pts"] for a in anns], dtype=np.int32),
         "num_radar_pts": np.array([a["num_radar_pts"] for a in anns], dtype=np.int32),
         "attribute": np.array([names[0] if names else "" for names in attributes], dtype=object),
         "visibility": np.array([scene.visibility_level(t) or "" for t in tokens], dtype=object),
         "velocity": velocity_frame,
+        "translation_global": translations,
+        "size_wlh": sizes,
+        "rotation_global": rotations,
+        "velocity_global": velocity,
         "annotation_token": np.array(tokens, dtype=object),
         "instance_token": np.array([a["instance_token"] for a in anns], dtype=object),
     }

@@ -262,6 +262,11 @@ SCHEMA: dict = {
                 },
                 "objects": {
                     "columns": {
+                        "in_image": _col(
+                            "bool",
+                            "the devkit's BoxVisibility.ANY keeps it for this camera (the dataset's objects)",
+                            True,
+                        ),
                         "category": _col("string", "the nuScenes category (class_name: its detection class)"),
                         "attribute": _col("string", "the annotation's first attribute name, '' if none"),
                         "visibility": _col("string", "the annotation's visibility level (v0-40 ... v80-100)"),
@@ -270,6 +275,12 @@ SCHEMA: dict = {
                         ),
                         "num_lidar_pts": _col("int32", "the annotation's LiDAR points (all sweeps of the dataset)"),
                         "num_radar_pts": _col("int32", "the annotation's radar points"),
+                        "translation_global": _col("float64[3]", "the annotation's centre, global frame", False, "m"),
+                        "size_wlh": _col("float64[3]", "the annotation's width, length, height", False, "m"),
+                        "rotation_global": _col("float64[4]", "the annotation's quaternion w, x, y, z, box -> global"),
+                        "velocity_global": _col(
+                            "float64[3]", "the devkit's box_velocity, global frame, NaN where none", False, "m/s"
+                        ),
                         "annotation_token": _col("string", "the sample_annotation token"),
                         "instance_token": _col("string", "the instance token (one object across samples)"),
                     }
