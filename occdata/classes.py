@@ -27,6 +27,24 @@ NUSCENES_DETECTION_CLASSES = (
 )  # fmt: skip
 """nuScenes' detection classes (the devkit's detection_cvpr_2019 configuration), the class names its stores hold."""
 
+NUSCENES_DETECTION_OF_CATEGORY = {
+    "movable_object.barrier": "barrier",
+    "vehicle.bicycle": "bicycle",
+    "vehicle.bus.bendy": "bus",
+    "vehicle.bus.rigid": "bus",
+    "vehicle.car": "car",
+    "vehicle.construction": "construction_vehicle",
+    "vehicle.motorcycle": "motorcycle",
+    "human.pedestrian.adult": "pedestrian",
+    "human.pedestrian.child": "pedestrian",
+    "human.pedestrian.construction_worker": "pedestrian",
+    "human.pedestrian.police_officer": "pedestrian",
+    "movable_object.trafficcone": "traffic_cone",
+    "vehicle.trailer": "trailer",
+    "vehicle.truck": "truck",
+}
+"""The detection class of each nuScenes category (the devkit's ``category_to_detection_name``)."""
+
 DATASET_CLASSES = {
     "kitti": tuple(c for c in KITTI_CLASSES if c != "DontCare"),
     "waymo": tuple(WAYMO_CLASS_OF_TYPE.values()),

@@ -202,3 +202,72 @@ def test_bad_input_is_refused_by_file(nuscenes_set, tmp_path, capsys):
     assert not (tmp_path / "s" / "manifest.json").exists()
     assert main([*args[:-3], "--version", "v1.0-trainval", "--no-progress"]) == 1
     assert "v1.0-trainval" in capsys.readouterr().err
+
+
+# --- the evaluation of a store's split (occdata eval --metric nuscenes) -----------------------------------------
+
+
+def _ground_truth_back(store: Store, path: Path, split: str = "mini_val") -> tuple[int, set]:
+    """The split's ground truth written as a results file (scores descending); its size and present classes."""
+    from occdata.eval.nuscenes import DETECTION_NAMES, NuscenesBoxes
+    from occdata.eval.nuscenes_files import write_nuscenes_results
+    from occdata.eval.nuscenes_store import ground_truth
+
+    truth = ground_truth(store, split)
+    gt = truth.boxes.select(truth.boxes.num_pts > 0)  # the devkit scores no box without a point: nor give it back
+    fields = ("sample", "translation", "size", "yaw", "velocity", "label", "attribute")
+    pred = NuscenesBoxes(**{f: getattr(gt, f) for f in fields}, score=np.linspace(1, 0.5, len(gt)))
+    write_nuscenes_results(path, truth.sample_tokens, NuscenesBoxes(
+        **{f: getattr(pred, f) for f in fields[:4]}, velocity=np.nan_to_num(pred.velocity), label=pred.label,
+        attribute=pred.attribute, score=pred.score))  # fmt: skip
+    return len(gt), {DETECTION_NAMES[k] for k in gt.label.tolist()}
+
+
+def test_ground_truth_given_back_scores_one_on_every_class_it_holds(nuscenes_set, tmp_path, capsys):
+    _, store, _, _ = nuscenes_set
+    n, present = _ground_truth_back(store, tmp_path / "results.json")
+    args = ["eval", str(store.root), str(tmp_path / "results.json"), "--split", "mini_val"]
+    assert main([*args, "--json", str(tmp_path / "summary.json")]) == 0
+    out = capsys.readouterr().out
+    assert f"{n} ground-truth boxes, {n} predictions" in out and "NDS" in out
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert {"mean_ap", "nd_score", "tp_errors", "label_aps", "label_tp_errors", "mean_dist_aps"} <= set(summary)
+    assert len(present) >= 3
+    for name, aps in summary["label_aps"].items():
+        # 1 to the devkit's own rounding (its 101-point sum gives 1.0000000000000004), 0 for classes without boxes
+        assert all(v == pytest.approx(1.0 if name in present else 0.0, abs=1e-12) for v in aps.values()), name
+    assert summary["mean_ap"] == pytest.approx(len(present) / 10)
+    for name in present:
+        errors = summary["label_tp_errors"][name]
+        assert errors["trans_err"] == pytest.approx(0, abs=1e-9) and errors["scale_err"] == pytest.approx(0, abs=1e-9)
+
+
+def test_per_camera_scores_only_what_the_cameras_show(nuscenes_set, tmp_path, capsys):
+    _, store, _, _ = nuscenes_set
+    _ground_truth_back(store, tmp_path / "results.json")
+    shown = 0
+    for i in np.flatnonzero(
+        (store.column("split").astype(str) == "mini_val") & (store.column("camera").astype(str) == "CAM_FRONT")
+    ):
+        cols = store.objects_of(int(i))
+        shown += int((cols["in_image"].astype(bool) & ~cols["ignore"].astype(bool)).sum())
+    args = ["eval", str(store.root), str(tmp_path / "results.json"), "--split", "mini_val", "--cameras", "CAM_FRONT"]
+    assert main([*args, "--json", str(tmp_path / "front.json")]) == 0
+    # the ground truth's own boxes are what the front camera shows of it: as many predictions are kept
+    assert f"cameras CAM_FRONT: {shown} ground-truth boxes, {shown} predictions" in capsys.readouterr().out
+    front = json.loads((tmp_path / "front.json").read_text())
+    aps = [v for per_class in front["label_aps"].values() for v in per_class.values()]
+    assert all(v == pytest.approx(0.0, abs=1e-12) or v == pytest.approx(1.0, abs=1e-12) for v in aps)
+    assert front["mean_ap"] > 0
+
+
+def test_a_results_file_missing_a_sample_is_refused_by_name(nuscenes_set, tmp_path, capsys):
+    _, store, _, _ = nuscenes_set
+    _ground_truth_back(store, tmp_path / "results.json")
+    data = json.loads((tmp_path / "results.json").read_text())
+    missing = sorted(data["results"])[0]
+    del data["results"][missing]
+    (tmp_path / "results.json").write_text(json.dumps(data))
+    assert main(["eval", str(store.root), str(tmp_path / "results.json"), "--split", "mini_val"]) == 1
+    err = capsys.readouterr().err
+    assert "results.json" in err and missing in err and "Traceback" not in err

@@ -30,11 +30,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from occdata.classes import NUSCENES_DETECTION_OF_CATEGORY
 from occdata.errors import InputError
 from occdata.formats.nuscenes_tables import SceneRecords
 from occdata.geometry.boxes import points_in_boxes
 from occdata.geometry.fixed_order import matmul
-from occdata.geometry.nuscenes_frame import CameraSampleGeometry, annotation_boxes, camera_sample_geometry
+from occdata.geometry.nuscenes_frame import CameraSampleGeometry, annotation_boxes, camera_sample_geometry, visible_any
 from occdata.geometry.quaternion import pose_from_quaternion, quaternion_to_matrix
 from occdata.geometry.rigid import invert, transform_points
 from occdata.labels.config import LabelConfig
@@ -42,24 +43,6 @@ from occdata.labels.stage import STORED_LABELS, make_labels
 from occdata.sample import Camera, Points
 
 LIDAR = "LIDAR_TOP"
-
-DETECTION_NAME_OF_CATEGORY = {
-    "movable_object.barrier": "barrier",
-    "vehicle.bicycle": "bicycle",
-    "vehicle.bus.bendy": "bus",
-    "vehicle.bus.rigid": "bus",
-    "vehicle.car": "car",
-    "vehicle.construction": "construction_vehicle",
-    "vehicle.motorcycle": "motorcycle",
-    "human.pedestrian.adult": "pedestrian",
-    "human.pedestrian.child": "pedestrian",
-    "human.pedestrian.construction_worker": "pedestrian",
-    "human.pedestrian.police_officer": "pedestrian",
-    "movable_object.trafficcone": "traffic_cone",
-    "vehicle.trailer": "trailer",
-    "vehicle.truck": "truck",
-}
-"""The detection class of each nuScenes category (the devkit's ``category_to_detection_name``)."""
 
 MAX_VELOCITY_GAP = 1.5
 """Seconds between two annotations of an instance beyond which the devkit gives no velocity (twice for a centred
@@ -139,18 +122,6 @@ def _box_corners_camera(scene: SceneRecords, tokens: list[str], global_to_camera
     return out
 
 
-def visible_any(corners_cam: np.ndarray, K: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """(M,) bool: the devkit's ``box_in_image(..., BoxVisibility.ANY)``: a corner at least 1 m in front and inside
-    the image (open bounds), and every corner 0.1 m in front. ``size`` is (H, W)."""
-    h, w = size
-    z = corners_cam[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = (K[0, 0] * corners_cam[..., 0] + K[0, 1] * corners_cam[..., 1] + K[0, 2] * z) / z
-        v = (K[1, 1] * corners_cam[..., 1] + K[1, 2] * z) / z
-    inside = (u > 0) & (u < w) & (v > 0) & (v < h) & (z > 1)
-    return inside.any(axis=1) & (z > 0.1).all(axis=1)
-
-
 def _velocity(scene: SceneRecords, token: str) -> np.ndarray:
     """The devkit's ``box_velocity`` of an annotation, global frame (3,), NaN where it gives none."""
     current = scene.sample_annotation[token]
@@ -203,12 +174,12 @@ def objects_columns(
     box_2d[~in_image] = np.nan
     attributes = [scene.attribute_names(t) for t in tokens]
     return {
-        "class_name": np.array([DETECTION_NAME_OF_CATEGORY.get(c, c) for c in categories], dtype=object),
+        "class_name": np.array([NUSCENES_DETECTION_OF_CATEGORY.get(c, c) for c in categories], dtype=object),
         "category": np.array(categories, dtype=object),
         "box_3d": boxes,
         "box_2d": box_2d,
         "in_image": in_image,
-        "ignore": np.array([c not in DETECTION_NAME_OF_CATEGORY for c in categories], dtype=bool),
+        "ignore": np.array([c not in NUSCENES_DETECTION_OF_CATEGORY for c in categories], dtype=bool),
         "difficulty": np.full(len(tokens), -1, dtype=np.int8),
         "num_lidar_points": np.asarray(points_in_boxes(points_frame, boxes), dtype=np.int32),
         "num_lidar_pts": np.array([a["num_lidar_pts"] for a in anns], dtype=np.int32),

@@ -52,7 +52,7 @@ def add_parser(sub) -> None:
     p.add_argument(
         "--metric",
         default=None,
-        choices=("kitti", "waymo", "waymo-let"),
+        choices=("kitti", "waymo", "waymo-let", "nuscenes"),
         help="default: the store's dataset's (waymo for Waymo stores; kitti needs a KITTI store: Waymo's objects "
         "have no KITTI difficulty)",
     )
@@ -71,13 +71,28 @@ def add_parser(sub) -> None:
         "DontCare (e.g. Vehicle, car); Waymo objects of TYPE_UNKNOWN or a number outside Label.Type; a Waymo store's "
         "KITTI-format lines (--frame-ids) other than Car, Pedestrian, Cyclist",
     )
-    p.add_argument("--json", metavar="OUT.json", default=None, help="also write the result as JSON")
+    p.add_argument(
+        "--cameras",
+        nargs="+",
+        default=None,
+        metavar="CAM",
+        help="nuScenes: score only what these cameras show: the ground truth and the predictions that the devkit's "
+        "BoxVisibility.ANY rule keeps in one of them (a prediction's box upright at its yaw)",
+    )
+    p.add_argument(
+        "--json",
+        metavar="OUT.json",
+        default=None,
+        help="also write the result as JSON (nuScenes: the devkit's metrics_summary.json layout)",
+    )
     p.add_argument(
         "--plots", metavar="DIR", default=None, help="write precision-recall curves, one PNG per class and metric"
     )
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.metric == "nuscenes" or _dataset(args.store) == "nuscenes":
+        return run_nuscenes(args)
     from occdata.eval.evaluator import Evaluator
     from occdata.eval.kitti import format_kitti
     from occdata.eval.let import format_let
@@ -109,6 +124,35 @@ def run(args: argparse.Namespace) -> int:
         write = write_waymo_plots if waymo else write_kitti_plots
         written = write(curves, result, Path(args.plots))
         print(f"wrote {written} precision-recall curves into {args.plots}")
+    return 0
+
+
+def _dataset(store: str) -> str:
+    from occdata.store import Store
+
+    return Store(store).dataset
+
+
+def run_nuscenes(args: argparse.Namespace) -> int:
+    """``--metric nuscenes``: RESULTS.json (the devkit's results format) against the store's split."""
+    from occdata.eval.nuscenes import evaluate_nuscenes, format_nuscenes
+    from occdata.eval.nuscenes_files import read_nuscenes_results
+    from occdata.eval.nuscenes_store import ground_truth, shown_in_cameras
+    from occdata.store import Store
+
+    store = Store(args.store)
+    truth = ground_truth(store, args.split, args.cameras)
+    pred, meta = read_nuscenes_results(args.predictions, truth.sample_tokens)
+    if args.cameras:
+        pred = pred.select(shown_in_cameras(store, truth, pred))
+    summary, _ = evaluate_nuscenes(truth.boxes, pred, truth.ego_translation, truth.racks, meta=meta)
+    where = f", cameras {', '.join(args.cameras)}" if args.cameras else ""
+    print(f"{len(truth.sample_tokens)} samples of split {args.split!r}{where}: {len(truth.boxes)} ground-truth boxes, "
+          f"{len(pred)} predictions")  # fmt: skip
+    print(format_nuscenes(summary).rstrip("\n"))
+    if args.json:
+        atomic_write_bytes(args.json, (json.dumps(summary, indent=2) + "\n").encode())
+        print(f"wrote {args.json}")
     return 0
 
 

@@ -44,6 +44,7 @@ from typing import Any
 import numba
 import numpy as np
 
+from occdata.classes import NUSCENES_DETECTION_CLASSES
 from occdata.errors import OccDataError
 
 __all__ = [
@@ -64,10 +65,7 @@ __all__ = [
     "quaternion_yaw",
 ]
 
-DETECTION_NAMES: tuple[str, ...] = (
-    "car", "truck", "bus", "trailer", "construction_vehicle", "pedestrian", "motorcycle", "bicycle",
-    "traffic_cone", "barrier",
-)  # fmt: skip
+DETECTION_NAMES: tuple[str, ...] = NUSCENES_DETECTION_CLASSES
 """The ten detection classes in the devkit's order; a box's ``label`` indexes this tuple."""
 
 ATTRIBUTE_NAMES: tuple[str, ...] = (

@@ -97,3 +97,15 @@ def annotation_boxes(
         heading = matmul(global_to_frame[:3, :3], quaternion_to_matrix(q[k])[:, 0])  # the box's x: its length
         out[k, 6] = float(arctan2(heading[1], heading[0]))
     return out
+
+
+def visible_any(corners_cam: np.ndarray, K: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """(M,) bool: the devkit's ``box_in_image(..., BoxVisibility.ANY)``: a corner at least 1 m in front and inside
+    the image (open bounds), and every corner 0.1 m in front. ``size`` is (H, W)."""
+    h, w = size
+    z = corners_cam[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = (K[0, 0] * corners_cam[..., 0] + K[0, 1] * corners_cam[..., 1] + K[0, 2] * z) / z
+        v = (K[1, 1] * corners_cam[..., 1] + K[1, 2] * z) / z
+    inside = (u > 0) & (u < w) & (v > 0) & (v < h) & (z > 1)
+    return inside.any(axis=1) & (z > 0.1).all(axis=1)
