@@ -271,3 +271,38 @@ def test_a_results_file_missing_a_sample_is_refused_by_name(nuscenes_set, tmp_pa
     assert main(["eval", str(store.root), str(tmp_path / "results.json"), "--split", "mini_val"]) == 1
     err = capsys.readouterr().err
     assert "results.json" in err and missing in err and "Traceback" not in err
+
+
+def test_predictions_made_on_camera_samples_go_back_to_the_global_frame(nuscenes_set, tmp_path, capsys):
+    """NuscenesSubmission: boxes in each camera sample's frame (here the store's own, each annotation from the
+    first camera that shows it) come back as the annotations' global boxes, and their results file scores."""
+    from occdata.eval.nuscenes import DETECTION_NAMES, quaternion_yaw
+    from occdata.eval.nuscenes_store import NuscenesSubmission
+
+    _, store, _, tables = nuscenes_set
+    sub = NuscenesSubmission(store, "mini_val")
+    seen, want = set(), []
+    for rows in sub.truth.rows:
+        for r in rows:
+            cols = store.objects_of(r)
+            tokens = cols["annotation_token"].astype(str)
+            pick = cols["in_image"].astype(bool) & np.isin(cols["class_name"].astype(str), DETECTION_NAMES)
+            pick &= ~np.isin(tokens, list(seen))
+            seen |= set(tokens[pick])
+            sub.add(store.frame_id(r), cols["box_3d"][pick], np.full(pick.sum(), 0.9),
+                    cols["class_name"].astype(str)[pick], velocity=cols["velocity"][pick][:, :2])  # fmt: skip
+            want += tokens[pick].tolist()
+    got = sub.boxes()
+    assert len(got) == len(want) > 20
+    anns = [tables["sample_annotation"][t] for t in want]
+    np.testing.assert_allclose(got.translation, [a["translation"] for a in anns], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(got.size, [a["size"] for a in anns], rtol=0, atol=1e-12)
+    yaw = quaternion_yaw(np.array([a["rotation"] for a in anns]))
+    assert np.abs((got.yaw - yaw + np.pi) % (2 * np.pi) - np.pi).max() < 1e-4  # the camera's roll, squared
+    sub.write(tmp_path / "results.json")
+    assert main(["eval", str(store.root), str(tmp_path / "results.json"), "--split", "mini_val"]) == 0
+    out = capsys.readouterr().out
+    assert f"{len(want)} predictions" in out
+    assert sub.evaluate()["label_aps"]["car"][2.0] > 0.9
+    with pytest.raises(Exception, match="no sample"):
+        sub.add("nosuch/CAM_FRONT", np.zeros((0, 7)), [], [])

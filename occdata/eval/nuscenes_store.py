@@ -138,3 +138,96 @@ def shown_in_cameras(store: Store, truth: NuscenesGroundTruth, pred: NuscenesBox
             cam = transform_points(to_camera, world.reshape(-1, 3)).reshape(-1, 8, 3)
             keep[idx] |= visible_any(cam, store.matrix("K", r), store.image_size(r))
     return keep
+
+
+class NuscenesSubmission:
+    """Predictions made on a nuScenes store's camera samples, gathered into a results file's boxes.
+
+    A detector that runs on the store's samples gives boxes in each sample's frame (``boxes_3d`` of the dataset:
+    x, y, z, l, w, h, yaw); :meth:`add` moves them to the global frame exactly (the sample's ``global_to_frame``
+    inverted; the yaw is the heading turned into the global frame, projected on its x-y plane), under the
+    sample's sample token. Several cameras' boxes of one object stay several boxes: merging them (NMS across
+    cameras, as FCOS3D does) is the detector's business. :meth:`write` writes the results JSON (a submission),
+    :meth:`evaluate` scores it against the split.
+    """
+
+    def __init__(self, store: Store, split: str):
+        self.store = store
+        self.split = split
+        self.truth = ground_truth(store, split)
+        self._sample_of = {t: k for k, t in enumerate(self.truth.sample_tokens)}
+        self._row_of = {store.frame_id(int(r)): int(r) for rows in self.truth.rows for r in rows}
+        self._parts: list[NuscenesBoxes] = []
+
+    def add(
+        self,
+        frame_id: str,
+        boxes_3d: np.ndarray,
+        scores: np.ndarray,
+        names: Sequence[str],
+        velocity: np.ndarray | None = None,
+        attributes: Sequence[str] | None = None,
+    ) -> None:
+        """Add one camera sample's predictions.
+
+        Parameters
+        ----------
+        frame_id : the store sample (``<sample_token>/<CHANNEL>``) the boxes were predicted on.
+        boxes_3d : (M, 7) x, y, z, l, w, h, yaw in that sample's frame (metres, radians).
+        scores : (M,) detection scores.
+        names : (M,) detection class names (``car``, ``pedestrian``, ...).
+        velocity : (M, 2) or (M, 3) m/s in the sample frame (x, y[, z]); None: unknown (NaN).
+        attributes : (M,) attribute names ("" for none); None: none.
+        """
+        if frame_id not in self._row_of:
+            raise OccDataError(f"{self.store.root}: no sample {frame_id!r} in split {self.split!r}")
+        row = self._row_of[frame_id]
+        b = np.asarray(boxes_3d, dtype=np.float64).reshape(-1, 7)
+        m = len(b)
+        frame_to_global = invert(self.store.matrix("global_to_frame", row))
+        heading = np.stack([cos(b[:, 6]), sin(b[:, 6]), np.zeros(m)], axis=1)
+        heading = matmul(heading, frame_to_global[:3, :3].T)
+        v = np.full((m, 3), np.nan) if velocity is None else np.asarray(velocity, dtype=np.float64)
+        v = v.reshape(m, v.shape[-1] if v.ndim == 2 else 3)
+        if v.shape[1] == 2:
+            v = np.concatenate([v, np.zeros((m, 1))], axis=1)
+        v_global = matmul(v, frame_to_global[:3, :3].T)
+        label_of = {name: k for k, name in enumerate(DETECTION_NAMES)}
+        attribute_of = {"": -1, **{name: k for k, name in enumerate(ATTRIBUTE_NAMES)}}
+        unknown = sorted({n for n in names if n not in label_of})
+        if unknown:
+            raise OccDataError(f"unknown detection classes {unknown}; nuScenes has {', '.join(DETECTION_NAMES)}")
+        attrs = [""] * m if attributes is None else list(attributes)
+        self._parts.append(
+            NuscenesBoxes(
+                sample=np.full(m, self._sample_of[str(self.store.column("sample_token")[row])]),
+                translation=transform_points(frame_to_global, b[:, :3]),
+                size=b[:, [4, 3, 5]],
+                yaw=np.arctan2(heading[:, 1], heading[:, 0]),
+                velocity=v_global[:, :2],
+                label=[label_of[n] for n in names],
+                attribute=[attribute_of[a] for a in attrs],
+                score=np.asarray(scores, dtype=np.float64).reshape(m),
+            )
+        )
+
+    def boxes(self) -> NuscenesBoxes:
+        """Every box added, in the order added."""
+        names = ("sample", "translation", "size", "yaw", "velocity", "label", "attribute", "score")
+        empty = {"translation": (0, 3), "size": (0, 3), "velocity": (0, 2)}
+        return NuscenesBoxes(
+            **{f: np.concatenate([np.zeros(empty.get(f, (0,))), *(getattr(p, f) for p in self._parts)]) for f in names}
+        )
+
+    def write(self, path, meta: dict | None = None) -> None:
+        """The results JSON of every sample of the split (those without predictions with none)."""
+        from occdata.eval.nuscenes_files import write_nuscenes_results
+
+        write_nuscenes_results(path, self.truth.sample_tokens, self.boxes(), meta)
+
+    def evaluate(self) -> dict:
+        """The devkit's metrics summary of the boxes added, against the split's ground truth."""
+        from occdata.eval.nuscenes import evaluate_nuscenes
+
+        t = self.truth
+        return evaluate_nuscenes(t.boxes, self.boxes(), t.ego_translation, t.racks)[0]
