@@ -14,16 +14,17 @@ from occdata.errors import OccDataError
 SUBCOMMANDS = ("convert", "labels", "info", "show", "eval", "export", "verify", "demo", "synth")
 
 DESCRIPTION = """\
-occdata: exact occupancy labels for monocular 3D detection (OccupancyM3D), from KITTI and Waymo.
+occdata: exact occupancy labels for monocular 3D detection (OccupancyM3D), from KITTI, Waymo and nuScenes.
 
   occdata demo OUT                      convert the shipped KITTI sample, load it, draw pictures
   occdata convert kitti KITTI_ROOT STORE
   occdata convert waymo WAYMO_ROOT STORE --one-third
+  occdata convert nuscenes NUSCENES_ROOT STORE --version v1.0-trainval
   occdata info STORE                    what a store holds
   occdata show STORE FRAME OUT.png      one frame: boxes, depth overlay, bird's-eye view (--all-classes)
   occdata labels STORE --voxel-size 0.2 add a label set from the stored points
   occdata verify STORE                  check manifest, tables, arrays and checksums
-  occdata eval STORE PREDICTIONS        score predictions (KITTI AP_R40, Waymo AP / APH, LET)
+  occdata eval STORE PREDICTIONS        score predictions (KITTI AP_R40, Waymo AP / APH, LET, nuScenes NDS)
   occdata export kitti STORE OUT        write a store as a KITTI object folder (image_2, calib, velodyne, label_2)
 """
 
