@@ -36,16 +36,22 @@ def pose(record: dict) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def nuscenes_set(tmp_path_factory):
-    """Two simulated scenes of 3 key frames (mini_train, mini_val) and their store, with and without sweeps."""
+    """Two simulated scenes of 3 key frames (mini_train, mini_val) and their stores: the default (each sample its
+    camera window's points), every point, and every point with two sweeps."""
     tmp = tmp_path_factory.mktemp("nuscenes")
     write_synthetic_nuscenes(tmp / "root", mini_scenes_interleaved()[:2], samples=3, seed=5)
-    for name, extra in (("store", []), ("sweeps", ["--sweeps", "2", "--cameras", "CAM_FRONT", "CAM_BACK"])):
+    stores = (
+        ("store", []),
+        ("all", ["--points", "all"]),
+        ("sweeps", ["--sweeps", "2", "--cameras", "CAM_FRONT", "CAM_BACK", "--points", "all"]),
+    )
+    for name, extra in stores:
         args = ["convert", "nuscenes", str(tmp / "root"), str(tmp / name), "--version", "v1.0-mini", "--no-progress"]
         assert main([*args, *extra]) == 0
     tables = {}
     for table in ("sample_data", "calibrated_sensor", "ego_pose", "sample_annotation", "scene"):
         tables[table] = {r["token"]: r for r in json.loads((tmp / "root" / "v1.0-mini" / f"{table}.json").read_text())}
-    return tmp / "root", Store(tmp / "store"), Store(tmp / "sweeps"), tables
+    return tmp / "root", Store(tmp / "store"), Store(tmp / "sweeps"), tables, Store(tmp / "all")
 
 
 def global_to_camera(tables: dict, cam_token: str) -> np.ndarray:
@@ -60,7 +66,7 @@ def truth_of(root: Path, store: Store, i: int) -> dict:
 
 
 def test_every_camera_of_every_key_frame_is_a_sample(nuscenes_set):
-    _, store, sweeps, tables = nuscenes_set
+    _, store, sweeps, tables, _ = nuscenes_set
     cameras = store.column("camera").astype(str)
     assert len(store) == 2 * 3 * 6 and sorted(set(cameras)) == sorted(
         ["CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_RIGHT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_FRONT_LEFT"]
@@ -72,7 +78,7 @@ def test_every_camera_of_every_key_frame_is_a_sample(nuscenes_set):
 
 
 def test_points_reach_the_sample_frame_through_each_readings_own_ego_pose(nuscenes_set):
-    root, store, _, tables = nuscenes_set
+    root, _, _, tables, store = nuscenes_set
     for i in range(len(store)):
         truth = truth_of(root, store, i)["lidar"][str(store.column("lidar_token")[i])]["points_global"]
         to_camera = global_to_camera(tables, str(store.column("camera_token")[i]))
@@ -85,7 +91,7 @@ def test_points_reach_the_sample_frame_through_each_readings_own_ego_pose(nuscen
 
 
 def test_sweeps_are_moved_through_their_own_ego_poses(nuscenes_set):
-    root, _, store, tables = nuscenes_set
+    root, _, store, tables, _ = nuscenes_set
     with_sweeps = 0
     for i in range(len(store)):
         laser = store.read(i, "laser")
@@ -114,7 +120,7 @@ def test_sweeps_are_moved_through_their_own_ego_poses(nuscenes_set):
 
 
 def test_objects_are_the_annotations_flagged_where_the_devkits_any_rule_shows_them(nuscenes_set):
-    root, store, _, tables = nuscenes_set
+    root, store, _, tables, _ = nuscenes_set
     checked = 0
     for i in range(len(store)):
         cols = store.objects_of(i)
@@ -159,7 +165,7 @@ def test_objects_are_the_annotations_flagged_where_the_devkits_any_rule_shows_th
 
 
 def test_labels_are_made_from_the_stored_points_with_the_cameras_geometry(nuscenes_set):
-    _, store, _, _ = nuscenes_set
+    _, store, _, _, _ = nuscenes_set
     config = store.label_sets["default"]
     labelled = 0
     for i in range(len(store)):
@@ -174,7 +180,7 @@ def test_labels_are_made_from_the_stored_points_with_the_cameras_geometry(nuscen
 
 
 def test_the_dataset_serves_a_nuscenes_store(nuscenes_set):
-    _, store, _, _ = nuscenes_set
+    _, store, _, _, _ = nuscenes_set
     ds = OccDataset(store.root, split="mini_train", fields=("image", "objects"))
     assert len(ds) == 18
     for i in range(len(ds)):  # the objects the image shows, as the devkit's ANY rule keeps them
@@ -190,7 +196,7 @@ def test_the_dataset_serves_a_nuscenes_store(nuscenes_set):
 
 
 def test_bad_input_is_refused_by_file(nuscenes_set, tmp_path, capsys):
-    root, store, _, tables = nuscenes_set
+    root, store, _, tables, _ = nuscenes_set
     broken = tmp_path / "root"
     shutil.copytree(root, broken, ignore=shutil.ignore_patterns("truth"))
     cam = next(sd for sd in tables["sample_data"].values() if sd["is_key_frame"] and "CAM_FRONT/" in sd["filename"])
@@ -224,7 +230,7 @@ def _ground_truth_back(store: Store, path: Path, split: str = "mini_val") -> tup
 
 
 def test_ground_truth_given_back_scores_one_on_every_class_it_holds(nuscenes_set, tmp_path, capsys):
-    _, store, _, _ = nuscenes_set
+    _, store, _, _, _ = nuscenes_set
     n, present = _ground_truth_back(store, tmp_path / "results.json")
     args = ["eval", str(store.root), str(tmp_path / "results.json"), "--split", "mini_val"]
     assert main([*args, "--json", str(tmp_path / "summary.json")]) == 0
@@ -243,7 +249,7 @@ def test_ground_truth_given_back_scores_one_on_every_class_it_holds(nuscenes_set
 
 
 def test_per_camera_scores_only_what_the_cameras_show(nuscenes_set, tmp_path, capsys):
-    _, store, _, _ = nuscenes_set
+    _, store, _, _, _ = nuscenes_set
     _ground_truth_back(store, tmp_path / "results.json")
     shown = 0
     for i in np.flatnonzero(
@@ -262,7 +268,7 @@ def test_per_camera_scores_only_what_the_cameras_show(nuscenes_set, tmp_path, ca
 
 
 def test_a_results_file_missing_a_sample_is_refused_by_name(nuscenes_set, tmp_path, capsys):
-    _, store, _, _ = nuscenes_set
+    _, store, _, _, _ = nuscenes_set
     _ground_truth_back(store, tmp_path / "results.json")
     data = json.loads((tmp_path / "results.json").read_text())
     missing = sorted(data["results"])[0]
@@ -279,7 +285,7 @@ def test_predictions_made_on_camera_samples_go_back_to_the_global_frame(nuscenes
     from occdata.eval.nuscenes import DETECTION_NAMES, quaternion_yaw
     from occdata.eval.nuscenes_store import NuscenesSubmission
 
-    _, store, _, tables = nuscenes_set
+    _, store, _, tables, _ = nuscenes_set
     sub = NuscenesSubmission(store, "mini_val")
     seen, want = set(), []
     for rows in sub.truth.rows:
@@ -306,3 +312,36 @@ def test_predictions_made_on_camera_samples_go_back_to_the_global_frame(nuscenes
     assert sub.evaluate()["label_aps"]["car"][2.0] > 0.9
     with pytest.raises(Exception, match="no sample"):
         sub.add("nosuch/CAM_FRONT", np.zeros((0, 7)), [], [])
+
+
+def test_a_sample_stores_its_camera_windows_points_and_the_labels_of_every_point(nuscenes_set):
+    from occdata.converters.nuscenes.records import camera_window
+    from occdata.transforms import RandomFlip
+
+    _, camera, _, _, full = nuscenes_set
+    assert [camera.frame_id(i) for i in range(len(camera))] == [full.frame_id(i) for i in range(len(full))]
+    kept = total = 0
+    for i in range(len(camera)):
+        every = full.read(i, "points")
+        window = camera_window(
+            transform_points(full.matrix("lidar_to_frame", i), every[:, :3]), full.matrix("cam_to_frame", i),
+            full.matrix("K", i), full.image_size(i),
+        )  # fmt: skip
+        np.testing.assert_array_equal(camera.read(i, "points"), every[window])
+        for name in ("depth_index", "voxel_occupancy"):
+            np.testing.assert_array_equal(camera.label(i, name), full.label(i, name))
+        assert camera.column("num_points_raw")[i] == len(every)
+        kept, total = kept + int(window.sum()), total + len(every)
+    assert 0.1 < kept / total < 0.5  # each camera sees a part of the sweep
+    # the depth index is made again from the window's points after a flip, as from every point
+    flip = RandomFlip(p=1.0)
+    a = OccDataset(camera.root, split="mini_val", transforms=flip, fields=("depth_index", "voxel_occupancy_packed"))
+    b = OccDataset(full.root, split="mini_val", transforms=flip, fields=("depth_index", "voxel_occupancy_packed"))
+    for i in range(len(a)):
+        x, y = a.load_numpy(i, epoch=0), b.load_numpy(i, epoch=0)
+        np.testing.assert_array_equal(x["depth_index"], y["depth_index"])
+        np.testing.assert_array_equal(x["voxel_occupancy_packed"], y["voxel_occupancy_packed"])
+    with pytest.raises(ValueError, match="camera window"):
+        OccDataset(camera.root, split="mini_val", transforms=flip, recompute_voxels=True, fields=("voxel_occupancy",))[
+            0
+        ]

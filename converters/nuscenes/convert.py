@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 
-from occdata.converters.nuscenes.records import LIDAR, camera_sample_record
+from occdata.converters.nuscenes.records import LIDAR, POINT_SELECTIONS, camera_sample_record
 from occdata.converters.nuscenes.scene_splits import scene_split
 from occdata.errors import InputError, OccDataError
 from occdata.formats.nuscenes_tables import NuScenesTables, SceneRecords
@@ -46,11 +46,13 @@ class NuScenesSample:
     split: str
     label_sets: Mapping[str, LabelConfig]
     sweeps: int
+    points: str
 
     def record(self) -> dict:
         return camera_sample_record(
-            self.scene, Path(self.root), self.sample, self.channel, self.split, self.label_sets, self.sweeps
-        )
+            self.scene, Path(self.root), self.sample, self.channel, self.split, self.label_sets, self.sweeps,
+            self.points,
+        )  # fmt: skip
 
     def bad(self, error: InputError) -> BadFrame:
         frame_id = f"{self.sample['token']}/{self.channel}"
@@ -67,12 +69,14 @@ class NuScenesSource:
     version : the version folder (``v1.0-mini``).
     cameras : the channels converted, each key frame's image of each a sample.
     sweeps : previous LiDAR sweeps added to each key frame's.
+    points : the points a sample stores, "camera" (its camera window's) or "all" (:mod:`.records`).
     """
 
     root: str
     version: str
     cameras: tuple[str, ...]
     sweeps: int
+    points: str = "camera"
     dataset: str = "nuscenes"
     kind: str = "nuscenes"
     unit: str = "sample"
@@ -83,6 +87,7 @@ class NuScenesSource:
             "version": (self.version, "the store holds {held}, not {asked} as asked now"),
             "cameras": (list(self.cameras), "the store holds the cameras {held}, not {asked} as asked now"),
             "sweeps": (self.sweeps, "the store holds {held} sweeps a sample, not {asked} as asked now"),
+            "points": (self.points, "the store holds the points of --points {held}, not --points {asked} as asked now"),
         }
 
     def check_reused(self, writer: StoreWriter, part: Part) -> None:
@@ -90,13 +95,15 @@ class NuScenesSource:
         if not info.get("n_frames"):
             return
         path = writer.part_path(part.name) / "frames.parquet"
-        table = pq.read_table(path, columns=["camera", "sweeps"])
+        table = pq.read_table(path, columns=["camera", "sweeps", "point_selection"])
         cameras = sorted(set(table.column("camera").to_pylist()))
         sweeps = set(table.column("sweeps").to_pylist())
-        if cameras != sorted(self.cameras) or sweeps - {min(sweeps)} or max(sweeps) > self.sweeps:
+        points = set(table.column("point_selection").to_pylist())
+        if cameras != sorted(self.cameras) or max(sweeps) > self.sweeps or points != {self.points}:
             raise OccDataError(
-                f"{path}: the published part {part.name!r} holds the cameras {cameras} and up to {max(sweeps)} "
-                f"sweeps, not what this run asks; use --overwrite to start again"
+                f"{path}: the published part {part.name!r} holds the cameras {cameras}, up to {max(sweeps)} "
+                f"sweeps and --points {', '.join(sorted(points))}, not what this run asks; use --overwrite to start "
+                "again"
             )
 
     def builder_options(self) -> dict:
@@ -106,7 +113,7 @@ class NuScenesSource:
         scene, split = part.items
         for sample in scene.samples:
             for channel in self.cameras:
-                yield NuScenesSample(scene, self.root, sample, channel, split, label_sets, self.sweeps)
+                yield NuScenesSample(scene, self.root, sample, channel, split, label_sets, self.sweeps, self.points)
 
     def bad_part(self, part: Part, error: InputError) -> BadFrame:  # pragma: no cover - a scene's records are read
         scene, split = part.items
@@ -116,7 +123,13 @@ class NuScenesSource:
         pass
 
     def commit_extra(self) -> dict:
-        return {"source": self.root, "version": self.version, "cameras": list(self.cameras), "sweeps": self.sweeps}
+        return {
+            "source": self.root,
+            "version": self.version,
+            "cameras": list(self.cameras),
+            "sweeps": self.sweeps,
+            "points": self.points,
+        }
 
 
 def plan_scenes(tables: NuScenesTables, splits: Iterable[str] | None) -> list[Part]:
@@ -143,6 +156,7 @@ def convert_nuscenes(
     version: str = "v1.0-trainval",
     cameras: Sequence[str] = CAMERAS,
     sweeps: int = 0,
+    points: str = "camera",
     splits: Iterable[str] | None = None,
     label_config: LabelConfig | None = None,
     label_set: str = "default",
@@ -159,6 +173,7 @@ def convert_nuscenes(
     version : the version folder to read.
     cameras : the channels to convert (default: the six).
     sweeps : previous LiDAR sweeps added to each key frame's (each moved through its own ego pose).
+    points : "camera" (each sample stores its camera window's points; the labels are made from all) or "all".
     splits : the splits to convert (default: every split of the version).
     label_config : the label set to make (default: ``LabelConfig.paper_default("nuscenes")``).
     """
@@ -169,13 +184,15 @@ def convert_nuscenes(
         raise OccDataError(f"unknown cameras {unknown or '(none given)'}; nuScenes has {', '.join(CAMERAS)}")
     if sweeps < 0:
         raise OccDataError(f"--sweeps must be 0 or more, got {sweeps}")
+    if points not in POINT_SELECTIONS:
+        raise OccDataError(f"--points must be one of {', '.join(POINT_SELECTIONS)}, got {points!r}")
     config = label_config or LabelConfig.paper_default("nuscenes")
     tables = NuScenesTables(root, version)
     parts = plan_scenes(tables, splits)
     if not parts:
         raise InputError(tables.path("scene"), f"no scene of the splits {sorted(splits or [])} in {version}")
     resolved = os.fspath(Path(root).resolve())
-    source = NuScenesSource(resolved, version, tuple(cameras), int(sweeps))
+    source = NuScenesSource(resolved, version, tuple(cameras), int(sweeps), points)
     report = ConvertReport(splits=json.dumps(sorted({p.name.split("-", 1)[0] for p in parts})))
     return convert(
         source,

@@ -20,6 +20,12 @@ camera's vertical plane), points and labels:
   annotations within 1.5 s, 3 s centred; NaN where none), the 2D box of the projected corners clipped to the
   image, and the annotation and instance tokens.
 - **image**: the camera's JPEG, as published (``image_bytes``).
+
+By default (``points="camera"``) a record stores only the points in front of its camera that project into its
+image grown by half its size on every side (:func:`camera_window`: what crops and zoom-outs can show), and makes
+its labels from every point, as a Waymo ``--points camera`` store does: a sample then holds about a sixth of the
+sweep instead of the whole of it six times a key frame. Its voxel grid cannot be made again from the stored
+points (a flip of the default, y-symmetric grid reverses it instead); ``points="all"`` stores every point.
 """
 
 from __future__ import annotations
@@ -44,6 +50,14 @@ from occdata.sample import Camera, Points
 
 LIDAR = "LIDAR_TOP"
 
+POINT_SELECTIONS = ("camera", "all")
+"""What a record stores of its sweeps' points (``--points``): the camera window's, or all."""
+
+CAMERA_WINDOW_MARGIN = 0.5
+"""The camera window is the image grown by this share of its width and height on every side, in front of the
+camera: what a zoom-out crop (``RandomCropScale``, up to 1.4 W wide) can bring into a training image, where the
+depth labels are made again from the stored points."""
+
 MAX_VELOCITY_GAP = 1.5
 """Seconds between two annotations of an instance beyond which the devkit gives no velocity (twice for a centred
 difference)."""
@@ -64,6 +78,21 @@ def read_lidar_sweep(path: Path) -> np.ndarray:
     if not np.isfinite(points).all():
         raise InputError(path, f"{int((~np.isfinite(points)).any(axis=1).sum())} points are not finite")
     return np.ascontiguousarray(points)
+
+
+def camera_window(
+    points_frame: np.ndarray, cam_to_frame: np.ndarray, K: np.ndarray, size: tuple[int, int]
+) -> np.ndarray:
+    """(N,) bool: the points in front of the camera whose projection falls in the image grown by
+    :data:`CAMERA_WINDOW_MARGIN` on every side (and one pixel of slack: a point kept in doubt is harmless)."""
+    h, w = size
+    cam = transform_points(invert(cam_to_frame), points_frame)
+    z = cam[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = (K[0, 0] * cam[:, 0] + K[0, 1] * cam[:, 1]) / z + K[0, 2]
+        v = K[1, 1] * cam[:, 1] / z + K[1, 2]
+    mu, mv = CAMERA_WINDOW_MARGIN * w + 1.5, CAMERA_WINDOW_MARGIN * h + 1.5
+    return (z > 0) & (u >= -mu) & (u < w + mu) & (v >= -mv) & (v < h + mv)
 
 
 def _pose(record: Mapping) -> np.ndarray:
@@ -204,8 +233,12 @@ def camera_sample_record(
     split: str,
     label_sets: Mapping[str, LabelConfig],
     sweeps: int = 0,
+    points: str = "camera",
 ) -> dict:
     """The store record of one camera image of a key frame (module docstring).
+
+    ``points``: "camera" stores the points of the camera window (:func:`camera_window`), "all" every point of the
+    sweeps. The labels and the objects' point counts are made from every point either way.
 
     Raises
     ------
@@ -240,18 +273,24 @@ def camera_sample_record(
             image_path, f"the image is {width} x {height}, its sample_data says {cam_sd['width']} x {cam_sd['height']}"
         )
 
-    points, laser, origins = sample_points(scene, root, geometry, lidar_token, sweeps)
-    points_frame = transform_points(geometry.lidar_to_frame, points[:, :3])
+    if points not in POINT_SELECTIONS:
+        raise ValueError(f"points must be one of {', '.join(POINT_SELECTIONS)}, got {points!r}")
+    xyzi, laser, origins = sample_points(scene, root, geometry, lidar_token, sweeps)
+    points_frame = transform_points(geometry.lidar_to_frame, xyzi[:, :3])
     point_origins = origins[laser.astype(np.intp)] if len(origins) > 1 else origins[0]
-    arrays: dict[str, np.ndarray] = {"image_bytes": jpeg, "points": points, "laser": laser}
     camera = Camera(K, geometry.cam_to_frame, (height, width))
+    arrays: dict[str, np.ndarray] = {"image_bytes": jpeg}
     for name, config in label_sets.items():
         labels = make_labels(STORED_LABELS, config, camera, Points(points_frame, point_origins))
         for key, value in labels.items():
             arrays[f"labels/{name}/{key}"] = value
+    objects = objects_columns(scene, sample["token"], geometry, K, (height, width), points_frame)
+    if points == "camera":
+        keep = camera_window(points_frame, geometry.cam_to_frame, K, (height, width))
+        xyzi, laser = np.ascontiguousarray(xyzi[keep]), laser[keep]
+    arrays.update(points=xyzi, laser=laser)
 
     frame_id = f"{sample['token']}/{channel}"
-    objects = objects_columns(scene, sample["token"], geometry, K, (height, width), points_frame)
     lidar_sd = scene.sample_data[lidar_token]
     lidar_ego_translation = np.asarray(scene.ego_pose[lidar_sd["ego_pose_token"]]["translation"], dtype=np.float64)
     row = {
@@ -267,7 +306,10 @@ def camera_sample_record(
         "cam_to_frame": geometry.cam_to_frame,
         "global_to_frame": geometry.global_to_frame,
         "lidar_origins": origins,
-        "num_points": np.int64(len(points)),
+        "num_points": np.int64(len(xyzi)),
+        "num_points_raw": np.int64(len(points_frame)),
+        "point_selection": points,
+        "camera_margin": np.float64(CAMERA_WINDOW_MARGIN),
         "num_objects": np.int32(len(objects["class_name"])),
         "sample_token": sample["token"],
         "camera_token": cam_token,

@@ -45,6 +45,14 @@ def add_parser(which) -> None:
         "depth labels from the 32-beam scan; default 0)",
     )
     n.add_argument(
+        "--points",
+        choices=("camera", "all"),
+        default="camera",
+        help="the points each sample stores: camera (default): those in front of its camera that project into its "
+        "image grown by half its size on every side, what crops can show (about a sixth of the sweep); all: every "
+        "point of the sweeps, so that voxel grids can be made again. The labels are made from every point either way",
+    )
+    n.add_argument(
         "--splits", nargs="+", default=None, choices=("train", "val", "test", "mini_train", "mini_val"),
         help="splits to convert (default: every split of the version)",
     )  # fmt: skip
@@ -62,6 +70,7 @@ def run_nuscenes(args: argparse.Namespace) -> int:
         version=args.version,
         cameras=tuple(args.cameras),
         sweeps=args.sweeps,
+        points=args.points,
         splits=args.splits,
         label_config=label_config_from_args(args, "nuscenes"),
         label_set=args.label_set or "default",

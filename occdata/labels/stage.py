@@ -150,9 +150,9 @@ def _voxel_occupancy(inputs: LabelInputs) -> np.ndarray:
     if not points.complete:
         raise ValueError(
             "voxel_occupancy must be made again, but the sample's points are only those of the camera window "
-            "(a Waymo store converted with --points camera): its voxel grid was made from rays it does not "
-            "hold; convert with --points grid to make voxel grids again (or flip y-symmetric grids without "
-            "recompute_voxels)"
+            "(a Waymo or nuScenes store converted with --points camera, their default): its voxel grid was made "
+            "from rays it does not hold; convert with --points grid (Waymo) or --points all to make voxel grids "
+            "again (or flip y-symmetric grids without recompute_voxels)"
         )
     origins = ray_origins(inputs.config, points.origins, inputs.camera.cam_to_frame)
     return voxel_occupancy(np.asarray(points.xyz, dtype=np.float64)[:, :3], origins, inputs.config.grid)
