@@ -41,7 +41,13 @@ from occdata.errors import InputError
 from occdata.formats.nuscenes_tables import SceneRecords
 from occdata.geometry.boxes import points_in_boxes
 from occdata.geometry.fixed_order import matmul
-from occdata.geometry.nuscenes_frame import CameraSampleGeometry, annotation_boxes, camera_sample_geometry, visible_any
+from occdata.geometry.nuscenes_frame import (
+    CameraSampleGeometry,
+    annotation_boxes,
+    camera_sample_geometry,
+    view_points,
+    visible_any,
+)
 from occdata.geometry.quaternion import pose_from_quaternion, quaternion_to_matrix
 from occdata.geometry.rigid import invert, transform_points
 from occdata.labels.config import LabelConfig
@@ -88,9 +94,7 @@ def camera_window(
     h, w = size
     cam = transform_points(invert(cam_to_frame), points_frame)
     z = cam[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = (K[0, 0] * cam[:, 0] + K[0, 1] * cam[:, 1]) / z + K[0, 2]
-        v = K[1, 1] * cam[:, 1] / z + K[1, 2]
+    u, v = view_points(cam, K)
     mu, mv = CAMERA_WINDOW_MARGIN * w + 1.5, CAMERA_WINDOW_MARGIN * h + 1.5
     return (z > 0) & (u >= -mu) & (u < w + mu) & (v >= -mv) & (v < h + mv)
 
@@ -193,9 +197,7 @@ def objects_columns(
     velocity = np.array([_velocity(scene, t) for t in tokens]).reshape(-1, 3)
     velocity_frame = matmul(velocity, geometry.global_to_frame[:3, :3].T) if len(tokens) else velocity
     h, w = size
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = (K[0, 0] * corners[..., 0] + K[0, 1] * corners[..., 1] + K[0, 2] * corners[..., 2]) / corners[..., 2]
-        v = (K[1, 1] * corners[..., 1] + K[1, 2] * corners[..., 2]) / corners[..., 2]
+    u, v = view_points(corners, K)
     box_2d = np.stack(
         [np.clip(u.min(axis=1), 0, w - 1), np.clip(v.min(axis=1), 0, h - 1),
          np.clip(u.max(axis=1), 0, w - 1), np.clip(v.max(axis=1), 0, h - 1)], axis=1,

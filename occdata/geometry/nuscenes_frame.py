@@ -99,13 +99,20 @@ def annotation_boxes(
     return out
 
 
+def view_points(points_cam: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(u, v) of camera-frame points (..., 3) in the devkit's order of operations (``view_points``: K p, then the
+    division by depth), so that a point on an image edge falls on the side the devkit puts it."""
+    x, y, z = points_cam[..., 0], points_cam[..., 1], points_cam[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (K[0, 0] * x + K[0, 1] * y + K[0, 2] * z) / z, (K[1, 1] * y + K[1, 2] * z) / z
+
+
 def visible_any(corners_cam: np.ndarray, K: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """(M,) bool: the devkit's ``box_in_image(..., BoxVisibility.ANY)``: a corner at least 1 m in front and inside
-    the image (open bounds), and every corner 0.1 m in front. ``size`` is (H, W)."""
+    """(M,) bool: the devkit's ``box_in_image(..., BoxVisibility.ANY)`` of (M, 8, 3) corners in the camera frame:
+    a corner at least 1 m in front and inside the image (open bounds), and every corner 0.1 m in front. ``size``
+    is (H, W)."""
     h, w = size
     z = corners_cam[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = (K[0, 0] * corners_cam[..., 0] + K[0, 1] * corners_cam[..., 1] + K[0, 2] * z) / z
-        v = (K[1, 1] * corners_cam[..., 1] + K[1, 2] * z) / z
+    u, v = view_points(corners_cam, K)
     inside = (u > 0) & (u < w) & (v > 0) & (v < h) & (z > 1)
     return inside.any(axis=1) & (z > 0.1).all(axis=1)

@@ -64,6 +64,7 @@ import cv2
 import numpy as np
 
 from occdata.errors import OccDataError
+from occdata.formats.nuscenes_tables import TABLES
 from occdata.geometry import box_corners
 from occdata.geometry.quaternion import pose_from_quaternion, yaw_quaternion
 from occdata.synth.kitti import BOX0, GROUND, cast_rays
@@ -417,24 +418,7 @@ class _Tables:
     """The 13 tables being filled."""
 
     def __init__(self):
-        self.rows: dict[str, list[dict]] = {
-            t: []
-            for t in (
-                "category",
-                "attribute",
-                "visibility",
-                "instance",
-                "sensor",
-                "calibrated_sensor",
-                "ego_pose",
-                "log",
-                "scene",
-                "sample",
-                "sample_data",
-                "sample_annotation",
-                "map",
-            )
-        }
+        self.rows: dict[str, list[dict]] = {t: [] for t in TABLES}
 
     def add(self, table: str, **record) -> dict:
         self.rows[table].append(record)
