@@ -82,7 +82,8 @@ def uncovered_reason(config: LabelConfig, store: Store) -> str | None:
     segments that meet those grids, points in the camera window within those depth ranges) serves a set only
     if one of its committed sets covers it: the same ray origin, a grid inside that set's grid, a depth range
     inside its depth range. One that kept only the camera window's points (Waymo ``--points camera``, the
-    default) serves none: its voxel grids were made from points it does not hold.
+    default; nuScenes ``--points camera``, its default) serves none: its voxel grids were made from points it does
+    not hold.
     """
     if "point_selection" not in store.frames.column_names or not len(store):
         return None
@@ -90,10 +91,11 @@ def uncovered_reason(config: LabelConfig, store: Store) -> str | None:
     if not kept:
         return None
     if "camera" in kept:
+        grid = "--points grid to make label sets inside the conversion's grids, or " if store.dataset == "waymo" else ""
         return (
             "it stores only the points in the camera window (--points camera; its voxel grids were made at "
-            "conversion from every point whose ray meets them, which are not stored); convert again with "
-            "--points grid to make label sets inside the conversion's grids, or --points all for any grid"
+            f"conversion from every point whose ray meets them, which are not stored); convert again with {grid}"
+            "--points all for any grid"
         )
     lo, hi = np.asarray(config.grid.range_min), np.asarray(config.grid.range_max)
     for have in store.label_sets.values():
