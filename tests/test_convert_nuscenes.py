@@ -233,8 +233,12 @@ def test_ground_truth_given_back_scores_one_on_every_class_it_holds(nuscenes_set
     _, store, _, _, _ = nuscenes_set
     n, present = _ground_truth_back(store, tmp_path / "results.json")
     args = ["eval", str(store.root), str(tmp_path / "results.json"), "--split", "mini_val"]
-    assert main([*args, "--json", str(tmp_path / "summary.json")]) == 0
+    assert main([*args, "--json", str(tmp_path / "summary.json"), "--plots", str(tmp_path / "curves")]) == 0
     out = capsys.readouterr().out
+    assert sorted(p.stem for p in (tmp_path / "curves").glob("*.png")) == sorted(
+        ["car", "truck", "bus", "trailer", "construction_vehicle", "pedestrian", "motorcycle", "bicycle",
+         "traffic_cone", "barrier"]
+    )  # fmt: skip
     assert f"{n} ground-truth boxes, {n} predictions" in out and "NDS" in out
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert {"mean_ap", "nd_score", "tp_errors", "label_aps", "label_tp_errors", "mean_dist_aps"} <= set(summary)

@@ -145,7 +145,7 @@ def run_nuscenes(args: argparse.Namespace) -> int:
     pred, meta = read_nuscenes_results(args.predictions, truth.sample_tokens)
     if args.cameras:
         pred = pred.select(shown_in_cameras(store, truth, pred))
-    summary, _ = evaluate_nuscenes(truth.boxes, pred, truth.ego_translation, truth.racks, meta=meta)
+    summary, details = evaluate_nuscenes(truth.boxes, pred, truth.ego_translation, truth.racks, meta=meta)
     where = f", cameras {', '.join(args.cameras)}" if args.cameras else ""
     print(f"{len(truth.sample_tokens)} samples of split {args.split!r}{where}: {len(truth.boxes)} ground-truth boxes, "
           f"{len(pred)} predictions")  # fmt: skip
@@ -153,7 +153,32 @@ def run_nuscenes(args: argparse.Namespace) -> int:
     if args.json:
         atomic_write_bytes(args.json, (json.dumps(summary, indent=2) + "\n").encode())
         print(f"wrote {args.json}")
+    if args.plots:
+        written = write_nuscenes_plots(details, summary, Path(args.plots))
+        print(f"wrote {written} precision-recall curves into {args.plots}")
     return 0
+
+
+def write_nuscenes_plots(details: dict, summary: dict, folder: Path) -> int:
+    """One PNG per class: its four distance thresholds' 101-point precision-recall curves (the devkit's
+    ``accumulate``), each labelled with its AP; the region AP integrates (recall and precision above 0.1) is
+    the one that counts."""
+    import numpy as np
+
+    from occdata.viz.pr_curves import pr_curve_figure
+    from occdata.viz.text import write_png
+
+    folder.mkdir(parents=True, exist_ok=True)
+    n = 0
+    for cls, aps in summary["label_aps"].items():
+        keys = [f"{cls}:{th}" for th in aps]
+        recall = np.stack([np.asarray(details[k]["recall"], dtype=np.float64) for k in keys])
+        precision = np.stack([np.asarray(details[k]["precision"], dtype=np.float64) for k in keys])
+        labels = [f"within {th} m: AP {ap:.3f}" for th, ap in aps.items()]
+        title = f"{cls}, by centre distance (AP: recall and precision > 0.1)"
+        write_png(folder / f"{cls}.png", pr_curve_figure(recall, precision, labels, title))
+        n += 1
+    return n
 
 
 def _iou(values: list[str]) -> dict[str, float]:

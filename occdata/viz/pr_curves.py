@@ -17,8 +17,8 @@ import numpy as np
 from occdata.viz.colours import BACKGROUND_RGB, TEXT_RGB
 from occdata.viz.text import SMALL, put_text, text_width
 
-CURVE_RGB = ((90, 200, 120), (250, 190, 60), (240, 90, 80))
-"""Easy, moderate, hard (or the first three curves of any set)."""
+CURVE_RGB = ((90, 200, 120), (250, 190, 60), (240, 90, 80), (110, 160, 250))
+"""Easy, moderate, hard (or the first curves of any set: nuScenes' four distance thresholds)."""
 _GRID_RGB = (60, 60, 70)
 _MARGIN = (56, 22, 46, 30)  # left, right, bottom, top, px
 _LEGEND_LINE = 18  # px a legend line takes, under the axis
