@@ -349,3 +349,19 @@ def test_a_sample_stores_its_camera_windows_points_and_the_labels_of_every_point
         OccDataset(camera.root, split="mini_val", transforms=flip, recompute_voxels=True, fields=("voxel_occupancy",))[
             0
         ]
+
+
+def test_a_resumed_conversion_with_other_options_is_refused(nuscenes_set, tmp_path, capsys):
+    root, _, _, _, _ = nuscenes_set
+    store = tmp_path / "store"
+    args = ["convert", "nuscenes", str(root), str(store), "--version", "v1.0-mini", "--no-progress"]
+    assert main([*args, "--cameras", "CAM_FRONT"]) == 0
+    (store / "manifest.json").unlink()  # as if the run had stopped before its commit: its parts are published
+    for other in (["--cameras", "CAM_FRONT", "--sweeps", "1"], ["--cameras", "CAM_FRONT", "--points", "all"],
+                  ["--cameras", "CAM_FRONT", "CAM_BACK"]):  # fmt: skip
+        assert main([*args, *other]) == 1
+        err = capsys.readouterr().err
+        assert "not what this run asks" in err and "frames.parquet" in err and "Traceback" not in err
+    assert main([*args, "--cameras", "CAM_FRONT"]) == 0  # the same options finish it, reusing the parts
+    assert "0 samples written in 0 parts" in capsys.readouterr().out
+    assert Store(store).manifest["extra"]["cameras"] == ["CAM_FRONT"]

@@ -95,15 +95,15 @@ class NuScenesSource:
         if not info.get("n_frames"):
             return
         path = writer.part_path(part.name) / "frames.parquet"
-        table = pq.read_table(path, columns=["camera", "sweeps", "point_selection"])
+        table = pq.read_table(path, columns=["camera", "sweeps_asked", "point_selection"])
         cameras = sorted(set(table.column("camera").to_pylist()))
-        sweeps = set(table.column("sweeps").to_pylist())
-        points = set(table.column("point_selection").to_pylist())
-        if cameras != sorted(self.cameras) or max(sweeps) > self.sweeps or points != {self.points}:
+        sweeps = sorted(set(table.column("sweeps_asked").to_pylist()))
+        points = sorted(set(table.column("point_selection").to_pylist()))
+        if cameras != sorted(self.cameras) or sweeps != [self.sweeps] or points != [self.points]:
             raise OccDataError(
-                f"{path}: the published part {part.name!r} holds the cameras {cameras}, up to {max(sweeps)} "
-                f"sweeps and --points {', '.join(sorted(points))}, not what this run asks; use --overwrite to start "
-                "again"
+                f"{path}: the published part {part.name!r} holds the cameras {', '.join(cameras)} with --sweeps "
+                f"{', '.join(map(str, sweeps))} and --points {', '.join(points)}, not what this run asks; use "
+                "--overwrite to start again"
             )
 
     def builder_options(self) -> dict:

@@ -319,6 +319,7 @@ def camera_sample_record(
         "lidar_timestamp": np.int64(lidar_sd["timestamp"]),
         "lidar_ego_translation": lidar_ego_translation,
         "sweeps": np.int32(len(origins) - 1),
+        "sweeps_asked": np.int32(sweeps),
         "location": scene.log.get("location", ""),
     }
     calibration = {

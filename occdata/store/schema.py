@@ -249,6 +249,7 @@ SCHEMA: dict = {
                             "float64[3]", "the ego's global position at the LiDAR key frame (class ranges)", False, "m"
                         ),
                         "sweeps": _col("int32", "previous LiDAR sweeps added to the key frame's (laser 1..sweeps)"),
+                        "sweeps_asked": _col("int32", "--sweeps (a scene's first key frames have fewer before them)"),
                         "num_points_raw": _col("int64", "points of the sweeps before --points picks"),
                         "point_selection": _col("string", "points kept: camera (the camera window's) or all"),
                         "camera_margin": _col("float64", "camera window: the image grown by this on each side"),
