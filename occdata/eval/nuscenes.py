@@ -49,8 +49,10 @@ from occdata.errors import OccDataError
 
 __all__ = [
     "ATTRIBUTE_NAMES",
+    "ATTRIBUTE_OF",
     "DETECTION_CVPR_2019",
     "DETECTION_NAMES",
+    "LABEL_OF",
     "TP_METRICS",
     "BikeRacks",
     "NuscenesBoxes",
@@ -73,6 +75,12 @@ ATTRIBUTE_NAMES: tuple[str, ...] = (
     "cycle.without_rider", "vehicle.moving", "vehicle.parked", "vehicle.stopped",
 )  # fmt: skip
 """The attribute names; a box's ``attribute`` indexes this tuple, -1 for none (the devkit's ``''``)."""
+
+LABEL_OF: dict[str, int] = {name: k for k, name in enumerate(DETECTION_NAMES)}
+"""Detection class name -> its index in :data:`DETECTION_NAMES` (a box's ``label``)."""
+
+ATTRIBUTE_OF: dict[str, int] = {"": -1, **{name: k for k, name in enumerate(ATTRIBUTE_NAMES)}}
+"""Attribute name ("" for none) -> its index in :data:`ATTRIBUTE_NAMES`, -1 for none (a box's ``attribute``)."""
 
 TP_METRICS: tuple[str, ...] = ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")
 

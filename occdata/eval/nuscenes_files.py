@@ -33,8 +33,10 @@ import numpy as np
 from occdata.errors import InputError
 from occdata.eval.nuscenes import (
     ATTRIBUTE_NAMES,
+    ATTRIBUTE_OF,
     DETECTION_CVPR_2019,
     DETECTION_NAMES,
+    LABEL_OF,
     NuscenesBoxes,
     NuscenesConfig,
     quaternion_yaw,
@@ -46,8 +48,6 @@ META_KEYS = ("use_camera", "use_lidar", "use_radar", "use_map", "use_external")
 
 _VECTORS = {"translation": 3, "size": 3, "rotation": 4, "velocity": 2}
 _REQUIRED = ("sample_token", "translation", "size", "rotation", "velocity", "detection_name", "attribute_name")
-_CLASS_ID = {name: i for i, name in enumerate(DETECTION_NAMES)}
-_ATTRIBUTE_ID = {"": -1, **{name: i for i, name in enumerate(ATTRIBUTE_NAMES)}}
 
 
 def _is_number(v: Any) -> bool:
@@ -71,9 +71,9 @@ def _box_problem(box: Any, token: str) -> str | None:
             return f"field {key!r} is {_excerpt(v)}: NaN or infinite"
     if not all(x > 0 for x in box["size"]):
         return f"field 'size' is {box['size']}: every size must be > 0 m"
-    if not isinstance(box["detection_name"], str) or box["detection_name"] not in _CLASS_ID:
+    if not isinstance(box["detection_name"], str) or box["detection_name"] not in LABEL_OF:
         return f"field 'detection_name' is {_excerpt(box['detection_name'])}, not one of {', '.join(DETECTION_NAMES)}"
-    if not isinstance(box["attribute_name"], str) or box["attribute_name"] not in _ATTRIBUTE_ID:
+    if not isinstance(box["attribute_name"], str) or box["attribute_name"] not in ATTRIBUTE_OF:
         names = ", ".join(ATTRIBUTE_NAMES)
         return f"field 'attribute_name' is {_excerpt(box['attribute_name'])}, not '' or one of {names}"
     score = box.get("detection_score", -1.0)
@@ -185,8 +185,8 @@ def _box_arrays(boxes: list, owners: np.ndarray, tokens: list[str]) -> dict[str,
             if a.dtype.kind not in "biuf" or a.shape != (n, k):
                 return None
             vec[key] = a.astype(np.float64)
-        label = np.array([_CLASS_ID[b["detection_name"]] for b in boxes], dtype=np.int64)
-        attribute = np.array([_ATTRIBUTE_ID[b["attribute_name"]] for b in boxes], dtype=np.int64)
+        label = np.array([LABEL_OF[b["detection_name"]] for b in boxes], dtype=np.int64)
+        attribute = np.array([ATTRIBUTE_OF[b["attribute_name"]] for b in boxes], dtype=np.int64)
         raw_score = [b.get("detection_score", -1.0) for b in boxes]
         raw_pts = [b.get("num_pts", -1) for b in boxes]
     except (KeyError, TypeError, ValueError):

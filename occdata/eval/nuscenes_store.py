@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from occdata.errors import OccDataError
-from occdata.eval.nuscenes import ATTRIBUTE_NAMES, DETECTION_NAMES, BikeRacks, NuscenesBoxes, quaternion_yaw
+from occdata.eval.nuscenes import ATTRIBUTE_OF, DETECTION_NAMES, LABEL_OF, BikeRacks, NuscenesBoxes, quaternion_yaw
 from occdata.geometry.fixed_order import cos, matmul, sin
 from occdata.geometry.nuscenes_frame import visible_any
 from occdata.geometry.rigid import invert, transform_points
@@ -65,8 +65,6 @@ def ground_truth(store: Store, split: str, cameras: Sequence[str] | None = None)
     order: dict[str, list[int]] = {}
     for r in rows.tolist():
         order.setdefault(str(tokens[r]), []).append(int(r))
-    label_of = {name: k for k, name in enumerate(DETECTION_NAMES)}
-    attribute_of = {"": -1, **{name: k for k, name in enumerate(ATTRIBUTE_NAMES)}}
     gt: dict[str, list] = {k: [] for k in ("sample", "translation", "size", "yaw", "velocity", "label", "attr", "n")}
     racks: dict[str, list] = {k: [] for k in ("sample", "translation", "size", "rotation")}
     ego = np.zeros((len(order), 3))
@@ -85,8 +83,8 @@ def ground_truth(store: Store, split: str, cameras: Sequence[str] | None = None)
         gt["size"].append(np.asarray(first["size_wlh"])[scored])
         gt["yaw"].append(quaternion_yaw(np.asarray(first["rotation_global"])[scored].reshape(-1, 4)))
         gt["velocity"].append(np.asarray(first["velocity_global"])[scored][:, :2])
-        gt["label"].append([label_of[n] for n in names[scored]])
-        gt["attr"].append([attribute_of[a] for a in np.asarray(first["attribute"]).astype(str)[scored]])
+        gt["label"].append([LABEL_OF[n] for n in names[scored]])
+        gt["attr"].append([ATTRIBUTE_OF[a] for a in np.asarray(first["attribute"]).astype(str)[scored]])
         gt["n"].append((np.asarray(first["num_lidar_pts"]) + np.asarray(first["num_radar_pts"]))[scored])
         rack = np.asarray(first["category"]).astype(str) == BIKE_RACK
         racks["sample"].append(np.full(int(rack.sum()), s))
@@ -192,9 +190,7 @@ class NuscenesSubmission:
         if v.shape[1] == 2:
             v = np.concatenate([v, np.zeros((m, 1))], axis=1)
         v_global = matmul(v, frame_to_global[:3, :3].T)
-        label_of = {name: k for k, name in enumerate(DETECTION_NAMES)}
-        attribute_of = {"": -1, **{name: k for k, name in enumerate(ATTRIBUTE_NAMES)}}
-        unknown = sorted({n for n in names if n not in label_of})
+        unknown = sorted({n for n in names if n not in LABEL_OF})
         if unknown:
             raise OccDataError(f"unknown detection classes {unknown}; nuScenes has {', '.join(DETECTION_NAMES)}")
         attrs = [""] * m if attributes is None else list(attributes)
@@ -205,8 +201,8 @@ class NuscenesSubmission:
                 size=b[:, [4, 3, 5]],
                 yaw=np.arctan2(heading[:, 1], heading[:, 0]),
                 velocity=v_global[:, :2],
-                label=[label_of[n] for n in names],
-                attribute=[attribute_of[a] for a in attrs],
+                label=[LABEL_OF[n] for n in names],
+                attribute=[ATTRIBUTE_OF[a] for a in attrs],
                 score=np.asarray(scores, dtype=np.float64).reshape(m),
             )
         )
