@@ -23,14 +23,11 @@ import pyarrow.parquet as pq
 from occdata.converters.nuscenes.records import LIDAR, POINT_SELECTIONS, camera_sample_record
 from occdata.converters.nuscenes.scene_splits import scene_split
 from occdata.errors import InputError, OccDataError
-from occdata.formats.nuscenes_tables import NuScenesTables, SceneRecords
+from occdata.formats.nuscenes_tables import CAMERAS, NuScenesTables, SceneRecords
 from occdata.labels.config import LabelConfig
 from occdata.pipeline.convert import Part, convert
 from occdata.pipeline.loop import BadFrame, ConvertReport
 from occdata.store import StoreWriter
-
-CAMERAS = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_RIGHT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_FRONT_LEFT")
-"""nuScenes' six cameras, clockwise from the front, as the devkit lists them."""
 
 VERSIONS = ("v1.0-trainval", "v1.0-test", "v1.0-mini")
 

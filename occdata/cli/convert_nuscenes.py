@@ -7,8 +7,7 @@ import time
 
 from occdata.cli.convert_common import add_common, print_report
 from occdata.cli.label_options import label_config_from_args
-
-CAMERAS = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_RIGHT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_FRONT_LEFT")
+from occdata.formats.nuscenes_tables import CAMERAS
 
 
 def add_parser(which) -> None:

@@ -29,7 +29,10 @@ from pathlib import Path
 
 from occdata.errors import InputError
 
-__all__ = ["TABLES", "NuScenesTables", "SceneRecords"]
+__all__ = ["CAMERAS", "TABLES", "NuScenesTables", "SceneRecords"]
+
+CAMERAS = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_RIGHT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_FRONT_LEFT")
+"""nuScenes' six camera channels, clockwise from the front, as the devkit lists them."""
 
 TABLES = (
     "category",
