@@ -46,17 +46,25 @@ def depth_index_map(
     """
     if not isinstance(bins, DepthBins):
         raise ValueError(f"bins must be a DepthBins, got {type(bins).__name__}")
-    h, w = check_image_size(image_size)
-    hf, wf = feature_shape((h, w), stride)
-    x1, y1, x2, y2 = full_extent((h, w)) if extent is None else check_extent(extent)
-    uv, depth = project(points_cam, K)
-    cell = np.empty(len(depth), dtype=np.int64)
-    _cells(uv, depth, h, w, int(stride), wf, x1, y1, x2, y2, cell)
+    hf, wf = feature_shape(check_image_size(image_size), stride)
+    cell, depth = _point_cells(points_cam, K, image_size, int(stride), extent)
     seen = cell >= 0
     index = bins.index(depth[seen])
     flat = np.full(hf * wf, NO_POINT, dtype=np.int16)
     _min_reduce(cell[seen], index, flat)
     return flat.reshape(hf, wf)
+
+
+def _point_cells(points_cam, K, image_size, stride: int, extent) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) int64 feature cell of each point (-1: none, :func:`_cells`) at ``stride`` (1: its pixel), and (N,)
+    its depth: the pixel rule both maps share."""
+    h, w = check_image_size(image_size)
+    wf = feature_shape((h, w), stride)[1]
+    x1, y1, x2, y2 = full_extent((h, w)) if extent is None else check_extent(extent)
+    uv, depth = project(points_cam, K)
+    cell = np.empty(len(depth), dtype=np.int64)
+    _cells(uv, depth, h, w, stride, wf, x1, y1, x2, y2, cell)
+    return cell, depth
 
 
 @numba.njit(cache=True, nogil=True)
@@ -112,10 +120,7 @@ def depth_map(points_cam: np.ndarray, K: np.ndarray, image_size, extent=None) ->
     that depth lies in the bins' range.
     """
     h, w = check_image_size(image_size)
-    x1, y1, x2, y2 = full_extent((h, w)) if extent is None else check_extent(extent)
-    uv, depth = project(points_cam, K)
-    pixel = np.empty(len(depth), dtype=np.int64)
-    _cells(uv, depth, h, w, 1, w, x1, y1, x2, y2, pixel)
+    pixel, depth = _point_cells(points_cam, K, (h, w), 1, extent)
     flat = np.zeros(h * w, dtype=np.float32)
     _min_depth(pixel, depth, flat)
     return flat.reshape(h, w)
