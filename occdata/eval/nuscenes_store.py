@@ -22,6 +22,7 @@ import numpy as np
 
 from occdata.errors import OccDataError
 from occdata.eval.nuscenes import ATTRIBUTE_OF, DETECTION_NAMES, LABEL_OF, BikeRacks, NuscenesBoxes, quaternion_yaw
+from occdata.geometry.boxes import box_corners
 from occdata.geometry.fixed_order import cos, matmul, sin
 from occdata.geometry.nuscenes_frame import visible_any
 from occdata.geometry.rigid import invert, transform_points
@@ -120,17 +121,13 @@ def shown_in_cameras(store: Store, truth: NuscenesGroundTruth, pred: NuscenesBox
     """(N,) bool: the predictions the devkit's ANY rule shows (their box upright at its yaw) in one of the
     chosen cameras of their sample (``truth.rows``)."""
     keep = np.zeros(len(pred), dtype=bool)
-    signs = np.array([[sx, sy, sz] for sx in (1, -1) for sy in (1, -1) for sz in (1, -1)], dtype=np.float64)
+    # CONVENTIONS' box (x, y, z, l, w, h, yaw) of each prediction, global frame; nuScenes' size is (w, l, h)
+    boxes = np.column_stack([pred.translation, pred.size[:, [1, 0, 2]], pred.yaw])
     for s, sample_rows in enumerate(truth.rows):
         idx = np.flatnonzero(pred.sample == s)
         if idx.size == 0:
             continue
-        w, length, h = pred.size[idx].T
-        c, sn = cos(pred.yaw[idx]), sin(pred.yaw[idx])
-        local = signs[None] * np.stack([length / 2, w / 2, h / 2], axis=1)[:, None, :]
-        x = c[:, None] * local[..., 0] - sn[:, None] * local[..., 1]
-        y = sn[:, None] * local[..., 0] + c[:, None] * local[..., 1]
-        world = np.stack([x, y, local[..., 2]], axis=2) + pred.translation[idx][:, None, :]
+        world = box_corners(boxes[idx])
         for r in sample_rows:
             to_camera = matmul(invert(store.matrix("cam_to_frame", r)), store.matrix("global_to_frame", r))
             cam = transform_points(to_camera, world.reshape(-1, 3)).reshape(-1, 8, 3)
