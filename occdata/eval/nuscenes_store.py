@@ -23,7 +23,7 @@ import numpy as np
 from occdata.errors import OccDataError
 from occdata.eval.nuscenes import ATTRIBUTE_OF, DETECTION_NAMES, LABEL_OF, BikeRacks, NuscenesBoxes, quaternion_yaw
 from occdata.geometry.boxes import box_corners
-from occdata.geometry.fixed_order import cos, matmul, sin
+from occdata.geometry.fixed_order import arctan2, cos, matmul, sin
 from occdata.geometry.nuscenes_frame import visible_any
 from occdata.geometry.rigid import invert, transform_points
 from occdata.store import Store
@@ -196,7 +196,7 @@ class NuscenesSubmission:
                 sample=np.full(m, self._sample_of[str(self.store.column("sample_token")[row])]),
                 translation=transform_points(frame_to_global, b[:, :3]),
                 size=b[:, [4, 3, 5]],
-                yaw=np.arctan2(heading[:, 1], heading[:, 0]),
+                yaw=arctan2(heading[:, 1], heading[:, 0]),
                 velocity=v_global[:, :2],
                 label=[LABEL_OF[n] for n in names],
                 attribute=[ATTRIBUTE_OF[a] for a in attrs],
