@@ -117,6 +117,31 @@ def velo_to_cam(calib: dict[str, np.ndarray]) -> np.ndarray:
     return rect_to_cam @ r0 @ tr
 
 
+def affine_terms(M: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(N, 3) float64 ``M[:3, :3] p + M[:3, 3]`` of (N, 3) points, M (3, 4) or (4, 4), written out term by term
+    (elementwise products and sums in one order): no BLAS kernel, whose order or FMA may differ by machine, so an
+    exact comparison made with it passes or fails alike everywhere."""
+    M = np.asarray(M, dtype=np.float64)
+    q = np.asarray(p, dtype=np.float64)
+    return q[:, 0:1] * M[:3, 0] + q[:, 1:2] * M[:3, 1] + q[:, 2:3] * M[:3, 2] + M[:3, 3]
+
+
+def rigid_inverse_terms(T: np.ndarray) -> np.ndarray:
+    """(4, 4) inverse of a rigid transform, ``[R^T | -R^T t]``, written out term by term (no LAPACK)."""
+    T = np.asarray(T, dtype=np.float64)
+    R, t = T[:3, :3], T[:3, 3]
+    out = np.eye(4)
+    out[:3, :3] = R.T
+    out[:3, 3] = -(R[0] * t[0] + R[1] * t[1] + R[2] * t[2])
+    return out
+
+
+def compose_terms(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """(4, 4) ``A B`` of two 4 x 4 transforms, written out term by term (no BLAS)."""
+    A, B = np.asarray(A, dtype=np.float64), np.asarray(B, dtype=np.float64)
+    return A[:, 0:1] * B[0] + A[:, 1:2] * B[1] + A[:, 2:3] * B[2] + A[:, 3:4] * B[3]
+
+
 # --------------------------------------------------------------------------------------------------------
 # Depth bins
 

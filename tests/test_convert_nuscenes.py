@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from reference_labels import affine_terms, compose_terms, rigid_inverse_terms
 
 from occdata.cli.main import main
 from occdata.converters.nuscenes.scene_splits import mini_scenes_interleaved
@@ -55,10 +56,11 @@ def nuscenes_set(tmp_path_factory):
 
 
 def global_to_camera(tables: dict, cam_token: str) -> np.ndarray:
+    """Written out term by term (no BLAS or LAPACK): the exact comparisons made with it hold alike everywhere."""
     sd = tables["sample_data"][cam_token]
     ego = pose(tables["ego_pose"][sd["ego_pose_token"]])
     cam = pose(tables["calibrated_sensor"][sd["calibrated_sensor_token"]])
-    return np.linalg.inv(ego @ cam)
+    return rigid_inverse_terms(compose_terms(ego, cam))
 
 
 def truth_of(root: Path, store: Store, i: int) -> dict:
@@ -135,8 +137,8 @@ def test_objects_are_the_annotations_flagged_where_the_devkits_any_rule_shows_th
             wd, ln, ht = a["size"]
             signs = np.array([[sx, sy, sz] for sx in (1, -1) for sy in (1, -1) for sz in (1, -1)])
             R = pose({"rotation": a["rotation"], "translation": a["translation"]})
-            corners = transform_points(to_camera @ R, signs * [ln / 2, wd / 2, ht / 2])
-            uv = corners @ K.T
+            corners = affine_terms(compose_terms(to_camera, R), signs * [ln / 2, wd / 2, ht / 2])
+            uv = affine_terms(np.hstack([K, np.zeros((3, 1))]), corners)  # the devkit's K p, then / z
             u, v, z = uv[:, 0] / uv[:, 2], uv[:, 1] / uv[:, 2], corners[:, 2]
             seen = (u > 0) & (u < w) & (v > 0) & (v < h) & (z > 1)
             if seen.any() and (z > 0.1).all():
@@ -169,8 +171,9 @@ def test_labels_are_made_from_the_stored_points_with_the_cameras_geometry(nuscen
     config = store.label_sets["default"]
     labelled = 0
     for i in range(len(store)):
-        to_camera = np.linalg.inv(store.matrix("cam_to_frame", i)) @ store.matrix("lidar_to_frame", i)
-        cam = transform_points(to_camera, store.read(i, "points")[:, :3])
+        # the stored points to the sample frame, then to the camera, each step term by term (no BLAS or LAPACK)
+        frame = affine_terms(store.matrix("lidar_to_frame", i), store.read(i, "points")[:, :3])
+        cam = affine_terms(rigid_inverse_terms(store.matrix("cam_to_frame", i)), frame)
         want = depth_index_map(cam, store.matrix("K", i), store.image_size(i), config.stride, config.bins)
         np.testing.assert_array_equal(store.label(i, "depth_index"), want)
         labelled += int((want >= 0).sum())

@@ -13,6 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from reference_labels import affine_terms
 from simulated_stores import simulated_waymo_store
 
 import occdata.export.kitti_folder as kitti_folder
@@ -192,7 +193,8 @@ def test_a_waymo_export_read_by_a_plain_kitti_reader_gives_the_stores_depth_inde
         assert np.array_equal(P2[:, 3], np.zeros(3)) and np.array_equal(R0, np.eye(3))
         velo = np.fromfile(out / "training" / "velodyne" / f"{kid}.bin", dtype="<f4").reshape(-1, 4)
         assert velo.tobytes() == store.read(i, "points")[:, :4].tobytes()
-        cam = (velo[:, :3].astype(np.float64) @ Tr[:3, :3].T + Tr[:3, 3]) @ R0.T
+        # term by term (no BLAS): the cell-for-cell comparison then holds or fails alike on every machine
+        cam = affine_terms(np.hstack([R0, np.zeros((3, 1))]), affine_terms(Tr, velo[:, :3]))
         got = depth_index_map(cam, P2[:, :3], store.image_size(i), config.stride, config.bins)
         np.testing.assert_array_equal(got, store.label(i, "depth_index"))
         assert (got >= 0).sum() > 500

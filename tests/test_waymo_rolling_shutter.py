@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from reference_labels import affine_terms
 
 from occdata.cli.labels import frame_labels
 from occdata.cli.main import main
@@ -285,7 +286,7 @@ def test_export_camera_points_project_with_one_pose_where_the_official_model_put
                     calib[key] = np.array(values.split(), dtype=float)
             P2, Tr = calib["P2"].reshape(3, 4), calib["Tr_velo_to_cam"].reshape(3, 4)
             velo = np.fromfile(out / "training" / "velodyne" / f"{kid}.bin", dtype="<f4").reshape(-1, 4)
-            cam = velo[:, :3].astype(np.float64) @ Tr[:, :3].T + Tr[:, 3]
+            cam = affine_terms(Tr, velo[:, :3])  # term by term: the same bits on every machine
             got = depth_index_map(cam, P2[:, :3], store.image_size(i), config.stride, config.bins)
             stored = store.label(i, "depth_index")
             differ += int((got != stored).sum())
