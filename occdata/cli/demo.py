@@ -1,4 +1,5 @@
-"""``occdata demo OUT``: the main job on the shipped real KITTI sample, end to end."""
+"""``occdata demo OUT [--source kitti|nuscenes]``: the main job end to end, on the shipped real KITTI sample or a
+simulated nuScenes set in the official layout."""
 
 from __future__ import annotations
 
@@ -11,6 +12,12 @@ import numpy as np
 LOADER_FIELDS = ("image", "objects", "depth_index", "voxel_occupancy_packed", "valid_cells")
 """What the throughput run's loader loads (and batch.png draws): OccDataset's default fields (the voxel grid at
 2 bits a voxel, expanded where training runs) and valid_cells."""
+
+OUT_SIZE = {"kitti": (384, 1280), "nuscenes": (448, 800)}
+"""The crop-and-scale's output size (H, W): KITTI's usual 384 x 1280, nuScenes' 1600 x 900 at half scale."""
+
+TRAIN_SPLIT = {"kitti": "trainval", "nuscenes": "mini_train"}
+"""The split the throughput run loads."""
 
 
 def _positive(text: str) -> int:
@@ -30,15 +37,26 @@ def _non_negative(text: str) -> int:
 def add_parser(sub) -> None:
     p = sub.add_parser(
         "demo",
-        help="convert the shipped KITTI sample, load it with augmentations, draw pictures",
+        help="convert a sample set (real KITTI, or simulated nuScenes), load it with augmentations, draw pictures",
         description="Convert the real KITTI frames shipped with occdata into OUT/store, read them back through "
         "OccDataset with the training augmentations (random flip, random crop-and-scale to 384x1280), write two "
         "pictures of every converted frame into OUT, training and testing (SPLIT_FRAME_stored.png and "
         "SPLIT_FRAME_augmented.png: image with 3D and 2D boxes, depth-index overlay with a colour bar in "
         "metres, bird's-eye voxel view with metre axes), a picture of one loader batch (batch.png), and print "
-        "the loader's steady-state throughput (after a warm-up epoch, which holds the worker start-up).",
+        "the loader's steady-state throughput (after a warm-up epoch, which holds the worker start-up). "
+        "With --source nuscenes: a simulated set in nuScenes' official layout (occdata synth nuscenes: 2 scenes "
+        "of 4 key frames, six cameras; no real nuScenes data ships with occdata) is written to OUT/nuscenes and "
+        "converted, the pictures show the first key frame's six cameras of each split (crop-and-scale to "
+        "448x800), and a simulated detector's predictions on mini_val are written as a results file "
+        "(OUT/results.json) and scored by the nuScenes detection metrics, whole and CAM_FRONT only.",
     )
     p.add_argument("out", metavar="OUT", help="folder for the store and the pictures")
+    p.add_argument(
+        "--source",
+        choices=("kitti", "nuscenes"),
+        default="kitti",
+        help="kitti: the real frames shipped with occdata (default); nuscenes: a simulated set in the official layout",
+    )
     p.add_argument(
         "--workers", type=_non_negative, default=0, metavar="N", help="DataLoader workers for the throughput run"
     )
@@ -64,9 +82,7 @@ def run(args: argparse.Namespace) -> int:
     # imported here: every `occdata` command builds this parser, and torch is slow to import (benchmarks/README.md)
     import torch
 
-    from occdata.converters.kitti.convert import convert_kitti
     from occdata.dataset import EpochSampler, OccDataset
-    from occdata.demo import demo_kitti_root
     from occdata.labels.packing import unpack_voxel_occupancy
     from occdata.store import Store
     from occdata.transforms import Compose, RandomCropScale, RandomFlip
@@ -76,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     store_root = out / "store"
     t0 = time.perf_counter()
-    report = convert_kitti(demo_kitti_root(), store_root, workers=1, progress=False)
+    report = _convert(args.source, out, store_root, args.seed)
     t_convert = time.perf_counter() - t0
     print(
         f"converted {report.frames_written} frames into {store_root} in {t_convert:.1f} s "
@@ -84,15 +100,16 @@ def run(args: argparse.Namespace) -> int:
     )
 
     def augment():
-        return Compose([RandomFlip(p=0.5), RandomCropScale(p=0.5, out_size=(384, 1280))])
+        return Compose([RandomFlip(p=0.5), RandomCropScale(p=0.5, out_size=OUT_SIZE[args.source])])
 
-    # every frame converted, split by split (the testing frame has no labels: its pictures show no boxes)
+    # every frame converted, split by split (the testing frame has no labels: its pictures show no boxes); of
+    # nuScenes the first key frame of each split, its six cameras
     fields = DRAWN_FIELDS
     written = []
     for split in _splits_in_order(Store(store_root)):
         plain = OccDataset(store_root, split=split, fields=fields)
         augmented = OccDataset(store_root, split=split, fields=fields, transforms=augment(), seed=args.seed)
-        for i in range(len(plain)):
+        for i in _drawn(plain, args.source):
             fid = plain.store.frame_id(int(plain.indices[i])).replace("/", "_")
             for kind, ds in (("stored", plain), ("augmented", augmented)):
                 written.append(save(out / f"{split}_{fid}_{kind}.png", ds[i], ds, title=f"{split}, {kind}"))
@@ -100,7 +117,9 @@ def run(args: argparse.Namespace) -> int:
 
     # throughput with the fields of the README's training loop: the default ones and valid_cells (the depth
     # loss's mask), which is also what batch.png hatches zoom-out padding from
-    train = OccDataset(store_root, split="trainval", transforms=augment(), seed=args.seed, fields=LOADER_FIELDS)
+    train = OccDataset(
+        store_root, split=TRAIN_SPLIT[args.source], transforms=augment(), seed=args.seed, fields=LOADER_FIELDS
+    )
     sampler = EpochSampler(train, shuffle=True, seed=args.seed)
     loader = torch.utils.data.DataLoader(
         train,
@@ -157,4 +176,77 @@ def run(args: argparse.Namespace) -> int:
             f"{name} {np.mean(occ == v) * 100:.1f}%" for name, v in (("occupied", 1), ("free", 0), ("unknown", -1))
         )
     )
+    if args.source == "nuscenes":
+        _score_simulated_detector(store_root, out / "results.json", args.seed)
     return 0
+
+
+def _convert(source: str, out: Path, store_root: Path, seed: int):
+    """The demo's store: the shipped KITTI frames, or a simulated nuScenes set written into OUT/nuscenes."""
+    if source == "kitti":
+        from occdata.converters.kitti.convert import convert_kitti
+        from occdata.demo import demo_kitti_root
+
+        return convert_kitti(demo_kitti_root(), store_root, workers=1, progress=False)
+    from occdata.converters.nuscenes.convert import convert_nuscenes
+    from occdata.converters.nuscenes.scene_splits import mini_scenes_interleaved
+    from occdata.synth.nuscenes import write_synthetic_nuscenes
+
+    root = out / "nuscenes"
+    if not (root / "v1.0-mini").is_dir():
+        summary = write_synthetic_nuscenes(root, mini_scenes_interleaved()[:2], samples=4, seed=seed)
+        print(
+            f"wrote a simulated nuScenes set into {root} (official layout, v1.0-mini; scenes "
+            f"{', '.join(summary.scenes)}): {summary.samples} key frames, six cameras, {summary.annotations} "
+            f"annotations, in {summary.seconds:.1f} s"
+        )
+    return convert_nuscenes(root, store_root, version="v1.0-mini", workers=1, progress=False)
+
+
+def _drawn(ds, source: str) -> list[int]:
+    """The samples of a split the demo draws: all of KITTI's; nuScenes' first key frame's cameras."""
+    if source == "kitti":
+        return list(range(len(ds)))
+    tokens = np.asarray(ds.store.column("sample_token")).astype(str)[np.asarray(ds.indices)]
+    return [int(i) for i in np.flatnonzero(tokens == tokens[0])]
+
+
+def _score_simulated_detector(store_root: Path, results: Path, seed: int) -> None:
+    """A simulated camera detector on mini_val (each annotation predicted once, by the first camera whose image
+    shows it, with centre errors growing with distance, size, yaw and velocity errors, the true attribute, and
+    scores that fall with the error), written as a results file and scored with ``occdata eval``, whole and
+    CAM_FRONT only."""
+    from occdata.cli.main import main
+    from occdata.eval.nuscenes import DETECTION_NAMES
+    from occdata.eval.nuscenes_store import NuscenesSubmission
+    from occdata.store import Store
+
+    store = Store(store_root)
+    submission = NuscenesSubmission(store, "mini_val")
+    rng = np.random.default_rng(seed)
+    predicted: set[str] = set()
+    for rows in submission.truth.rows:
+        for row in rows:
+            objects = store.objects_of(row)
+            tokens = objects["annotation_token"].astype(str)
+            names = objects["class_name"].astype(str)
+            pick = objects["in_image"].astype(bool) & np.isin(names, DETECTION_NAMES)
+            pick &= ~np.isin(tokens, list(predicted))
+            predicted |= set(tokens[pick])
+            boxes = objects["box_3d"][pick].astype(np.float64)
+            m = len(boxes)
+            distance = np.hypot(boxes[:, 0], boxes[:, 2])
+            error = rng.normal(size=(m, 3)) * (0.05 + 0.02 * distance)[:, None]
+            boxes[:, :3] += error
+            boxes[:, 3:6] *= 1 + 0.05 * rng.normal(size=(m, 3))
+            boxes[:, 6] += 0.1 * rng.normal(size=m)
+            velocity = objects["velocity"][pick][:, :2] + 0.3 * rng.normal(size=(m, 2))
+            score = np.exp(-np.linalg.norm(error, axis=1)) * rng.uniform(0.7, 1.0, size=m)
+            attributes = objects["attribute"].astype(str)[pick]
+            submission.add(store.frame_id(row), boxes, score, names[pick], velocity=velocity, attributes=attributes)
+    submission.write(results)
+    print(f"wrote {results}: a simulated detector's {len(submission.boxes())} boxes on mini_val, in the global frame")
+    for extra in ([], ["--cameras", "CAM_FRONT"]):
+        command = ["eval", str(store_root), str(results), "--metric", "nuscenes", "--split", "mini_val", *extra]
+        print("$ occdata " + " ".join(command))
+        main(command)

@@ -41,6 +41,7 @@ from occdata.eval.nuscenes import (
     NuscenesConfig,
     quaternion_yaw,
 )
+from occdata.eval.nuscenes_results_scan import scan_results
 from occdata.store.atomic import atomic_write_bytes
 
 META_KEYS = ("use_camera", "use_lidar", "use_radar", "use_map", "use_external")
@@ -123,16 +124,30 @@ def read_nuscenes_results(
         naming the file and, for a box, its sample token, position and field: not JSON, no ``results`` or
         ``meta`` object, a sample of the split missing or a token not of it, too many boxes in a sample, or a
         box field the format refuses (module docstring).
+
+    Notes
+    -----
+    A file in the shape codebases write is read by the compiled scanner
+    (:mod:`occdata.eval.nuscenes_results_scan`); any other, and any file with a value to refuse, by the json
+    module, which gives the same arrays or the error.
     """
     path = Path(path)
     try:
-        data = json.loads(path.read_bytes())
+        raw = path.read_bytes()
     except OSError as e:
         raise InputError(path, f"cannot be read ({e.strerror})") from None
-    except UnicodeDecodeError:
-        raise InputError(path, "is not UTF-8 text") from None
-    except json.JSONDecodeError as e:
-        raise InputError(path, f"is not JSON ({e.msg})", e.lineno) from None
+    scanned = scan_results(raw, LABEL_OF, ATTRIBUTE_OF, config.max_boxes_per_sample)
+    if scanned is not None:
+        _check_top(path, {**scanned.members, "results": dict.fromkeys(scanned.tokens)}, sample_tokens)
+        arrays = _checked_arrays({**scanned.fields, "label": scanned.label, "attribute": scanned.attribute})
+        if arrays is not None:
+            owners = np.repeat(np.arange(len(scanned.tokens)), scanned.counts)
+            return _boxes(arrays, owners, scanned.tokens, sample_tokens), scanned.members["meta"]
+    return _read_json(path, raw, sample_tokens, config)
+
+
+def _check_top(path: Path, data: Any, sample_tokens: Sequence[str]) -> None:
+    # the file's top level: results and meta objects, meta's entries, the split's sample tokens and no other
     if not isinstance(data, dict):
         raise InputError(path, "is not a JSON object with 'results' and 'meta'")
     for key in ("results", "meta"):
@@ -144,13 +159,31 @@ def read_nuscenes_results(
         if not isinstance(meta.get(key), bool):
             raise InputError(path, f"meta field {key!r} is {_excerpt(meta.get(key))}, expected true or false")
     results = data["results"]
-    index = {t: i for i, t in enumerate(sample_tokens)}
+    index = set(sample_tokens)
     missing = [t for t in sample_tokens if t not in results]
     if missing:
         raise InputError(path, f"has no entry for {len(missing)} sample(s) of the split, the first {missing[0]!r}")
     extra = [t for t in results if t not in index]
     if extra:
         raise InputError(path, f"has {len(extra)} sample token(s) not of the split, the first {extra[0]!r}")
+
+
+def _boxes(arrays: dict, owners: np.ndarray, tokens: Sequence[str], sample_tokens: Sequence[str]) -> NuscenesBoxes:
+    index = {t: i for i, t in enumerate(sample_tokens)}
+    sample = np.array([index[t] for t in tokens], dtype=np.int64)[owners]
+    return NuscenesBoxes(sample=sample, **arrays)
+
+
+def _read_json(path: Path, raw: bytes, sample_tokens: Sequence[str], config: NuscenesConfig):
+    # the json module's reading: any text the scanner does not take, and the naming of what is wrong
+    try:
+        data = json.loads(raw)
+    except UnicodeDecodeError:
+        raise InputError(path, "is not UTF-8 text") from None
+    except json.JSONDecodeError as e:
+        raise InputError(path, f"is not JSON ({e.msg})", e.lineno) from None
+    _check_top(path, data, sample_tokens)
+    results = data["results"]
     tokens = list(results)
     owners_list: list[int] = []
     boxes: list[Any] = []
@@ -169,22 +202,21 @@ def read_nuscenes_results(
     if arrays is None:
         _name_bad_box(path, boxes, owners, tokens)
         raise InputError(path, "holds a box that cannot be read")  # not reached: the slow path names it
-    sample = np.array([index[t] for t in tokens], dtype=np.int64)[owners]
-    return NuscenesBoxes(sample=sample, **arrays), meta
+    return _boxes(arrays, owners, tokens, sample_tokens), data["meta"]
 
 
 def _box_arrays(boxes: list, owners: np.ndarray, tokens: list[str]) -> dict[str, np.ndarray] | None:
-    # The fast path: the fields as arrays, None at the first sign of a bad box (the slow path then names it).
+    # The fields of parsed boxes as arrays, None at the first sign of a bad box (the slow path then names it).
     n = len(boxes)
     try:
         if any(b["sample_token"] != tokens[o] for b, o in zip(boxes, owners.tolist(), strict=True)):
             return None
-        vec = {}
+        columns = {}
         for key, k in _VECTORS.items():
             a = np.array([b[key] for b in boxes], dtype=None).reshape(n, -1) if n else np.zeros((0, k))
             if a.dtype.kind not in "biuf" or a.shape != (n, k):
                 return None
-            vec[key] = a.astype(np.float64)
+            columns[key] = a.astype(np.float64)
         label = np.array([LABEL_OF[b["detection_name"]] for b in boxes], dtype=np.int64)
         attribute = np.array([ATTRIBUTE_OF[b["attribute_name"]] for b in boxes], dtype=np.int64)
         raw_score = [b.get("detection_score", -1.0) for b in boxes]
@@ -193,18 +225,24 @@ def _box_arrays(boxes: list, owners: np.ndarray, tokens: list[str]) -> dict[str,
         return None
     if not all(_is_number(v) for v in raw_score) or not all(_is_number(v) for v in raw_pts):
         return None
-    score = np.array(raw_score, dtype=np.float64)
-    pts = np.array(raw_pts, dtype=np.float64)
-    finite = [np.isfinite(vec[k]).all() for k in ("translation", "size", "rotation")]
-    if not all(finite) or np.isnan(score).any() or not np.isfinite(pts).all() or not (vec["size"] > 0).all():
+    columns["detection_score"] = np.array(raw_score, dtype=np.float64)
+    columns["num_pts"] = np.array(raw_pts, dtype=np.float64)
+    return _checked_arrays({**columns, "label": label, "attribute": attribute})
+
+
+def _checked_arrays(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray] | None:
+    # NuscenesBoxes' fields from the file's float64 columns and indices; None if a value is refused
+    score, pts = columns["detection_score"], columns["num_pts"]
+    finite = [np.isfinite(columns[k]).all() for k in ("translation", "size", "rotation")]
+    if not all(finite) or np.isnan(score).any() or not np.isfinite(pts).all() or not (columns["size"] > 0).all():
         return None
     return {
-        "translation": vec["translation"],
-        "size": vec["size"],
-        "yaw": quaternion_yaw(vec["rotation"]),
-        "velocity": vec["velocity"],
-        "label": label,
-        "attribute": attribute,
+        "translation": columns["translation"],
+        "size": columns["size"],
+        "yaw": quaternion_yaw(columns["rotation"]),
+        "velocity": columns["velocity"],
+        "label": columns["label"],
+        "attribute": columns["attribute"],
         "score": score,
         "num_pts": pts.astype(np.int64),  # int(), as DetectionBox.deserialize
     }
