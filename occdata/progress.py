@@ -10,11 +10,13 @@ from tqdm import tqdm
 
 
 @contextlib.contextmanager
-def progress_bar(total: int, unit: str, desc: str, enabled: bool = True) -> Iterator[tqdm]:
-    """A tqdm bar showing items/s and the ETA; a silent one when ``enabled`` is False."""
+def progress_bar(total: int, unit: str, desc: str, enabled: bool = True, unit_scale: bool = False) -> Iterator[tqdm]:
+    """A tqdm bar showing items/s and the ETA (``unit_scale``: k, M, G prefixes, for bytes); a silent one when
+    ``enabled`` is False."""
     bar = tqdm(
         total=total,
         unit=unit,
+        unit_scale=unit_scale,
         desc=desc,
         disable=not enabled,
         file=sys.stderr,

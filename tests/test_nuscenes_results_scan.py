@@ -123,10 +123,12 @@ def one_box_file(number: str, fields: int = 3) -> bytes:
 
 
 def test_numbers_as_writers_other_than_python_spell_them():
-    # integers (an integer -0 is json's int 0, so +0.0), exponents of every form, 18-digit integers, the literals
+    # integers (an integer -0 is json's int 0, so +0.0), exponents of every form, 18-digit integers, the literals,
+    # overflow to infinity, underflow to (signed) zero and subnormals, a halfway case between two doubles
     numbers = ["0", "-0", "7", "-12", "123456789012345678", "1e5", "1E+5", "1e-5", "-2.5E-300", "1e400", "-1e400",
                "0.000", "-0.0", "1.0000000000000000000001", "4.9406564584124654e-324", "NaN", "Infinity",
-               "-Infinity"]  # fmt: skip
+               "-Infinity", "1e99999999999999999999", "-1e-99999", "9007199254740993", "2.4703282292062328e-324",
+               "1.7976931348623159e308", "123456789012345678e-300"]  # fmt: skip
     for text in numbers:
         data = one_box_file(text)
         scanned = scan(data)

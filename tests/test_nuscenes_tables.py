@@ -161,3 +161,23 @@ def test_missing_table_and_bad_json_are_refused(synth_root, tmp_path):
         NuScenesTables(bad, "v1.0-mini")
     assert str(info.value).startswith(f"{path}, line ") and "is not valid JSON" in str(info.value)
     assert set(TABLES) == {p.stem for p in (synth_root / "v1.0-mini").glob("*.json")}
+
+
+def test_records_are_the_json_objects_compactly(synth_root):
+    """Each record equals the JSON object it was read from, pickles back equal, and shares its token strings
+    with the records it names (one string a token, not one per mention)."""
+    tables = NuScenesTables(synth_root, "v1.0-mini")
+    for table in TABLES:
+        raw = json.loads((synth_root / "v1.0-mini" / f"{table}.json").read_text())
+        assert tables.records[table] == raw  # Mapping equality with the dicts, field by field, in order
+        assert [list(r) for r in tables.records[table]] == [list(r) for r in raw]
+    sd = tables.records["sample_data"]
+    assert pickle.loads(pickle.dumps(sd)) == sd
+    for rec in sd[:50]:
+        assert rec["sample_token"] is tables.get("sample", rec["sample_token"])["token"]
+        if rec["next"]:
+            assert rec["next"] is tables.get("sample_data", rec["next"])["token"]
+    with pytest.raises(TypeError):
+        sd[0]["token"] = "x"  # read-only
+    scene = tables.scene(tables.scene_names()[0])
+    assert pickle.loads(pickle.dumps(scene)) == scene

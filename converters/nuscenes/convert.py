@@ -27,6 +27,7 @@ from occdata.formats.nuscenes_tables import CAMERAS, NuScenesTables, SceneRecord
 from occdata.labels.config import LabelConfig
 from occdata.pipeline.convert import Part, convert
 from occdata.pipeline.loop import BadFrame, ConvertReport
+from occdata.progress import progress_bar
 from occdata.store import StoreWriter
 
 VERSIONS = ("v1.0-trainval", "v1.0-test", "v1.0-mini")
@@ -184,7 +185,9 @@ def convert_nuscenes(
     if points not in POINT_SELECTIONS:
         raise OccDataError(f"--points must be one of {', '.join(POINT_SELECTIONS)}, got {points!r}")
     config = label_config or LabelConfig.paper_default("nuscenes")
-    tables = NuScenesTables(root, version)
+    total = NuScenesTables.table_bytes(root, version)
+    with progress_bar(total, "B", f"reading {version} tables", enabled=progress, unit_scale=True) as bar:
+        tables = NuScenesTables(root, version, progress=bar.update)
     parts = plan_scenes(tables, splits)
     if not parts:
         raise InputError(tables.path("scene"), f"no scene of the splits {sorted(splits or [])} in {version}")

@@ -22,8 +22,11 @@ the five ``use_*`` booleans of the format. An optional ``num_pts`` is read as th
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import mmap
+import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -133,17 +136,24 @@ def read_nuscenes_results(
     """
     path = Path(path)
     try:
-        raw = path.read_bytes()
+        with open(path, "rb") as f, _mapped(f) as data:  # mapped, not copied: the file may be GBs
+            scanned = scan_results(data, LABEL_OF, ATTRIBUTE_OF, config.max_boxes_per_sample)
     except OSError as e:
         raise InputError(path, f"cannot be read ({e.strerror})") from None
-    scanned = scan_results(raw, LABEL_OF, ATTRIBUTE_OF, config.max_boxes_per_sample)
     if scanned is not None:
         _check_top(path, {**scanned.members, "results": dict.fromkeys(scanned.tokens)}, sample_tokens)
         arrays = _checked_arrays({**scanned.fields, "label": scanned.label, "attribute": scanned.attribute})
         if arrays is not None:
             owners = np.repeat(np.arange(len(scanned.tokens)), scanned.counts)
             return _boxes(arrays, owners, scanned.tokens, sample_tokens), scanned.members["meta"]
-    return _read_json(path, raw, sample_tokens, config)
+    return _read_json(path, sample_tokens, config)
+
+
+def _mapped(f) -> Any:
+    # the open file's bytes as a read-only memory map (an empty file: empty bytes, which mmap refuses)
+    if os.fstat(f.fileno()).st_size == 0:
+        return contextlib.nullcontext(b"")
+    return mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
 
 
 def _check_top(path: Path, data: Any, sample_tokens: Sequence[str]) -> None:
@@ -174,10 +184,12 @@ def _boxes(arrays: dict, owners: np.ndarray, tokens: Sequence[str], sample_token
     return NuscenesBoxes(sample=sample, **arrays)
 
 
-def _read_json(path: Path, raw: bytes, sample_tokens: Sequence[str], config: NuscenesConfig):
+def _read_json(path: Path, sample_tokens: Sequence[str], config: NuscenesConfig):
     # the json module's reading: any text the scanner does not take, and the naming of what is wrong
     try:
-        data = json.loads(raw)
+        data = json.loads(path.read_bytes())
+    except OSError as e:
+        raise InputError(path, f"cannot be read ({e.strerror})") from None
     except UnicodeDecodeError:
         raise InputError(path, "is not UTF-8 text") from None
     except json.JSONDecodeError as e:

@@ -4,9 +4,11 @@ Two objects, for the two sides of a conversion:
 
 - :class:`NuScenesTables` (the planner's): every table of the version loaded once, each record checked (its
   fields, the tokens it names, the prev/next chains), indexed by token, and grouped (the samples of a scene,
-  the sample_data and the annotations of a sample). v1.0-trainval's ``sample_data.json`` is ~400 MB of JSON
-  (2.6 M records): the records stay the plain dicts :func:`json.load` makes (a few GB for trainval, held once,
-  by the planner only); the groupings are lists of row numbers.
+  the sample_data and the annotations of a sample). v1.0-trainval's tables hold ~6.5 M records: each is a
+  :class:`Record`, a read-only mapping whose field names are shared by its table and whose token strings are
+  shared with the records they name, ~1.3x the JSON's size where :func:`json.load`'s dicts take ~3.2x
+  (``benchmarks/nuscenes_tables_memory.py``); held once, by the planner only. The groupings are lists of row
+  numbers.
 - :class:`SceneRecords` (a worker's): one scene's worth of records, made by :meth:`NuScenesTables.scene`: its
   samples in time order, the sample_data of every channel (key frames and sweeps), the ego poses and
   calibrated sensors these name, the annotations, their instances, and the small tables whole (category,
@@ -24,12 +26,15 @@ token that names no record, a broken prev/next chain.
 from __future__ import annotations
 
 import json
+import sys
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from occdata.errors import InputError
 
-__all__ = ["CAMERAS", "TABLES", "NuScenesTables", "SceneRecords"]
+__all__ = ["CAMERAS", "TABLES", "NuScenesTables", "Record", "SceneRecords"]
 
 CAMERAS = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_RIGHT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_FRONT_LEFT")
 """nuScenes' six camera channels, clockwise from the front, as the devkit lists them."""
@@ -173,30 +178,91 @@ _KIND_TEXT = {
 }
 
 
+class Record(Mapping):
+    """One record of a table: the JSON object's fields as a read-only mapping, ``rec["token"]``.
+
+    The values are held in a tuple beside a field-name index shared by every record of the same fields, and
+    strings of up to 64 characters (tokens, channels, formats) are interned, so that a token named by many
+    records is one string. Compares equal to the dict of the same fields; pickles small.
+    """
+
+    __slots__ = ("_layout", "_values")
+
+    def __init__(self, layout: _Layout, values: tuple):
+        self._layout = layout
+        self._values = values
+
+    def __getitem__(self, key: str) -> Any:
+        return self._values[self._layout.index[key]]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._layout.keys)
+
+    def __len__(self) -> int:
+        return len(self._values)
+
+    def __repr__(self) -> str:
+        return repr(dict(self))
+
+    def __reduce__(self):
+        return (_record, (self._layout.keys, self._values))
+
+
+class _Layout:
+    __slots__ = ("index", "keys")
+
+    def __init__(self, keys: tuple[str, ...]):
+        self.keys = keys
+        self.index = {k: i for i, k in enumerate(keys)}
+
+
+_LAYOUTS: dict[tuple[str, ...], _Layout] = {}
+
+
+def _record(keys: tuple[str, ...], values: tuple) -> Record:
+    layout = _LAYOUTS.get(keys)
+    if layout is None:
+        layout = _LAYOUTS.setdefault(keys, _Layout(keys))
+    return Record(layout, values)
+
+
+def _shared(value: Any) -> Any:
+    if type(value) is str and len(value) <= 64:
+        return sys.intern(value)
+    if type(value) is list and value and type(value[0]) is str:
+        return [_shared(v) for v in value]
+    return value
+
+
+def _compact(obj: dict) -> Record:
+    # json.load's object_hook: each JSON object becomes a Record as it is parsed (no dict of it outlives this)
+    return _record(tuple(obj), tuple(_shared(v) for v in obj.values()))
+
+
 @dataclass
 class SceneRecords:
     """One scene's records, as a worker needs them (picklable; made by :meth:`NuScenesTables.scene`).
 
-    Every mapping is token -> the record as in the JSON table (a dict). ``samples`` are in time order (the
+    Every mapping is token -> the record as in the JSON table (a :class:`Record`). ``samples`` are in time order (the
     scene's next chain from its first sample); ``key_frames[sample_token]`` is that sample's key frame
     sample_data token per channel (the devkit's ``sample['data']``); ``annotations_of[sample_token]`` its
     annotation tokens in table order (``sample['anns']``).
     """
 
     version: str
-    scene: dict
-    log: dict
-    map: dict
-    samples: list[dict]
-    sample_data: dict[str, dict]
-    ego_pose: dict[str, dict]
-    calibrated_sensor: dict[str, dict]
-    sensor: dict[str, dict]
-    sample_annotation: dict[str, dict]
-    instance: dict[str, dict]
-    category: dict[str, dict]
-    attribute: dict[str, dict]
-    visibility: dict[str, dict]
+    scene: Record
+    log: Record
+    map: Record
+    samples: list[Record]
+    sample_data: dict[str, Record]
+    ego_pose: dict[str, Record]
+    calibrated_sensor: dict[str, Record]
+    sensor: dict[str, Record]
+    sample_annotation: dict[str, Record]
+    instance: dict[str, Record]
+    category: dict[str, Record]
+    attribute: dict[str, Record]
+    visibility: dict[str, Record]
     key_frames: dict[str, dict[str, str]] = field(default_factory=dict)
     annotations_of: dict[str, list[str]] = field(default_factory=dict)
 
@@ -205,7 +271,7 @@ class SceneRecords:
         """The scene's name (``scene-0061``)."""
         return self.scene["name"]
 
-    def sensor_of(self, sample_data_token: str) -> dict:
+    def sensor_of(self, sample_data_token: str) -> Record:
         """The sensor record (channel, modality) of a sample_data."""
         cs = self.calibrated_sensor[self.sample_data[sample_data_token]["calibrated_sensor_token"]]
         return self.sensor[cs["sensor_token"]]
@@ -239,6 +305,13 @@ class SceneRecords:
         return self.visibility[token]["level"] if token else None
 
 
+def _version_folder(root: Path, version: str) -> Path:
+    folder = root / version
+    if not folder.is_dir():
+        raise InputError(folder, f"is not a folder: no nuScenes version {version!r} under {root}")
+    return folder
+
+
 class NuScenesTables:
     """Every table of one nuScenes version folder, checked and indexed (see the module docstring).
 
@@ -248,15 +321,20 @@ class NuScenesTables:
         The dataroot (holding ``samples/``, ``sweeps/``, ``maps/`` and the version folder).
     version
         The version folder's name (``v1.0-mini``, ``v1.0-trainval``, ``v1.0-test``).
+    progress
+        Called with the bytes of each table once it is read (e.g. a tqdm bar's ``update``; the total is
+        :meth:`table_bytes`); trainval's ~2 GB of tables take minutes.
     """
 
-    def __init__(self, root: str | Path, version: str):
+    def __init__(self, root: str | Path, version: str, progress: Callable[[int], object] | None = None):
         self.root = Path(root)
         self.version = version
-        self.folder = self.root / version
-        if not self.folder.is_dir():
-            raise InputError(self.folder, f"is not a folder: no nuScenes version {version!r} under {self.root}")
-        self.records: dict[str, list[dict]] = {t: self._read(t) for t in TABLES}
+        self.folder = _version_folder(self.root, version)
+        self.records: dict[str, list[Record]] = {}
+        for t in TABLES:
+            self.records[t] = self._read(t)
+            if progress is not None:
+                progress(self.path(t).stat().st_size)
         self.index: dict[str, dict[str, int]] = {t: self._index(t) for t in TABLES}
         for table in TABLES:
             self._check_links(table)
@@ -270,17 +348,23 @@ class NuScenesTables:
 
     # ---------------------------------------------------------------------------------------------- reading
 
+    @staticmethod
+    def table_bytes(root: str | Path, version: str) -> int:
+        """The bytes of a version folder's tables (those present); InputError if there is no such folder."""
+        folder = _version_folder(Path(root), version)
+        return sum((folder / f"{t}.json").stat().st_size for t in TABLES if (folder / f"{t}.json").is_file())
+
     def path(self, table: str) -> Path:
         """The file of a table (``ROOT/VERSION/<table>.json``)."""
         return self.folder / f"{table}.json"
 
-    def _read(self, table: str) -> list[dict]:
+    def _read(self, table: str) -> list[Record]:
         path = self.path(table)
         if not path.is_file():
             raise InputError(path, f"is missing: a nuScenes version folder has the tables {', '.join(TABLES)}")
         try:
             with open(path, encoding="utf-8") as f:
-                rows = json.load(f)
+                rows = json.load(f, object_hook=_compact)
         except json.JSONDecodeError as e:
             raise InputError(path, f"is not valid JSON: {e.msg} (column {e.colno})", line=e.lineno) from None
         except UnicodeDecodeError as e:
@@ -289,7 +373,7 @@ class NuScenesTables:
             raise InputError(path, f"holds a JSON {type(rows).__name__}, not the list of records a table is")
         fields = _FIELDS[table]
         for i, rec in enumerate(rows):
-            if not isinstance(rec, dict):
+            if not isinstance(rec, Record):
                 raise InputError(path, f"is a JSON {type(rec).__name__}, not an object", line=i + 1, unit="record")
             token = rec.get("token")
             if not isinstance(token, str) or not token:
@@ -406,13 +490,13 @@ class NuScenesTables:
                 raise self._fail("log", i, "is in no map's log_tokens")
         return out
 
-    def _channel(self, sample_data: dict) -> str:
+    def _channel(self, sample_data: Record) -> str:
         cs = self.get("calibrated_sensor", sample_data["calibrated_sensor_token"])
         return self.get("sensor", cs["sensor_token"])["channel"]
 
     # ------------------------------------------------------------------------------------------------ access
 
-    def get(self, table: str, token: str) -> dict:
+    def get(self, table: str, token: str) -> Record:
         """The record of ``table`` with ``token`` (KeyError if none)."""
         return self.records[table][self.index[table][token]]
 
@@ -443,7 +527,7 @@ class NuScenesTables:
                 key_frames[rec["sample_token"]][self._channel(rec)] = rec["token"]
         log = self.get("log", scene["log_token"])
 
-        def whole(table: str) -> dict[str, dict]:
+        def whole(table: str) -> dict[str, Record]:
             return {r["token"]: r for r in self.records[table]}
 
         return SceneRecords(
