@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import sys
+from array import array
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -181,9 +182,10 @@ _KIND_TEXT = {
 class Record(Mapping):
     """One record of a table: the JSON object's fields as a read-only mapping, ``rec["token"]``.
 
-    The values are held in a tuple beside a field-name index shared by every record of the same fields, and
+    The values are held in a tuple beside a field-name index shared by every record of the same fields;
     strings of up to 64 characters (tokens, channels, formats) are interned, so that a token named by many
-    records is one string. Compares equal to the dict of the same fields; pickles small.
+    records is one string; a list of floats (a translation, a rotation) is packed, and read back as a new list.
+    Compares equal to the dict of the same fields; pickles small.
     """
 
     __slots__ = ("_layout", "_values")
@@ -193,7 +195,8 @@ class Record(Mapping):
         self._values = values
 
     def __getitem__(self, key: str) -> Any:
-        return self._values[self._layout.index[key]]
+        value = self._values[self._layout.index[key]]
+        return value.tolist() if type(value) is array else value  # a list of numbers, as JSON gave it
 
     def __iter__(self) -> Iterator[str]:
         return iter(self._layout.keys)
@@ -227,10 +230,14 @@ def _record(keys: tuple[str, ...], values: tuple) -> Record:
 
 
 def _shared(value: Any) -> Any:
+    # a record's value as held: short strings interned, a list of floats packed (8 bytes a number, not 32)
     if type(value) is str and len(value) <= 64:
         return sys.intern(value)
-    if type(value) is list and value and type(value[0]) is str:
-        return [_shared(v) for v in value]
+    if type(value) is list and value:
+        if all(type(v) is float for v in value):
+            return array("d", value)
+        if type(value[0]) is str:
+            return [_shared(v) for v in value]
     return value
 
 

@@ -20,7 +20,10 @@ Pure functions of (H, W) float32 maps in metres, 0 meaning "no value".
 
 from __future__ import annotations
 
+import threading
+
 import cv2
+import numba
 import numpy as np
 
 MAX_DEPTH = 100.0
@@ -66,14 +69,69 @@ still be zero at every step, so that OpenCV's borders at the band's edge give wh
 the bilateral filter's range table is built from the map's minimum and maximum, which the band keeps (its
 edge rows are zero)."""
 
+_VALID32 = np.float32(_VALID)  # what numpy compares a float32 map with (NEP 50): the compiled passes use it too
+_TOP32 = np.float32(MAX_DEPTH)
 
-def _band_rows(nonzero: np.ndarray) -> tuple[int, int]:
-    """The rows [lo, hi) the completion can give a value: the rows where the inverted map is nonzero (``nonzero``,
-    (H, W) bool), widened by :data:`_BAND_MARGIN`; (0, 0) for none."""
-    rows = np.flatnonzero(nonzero.any(axis=1))
-    if rows.size == 0:
+
+@numba.njit(cache=True, nogil=True)
+def _band_rows(sparse: np.ndarray) -> tuple[int, int]:
+    # the rows [lo, hi) the completion can give a value: those whose inverted value is nonzero (not 0, not exactly
+    # MAX_DEPTH), widened by _BAND_MARGIN; (0, 0) for none
+    first, last = -1, -1
+    for i in range(sparse.shape[0]):
+        for j in range(sparse.shape[1]):
+            v = sparse[i, j]
+            if v != 0 and v != _TOP32:
+                if first < 0:
+                    first = i
+                last = i
+                break
+    if first < 0:
         return 0, 0
-    return max(int(rows[0]) - _BAND_MARGIN, 0), min(int(rows[-1]) + 1 + _BAND_MARGIN, nonzero.shape[0])
+    return max(first - _BAND_MARGIN, 0), min(last + 1 + _BAND_MARGIN, sparse.shape[0])
+
+
+@numba.njit(cache=True, nogil=True)
+def _invert(src: np.ndarray, out: np.ndarray) -> None:
+    # IP-Basic's inversion, max_depth - z where z > 0.1 m (float32 arithmetic, as numpy's)
+    for i in range(src.shape[0]):
+        for j in range(src.shape[1]):
+            v = src[i, j]
+            out[i, j] = _TOP32 - v if v > _VALID32 else v
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill_holes(d: np.ndarray, dilated: np.ndarray) -> None:
+    # the empty pixels of d take the 7 x 7 dilation's value (np.where(d < 0.1, dilated, d), in place)
+    for i in range(d.shape[0]):
+        for j in range(d.shape[1]):
+            if d[i, j] < _VALID32:
+                d[i, j] = dilated[i, j]
+
+
+@numba.njit(cache=True, nogil=True)
+def _invert_back(d: np.ndarray, valid: np.ndarray, use_valid: bool, out: np.ndarray) -> None:
+    # inverted back; written where it is a depth (> 0.1 m) and the pixel shows the source image
+    for i in range(d.shape[0]):
+        for j in range(d.shape[1]):
+            v = d[i, j]
+            if v > _VALID32:
+                v = _TOP32 - v
+            if v > _VALID32 and (not use_valid or valid[i, j]):
+                out[i, j] = v
+
+
+_SCRATCH = threading.local()
+
+
+def _scratch(shape: tuple[int, int]) -> list[np.ndarray]:
+    """Three float32 maps of ``shape``, kept per thread and reused: fresh 2 MB maps cost page faults each time,
+    as much as a filter (benchmarks/README.md, ``depth.py``)."""
+    cached = getattr(_SCRATCH, "maps", None)
+    if cached is None or cached[0].shape != shape:
+        cached = [np.empty(shape, dtype=np.float32) for _ in range(3)]
+        _SCRATCH.maps = cached
+    return cached
 
 
 def complete_depth(depth_map: np.ndarray, valid_pixels: np.ndarray | None = None) -> np.ndarray:
@@ -96,15 +154,26 @@ def complete_depth(depth_map: np.ndarray, valid_pixels: np.ndarray | None = None
     map, to the bit (``tests/test_labels_depth_dense.py``), in less time where the scan leaves the top of the
     image empty (benchmarks/README.md, ``depth.py``).
     """
-    sparse = _check_map(depth_map)
-    dense = np.zeros_like(sparse)
-    # the inversion leaves a value nonzero unless it is 0 or exactly MAX_DEPTH
-    lo, hi = _band_rows((sparse != 0) & (sparse != MAX_DEPTH))
+    sparse = np.asarray(depth_map)
+    if sparse.ndim != 2 or not np.issubdtype(sparse.dtype, np.floating):
+        raise ValueError(f"a depth map must be (H, W) float, got {sparse.dtype} {sparse.shape}")
+    sparse = np.ascontiguousarray(sparse, dtype=np.float32)
+    dense = np.zeros(sparse.shape, dtype=np.float32)
+    lo, hi = _band_rows(sparse)
     if hi > lo:
-        band = ip_basic_fast(sparse[lo:hi])
-        # the inversion's "empty" threshold leaves tiny values where the filters smeared zeros: no depth there
-        keep = band > _VALID
+        a, b, c = (m[: hi - lo] for m in _scratch(sparse.shape))
+        _invert(sparse[lo:hi], a)
+        cv2.dilate(a, _DIAMOND_5, dst=b)
+        cv2.morphologyEx(b, cv2.MORPH_CLOSE, _FULL_5, dst=c)
+        cv2.dilate(c, _FULL_7, dst=b)
+        _fill_holes(c, b)
+        cv2.medianBlur(c, 5, dst=a)
+        cv2.bilateralFilter(a, 5, 1.5, 2.0, dst=b)
+        valid = np.ones((1, 1), dtype=bool)
         if valid_pixels is not None:
-            keep &= np.asarray(valid_pixels, dtype=bool)[lo:hi]
-        np.copyto(dense[lo:hi], band, where=keep)
+            valid = np.asarray(valid_pixels, dtype=bool)
+            if valid.shape != sparse.shape:
+                raise ValueError(f"valid_pixels is {valid.shape}, the depth map {sparse.shape}")
+            valid = valid[lo:hi]
+        _invert_back(b, valid, valid_pixels is not None, dense[lo:hi])
     return dense
