@@ -231,19 +231,21 @@ def _record(keys: tuple[str, ...], values: tuple) -> Record:
 
 def _shared(value: Any) -> Any:
     # a record's value as held: short strings interned, a list of floats packed (8 bytes a number, not 32)
-    if type(value) is str and len(value) <= 64:
-        return sys.intern(value)
-    if type(value) is list and value:
-        if all(type(v) is float for v in value):
+    kind = type(value)
+    if kind is str:
+        return sys.intern(value) if len(value) <= 64 else value
+    if kind is list and value:
+        first = type(value[0])
+        if first is float and all(type(v) is float for v in value):
             return array("d", value)
-        if type(value[0]) is str:
+        if first is str:
             return [_shared(v) for v in value]
     return value
 
 
 def _compact(obj: dict) -> Record:
     # json.load's object_hook: each JSON object becomes a Record as it is parsed (no dict of it outlives this)
-    return _record(tuple(obj), tuple(_shared(v) for v in obj.values()))
+    return _record(tuple(obj), tuple([_shared(v) for v in obj.values()]))
 
 
 @dataclass
