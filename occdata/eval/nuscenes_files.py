@@ -23,6 +23,7 @@ the five ``use_*`` booleans of the format. An optional ``num_pts`` is read as th
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
 import math
 import mmap
@@ -136,8 +137,12 @@ def read_nuscenes_results(
     """
     path = Path(path)
     try:
-        with open(path, "rb") as f, _mapped(f) as data:  # mapped, not copied: the file may be GBs
-            scanned = scan_results(data, LABEL_OF, ATTRIBUTE_OF, config.max_boxes_per_sample)
+        with open(path, "rb") as f:
+            data = _mapped(f)  # mapped, not copied: the file may be GBs
+            try:
+                scanned = scan_results(data, LABEL_OF, ATTRIBUTE_OF, config.max_boxes_per_sample)
+            finally:
+                _unmap(data)
     except OSError as e:
         raise InputError(path, f"cannot be read ({e.strerror})") from None
     if scanned is not None:
@@ -149,11 +154,22 @@ def read_nuscenes_results(
     return _read_json(path, sample_tokens, config)
 
 
-def _mapped(f) -> Any:
+def _mapped(f) -> bytes | mmap.mmap:
     # the open file's bytes as a read-only memory map (an empty file: empty bytes, which mmap refuses)
     if os.fstat(f.fileno()).st_size == 0:
-        return contextlib.nullcontext(b"")
+        return b""
     return mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+
+
+def _unmap(data: bytes | mmap.mmap) -> None:
+    # closed now if nothing still views it; else (an array of it not yet collected) when the last view goes
+    if isinstance(data, mmap.mmap):
+        try:
+            data.close()
+        except BufferError:
+            gc.collect()
+            with contextlib.suppress(BufferError):
+                data.close()
 
 
 def _check_top(path: Path, data: Any, sample_tokens: Sequence[str]) -> None:
