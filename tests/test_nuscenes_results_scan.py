@@ -243,3 +243,31 @@ def test_a_bad_value_in_the_common_shape_is_named_by_the_json_path(tmp_path):
     assert scan(path.read_bytes()) is not None
     with pytest.raises(InputError, match="sample 't', box 1: field 'size'"):
         read_nuscenes_results(path, ["t"])
+
+
+def test_a_first_read_in_a_fresh_process_with_nothing_compiled(tmp_path):
+    # CI found it: numba's first compile keeps its array argument alive for a while, and closing the memory map
+    # under it raised BufferError; a process with an empty numba cache reads a file and refuses a bad one
+    import os
+    import subprocess
+    import sys
+
+    good, bad = tmp_path / "good.json", tmp_path / "bad.json"
+    rng = np.random.default_rng(1)
+    good.write_text(json.dumps({"meta": META, "results": {"t": random_boxes(rng, "t", 3)}}))
+    bad.write_text(json.dumps({"meta": META, "results": {"t": random_boxes(rng, "t", 501)}}))
+    script = (
+        "import sys\n"
+        "from occdata.errors import InputError\n"
+        "from occdata.eval.nuscenes_files import read_nuscenes_results\n"
+        "print(len(read_nuscenes_results(sys.argv[1], ['t'])[0]))\n"
+        "try:\n"
+        "    read_nuscenes_results(sys.argv[2], ['t'])\n"
+        "except InputError as e:\n"
+        "    print(e)\n"
+    )
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")}
+    done = subprocess.run([sys.executable, "-c", script, str(good), str(bad)], env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    assert lines[0] == "3" and "501 boxes, at most 500" in lines[1]
