@@ -368,3 +368,26 @@ def test_a_resumed_conversion_with_other_options_is_refused(nuscenes_set, tmp_pa
     assert main([*args, "--cameras", "CAM_FRONT"]) == 0  # the same options finish it, reusing the parts
     assert "0 samples written in 0 parts" in capsys.readouterr().out
     assert Store(store).manifest["extra"]["cameras"] == ["CAM_FRONT"]
+
+
+def test_show_draws_a_sample_tokens_six_cameras_in_nuscenes_layout(nuscenes_set, tmp_path, capsys):
+    import cv2
+
+    from occdata.cli.show import NUSCENES_LAYOUT, cameras_figure, cameras_of
+
+    _, store, sweeps, _, _ = nuscenes_set
+    ids = np.asarray(store.column("frame_id")).astype(str)
+    token = ids[0].split("/")[0]
+    rows = cameras_of(store, token, None)
+    assert [ids[r].split("/")[1] for r in rows] == list(NUSCENES_LAYOUT)  # front row, then back row
+    out = tmp_path / "six.png"
+    assert main(["show", str(store.root), token, str(out)]) == 0
+    assert f"6 cameras of {token}" in capsys.readouterr().out
+    picture = cv2.cvtColor(cv2.imread(str(out)), cv2.COLOR_BGR2RGB)
+    np.testing.assert_array_equal(picture, cameras_figure(str(store.root), rows)[0])
+    assert picture.shape[1] == 3 * 1600 + 2 * 12  # three images to a row, 12 px apart
+    # a store of two cameras draws those two; one camera's id is still that sample's full figure
+    assert [str(sweeps.frame_id(r)).split("/")[1] for r in cameras_of(sweeps, token, None)] == ["CAM_FRONT", "CAM_BACK"]
+    assert main(["show", str(store.root), ids[0], str(tmp_path / "one.png")]) == 0
+    assert main(["show", str(store.root), token, str(tmp_path / "x.png"), "--split", "train"]) == 1
+    assert "no frame" in capsys.readouterr().err

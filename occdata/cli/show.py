@@ -31,8 +31,10 @@ def add_parser(sub) -> None:
         "frame",
         metavar="FRAME",
         help="the sample's id, as 'occdata info STORE --ids' lists them (KITTI: 000123; Waymo: "
-        "<segment>/<timestamp>, or <segment>/<timestamp>/<CAMERA> in a store converted with --cameras), or #N "
-        "for the store's N-th sample",
+        "<segment>/<timestamp>, or <segment>/<timestamp>/<CAMERA> in a store converted with --cameras; "
+        "nuScenes: <sample_token>/<CHANNEL>), or #N for the store's N-th sample; the id of a moment several "
+        "cameras saw (a nuScenes sample token, a Waymo <segment>/<timestamp> of a --cameras store) draws every "
+        "camera's image with its boxes, three to a row",
     )
     p.add_argument("out", metavar="OUT.png")
     p.add_argument("--split", default=None, help="the split, where an id is in several (KITTI 000000: train and test)")
@@ -95,6 +97,17 @@ def store_classes(store: Store) -> set[str]:
     return {str(c) for c in store.column("class_name", table="objects")} - {"DontCare"}
 
 
+def _dataset(store_root: str, split: str, fields: tuple[str, ...], label_set: str | None, all_classes: bool):
+    """OccDataset of the split, with every class of the store (the default ones first) if ``all_classes``."""
+    from occdata.dataset import OccDataset  # torch: imported only when a picture is drawn
+
+    ds = OccDataset(store_root, split=split, label_set=label_set, fields=fields)
+    if all_classes:
+        extra = sorted(store_classes(Store(store_root)) - set(ds.classes))
+        ds = OccDataset(store_root, split=split, classes=ds.classes + tuple(extra), label_set=label_set, fields=fields)
+    return ds
+
+
 def figure_of(
     store_root: str, index: int, label_set: str | None = None, all_classes: bool = False
 ) -> tuple[np.ndarray, tuple[str, ...]]:
@@ -103,25 +116,71 @@ def figure_of(
     ``all_classes`` draws every class of the store (the default ones first, then the others by name);
     otherwise those OccDataset loads by default.
     """
-    from occdata.dataset import OccDataset  # torch: imported only when a picture is drawn
     from occdata.viz import DRAWN_FIELDS, draw
 
-    store = Store(store_root)
-    split = str(store.column("split")[index])
-    fields = DRAWN_FIELDS
-    ds = OccDataset(store_root, split=split, label_set=label_set, fields=fields)
-    if all_classes:
-        extra = sorted(store_classes(store) - set(ds.classes))
-        ds = OccDataset(store_root, split=split, classes=ds.classes + tuple(extra), label_set=label_set, fields=fields)
+    split = str(Store(store_root).column("split")[index])
+    ds = _dataset(store_root, split, DRAWN_FIELDS, label_set, all_classes)
     position = int(np.flatnonzero(ds.indices == index)[0])
     return draw(ds.load_numpy(position), ds, title=split), ds.classes
+
+
+NUSCENES_LAYOUT = ("CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_LEFT", "CAM_BACK", "CAM_BACK_RIGHT")
+"""nuScenes' six cameras as its own pictures lay them out: the front row left to right, then the back row."""
+
+
+def cameras_of(store: Store, frame: str, split: str | None) -> list[int]:
+    """The store rows of the samples ``FRAME/<CAMERA>`` of one moment (a nuScenes sample token, a Waymo frame of a
+    store converted with --cameras), in nuScenes' layout where it applies, else in store order; [] for none."""
+    ids = np.asarray(store.column("frame_id")).astype(str) if len(store) else np.array([], dtype=str)
+    prefix = frame.rstrip("/") + "/"
+    rows = [i for i, x in enumerate(ids.tolist()) if x.startswith(prefix) and "/" not in x[len(prefix) :]]
+    if split is not None:
+        rows = [i for i in rows if str(store.column("split")[i]) == split]
+    camera = {i: ids[i][len(prefix) :] for i in rows}
+    if set(camera.values()) <= set(NUSCENES_LAYOUT):
+        rows.sort(key=lambda i: NUSCENES_LAYOUT.index(camera[i]))
+    return rows
+
+
+def cameras_figure(
+    store_root: str, rows: list[int], label_set: str | None = None, all_classes: bool = False
+) -> tuple[np.ndarray, tuple[str, ...]]:
+    """One moment's camera images with their boxes, three to a row, each captioned with its camera and objects;
+    RGB uint8 and the classes drawn."""
+    from occdata.viz import caption, class_colour, draw_boxes, grid
+    from occdata.viz.text import Key
+
+    store = Store(store_root)
+    split = str(store.column("split")[rows[0]])
+    ds = _dataset(store_root, split, ("image", "objects"), label_set, all_classes)
+    panels, counts = [], np.zeros(len(ds.classes), dtype=np.int64)
+    for row in rows:
+        s = ds.load_numpy(int(np.flatnonzero(ds.indices == row)[0]))
+        drawn = draw_boxes(s["image"], s["K"], s["cam_to_frame"], s["boxes_3d"], s["boxes_2d"], s["labels"],
+                           s["ignore_boxes_2d"], ds.classes)  # fmt: skip
+        counts += np.bincount(s["labels"], minlength=len(ds.classes))[: len(ds.classes)]
+        camera = store.frame_id(row).rsplit("/", 1)[-1]
+        panels.append(caption(drawn, f"{camera}: {len(s['labels'])} object(s) whose box the image shows"))
+    legend = [Key("square", class_colour(c), f"{c} {int(n)}") for c, n in zip(ds.classes, counts, strict=True)]
+    head = f"{store.frame_id(rows[0]).rsplit('/', 1)[0]} ({split}): {len(rows)} cameras; an object seen by two "
+    return caption(grid(panels, columns=3), head + "cameras is counted in each", legend), ds.classes
 
 
 def run(args: argparse.Namespace) -> int:
     store = Store(args.store)
     from occdata.viz import write_png
 
-    index = find_frame(store, args.frame, args.split)
+    try:
+        index = find_frame(store, args.frame, args.split)
+    except OccDataError:
+        rows = [] if args.frame.startswith("#") else cameras_of(store, args.frame, args.split)
+        if len(rows) < 2 or len({str(store.column("split")[i]) for i in rows}) > 1:
+            raise
+        figure, classes = cameras_figure(args.store, rows, args.label_set, args.all_classes)
+        write_png(args.out, figure)
+        print(f"{args.out}: {len(rows)} cameras of {args.frame} ({store.column('split')[rows[0]]}), "
+              f"classes {', '.join(classes)}")  # fmt: skip
+        return 0
     figure, classes = figure_of(args.store, index, args.label_set, args.all_classes)
     write_png(args.out, figure)
     print(f"{args.out}: frame {store.frame_id(index)} ({store.column('split')[index]}), classes {', '.join(classes)}")
