@@ -1,11 +1,11 @@
-"""What ``occdata convert kitti`` and ``occdata convert waymo`` share: the common options and the report."""
+"""What ``occdata convert kitti|waymo|nuscenes`` share: the common options, read back, and the report."""
 
 from __future__ import annotations
 
 import argparse
 
 from occdata.cli.info import summarize_empty_views, summarize_skipped
-from occdata.cli.label_options import add_label_options
+from occdata.cli.label_options import add_label_options, label_config_from_args
 
 
 def add_common(p: argparse.ArgumentParser) -> None:
@@ -22,6 +22,19 @@ def add_common(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_label_options(p)
+
+
+def common_options(args: argparse.Namespace, dataset: str) -> dict:
+    """The converters' keyword arguments from the options :func:`add_common` added (label set and its config for
+    ``dataset``, workers, overwrite, skip-bad, progress)."""
+    return {
+        "label_config": label_config_from_args(args, dataset),
+        "label_set": args.label_set or "default",
+        "workers": args.workers,
+        "overwrite": args.overwrite,
+        "skip_bad": args.skip_bad,
+        "progress": not args.no_progress,
+    }
 
 
 def print_report(store: str, report, seconds: float, unit: str = "frames") -> None:

@@ -6,8 +6,7 @@ import argparse
 import functools
 import time
 
-from occdata.cli.convert_common import add_common, print_report
-from occdata.cli.label_options import label_config_from_args
+from occdata.cli.convert_common import add_common, common_options, print_report
 
 
 def add_parser(which) -> None:
@@ -64,15 +63,10 @@ def run_kitti(args: argparse.Namespace) -> int:
     report = convert_kitti(
         args.source,
         args.store,
+        **common_options(args, "kitti"),
         splits=args.splits,
-        label_config=label_config_from_args(args, "kitti"),
-        label_set=args.label_set or "default",
-        workers=args.workers,
-        overwrite=args.overwrite,
-        skip_bad=args.skip_bad,
         image_format=args.image_format,
         points=args.points,
-        progress=not args.no_progress,
         split_lists=args.split_lists,
         notice=functools.partial(print, flush=True),  # before the progress bar, and before the work
     )

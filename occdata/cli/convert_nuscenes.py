@@ -5,8 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from occdata.cli.convert_common import add_common, print_report
-from occdata.cli.label_options import label_config_from_args
+from occdata.cli.convert_common import add_common, common_options, print_report
 from occdata.formats.nuscenes_tables import CAMERAS
 
 
@@ -66,17 +65,12 @@ def run_nuscenes(args: argparse.Namespace) -> int:
     report = convert_nuscenes(
         args.source,
         args.store,
+        **common_options(args, "nuscenes"),
         version=args.version,
         cameras=tuple(args.cameras),
         sweeps=args.sweeps,
         points=args.points,
         splits=args.splits,
-        label_config=label_config_from_args(args, "nuscenes"),
-        label_set=args.label_set or "default",
-        workers=args.workers,
-        overwrite=args.overwrite,
-        skip_bad=args.skip_bad,
-        progress=not args.no_progress,
     )
     print_report(args.store, report, time.perf_counter() - t0, unit="samples")
     return 0

@@ -5,8 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from occdata.cli.convert_common import add_common, print_report
-from occdata.cli.label_options import label_config_from_args
+from occdata.cli.convert_common import add_common, common_options, print_report
 
 DESCRIPTION = """\
 Convert a Waymo Open Dataset root into STORE, for the FRONT camera (or any of the five, --cameras): v1
@@ -212,18 +211,13 @@ def run_waymo(args: argparse.Namespace) -> int:
     report = convert_waymo(
         args.source,
         args.store,
+        **common_options(args, "waymo"),
         splits=args.splits,
         one_third=args.one_third,
         sample_interval=args.sample_interval,
         val_sample_interval=args.val_sample_interval,
-        label_config=label_config_from_args(args, "waymo"),
-        label_set=args.label_set or "default",
         options=options,
-        workers=args.workers,
         dask=args.dask,
-        overwrite=args.overwrite,
-        skip_bad=args.skip_bad,
-        progress=not args.no_progress,
     )
     unit = "frames" if args.cameras == ("FRONT",) else "samples"  # a sample per camera image
     print_report(args.store, report, time.perf_counter() - t0, unit)
