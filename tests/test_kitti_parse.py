@@ -98,16 +98,17 @@ def test_calib_missing_p2(kitti_root, tmp_path):
     assert e.value.path == str(bad) and "P2" in str(e.value)
 
 
-def test_calib_p2_with_11_values(kitti_root, tmp_path):
+@pytest.mark.parametrize("key", ["P2", "Tr_imu_to_velo"])
+def test_calib_entry_with_11_values(kitti_root, tmp_path, key):
     lines = _calib_lines(kitti_root)
-    lineno = next(i for i, ln in enumerate(lines) if ln.startswith("P2:"))
+    lineno = next(i for i, ln in enumerate(lines) if ln.startswith(f"{key}:"))
     lines[lineno] = " ".join(lines[lineno].split()[:-1])
     bad = tmp_path / "calib.txt"
     bad.write_text("\n".join(lines) + "\n")
     with pytest.raises(InputError) as e:
         read_calib(bad)
     assert e.value.path == str(bad) and e.value.line == lineno + 1
-    assert "P2" in e.value.reason and "12" in e.value.reason and "11" in e.value.reason
+    assert f"{key} must have 12 values, found 11" in e.value.reason
 
 
 @pytest.mark.parametrize("value", ["abc", "nan", "inf"])
@@ -132,18 +133,6 @@ def test_calib_without_tr_imu_to_velo_reads_none(kitti_root, tmp_path):
     got, ref = read_calib(tmp_path / "c.txt"), read_calib(kitti_root / "training" / "calib" / "000001.txt")
     assert got.Tr_imu_to_velo is None and ref.Tr_imu_to_velo is not None
     np.testing.assert_array_equal(got.Tr_velo_to_cam, ref.Tr_velo_to_cam)
-
-
-def test_calib_tr_imu_to_velo_with_11_values(kitti_root, tmp_path):
-    lines = _calib_lines(kitti_root)
-    lineno = next(i for i, ln in enumerate(lines) if ln.startswith("Tr_imu_to_velo:"))
-    lines[lineno] = " ".join(lines[lineno].split()[:-1])
-    bad = tmp_path / "calib.txt"
-    bad.write_text("\n".join(lines) + "\n")
-    with pytest.raises(InputError) as e:
-        read_calib(bad)
-    assert e.value.path == str(bad) and e.value.line == lineno + 1
-    assert "Tr_imu_to_velo must have 12 values, found 11" in e.value.reason
 
 
 def test_calib_missing_file(tmp_path):
