@@ -19,7 +19,6 @@ import torch
 from simulated_stores import simulated_waymo_store
 from tolerance import assert_close
 
-from occdata.converters.kitti.convert import convert_kitti
 from occdata.dataset import ALL_FIELDS, DEFAULT_FIELDS, OccDataset, sample_fields
 from occdata.formats.kitti_files import read_calib, read_labels
 from occdata.geometry import box_corners, invert, kitti_corners_rect, project, transform_points
@@ -61,18 +60,11 @@ AUGMENTATIONS = {
 
 
 @pytest.fixture(scope="module")
-def kitti_store(kitti_root, tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("kitti_fields") / "store"
-    convert_kitti(kitti_root, root, progress=False)
-    return root
-
-
-@pytest.fixture(scope="module")
 def waymo_store(tmp_path_factory) -> Path:
     return simulated_waymo_store(tmp_path_factory.mktemp("waymo_kitti_fields"), frames=2)
 
 
-STORES = {"kitti": ("kitti_store", "trainval"), "waymo": ("waymo_store", "val")}
+STORES = {"kitti": ("kitti_sample_store", "trainval"), "waymo": ("waymo_store", "val")}
 
 
 @functools.cache
