@@ -53,13 +53,22 @@ def ip_basic_fast(depth_map: np.ndarray, max_depth: float = MAX_DEPTH) -> np.nda
     d = _check_map(depth_map)
     top = np.float32(max_depth)
     np.subtract(top, d, out=d, where=d > _VALID)
-    d = cv2.dilate(d, _DIAMOND_5)
-    d = cv2.morphologyEx(d, cv2.MORPH_CLOSE, _FULL_5)
-    d = np.where(d < _VALID, cv2.dilate(d, _FULL_7), d)
-    d = cv2.medianBlur(d, 5)
-    d = cv2.bilateralFilter(d, 5, 1.5, 2.0)
+    d = _filter_inverted(d, np.empty_like(d), np.empty_like(d))
     np.subtract(top, d, out=d, where=d > _VALID)
     return d
+
+
+def _filter_inverted(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """IP-Basic's filters on the inverted map ``a``: the diamond dilation, the closing, the 7 x 7 hole fill, the
+    median and the bilateral filter, through the scratch maps ``b`` and ``c`` of its shape (float32, C order);
+    returns ``b``, which holds the result (``a`` and ``c`` are overwritten)."""
+    cv2.dilate(a, _DIAMOND_5, dst=b)
+    cv2.morphologyEx(b, cv2.MORPH_CLOSE, _FULL_5, dst=c)
+    cv2.dilate(c, _FULL_7, dst=b)
+    _fill_holes(c, b)
+    cv2.medianBlur(c, 5, dst=a)
+    cv2.bilateralFilter(a, 5, 1.5, 2.0, dst=b)
+    return b
 
 
 _BAND_MARGIN = 16
@@ -163,17 +172,12 @@ def complete_depth(depth_map: np.ndarray, valid_pixels: np.ndarray | None = None
     if hi > lo:
         a, b, c = (m[: hi - lo] for m in _scratch(sparse.shape))
         _invert(sparse[lo:hi], a)
-        cv2.dilate(a, _DIAMOND_5, dst=b)
-        cv2.morphologyEx(b, cv2.MORPH_CLOSE, _FULL_5, dst=c)
-        cv2.dilate(c, _FULL_7, dst=b)
-        _fill_holes(c, b)
-        cv2.medianBlur(c, 5, dst=a)
-        cv2.bilateralFilter(a, 5, 1.5, 2.0, dst=b)
+        filtered = _filter_inverted(a, b, c)
         valid = np.ones((1, 1), dtype=bool)
         if valid_pixels is not None:
             valid = np.asarray(valid_pixels, dtype=bool)
             if valid.shape != sparse.shape:
                 raise ValueError(f"valid_pixels is {valid.shape}, the depth map {sparse.shape}")
             valid = valid[lo:hi]
-        _invert_back(b, valid, valid_pixels is not None, dense[lo:hi])
+        _invert_back(filtered, valid, valid_pixels is not None, dense[lo:hi])
     return dense
