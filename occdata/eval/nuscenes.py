@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -247,9 +247,22 @@ def quaternion_yaw(q: np.ndarray) -> np.ndarray:
     -------
     (N,) float64 radians in [-pi, pi]: ``arctan2`` of the first column of the rotation matrix's x and y rows.
     """
-    w, x, y, z = _unit_quaternions(q).T
-    # the terms in the order of pyquaternion's product of its 4x4 matrices
-    return np.arctan2(y * x + z * w + w * z + x * y, x * x + w * w - z * z - y * y)
+    return _quaternion_yaw(np.ascontiguousarray(np.asarray(q, dtype=np.float64).reshape(-1, 4)))
+
+
+@numba.njit(cache=True)
+def _quaternion_yaw(q):
+    # one pass, no temporaries (3 M quaternions of a results file: ~30 ms, not ~0.6 s); terms as _unit_quaternions
+    # and pyquaternion's product of its 4x4 matrices order them
+    out = np.empty(q.shape[0])
+    for i in range(q.shape[0]):
+        w, x, y, z = q[i, 0], q[i, 1], q[i, 2], q[i, 3]
+        ss = w * w + x * x + y * y + z * z
+        n = math.sqrt(ss)
+        if abs(1.0 - ss) >= 1e-14 and n > 0:
+            w, x, y, z = w / n, x / n, y / n, z / n
+        out[i] = math.atan2(y * x + z * w + w * z + x * y, x * x + w * w - z * z - y * y)
+    return out
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -263,9 +276,19 @@ def ego_distance(boxes: NuscenesBoxes, ego_translation: np.ndarray) -> np.ndarra
     ``ego_translation`` is (S, 2) or (S, 3): the global position of the ego pose of each sample's LiDAR key
     frame (``LIDAR_TOP``), metres.
     """
-    ego = np.asarray(ego_translation, dtype=np.float64)
-    d = boxes.translation[:, :2] - ego[boxes.sample, :2]
-    return np.sqrt(np.sum(d**2, axis=1))
+    ego = np.ascontiguousarray(np.asarray(ego_translation, dtype=np.float64)[:, :2])
+    return _ego_distance(boxes.translation, boxes.sample, ego)
+
+
+@numba.njit(cache=True)
+def _ego_distance(centres, sample, ego):
+    # sqrt(dx * dx + dy * dy): the devkit's np.sqrt(np.sum((a - b) ** 2)) of two terms, in one pass
+    out = np.empty(centres.shape[0])
+    for i in range(centres.shape[0]):
+        dx = centres[i, 0] - ego[sample[i], 0]
+        dy = centres[i, 1] - ego[sample[i], 1]
+        out[i] = math.sqrt(dx * dx + dy * dy)
+    return out
 
 
 @numba.njit(cache=True)
@@ -292,10 +315,11 @@ def _in_any_rack(points, point_sample, rack_start, corners):
     return out
 
 
-def in_bike_rack(boxes: NuscenesBoxes, racks: BikeRacks, n_samples: int) -> np.ndarray:
-    """(N,) bool: the box's centre is inside a bicycle-rack box of its sample (faces included)."""
-    if len(racks.sample) == 0 or len(boxes) == 0:
-        return np.zeros(len(boxes), dtype=bool)
+def in_bike_rack(centres: np.ndarray, sample: np.ndarray, racks: BikeRacks, n_samples: int) -> np.ndarray:
+    """(N,) bool: the centre ((N, 3) float64, global, metres) is inside a bicycle-rack box of its sample
+    ((N,) int64; faces included)."""
+    if len(racks.sample) == 0 or len(sample) == 0:
+        return np.zeros(len(sample), dtype=bool)
     order = np.argsort(racks.sample, kind="stable")
     rack_start = np.searchsorted(racks.sample[order], np.arange(n_samples + 1)).astype(np.int64)
     w, length, h = (np.asarray(racks.size, np.float64)[order] / 2).T
@@ -305,7 +329,7 @@ def in_bike_rack(boxes: NuscenesBoxes, racks: BikeRacks, n_samples: int) -> np.n
     )
     rot = rotation_matrices(np.asarray(racks.rotation)[order])
     corners = np.einsum("rij,rkj->rki", rot, local) + np.asarray(racks.translation, np.float64)[order][:, None, :]
-    return _in_any_rack(boxes.translation, boxes.sample, rack_start, np.ascontiguousarray(corners))
+    return _in_any_rack(centres, sample, rack_start, np.ascontiguousarray(corners))
 
 
 def filter_boxes(
@@ -325,7 +349,7 @@ def filter_boxes(
     if racks is not None:
         cycle = np.isin(boxes.label, _CYCLES)
         idx = np.flatnonzero(cycle & keep)
-        keep[idx] = ~in_bike_rack(boxes.select(idx), racks, len(ego_translation))
+        keep[idx] = ~in_bike_rack(boxes.translation[idx], boxes.sample[idx], racks, len(ego_translation))
     return keep
 
 
@@ -335,53 +359,71 @@ def filter_boxes(
 
 
 @numba.njit(cache=True)
-def _greedy_match(order, pd_xy, pd_sample, gt_xy, gt_start, gt_index, n_gt, threshold):
-    # accumulate's loop: per prediction (in `order`), the nearest ground truth of its sample not yet taken.
-    matched = np.full(order.shape[0], -1, dtype=np.int64)
-    taken = np.zeros(n_gt, dtype=np.bool_)
-    for k in range(order.shape[0]):
-        p = order[k]
-        s = pd_sample[p]
-        best = np.inf
-        best_g = -1
-        for j in range(gt_start[s], gt_start[s + 1]):
-            g = gt_index[j]
-            if taken[g]:
-                continue
-            dx = pd_xy[p, 0] - gt_xy[g, 0]
-            dy = pd_xy[p, 1] - gt_xy[g, 1]
-            d = math.sqrt(dx * dx + dy * dy)
-            if d < best:
-                best = d
-                best_g = g
-        if best < threshold:
-            taken[best_g] = True
-            matched[k] = best_g
+def _greedy_match(pd_xy, pd_sample, gt_xy, gt_start, thresholds):
+    # accumulate's loop at each threshold: per prediction (rows in matching order), the nearest ground truth of
+    # its sample not yet taken; ground truth grouped by sample (sample s: rows gt_start[s]:gt_start[s + 1])
+    matched = np.full((thresholds.size, pd_xy.shape[0]), -1, dtype=np.int64)
+    for t in range(thresholds.size):
+        taken = np.zeros(gt_xy.shape[0], dtype=np.bool_)
+        for k in range(pd_xy.shape[0]):
+            s = pd_sample[k]
+            best = np.inf
+            best_g = -1
+            for g in range(gt_start[s], gt_start[s + 1]):
+                if taken[g]:
+                    continue
+                dx = pd_xy[k, 0] - gt_xy[g, 0]
+                dy = pd_xy[k, 1] - gt_xy[g, 1]
+                d = math.sqrt(dx * dx + dy * dy)
+                if d < best:
+                    best = d
+                    best_g = g
+            if best < thresholds[t]:
+                taken[best_g] = True
+                matched[t, k] = best_g
     return matched
 
 
 def score_order(score: np.ndarray) -> np.ndarray:
     """Indices in the devkit's order: descending score, equal scores in descending index."""
-    return np.lexsort((np.arange(len(score)), score))[::-1]
+    # the devkit sorts (score, index) pairs ascending and reverses: a stable ascending sort, reversed
+    return np.argsort(score, kind="stable")[::-1]
 
 
-def match_class(gt: NuscenesBoxes, pred: NuscenesBoxes, label: int, threshold: float, n_samples: int):
-    """``accumulate``'s matching of one class at one centre-distance threshold.
+def match_class(
+    gt: NuscenesBoxes,
+    pred: NuscenesBoxes,
+    label: int,
+    thresholds: Sequence[float],
+    n_samples: int,
+    pred_kept: np.ndarray | None = None,
+):
+    """``accumulate``'s matching of one class at each centre-distance threshold.
+
+    ``pred_kept`` ((N,) bool, None: all) marks the predictions that take part (the filter's mask): the others
+    are left out as if removed, without a copy of the rest.
 
     Returns
     -------
     order : (P,) int64, the class's predictions (indices into ``pred``) in matching order.
-    matched : (P,) int64, the ground truth (index into ``gt``) each took, -1 for a false positive.
+    matched : (T, P) int64, at each of the T thresholds the ground truth (index into ``gt``) each prediction
+        took, -1 for a false positive.
     """
-    pd_idx = np.flatnonzero(pred.label == label)
+    of_class = pred.label == label
+    pd_idx = np.flatnonzero(of_class if pred_kept is None else of_class & pred_kept)
     order = pd_idx[score_order(pred.score[pd_idx])]
     gt_idx = np.flatnonzero(gt.label == label)
     gt_idx = gt_idx[np.argsort(gt.sample[gt_idx], kind="stable")]
     gt_start = np.searchsorted(gt.sample[gt_idx], np.arange(n_samples + 1)).astype(np.int64)
+    # the class's rows gathered once, in the loop's order: the loop reads memory in sequence
     matched = _greedy_match(
-        order, pred.translation, pred.sample, gt.translation, gt_start, gt_idx, len(gt), float(threshold)
+        np.ascontiguousarray(pred.translation[order, :2]),
+        pred.sample[order],
+        np.ascontiguousarray(gt.translation[gt_idx, :2]),
+        gt_start,
+        np.asarray(thresholds, dtype=np.float64),
     )
-    return order, matched
+    return order, np.where(matched >= 0, gt_idx[np.maximum(matched, 0)], -1)
 
 
 def _angle_diff(x: np.ndarray, y: np.ndarray, period: np.ndarray) -> np.ndarray:
@@ -551,7 +593,7 @@ def evaluate_nuscenes(
     n_samples = len(ego_translation)
     check_boxes_per_sample(pred, n_samples, config)
     gt = gt.select(filter_boxes(gt, ego_translation, racks, config))
-    pred = pred.select(filter_boxes(pred, ego_translation, racks, config))
+    pred_kept = filter_boxes(pred, ego_translation, racks, config)  # a mask: the predictions are not copied
     t_filter = time.perf_counter()
     t_curves = 0.0
     details: dict[str, dict[str, np.ndarray]] = {}
@@ -560,12 +602,13 @@ def evaluate_nuscenes(
     for label, name in enumerate(DETECTION_NAMES):
         n_gt = int(np.count_nonzero(gt.label == label))
         label_aps[name] = {}
-        for th in config.dist_ths:
-            order, matched = match_class(gt, pred, label, th, n_samples)
+        order, matched_at = match_class(gt, pred, label, config.dist_ths, n_samples, pred_kept)
+        scores = pred.score[order]
+        for th, matched in zip(config.dist_ths, matched_at, strict=True):
             t0 = time.perf_counter()
             is_tp = matched >= 0
             errors = match_errors(gt, pred, matched[is_tp], order[is_tp])
-            md = metric_data(pred.score[order], is_tp, n_gt, errors)
+            md = metric_data(scores, is_tp, n_gt, errors)
             details[f"{name}:{th}"] = md
             label_aps[name][th] = calc_ap(md, config.min_recall, config.min_precision)
             t_curves += time.perf_counter() - t0

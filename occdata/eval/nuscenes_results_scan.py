@@ -35,6 +35,12 @@ _FIELDS = ("sample_token", "translation", "size", "rotation", "velocity", "detec
            "attribute_name", "num_pts")  # fmt: skip
 _REQUIRED_MASK = sum(1 << _FIELDS.index(k) for k in _FIELDS if k not in ("detection_score", "num_pts"))
 _N_SLOTS = 14
+_SMALLEST_BOX = (
+    b'{"sample_token":"","translation":[0,0,0],"size":[0,0,0],"rotation":[0,0,0,0],"velocity":[0,0],'
+    b'"detection_name":"bus","attribute_name":""}'
+)
+# the fewest bytes a box of the common shape takes (the required fields, the shortest name and values): no file
+# holds more than its size // len(_SMALLEST_BOX) + 1 boxes
 _MAX_NUMBER_CHARS = 40
 
 _QUOTE, _BACKSLASH, _COMMA, _COLON = 34, 92, 44, 58
@@ -158,7 +164,8 @@ def _scan_results_object(buf, data, i, name_table, attribute_table, max_boxes, c
     spans = np.zeros((2, _N_SLOTS), dtype=np.int64)  # one box's numbers: start and length in the file
     text = np.zeros(capacity * _N_SLOTS * _MAX_NUMBER_CHARS, dtype=np.uint8)
     offsets = np.zeros(capacity * _N_SLOTS + 1, dtype=np.int32)
-    most = _count_byte(buf, _LBRACE)  # each box opens with one: room for every box, filled in place
+    # room for every box the file could hold, filled in place: only the pages written become memory
+    most = buf.size // len(_SMALLEST_BOX) + 1
     fields = {k: np.empty((most, b - a) if b - a > 1 else most) for k, (a, b) in NUMBER_SLOTS.items()}
     label = np.empty(most, dtype=np.int64)
     attribute = np.empty(most, dtype=np.int64)
@@ -191,14 +198,6 @@ def _scan_results_object(buf, data, i, name_table, attribute_table, max_boxes, c
         first = False
     fields = {k: v[:done] for k, v in fields.items()}
     return (tokens, np.concatenate(sample_counts), fields, label[:done], attribute[:done]), i
-
-
-@numba.njit(cache=True, nogil=True)
-def _count_byte(buf, value):
-    n = 0
-    for c in buf:
-        n += c == value
-    return n
 
 
 @numba.njit(cache=True, nogil=True)
@@ -463,9 +462,9 @@ def _results_chunk(
             i += 1
         else:
             while True:
-                if count == max_boxes:
-                    return -1, i, 0, 0
                 b = n_boxes + count
+                if count == max_boxes or done + b >= label.size:  # the second: beyond a bound, never in place
+                    return -1, i, 0, 0
                 i = _box(buf, i, key_start, key_end, b, done + b, spans, text, offsets, label, attribute,
                          field_table, name_table, attribute_table)  # fmt: skip
                 if i < 0:
