@@ -108,6 +108,22 @@ def test_the_higher_score_matches_first():
     assert evaluate(gt, swapped)[0]["label_tp_errors"]["car"]["trans_err"] == pytest.approx(0.1, rel=1e-9)
 
 
+def test_predictions_of_a_class_without_ground_truth_score_zero_and_leave_the_others_alone():
+    # cars in the ground truth only; the predictions add trucks, which no ground truth holds (the devkit's
+    # accumulate gives no_predictions for them, and matches each class apart)
+    gt = boxes([(0, CAR, 10.0, 0.0), (1, CAR, 20.0, 5.0)])
+    cars = [(0, CAR, 10.4, 0.0), (1, CAR, 21.5, 5.0), (1, CAR, 30.0, 5.0)]
+    trucks = [(0, 1, 10.0, 0.2), (1, 1, 20.0, 5.0)]
+    with_trucks, _ = evaluate(gt, boxes(cars + trucks, score=[0.9, 0.6, 0.5, 0.8, 0.7]), n_samples=2)
+    cars_only, _ = evaluate(gt, boxes(cars, score=[0.9, 0.6, 0.5]), n_samples=2)
+    assert with_trucks["label_aps"]["truck"] == {0.5: 0.0, 1.0: 0.0, 2.0: 0.0, 4.0: 0.0}
+    assert with_trucks["label_tp_errors"]["truck"] == {m: 1.0 for m in TP_METRICS}
+    assert with_trucks["label_aps"]["car"] == cars_only["label_aps"]["car"]
+    car = with_trucks["label_aps"]["car"]
+    assert 0 < car[0.5] < car[2.0]  # the 1.5 m miss is a match at 2 m only
+    assert with_trucks["mean_ap"] == cars_only["mean_ap"]
+
+
 def test_barrier_orientation_is_pi_periodic_and_cars_are_not():
     rows = [(0, CAR, 10.0, 0.0), (0, BARRIER, 5.0, 5.0)]
     gt = boxes(rows)

@@ -423,7 +423,9 @@ def match_class(
         gt_start,
         np.asarray(thresholds, dtype=np.float64),
     )
-    return order, np.where(matched >= 0, gt_idx[np.maximum(matched, 0)], -1)
+    took = matched >= 0
+    matched[took] = gt_idx[matched[took]]  # class rows -> indices into gt
+    return order, matched
 
 
 def _angle_diff(x: np.ndarray, y: np.ndarray, period: np.ndarray) -> np.ndarray:
