@@ -46,6 +46,26 @@ def _transform(R, t, p, out):  # pragma: no cover - compiled
             out[k, r] = R[r, 0] * x + R[r, 1] * y + R[r, 2] * z + t[r]
 
 
+def mirror_y(points: np.ndarray) -> np.ndarray:
+    """(..., 3) points mirrored y -> -y, as a new float64 array (negation is exact: the values
+    :func:`transform_points` gives with ``MIRROR_Y`` composed into its transform)."""
+    p = np.asarray(points)
+    if p.shape[-1:] != (3,):
+        raise ValueError(f"points must be a (..., 3) array, got shape {p.shape}")
+    flat = np.ascontiguousarray(p.reshape(-1, 3), dtype=np.float64)
+    out = np.empty(flat.shape, dtype=np.float64)
+    _mirror_y(flat, out)  # one pass: numpy's copy and strided negation were two over 2.8 MB (a KITTI scan)
+    return out.reshape(p.shape)
+
+
+@numba.njit(cache=True, nogil=True)
+def _mirror_y(p, out):  # pragma: no cover - compiled
+    for k in range(p.shape[0]):
+        out[k, 0] = p[k, 0]
+        out[k, 1] = -p[k, 1]
+        out[k, 2] = p[k, 2]
+
+
 def invert(T: np.ndarray) -> np.ndarray:
     """Inverse of an affine 4x4 transform (rotation, reflection or general linear part)."""
     T = check_transform(T)

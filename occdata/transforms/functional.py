@@ -42,7 +42,7 @@ from occdata.geometry.camera import (
     flip_boxes_2d,
     flip_intrinsics,
 )
-from occdata.geometry.rigid import MIRROR_Y, check_transform
+from occdata.geometry.rigid import MIRROR_Y, check_transform, mirror_y
 from occdata.sample import Camera, IgnoreRegions, Image, LidarPose, Objects, Points
 
 Leaf = TypeVar("Leaf")
@@ -109,14 +109,6 @@ def _check_flip_plane(cam_to_frame: np.ndarray) -> None:
         )
 
 
-def _mirror_y(points: np.ndarray) -> np.ndarray:
-    # Negation is exact in floating point, so mirrored points equal MIRROR_Y @ lidar_to_frame applied to
-    # the raw points bit for bit (the y row of that matrix is the negated row).
-    out = np.array(points, dtype=np.float64, copy=True)
-    out[..., 1] = -out[..., 1]
-    return out
-
-
 @register_kernel(flip, Image)
 def flip_image(image: Image, width: int) -> Image:
     """``pixels[:, ::-1]`` as a C-contiguous copy (cv2.flip for uint8 colour: the same pixels, faster than
@@ -144,8 +136,8 @@ def flip_lidar_pose(pose: LidarPose, width: int) -> LidarPose:
 
 @register_kernel(flip, Points)
 def flip_points(points: Points, width: int) -> Points:
-    seen = None if points.seen is None else _mirror_y(points.seen)
-    return replace(points, xyz=_mirror_y(points.xyz), origins=_mirror_y(points.origins), seen=seen)
+    seen = None if points.seen is None else mirror_y(points.seen)
+    return replace(points, xyz=mirror_y(points.xyz), origins=mirror_y(points.origins), seen=seen)
 
 
 _ANGLE_COLUMNS = ("rotation_y", "alpha")
