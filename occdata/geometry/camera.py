@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from occdata.geometry.fixed_order import matmul
@@ -67,17 +68,32 @@ def project(points_cam: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarr
     depth : (N,) float64
         Camera-frame z, metres.
     """
-    p = _as_points(points_cam, "points_cam").astype(np.float64, copy=False)
+    p = np.ascontiguousarray(_as_points(points_cam, "points_cam"), dtype=np.float64)
     K = check_intrinsics(K)
-    depth = p[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x = p[:, 0] / depth
-        y = p[:, 1] / depth
-    u = K[0, 0] * x + K[0, 2]
-    if K[0, 1] != 0:  # skew; skipped when zero so that 0 * inf does not turn a finite u into NaN
-        u = u + K[0, 1] * y
-    v = K[1, 1] * y + K[1, 2]
-    return np.stack([u, v], axis=1), depth
+    uv = np.empty((len(p), 2), dtype=np.float64)
+    depth = np.empty(len(p), dtype=np.float64)
+    _project(p, K, uv, depth)
+    return uv, depth
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def project_point(K, x, y, z):  # pragma: no cover - compiled
+    """(u, v) of the camera-frame point (x, y, z): u = K00 x / z + K02 (+ K01 y / z when K01 != 0, so that 0 * inf
+    does not turn a finite u into NaN), v = K11 y / z + K12, each product and sum rounded apart (no fused
+    multiply-add). Compiled; the one definition :func:`project` and the label kernels call."""
+    xn = x / z
+    yn = y / z
+    u = K[0, 0] * xn + K[0, 2]
+    if K[0, 1] != 0:
+        u = u + K[0, 1] * yn
+    return u, K[1, 1] * yn + K[1, 2]
+
+
+@numba.njit(cache=True, nogil=True)
+def _project(p, K, uv, depth):  # pragma: no cover - compiled
+    for k in range(p.shape[0]):
+        uv[k, 0], uv[k, 1] = project_point(K, p[k, 0], p[k, 1], p[k, 2])
+        depth[k] = p[k, 2]
 
 
 def pixel_of(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from occdata.geometry.camera import check_image_size, feature_shape, full_extent, project
+from occdata.geometry.camera import check_image_size, check_intrinsics, feature_shape, full_extent, project_point
 from occdata.labels.depth_bins import DepthBins
 from occdata.labels.image_content import check_extent
 
@@ -61,23 +61,25 @@ def _point_cells(points_cam, K, image_size, stride: int, extent) -> tuple[np.nda
     h, w = check_image_size(image_size)
     wf = feature_shape((h, w), stride)[1]
     x1, y1, x2, y2 = full_extent((h, w)) if extent is None else check_extent(extent)
-    uv, depth = project(points_cam, K)
-    cell = np.empty(len(depth), dtype=np.int64)
-    _cells(uv, depth, h, w, stride, wf, x1, y1, x2, y2, cell)
-    return cell, depth
+    p = np.ascontiguousarray(points_cam, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"points_cam must be an (N, 3) array, got shape {p.shape}")
+    cell = np.empty(len(p), dtype=np.int64)
+    _cells(p, check_intrinsics(K), h, w, stride, wf, x1, y1, x2, y2, cell)
+    return cell, p[:, 2]
 
 
 @numba.njit(cache=True, nogil=True)
-def _cells(uv, depth, h, w, s, wf, x1, y1, x2, y2, out):  # pragma: no cover - compiled
-    """Feature cell (r // s) * Wf + c // s of each point in front of the camera and inside the image whose
-    pixel centre lies in the extent [x1, x2) x [y1, y2), else -1.
+def _cells(p, K, h, w, s, wf, x1, y1, x2, y2, out):  # pragma: no cover - compiled
+    """Feature cell (r // s) * Wf + c // s of each camera-frame point in front of the camera and inside the
+    image whose pixel centre lies in the extent [x1, x2) x [y1, y2), else -1: one pass, projecting each point
+    as :func:`occdata.geometry.camera.project` does.
 
     Pixel (r, c) = (floor(v + 0.5), floor(u + 0.5)) as in :func:`occdata.geometry.camera.pixel_of`.
     """
-    for k in range(depth.shape[0]):
-        z = depth[k]
-        u = uv[k, 0]
-        v = uv[k, 1]
+    for k in range(p.shape[0]):
+        z = p[k, 2]
+        u, v = project_point(K, p[k, 0], p[k, 1], z)
         out[k] = -1
         if z > 0 and np.isfinite(z) and np.isfinite(u) and np.isfinite(v):
             c = np.floor(u + 0.5)
