@@ -24,7 +24,7 @@ from torch.utils.data import DataLoader
 
 from occdata.converters.kitti.convert import convert_kitti
 from occdata.converters.kitti.parse import read_velodyne
-from occdata.dataset import ALL_FIELDS, EpochSampler, OccDataset
+from occdata.dataset import ALL_FIELDS, EpochSampler, OccDataset, channels_first
 from occdata.formats.kitti_files import read_calib, read_labels
 from occdata.geometry import box_corners, invert, kitti_corners_rect, project, transform_points
 from occdata.labels import frustum_occupancy, voxel_occupancy
@@ -792,3 +792,14 @@ def test_unknown_split_names_the_store_and_its_splits(store_root):
 def test_unknown_label_set_is_refused(store_root):
     with pytest.raises(ValueError, match=r"no label set 'paper'.*default"):
         OccDataset(store_root, split="trainval", label_set="paper")
+
+
+@pytest.mark.parametrize("shape", [(375, 1242, 3), (7, 5, 4), (6, 9, 1), (0, 4, 3)])
+@pytest.mark.parametrize("view", ["contiguous", "mirrored"])
+def test_channels_first_is_the_transposed_copy(shape, view):
+    # the (C, H, W) image a sample's tensor holds: byte for byte numpy's transpose, whichever path made it
+    image = np.random.default_rng(1).integers(0, 256, shape, dtype=np.uint8)
+    image = image[:, ::-1] if view == "mirrored" else image
+    out = channels_first(image)
+    assert out.flags.c_contiguous and out.dtype == np.uint8
+    assert np.array_equal(out, image.transpose(2, 0, 1))
