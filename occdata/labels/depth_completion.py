@@ -20,11 +20,11 @@ Pure functions of (H, W) float32 maps in metres, 0 meaning "no value".
 
 from __future__ import annotations
 
+import threading
+
 import cv2
 import numba
 import numpy as np
-
-from occdata.labels.work_arrays import work_array
 
 MAX_DEPTH = 100.0
 """Depths are inverted about this (metres) so that a dilation (a maximum) keeps the nearer surface."""
@@ -130,6 +130,19 @@ def _invert_back(d: np.ndarray, valid: np.ndarray, use_valid: bool, out: np.ndar
                 out[i, j] = v
 
 
+_SCRATCH = threading.local()
+
+
+def _scratch(shape: tuple[int, int]) -> list[np.ndarray]:
+    """Three float32 maps of ``shape``, kept per thread and reused: fresh 2 MB maps cost page faults each time,
+    as much as a filter (benchmarks/README.md, ``depth.py``)."""
+    cached = getattr(_SCRATCH, "maps", None)
+    if cached is None or cached[0].shape != shape:
+        cached = [np.empty(shape, dtype=np.float32) for _ in range(3)]
+        _SCRATCH.maps = cached
+    return cached
+
+
 def complete_depth(depth_map: np.ndarray, valid_pixels: np.ndarray | None = None) -> np.ndarray:
     """The dense depth map of a sparse one (module docstring).
 
@@ -157,8 +170,7 @@ def complete_depth(depth_map: np.ndarray, valid_pixels: np.ndarray | None = None
     dense = np.zeros(sparse.shape, dtype=np.float32)
     lo, hi = _band_rows(sparse)
     if hi > lo:
-        # three maps reused from sample to sample (fresh 2 MB maps cost their page faults each time)
-        a, b, c = (work_array(f"depth_completion.{k}", sparse.shape, np.float32)[: hi - lo] for k in range(3))
+        a, b, c = (m[: hi - lo] for m in _scratch(sparse.shape))
         _invert(sparse[lo:hi], a)
         filtered = _filter_inverted(a, b, c)
         valid = np.ones((1, 1), dtype=bool)

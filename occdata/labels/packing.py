@@ -14,8 +14,6 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from occdata.labels.work_arrays import work_array
-
 
 def packed_size(grid_shape: tuple[int, ...]) -> int:
     """Bytes of a packed grid of ``grid_shape``: ceil(X Y Z / 4)."""
@@ -32,22 +30,22 @@ def pack_voxel_occupancy(occupancy: np.ndarray, mirror_y: bool = False) -> np.nd
     if occupancy.dtype != np.int8 or occupancy.ndim != 3:
         raise ValueError(f"voxel occupancy must be an (X, Y, Z) int8 grid, got {occupancy.dtype} {occupancy.shape}")
     out = np.empty(packed_size(occupancy.shape), dtype=np.uint8)
-    ordered = work_array("packing.ordered", (out.size * 4,), np.uint8)
-    _pack_kernel(np.ascontiguousarray(occupancy), bool(mirror_y), out, ordered)
+    _pack_kernel(np.ascontiguousarray(occupancy), bool(mirror_y), out)
     return out
 
 
 @numba.njit(cache=True, nogil=True)
-def _pack_kernel(occupancy, mirror_y, out, ordered):  # pragma: no cover - compiled
-    # the grid's bytes in packed order (rows of Z in reverse Y for a mirror) in the work array `ordered`, then four
-    # voxels a byte from each little-endian 32-bit word by word-wide bit operations: a bit buffer filled voxel by
-    # voxel is 2x slower; the rows copied by plain loops, not slices (105k slice copies took 2 ms)
+def _pack_kernel(occupancy, mirror_y, out):  # pragma: no cover - compiled
+    # the grid's bytes in packed order (rows of Z in reverse Y for a mirror), then four voxels a byte from each
+    # little-endian 32-bit word by word-wide bit operations: a bit buffer filled voxel by voxel is 2x slower; the
+    # rows copied by plain loops, not slices (105k slice copies of a KITTI grid took 1.5 of its 2.1 ms)
     nx, ny, nz = occupancy.shape
     n = nx * ny * nz
     flat = occupancy.reshape(-1).view(np.uint8)
     if not mirror_y and n % 4 == 0:
         ordered = flat  # already in packed order, whole words: no copy
     else:
+        ordered = np.empty(out.size * 4, dtype=np.uint8)
         for k in range(n, ordered.size):
             ordered[k] = 0  # the last byte's unused voxels
         if mirror_y:
