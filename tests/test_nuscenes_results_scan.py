@@ -271,3 +271,30 @@ def test_a_first_read_in_a_fresh_process_with_nothing_compiled(tmp_path):
     assert done.returncode == 0, done.stderr
     lines = done.stdout.splitlines()
     assert lines[0] == "3" and "501 boxes, at most 500" in lines[1]
+
+
+def _smallest_boxes_file(n: int, name: str) -> bytes:
+    box = (
+        '{"sample_token":"","translation":[0,0,0],"size":[1,1,1],"rotation":[1,0,0,0],"velocity":[0,0],'
+        f'"detection_name":"{name}","attribute_name":""}}'
+    )
+    return ('{"meta":' + json.dumps(META) + ',"results":{"":[' + ",".join([box] * n) + "]}}").encode()
+
+
+def test_a_file_of_the_smallest_boxes_fits_the_arrays_sized_from_its_length():
+    # the arrays are sized by the file's length over the smallest box a detection name allows: a file of nothing
+    # but such boxes, without a byte of whitespace, is read whole by the scanner
+    data = _smallest_boxes_file(3000, "bus")
+    scanned = scan(data, max_boxes=3000)
+    assert scanned is not None and scanned.counts.tolist() == [3000]
+    assert_same_as_json(data, scanned)
+
+
+def test_boxes_smaller_than_the_bound_are_declined_not_written_past_it():
+    # a names table with a one-letter name makes boxes shorter than the bound assumes: past it the scanner
+    # declines (the json path then reads the file) instead of writing beyond its arrays
+    data = _smallest_boxes_file(3000, "a")
+    assert scan_results(data, {"a": 0}, ATTRIBUTE_OF, 3000) is None
+    few = _smallest_boxes_file(20, "a")
+    scanned = scan_results(few, {"a": 0}, ATTRIBUTE_OF, 3000)
+    assert scanned is not None and scanned.label.tolist() == [0] * 20
