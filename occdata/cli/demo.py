@@ -79,14 +79,7 @@ def _splits_in_order(store) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    # imported here: every `occdata` command builds this parser, and torch is slow to import (benchmarks/README.md)
-    import torch
-
-    from occdata.dataset import EpochSampler, OccDataset
-    from occdata.labels.packing import unpack_voxel_occupancy
-    from occdata.store import Store
-    from occdata.transforms import Compose, RandomCropScale, RandomFlip
-    from occdata.viz import DRAWN_FIELDS, save
+    from occdata.viz import save
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -98,27 +91,61 @@ def run(args: argparse.Namespace) -> int:
         f"converted {report.frames_written} frames into {store_root} in {t_convert:.1f} s "
         f"({report.parts_reused} parts were there already)"
     )
+    written = _draw_frames(args, out, store_root)
+    print(f"wrote {len(written)} pictures into {out}: " + ", ".join(p.name for p in written))
+    batch, train = _time_loader(args, store_root)
+    save(out / "batch.png", batch, train, title="last loader batch")
+    padded = int((~batch["valid_cells"]).sum())
+    print(
+        f"wrote {out / 'batch.png'}: the last batch, drawn from the collated tensors"
+        + (f" (zoom-out padding hatched: {padded} feature cells)" if padded else " (no zoom-out padding in it)")
+    )
+    _describe_batch(batch, train)
+    if args.source == "nuscenes":
+        _score_simulated_detector(store_root, out / "results.json", args.seed)
+    return 0
 
-    def augment():
-        return Compose([RandomFlip(p=0.5), RandomCropScale(p=0.5, out_size=OUT_SIZE[args.source])])
 
-    # every frame converted, split by split (the testing frame has no labels: its pictures show no boxes); of
-    # nuScenes the first key frame of each split, its six cameras
-    fields = DRAWN_FIELDS
+def _augmentation(source: str):
+    from occdata.transforms import Compose, RandomCropScale, RandomFlip
+
+    return Compose([RandomFlip(p=0.5), RandomCropScale(p=0.5, out_size=OUT_SIZE[source])])
+
+
+def _draw_frames(args: argparse.Namespace, out: Path, store_root: Path) -> list[Path]:
+    """Every frame converted, split by split, stored and augmented (the testing frame has no labels: its pictures
+    show no boxes); of nuScenes the first key frame of each split, its six cameras. The pictures' paths."""
+    from occdata.dataset import OccDataset
+    from occdata.store import Store
+    from occdata.viz import DRAWN_FIELDS, save
+
     written = []
     for split in _splits_in_order(Store(store_root)):
-        plain = OccDataset(store_root, split=split, fields=fields)
-        augmented = OccDataset(store_root, split=split, fields=fields, transforms=augment(), seed=args.seed)
+        plain = OccDataset(store_root, split=split, fields=DRAWN_FIELDS)
+        augmented = OccDataset(
+            store_root, split=split, fields=DRAWN_FIELDS, transforms=_augmentation(args.source), seed=args.seed
+        )
         for i in _drawn(plain, args.source):
             fid = plain.store.frame_id(int(plain.indices[i])).replace("/", "_")
             for kind, ds in (("stored", plain), ("augmented", augmented)):
                 written.append(save(out / f"{split}_{fid}_{kind}.png", ds[i], ds, title=f"{split}, {kind}"))
-    print(f"wrote {len(written)} pictures into {out}: " + ", ".join(p.name for p in written))
+    return written
 
-    # throughput with the fields of the README's training loop: the default ones and valid_cells (the depth
-    # loss's mask), which is also what batch.png hatches zoom-out padding from
+
+def _time_loader(args: argparse.Namespace, store_root: Path):
+    """The README's training loop timed, printed: the default fields and valid_cells (the depth loss's mask,
+    which batch.png hatches zoom-out padding from). (the last batch, the dataset)."""
+    # imported here: every `occdata` command builds this parser, and torch is slow to import (benchmarks/README.md)
+    import torch
+
+    from occdata.dataset import EpochSampler, OccDataset
+
     train = OccDataset(
-        store_root, split=TRAIN_SPLIT[args.source], transforms=augment(), seed=args.seed, fields=LOADER_FIELDS
+        store_root,
+        split=TRAIN_SPLIT[args.source],
+        transforms=_augmentation(args.source),
+        seed=args.seed,
+        fields=LOADER_FIELDS,
     )
     sampler = EpochSampler(train, shuffle=True, seed=args.seed)
     loader = torch.utils.data.DataLoader(
@@ -149,12 +176,16 @@ def run(args: argparse.Namespace) -> int:
         f"samples over {args.epochs} epochs in {dt:.2f} s; start-up {t_start:.1f} s excluded: the warm-up epoch"
         + (f" and {args.workers} worker start-up{'s' if args.workers > 1 else ''})" if args.workers else ")")
     )
-    save(out / "batch.png", batch, train, title="last loader batch")
-    padded = int((~batch["valid_cells"]).sum())
-    print(
-        f"wrote {out / 'batch.png'}: the last batch, drawn from the collated tensors"
-        + (f" (zoom-out padding hatched: {padded} feature cells)" if padded else " (no zoom-out padding in it)")
-    )
+    return batch, train
+
+
+def _describe_batch(batch: dict, train) -> None:
+    """The batch's main shapes, and its voxel grids expanded in torch as the training side does (on the GPU in
+    a real run), printed."""
+    import torch
+
+    from occdata.labels.packing import unpack_voxel_occupancy
+
     shapes = {k: tuple(v.shape) for k, v in batch.items() if isinstance(v, torch.Tensor)}
     print(
         "batch:",
@@ -164,7 +195,6 @@ def run(args: argparse.Namespace) -> int:
             if k in ("image", "boxes_3d", "depth_index", "voxel_occupancy_packed")
         ),
     )
-    # the training side: the packed grids expanded in torch (on the GPU in a real run)
     occ = unpack_voxel_occupancy(batch["voxel_occupancy_packed"], train.label_config.grid.shape).numpy()
     print(
         f"voxel grids: {batch['voxel_occupancy_packed'][0].numel() / 1e6:.2f} MB a sample from the loader at 2 bits "
@@ -176,9 +206,6 @@ def run(args: argparse.Namespace) -> int:
             f"{name} {np.mean(occ == v) * 100:.1f}%" for name, v in (("occupied", 1), ("free", 0), ("unknown", -1))
         )
     )
-    if args.source == "nuscenes":
-        _score_simulated_detector(store_root, out / "results.json", args.seed)
-    return 0
 
 
 def _convert(source: str, out: Path, store_root: Path, seed: int):
