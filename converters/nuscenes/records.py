@@ -227,6 +227,25 @@ def objects_columns(
     }
 
 
+def _camera_image(root: Path, cam_sd: Mapping) -> tuple[np.ndarray, tuple[int, int]]:
+    """A camera sample_data's file as stored (its JPEG bytes) and its (H, W), checked: it reads, decodes, and is
+    of the size its record says (InputError naming the file otherwise)."""
+    image_path = root / cam_sd["filename"]
+    try:
+        jpeg = np.fromfile(image_path, dtype=np.uint8)
+    except OSError as e:
+        raise InputError(image_path, f"cannot read the image: {e.strerror}") from None
+    decoded = cv2.imdecode(jpeg, cv2.IMREAD_COLOR)
+    if decoded is None:
+        raise InputError(image_path, "the image does not decode")
+    height, width = decoded.shape[:2]
+    if (width, height) != (cam_sd["width"], cam_sd["height"]):
+        raise InputError(
+            image_path, f"the image is {width} x {height}, its sample_data says {cam_sd['width']} x {cam_sd['height']}"
+        )
+    return jpeg, (height, width)
+
+
 def camera_sample_record(
     scene: SceneRecords,
     root: Path,
@@ -261,20 +280,7 @@ def camera_sample_record(
     lidar_to_ego, lidar_ego = _chain(scene, lidar_token)
     geometry = camera_sample_geometry(camera_to_ego, camera_ego, lidar_to_ego, lidar_ego)
 
-    image_path = root / cam_sd["filename"]
-    try:
-        jpeg = np.fromfile(image_path, dtype=np.uint8)
-    except OSError as e:
-        raise InputError(image_path, f"cannot read the image: {e.strerror}") from None
-    decoded = cv2.imdecode(jpeg, cv2.IMREAD_COLOR)
-    if decoded is None:
-        raise InputError(image_path, "the image does not decode")
-    height, width = decoded.shape[:2]
-    if (width, height) != (cam_sd["width"], cam_sd["height"]):
-        raise InputError(
-            image_path, f"the image is {width} x {height}, its sample_data says {cam_sd['width']} x {cam_sd['height']}"
-        )
-
+    jpeg, (height, width) = _camera_image(root, cam_sd)
     if points not in POINT_SELECTIONS:
         raise ValueError(f"points must be one of {', '.join(POINT_SELECTIONS)}, got {points!r}")
     xyzi, laser, origins = sample_points(scene, root, geometry, lidar_token, sweeps)

@@ -199,101 +199,117 @@ def sample_figure(
     frame = str(sample.get("frame_id", ""))
     head = f"{frame} ({title})" if title else frame
     panels = []
+    invalid = None
     if image is not None:
         h, w = image.shape[:2]
         invalid = _invalid_pixels(sample, config.stride, (h, w))
-        ignore = sample.get("ignore_boxes_2d")
-        n_ignore = 0 if ignore is None else len(ignore)
-        drawn = draw_boxes(image, sample["K"], sample["cam_to_frame"], boxes_3d, sample.get("boxes_2d"), labels,
-                           ignore, names)  # fmt: skip
-        if invalid is not None:
-            hatch(drawn, invalid, HATCH_RGB)
-        legend = [Key("square", class_colour(c), f"{c} {int((labels == k).sum())}") for k, c in enumerate(names)]
-        legend += [
-            Key("line", TEXT_RGB, "3D box (x: front face)"),
-            Key("bracket", TEXT_RGB, "2D box"),
-            Key("dashed", DONTCARE_RGB, f"DontCare {n_ignore}"),
-        ]
-        if invalid is not None and invalid.any():
-            legend.append(Key("hatch", HATCH_RGB, "padding (not the source image)"))
-        panels.append(
-            caption(
-                drawn,
-                f"{head}: image {w} x {h} px, {_objects(len(boxes_3d))}; tags: class and forward distance x of the "
-                "box centre",
-                legend,
+        panels.append(_image_panel(sample, image, boxes_3d, labels, names, invalid, head))
+        if sample.get("depth_index") is not None:
+            panels.append(_depth_index_panel(sample, image, config, invalid))
+        if sample.get("depth_map") is not None:
+            dm = np.asarray(sample["depth_map"])
+            has = dm > 0
+            span = f", {dm[has].min():.1f} - {dm[has].max():.1f} m" if has.any() else ""
+            text = (
+                f"sparse depth map: each pixel holding LiDAR points in the colour of its nearest point's depth "
+                f"({int(has.sum())} of {dm.size} pixels{span}; drawn 3 x 3 px)"
             )
-        )
+            panels.append(_depth_map_panel(image, dm, config, invalid, text, dot=3))
+        if sample.get("depth_dense") is not None:
+            dd = np.asarray(sample["depth_dense"])
+            text = (
+                f"dense depth map (IP-Basic's fast completion of the sparse map): {_pct(100 * float((dd > 0).mean()))} "
+                "of the pixels given a depth"
+            )
+            panels.append(_depth_map_panel(image, dd, config, invalid, text, dot=1))
     else:
         h, w = (int(v) for v in sample.get("image_size", (0, DEFAULT_WIDTH)))
         w = w or DEFAULT_WIDTH
-        invalid = None
-    if image is not None and sample.get("depth_index") is not None:
-        di = np.asarray(sample["depth_index"])
-        bins = config.bins
-        overlay = depth_overlay(image, di, config.stride, bins.num_bins, invalid)
-        s = config.stride
-        legend = []
-        if invalid is not None and invalid.any():
-            where = f"{_pct(100 * invalid.mean())} of the pixels"
-            if sample.get("valid_cells") is not None:
-                where += f", {int((~np.asarray(sample['valid_cells'], bool)).sum())} cells"
-            legend.append(Key("hatch", HATCH_RGB, f"padding: {where}, never labelled"))
-        text = (
-            f"depth-index map: each {s} x {s} px cell holding LiDAR points is painted in the bin of its nearest "
-            f"point ({int((di >= 0).sum())} of {di.size} cells); {bins.mode} bins, {bins.num_bins} over "
-            f"{bins.depth_min:g} - {bins.depth_max:g} m"
-        )
-        panels.append(caption(np.concatenate([overlay, depth_colour_bar(w, bins)], axis=0), text, legend))
-    if image is not None and sample.get("depth_map") is not None:
-        dm = np.asarray(sample["depth_map"])
-        overlay = depth_map_overlay(image, dm, config.bins, invalid)
-        has = dm > 0
-        span = f", {dm[has].min():.1f} - {dm[has].max():.1f} m" if has.any() else ""
-        text = (
-            f"sparse depth map: each pixel holding LiDAR points in the colour of its nearest point's depth "
-            f"({int(has.sum())} of {dm.size} pixels{span}; drawn 3 x 3 px)"
-        )
-        panels.append(caption(np.concatenate([overlay, depth_colour_bar(w, config.bins)], axis=0), text, []))
-    if image is not None and sample.get("depth_dense") is not None:
-        dd = np.asarray(sample["depth_dense"])
-        overlay = depth_map_overlay(image, dd, config.bins, invalid, dot=1)
-        text = (
-            f"dense depth map (IP-Basic's fast completion of the sparse map): {_pct(100 * float((dd > 0).mean()))} "
-            "of the pixels given a depth"
-        )
-        panels.append(caption(np.concatenate([overlay, depth_colour_bar(w, config.bins)], axis=0), text, []))
     if sample.get("voxel_occupancy") is not None:
-        vo = np.asarray(sample["voxel_occupancy"])
-        g = config.grid
-        bev = bev_panel(
-            vo, g, w, boxes_3d, labels, names, sample.get("K"), sample.get("cam_to_frame"), (h, w) if h else None,
-        )  # fmt: skip
-        frac = [100 * float((vo == v).mean()) for v in (1, 0, -1)]
-        lo, hi, vs = g.origin, g.upper, g.size
-        text = (
-            ("" if panels else f"{head}: {_objects(len(boxes_3d))}; ")
-            + f"bird's-eye view of the voxel grid, {' x '.join(map(str, vo.shape))} voxels of "
-            f"{' x '.join(f'{v:g}' for v in vs)} m over x {lo[0]:g} - {hi[0]:g} m, y {lo[1]:g} - {hi[1]:g} m: a "
-            f"column is occupied if any of its voxels is, else free if any is. Voxels: occupied {_pct(frac[0])}, "
-            f"free {_pct(frac[1])}, unknown {_pct(frac[2])}"
-        )
-        legend = [
-            Key("square", OCCUPIED_RGB, "occupied"),
-            Key("square", FREE_RGB, "free"),
-            Key("square", UNKNOWN_RGB, "unknown"),
-            Key("outline", EGO_RGB, "ego (car-sized, at the sample-frame origin)"),
-            Key("dashline", CAMERA_FOV_RGB, "camera field of view"),
-        ]
-        # boxes: footprint and a line to the front; the counts are in the image's legend, if there is one
-        legend += [
-            Key("outline", class_colour(c), c if panels else f"{c} {int((labels == k).sum())}")
-            for k, c in enumerate(names)
-        ]
-        panels.append(caption(bev, text, legend))
+        intro = "" if panels else f"{head}: {_objects(len(boxes_3d))}; "
+        panels.append(_voxel_panel(sample, config, (h, w), boxes_3d, labels, names, intro, counts=not panels))
     if not panels:
         raise ValueError("nothing to draw: the sample holds no image and no voxel_occupancy")
     return stack_vertical(panels)
+
+
+def _image_panel(sample, image, boxes_3d, labels, names, invalid, head) -> np.ndarray:
+    """The image with its 3D and 2D boxes, DontCare regions and padding, and the legend of the classes."""
+    h, w = image.shape[:2]
+    ignore = sample.get("ignore_boxes_2d")
+    n_ignore = 0 if ignore is None else len(ignore)
+    drawn = draw_boxes(image, sample["K"], sample["cam_to_frame"], boxes_3d, sample.get("boxes_2d"), labels,
+                       ignore, names)  # fmt: skip
+    if invalid is not None:
+        hatch(drawn, invalid, HATCH_RGB)
+    legend = [Key("square", class_colour(c), f"{c} {int((labels == k).sum())}") for k, c in enumerate(names)]
+    legend += [
+        Key("line", TEXT_RGB, "3D box (x: front face)"),
+        Key("bracket", TEXT_RGB, "2D box"),
+        Key("dashed", DONTCARE_RGB, f"DontCare {n_ignore}"),
+    ]
+    if invalid is not None and invalid.any():
+        legend.append(Key("hatch", HATCH_RGB, "padding (not the source image)"))
+    text = (
+        f"{head}: image {w} x {h} px, {_objects(len(boxes_3d))}; tags: class and forward distance x of the box centre"
+    )
+    return caption(drawn, text, legend)
+
+
+def _depth_index_panel(sample, image, config: LabelConfig, invalid) -> np.ndarray:
+    """The depth-index map over the darkened image, its colour bar in metres, padding hatched."""
+    di = np.asarray(sample["depth_index"])
+    bins, s = config.bins, config.stride
+    overlay = depth_overlay(image, di, s, bins.num_bins, invalid)
+    legend = []
+    if invalid is not None and invalid.any():
+        where = f"{_pct(100 * invalid.mean())} of the pixels"
+        if sample.get("valid_cells") is not None:
+            where += f", {int((~np.asarray(sample['valid_cells'], bool)).sum())} cells"
+        legend.append(Key("hatch", HATCH_RGB, f"padding: {where}, never labelled"))
+    text = (
+        f"depth-index map: each {s} x {s} px cell holding LiDAR points is painted in the bin of its nearest "
+        f"point ({int((di >= 0).sum())} of {di.size} cells); {bins.mode} bins, {bins.num_bins} over "
+        f"{bins.depth_min:g} - {bins.depth_max:g} m"
+    )
+    return caption(np.concatenate([overlay, depth_colour_bar(image.shape[1], bins)], axis=0), text, legend)
+
+
+def _depth_map_panel(image, depth: np.ndarray, config: LabelConfig, invalid, text: str, dot: int) -> np.ndarray:
+    """A depth map (sparse or dense) over the darkened image, in the depth-index map's colours and bar."""
+    overlay = depth_map_overlay(image, depth, config.bins, invalid, dot=dot)
+    return caption(np.concatenate([overlay, depth_colour_bar(image.shape[1], config.bins)], axis=0), text, [])
+
+
+def _voxel_panel(sample, config: LabelConfig, image_size, boxes_3d, labels, names, intro: str, counts: bool):
+    """The bird's-eye view of the voxel grid with the boxes' footprints, the ego vehicle and the camera's field
+    of view; the classes' counts in its legend when no image panel holds them (``counts``)."""
+    h, w = image_size
+    vo = np.asarray(sample["voxel_occupancy"])
+    g = config.grid
+    bev = bev_panel(
+        vo, g, w, boxes_3d, labels, names, sample.get("K"), sample.get("cam_to_frame"), (h, w) if h else None,
+    )  # fmt: skip
+    frac = [100 * float((vo == v).mean()) for v in (1, 0, -1)]
+    lo, hi, vs = g.origin, g.upper, g.size
+    text = (
+        intro + f"bird's-eye view of the voxel grid, {' x '.join(map(str, vo.shape))} voxels of "
+        f"{' x '.join(f'{v:g}' for v in vs)} m over x {lo[0]:g} - {hi[0]:g} m, y {lo[1]:g} - {hi[1]:g} m: a "
+        f"column is occupied if any of its voxels is, else free if any is. Voxels: occupied {_pct(frac[0])}, "
+        f"free {_pct(frac[1])}, unknown {_pct(frac[2])}"
+    )
+    legend = [
+        Key("square", OCCUPIED_RGB, "occupied"),
+        Key("square", FREE_RGB, "free"),
+        Key("square", UNKNOWN_RGB, "unknown"),
+        Key("outline", EGO_RGB, "ego (car-sized, at the sample-frame origin)"),
+        Key("dashline", CAMERA_FOV_RGB, "camera field of view"),
+    ]
+    # boxes: footprint and a line to the front; the counts are in the image's legend, if there is one
+    legend += [
+        Key("outline", class_colour(c), f"{c} {int((labels == k).sum())}" if counts else c) for k, c in enumerate(names)
+    ]
+    return caption(bev, text, legend)
 
 
 def draw(
