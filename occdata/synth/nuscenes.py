@@ -534,50 +534,8 @@ def _write_scene(root: Path, tables: _Tables, k: int, name: str, n_samples: int,
     reflectance = np.array([_CLASSES[c][5] for c in cats])
     colours = np.array([_CLASSES[c][4] for c in cats], dtype=np.float64)
     logfile = _logfile(start_us)
-    log = tables.add(
-        "log",
-        token=_token(seed, name, "log"),
-        logfile=logfile,
-        vehicle="n015",
-        date_captured=logfile[5:15],
-        location="singapore-onenorth",
-    )
-    scene_token = _token(seed, name, "scene")
-    sample_tokens = [_token(seed, name, "sample", i) for i in range(n_samples)]
-    for i, tok in enumerate(sample_tokens):
-        tables.add(
-            "sample",
-            token=tok,
-            timestamp=start_us + i * KEY_PERIOD_US,
-            prev=sample_tokens[i - 1] if i > 0 else "",
-            next=sample_tokens[i + 1] if i + 1 < n_samples else "",
-            scene_token=scene_token,
-        )
-    tables.add(
-        "scene",
-        token=scene_token,
-        log_token=log["token"],
-        nbr_samples=n_samples,
-        first_sample_token=sample_tokens[0],
-        last_sample_token=sample_tokens[-1],
-        name=name,
-        description=f"synthetic (occdata synth nuscenes, seed {seed}): a drive past {len(boxes)} static objects",
-    )
-    calib = {}
-    for ch in ["LIDAR_TOP", *CAMERAS]:
-        if ch == "LIDAR_TOP":
-            translation, rotation, intrinsic = LIDAR[0], LIDAR[1], []
-        else:
-            translation, rotation, (f, cx, cy) = CAMERAS[ch]
-            intrinsic = [[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]]
-        calib[ch] = tables.add(
-            "calibrated_sensor",
-            token=_token(seed, name, "calibrated_sensor", ch),
-            sensor_token=_token("sensor", ch),
-            translation=translation,
-            rotation=rotation,
-            camera_intrinsic=intrinsic,
-        )
+    sample_tokens = _write_scene_records(tables, seed, name, n_samples, start_us, logfile, len(boxes))
+    calib = _write_calibration(tables, seed, name)
     truth = root / "truth" / name
     (truth / "LIDAR_TOP").mkdir(parents=True, exist_ok=True)
     hits = np.zeros((n_samples, len(boxes)), np.int64)  # key frame LiDAR points on each box
@@ -645,6 +603,60 @@ def _write_scene(root: Path, tables: _Tables, k: int, name: str, n_samples: int,
         instance_token=np.array(instance_tokens),
         num_lidar_pts=hits,
     )
+
+
+def _write_scene_records(tables: _Tables, seed, name: str, n_samples: int, start_us: int, logfile: str, n_boxes: int):
+    """The scene's log, its key frames (sample, linked in time) and the scene; the samples' tokens in order."""
+    log = tables.add(
+        "log",
+        token=_token(seed, name, "log"),
+        logfile=logfile,
+        vehicle="n015",
+        date_captured=logfile[5:15],
+        location="singapore-onenorth",
+    )
+    scene_token = _token(seed, name, "scene")
+    sample_tokens = [_token(seed, name, "sample", i) for i in range(n_samples)]
+    for i, tok in enumerate(sample_tokens):
+        tables.add(
+            "sample",
+            token=tok,
+            timestamp=start_us + i * KEY_PERIOD_US,
+            prev=sample_tokens[i - 1] if i > 0 else "",
+            next=sample_tokens[i + 1] if i + 1 < n_samples else "",
+            scene_token=scene_token,
+        )
+    tables.add(
+        "scene",
+        token=scene_token,
+        log_token=log["token"],
+        nbr_samples=n_samples,
+        first_sample_token=sample_tokens[0],
+        last_sample_token=sample_tokens[-1],
+        name=name,
+        description=f"synthetic (occdata synth nuscenes, seed {seed}): a drive past {n_boxes} static objects",
+    )
+    return sample_tokens
+
+
+def _write_calibration(tables: _Tables, seed, name: str) -> dict:
+    """The scene's calibrated_sensor records, LIDAR_TOP's and each camera's, by channel."""
+    calib = {}
+    for ch in ["LIDAR_TOP", *CAMERAS]:
+        if ch == "LIDAR_TOP":
+            translation, rotation, intrinsic = LIDAR[0], LIDAR[1], []
+        else:
+            translation, rotation, (f, cx, cy) = CAMERAS[ch]
+            intrinsic = [[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]]
+        calib[ch] = tables.add(
+            "calibrated_sensor",
+            token=_token(seed, name, "calibrated_sensor", ch),
+            sensor_token=_token("sensor", ch),
+            translation=translation,
+            rotation=rotation,
+            camera_intrinsic=intrinsic,
+        )
+    return calib
 
 
 def _write_annotations(tables: _Tables, seed, name, sample_tokens, boxes, cats, hits, visible, alone) -> list[str]:
