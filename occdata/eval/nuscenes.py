@@ -215,12 +215,28 @@ class BikeRacks:
 
 
 def _unit_quaternions(q: np.ndarray) -> np.ndarray:
-    # pyquaternion _normalise: divided by the norm unless the sum of squares is within 1e-14 of 1 (or is 0)
-    q = np.asarray(q, dtype=np.float64).reshape(-1, 4)
-    ss = np.einsum("ij,ij->i", q, q)
-    n = np.sqrt(ss)
-    scale = (np.abs(1.0 - ss) >= 1e-14) & (n > 0)
-    return np.where(scale[:, None], q / np.where(scale, n, 1.0)[:, None], q)
+    # (R, 4) float64, each normalised by _unit_quaternion
+    q = np.ascontiguousarray(np.asarray(q, dtype=np.float64).reshape(-1, 4))
+    out = np.empty_like(q)
+    _unit_quaternion_rows(q, out)
+    return out
+
+
+@numba.njit(cache=True)
+def _unit_quaternion(w, x, y, z):
+    # pyquaternion's _normalise: divided by the norm unless the sum of squares (added left to right, as its
+    # np.dot of four numbers) is within 1e-14 of 1, or is 0
+    ss = w * w + x * x + y * y + z * z
+    n = math.sqrt(ss)
+    if abs(1.0 - ss) >= 1e-14 and n > 0:
+        return w / n, x / n, y / n, z / n
+    return w, x, y, z
+
+
+@numba.njit(cache=True)
+def _unit_quaternion_rows(q, out):
+    for i in range(q.shape[0]):
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = _unit_quaternion(q[i, 0], q[i, 1], q[i, 2], q[i, 3])
 
 
 def rotation_matrices(q: np.ndarray) -> np.ndarray:
@@ -252,15 +268,11 @@ def quaternion_yaw(q: np.ndarray) -> np.ndarray:
 
 @numba.njit(cache=True)
 def _quaternion_yaw(q):
-    # one pass, no temporaries (3 M quaternions of a results file: ~30 ms, not ~0.6 s); terms as _unit_quaternions
-    # and pyquaternion's product of its 4x4 matrices order them
+    # one pass without numpy's temporaries, which were most of a results file's read (benchmarks/README.md); the
+    # terms in the order of pyquaternion's product of its 4x4 matrices
     out = np.empty(q.shape[0])
     for i in range(q.shape[0]):
-        w, x, y, z = q[i, 0], q[i, 1], q[i, 2], q[i, 3]
-        ss = w * w + x * x + y * y + z * z
-        n = math.sqrt(ss)
-        if abs(1.0 - ss) >= 1e-14 and n > 0:
-            w, x, y, z = w / n, x / n, y / n, z / n
+        w, x, y, z = _unit_quaternion(q[i, 0], q[i, 1], q[i, 2], q[i, 3])
         out[i] = math.atan2(y * x + z * w + w * z + x * y, x * x + w * w - z * z - y * y)
     return out
 
