@@ -14,7 +14,8 @@ import numpy as np
 from occdata.geometry.fixed_order import matmul
 
 
-def _as_points(points: np.ndarray, name: str = "points") -> np.ndarray:
+def check_points(points: np.ndarray, name: str = "points") -> np.ndarray:
+    """Return points as an array, or raise ValueError unless it is (N, 3)."""
     points = np.asarray(points)
     if points.ndim != 2 or points.shape[1] != 3:
         raise ValueError(f"{name} must be an (N, 3) array, got shape {points.shape}")
@@ -68,7 +69,7 @@ def project(points_cam: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarr
     depth : (N,) float64
         Camera-frame z, metres.
     """
-    p = np.ascontiguousarray(_as_points(points_cam, "points_cam"), dtype=np.float64)
+    p = np.ascontiguousarray(check_points(points_cam, "points_cam"), dtype=np.float64)
     K = check_intrinsics(K)
     uv = np.empty((len(p), 2), dtype=np.float64)
     depth = np.empty(len(p), dtype=np.float64)

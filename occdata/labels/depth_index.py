@@ -11,7 +11,14 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from occdata.geometry.camera import check_image_size, check_intrinsics, feature_shape, full_extent, project_point
+from occdata.geometry.camera import (
+    check_image_size,
+    check_intrinsics,
+    check_points,
+    feature_shape,
+    full_extent,
+    project_point,
+)
 from occdata.labels.depth_bins import DepthBins
 from occdata.labels.image_content import check_extent
 
@@ -61,9 +68,7 @@ def _point_cells(points_cam, K, image_size, stride: int, extent) -> tuple[np.nda
     h, w = check_image_size(image_size)
     wf = feature_shape((h, w), stride)[1]
     x1, y1, x2, y2 = full_extent((h, w)) if extent is None else check_extent(extent)
-    p = np.ascontiguousarray(points_cam, dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] != 3:
-        raise ValueError(f"points_cam must be an (N, 3) array, got shape {p.shape}")
+    p = np.ascontiguousarray(check_points(points_cam, "points_cam"), dtype=np.float64)
     cell = np.empty(len(p), dtype=np.int64)
     _cells(p, check_intrinsics(K), h, w, stride, wf, x1, y1, x2, y2, cell)
     return cell, p[:, 2]
