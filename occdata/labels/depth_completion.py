@@ -37,11 +37,12 @@ _FULL_7 = np.ones((7, 7), np.uint8)
 _VALID = 0.1  # IP-Basic's threshold between "a depth" and "empty" in the inverted map, metres
 
 
-def _check_map(depth_map: np.ndarray) -> np.ndarray:
+def _check_map(depth_map: np.ndarray, copy: bool) -> np.ndarray:
+    # the map as C-ordered float32 (a copy when asked: it is then written in place), or ValueError
     d = np.asarray(depth_map)
     if d.ndim != 2 or not np.issubdtype(d.dtype, np.floating):
         raise ValueError(f"a depth map must be (H, W) float, got {d.dtype} {d.shape}")
-    return d.astype(np.float32, copy=True)
+    return d.astype(np.float32, order="C", copy=True) if copy else np.ascontiguousarray(d, dtype=np.float32)
 
 
 def ip_basic_fast(depth_map: np.ndarray, max_depth: float = MAX_DEPTH) -> np.ndarray:
@@ -50,7 +51,7 @@ def ip_basic_fast(depth_map: np.ndarray, max_depth: float = MAX_DEPTH) -> np.nda
     Masked assignments are written as ``np.where`` and ``np.subtract(..., where=)`` over whole images (the same
     values as boolean indexing, without gathering index lists: benchmarks/README.md).
     """
-    d = _check_map(depth_map)
+    d = _check_map(depth_map, copy=True)
     top = np.float32(max_depth)
     np.subtract(top, d, out=d, where=d > _VALID)
     d = _filter_inverted(d, np.empty_like(d), np.empty_like(d))
@@ -163,10 +164,7 @@ def complete_depth(depth_map: np.ndarray, valid_pixels: np.ndarray | None = None
     map, to the bit (``tests/test_labels_depth_dense.py``), in less time where the scan leaves the top of the
     image empty (benchmarks/README.md, ``depth.py``).
     """
-    sparse = np.asarray(depth_map)
-    if sparse.ndim != 2 or not np.issubdtype(sparse.dtype, np.floating):
-        raise ValueError(f"a depth map must be (H, W) float, got {sparse.dtype} {sparse.shape}")
-    sparse = np.ascontiguousarray(sparse, dtype=np.float32)
+    sparse = _check_map(depth_map, copy=False)
     dense = np.zeros(sparse.shape, dtype=np.float32)
     lo, hi = _band_rows(sparse)
     if hi > lo:
