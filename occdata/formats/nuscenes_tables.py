@@ -6,9 +6,8 @@ Two objects, for the two sides of a conversion:
   fields, the tokens it names, the prev/next chains), indexed by token, and grouped (the samples of a scene,
   the sample_data and the annotations of a sample). v1.0-trainval's tables hold ~6.5 M records: each is a
   :class:`Record`, a read-only mapping whose field names are shared by its table and whose token strings are
-  shared with the records they name, ~1.3x the JSON's size where :func:`json.load`'s dicts take ~3.2x
-  (``benchmarks/nuscenes_tables_memory.py``); held once, by the planner only. The groupings are lists of row
-  numbers.
+  shared with the records they name: about half the memory of :func:`json.load`'s dicts (benchmarks/README.md,
+  ``nuscenes_tables_memory.py``); held once, by the planner only. The groupings are lists of row numbers.
 - :class:`SceneRecords` (a worker's): one scene's worth of records, made by :meth:`NuScenesTables.scene`: its
   samples in time order, the sample_data of every channel (key frames and sweeps), the ego poses and
   calibrated sensors these name, the annotations, their instances, and the small tables whole (category,
