@@ -62,6 +62,10 @@ COUNTS: collections.Counter = collections.Counter()  # reader -> inputs fuzzed
 REFUSED: collections.Counter = collections.Counter()  # reader -> inputs refused with an OccDataError
 
 FUZZ = settings(
+    # the same inputs on every run (drawn from each test's name): a fuzz run that passed stays passing, and
+    # test_fuzz_counts' "both parsed and refused" cannot fail by the luck of the draw (it did: 0 of 100
+    # mutated calib files parsed once in a random run)
+    derandomize=True,
     deadline=None,  # the time limit is the signal timer: hypothesis' deadline would re-run slow examples
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.function_scoped_fixture],
     print_blob=True,
