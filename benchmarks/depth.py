@@ -14,8 +14,9 @@ depth-completion benchmark (a denser input, the official split) are MAE 0.30 m, 
 
 **Speed.** The sparse map and the dense map of a KITTI sample (median of repeats, one process), and
 OccDataset at ``--workers`` workers with flip and crop-scale, the default fields with and without
-``depth_map`` and ``depth_dense``, on ``--loader-frames`` frames repeating the real ones (best of ``--repeat``
-epochs, the three loaders' epochs interleaved).
+``depth_map`` and ``depth_dense`` (made at load; and stored, from a label set added with ``occdata labels
+--depth-dense``, whose KiB a frame are printed), on ``--loader-frames`` frames repeating the real ones (best of
+``--repeat`` epochs, the four loaders' epochs interleaved).
 """
 
 from __future__ import annotations
@@ -83,17 +84,21 @@ def median_ms(fn, repeat: int = 30) -> float:
     return float(np.median(times) * 1e3)
 
 
-def loader_rates(store: Path, variants: dict[str, tuple[str, ...]], workers: int, repeat: int) -> dict[str, float]:
-    """Steady-state samples/s of OccDataset with each variant's fields: best of ``repeat`` epochs, the variants'
-    epochs interleaved (one loader each, persistent workers) so that the machine's drift falls on all alike."""
+def loader_rates(
+    store: Path, variants: dict[str, tuple[tuple[str, ...], str]], workers: int, repeat: int
+) -> dict[str, float]:
+    """Steady-state samples/s of OccDataset with each variant's (fields, label set): best of ``repeat`` epochs,
+    the variants' epochs interleaved (one loader each, persistent workers) so that the machine's drift falls on
+    all alike."""
     import torch
 
     from occdata.dataset import EpochSampler, OccDataset
     from occdata.transforms import Compose, RandomCropScale, RandomFlip
 
     loaders = {}
-    for name, fields in variants.items():
-        ds = OccDataset(store, "trainval", transforms=Compose([RandomFlip(0.5), RandomCropScale(p=0.5)]), fields=fields)
+    for name, (fields, label_set) in variants.items():
+        augment = Compose([RandomFlip(0.5), RandomCropScale(p=0.5)])
+        ds = OccDataset(store, "trainval", transforms=augment, fields=fields, label_set=label_set)
         sampler = EpochSampler(ds)
         loaders[name] = sampler, torch.utils.data.DataLoader(
             ds, batch_size=2, sampler=sampler, num_workers=workers, collate_fn=OccDataset.collate,
@@ -147,22 +152,30 @@ def main() -> None:
         from occdata.cli.main import main as occdata
 
         repeated_root(root, Path(tmp) / "kitti", args.loader_frames, 0)
-        if occdata(["convert", "kitti", f"{tmp}/kitti", f"{tmp}/store", "--no-progress"]) != 0:
+        store = Path(tmp) / "store"
+        if occdata(["convert", "kitti", f"{tmp}/kitti", str(store), "--no-progress"]) != 0:
             raise SystemExit("conversion failed")
+        if occdata(["labels", str(store), "--depth-dense", "--no-progress"]) != 0:  # the set "dense"
+            raise SystemExit("occdata labels --depth-dense failed")
         from occdata.dataset import DEFAULT_FIELDS
 
         variants = {
-            "plain": DEFAULT_FIELDS,
-            "sparse": (*DEFAULT_FIELDS, "depth_map"),
-            "dense": (*DEFAULT_FIELDS, "depth_dense"),
+            "plain": (DEFAULT_FIELDS, "default"),
+            "sparse": ((*DEFAULT_FIELDS, "depth_map"), "default"),
+            "dense": ((*DEFAULT_FIELDS, "depth_dense"), "default"),
+            "stored": ((*DEFAULT_FIELDS, "depth_dense"), "dense"),
         }
-        rates = loader_rates(Path(tmp) / "store", variants, args.workers, args.repeat)
-        plain, sparse_rate, dense = rates["plain"], rates["sparse"], rates["dense"]
+        rates = loader_rates(store, variants, args.workers, args.repeat)
+        files = [f for f in store.glob("gen-*/parts/*/zarr/labels/dense/depth_dense/**/*") if f.is_file()]
+        stored_kib = sum(f.stat().st_size for f in files) / args.loader_frames / 1024
+    plain = rates["plain"]
     print()
     print(table([f"OccDataset, {args.workers} workers, flip + crop-scale", "samples/s", "/ default fields"], [
         ["default fields", f"{plain:.1f}", "1.00x"],
-        ["+ depth_map", f"{sparse_rate:.1f}", f"{sparse_rate / plain:.2f}x"],
-        ["+ depth_dense", f"{dense:.1f}", f"{dense / plain:.2f}x"],
+        ["+ depth_map", f"{rates['sparse']:.1f}", f"{rates['sparse'] / plain:.2f}x"],
+        ["+ depth_dense, made at load", f"{rates['dense']:.1f}", f"{rates['dense'] / plain:.2f}x"],
+        [f"+ depth_dense, stored (--depth-dense, {stored_kib:.0f} KiB a frame)", f"{rates['stored']:.1f}",
+         f"{rates['stored'] / plain:.2f}x"],
     ]))  # fmt: skip
 
 

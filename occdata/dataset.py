@@ -20,9 +20,10 @@ import torch
 from occdata.classes import DATASET_CLASSES, DEFAULT_CLASSES, check_classes
 from occdata.geometry import boxes_to_kitti, wrap_angle
 from occdata.labels.config import LabelConfig
-from occdata.labels.stage import LABELS, POINT_LABELS, made_from, sample_labels
+from occdata.labels.stage import CARRIED_LABELS, LABELS, POINT_LABELS, made_from, sample_labels, stored_labels
 from occdata.sample import (
     Camera,
+    DenseDepth,
     IgnoreRegions,
     Image,
     LidarPose,
@@ -56,7 +57,8 @@ ALL_FIELDS = (
 expanded on the training device by :func:`occdata.labels.packing.unpack_voxel_occupancy`; ``image_valid`` /
 ``valid_cells`` say where the image shows the source image (not padding); ``depth_map`` is the sparse LiDAR
 depth of each pixel (metres, 0 where no point), made after the transforms like the depth index, and
-``depth_dense`` its classical completion (:mod:`occdata.labels.depth_completion`); ``points`` adds the LiDAR
+``depth_dense`` its classical completion (:mod:`occdata.labels.depth_completion`), or, from a label set made
+with ``--depth-dense``, the stored completion of the frame carried by the transforms; ``points`` adds the LiDAR
 points (sample frame) and their origins; ``P2`` and ``boxes_kitti`` are KITTI's projection matrix and
 boxes (bottom centre, h, w, l, ry) of the final sample (:func:`kitti_fields`; asking for ``boxes_kitti``
 reads the objects). Calibration is always there."""
@@ -219,16 +221,19 @@ class OccDataset(torch.utils.data.Dataset):
         idx = int(self._indices[i])
         transformed = self.transforms is not None
         labels = [f for f in self.fields if f in LABELS]
-        stored = made_from(labels)
-        # the points are read when asked for, or when a transform may move the camera or the pose away from
-        # the stored labels' (the label stage then makes those labels again from the points)
+        stored = made_from(labels, stored_labels(self.label_config))
+        remade = [s for s in stored if s not in CARRIED_LABELS]
+        # the points are read when asked for, for a label made from them, or when a transform may move the camera
+        # or the pose away from the stored labels' (the label stage then makes those labels again from the points)
         sample = read_sample(
             self.store,
             idx,
             self.label_set,
             image="image" in self.fields,
             classes=self.classes if "objects" in self.fields or "boxes_kitti" in self.fields else None,
-            points="points" in self.fields or any(f in POINT_LABELS for f in labels) or (transformed and bool(stored)),
+            points="points" in self.fields
+            or any(f in POINT_LABELS and f not in stored for f in labels)
+            or (transformed and bool(remade)),
             stored=stored,
         )
         if transformed:
@@ -304,8 +309,9 @@ def sample_fields(sample: dict, labels: dict[str, np.ndarray], fields: Sequence[
     """A typed sample and its labels as the named numpy arrays of ``load_numpy`` (the class docstring's keys).
 
     Every leaf type of :mod:`occdata.sample` has its names here; a leaf of another type, or metadata, keeps
-    its key. The stored labels are not a field (the label stage has used them); points, ``P2`` and
-    ``boxes_kitti`` (:func:`kitti_fields`, from the final camera and objects) only if asked for.
+    its key. The stored labels and a stored dense depth map are not fields (the label stage has used them);
+    points, ``P2`` and ``boxes_kitti`` (:func:`kitti_fields`, from the final camera and objects) only if asked
+    for.
     """
     out: dict = {}
     for key, leaf in sample.items():
@@ -322,7 +328,7 @@ def sample_fields(sample: dict, labels: dict[str, np.ndarray], fields: Sequence[
         elif isinstance(leaf, Points):
             if "points" in fields:
                 out.update(points=leaf.xyz, point_origins=leaf.origins)
-        elif not isinstance(leaf, StoredLabels):  # used by the label stage, not a field
+        elif not isinstance(leaf, (StoredLabels, DenseDepth)):  # used by the label stage, not a field
             out[key] = leaf
     out.update(kitti_fields(sample, fields))
     out.update(labels)

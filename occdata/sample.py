@@ -33,6 +33,18 @@ class Image:
 
 
 @dataclass(frozen=True, eq=False)
+class DenseDepth:
+    """A stored dense depth map, carried by the transforms like the image: ``depth`` (H, W) float32, metres, 0
+    where none (a label set made with ``depth_dense``, :class:`occdata.labels.LabelConfig`)."""
+
+    depth: np.ndarray
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return int(self.depth.shape[0]), int(self.depth.shape[1])
+
+
+@dataclass(frozen=True, eq=False)
 class Camera:
     """The image's camera.
 
@@ -153,7 +165,7 @@ class StoredLabels:
     voxel_occupancy: np.ndarray | None = None
 
 
-LEAF_TYPES = (Image, Camera, LidarPose, Points, Objects, IgnoreRegions, StoredLabels)
+LEAF_TYPES = (Image, DenseDepth, Camera, LidarPose, Points, Objects, IgnoreRegions, StoredLabels)
 
 
 def find_leaf(sample: Mapping[str, Any], leaf_type: type) -> Any:
@@ -170,8 +182,9 @@ def sample_camera(sample: Mapping[str, Any]) -> Camera:
     if camera is None:
         raise ValueError(f"a sample holds one Camera leaf, this one none (keys {sorted(sample)})")
     for v in sample.values():
-        if isinstance(v, Image) and v.size != camera.image_size:
-            raise ValueError(f"the image is {v.size} (H, W) but the camera's image size {camera.image_size}")
+        if isinstance(v, (Image, DenseDepth)) and v.size != camera.image_size:
+            what = "image" if isinstance(v, Image) else "dense depth map"
+            raise ValueError(f"the {what} is {v.size} (H, W) but the camera's image size {camera.image_size}")
     return camera
 
 
@@ -189,6 +202,7 @@ def check_sample(sample: Mapping[str, Any]) -> None:
 __all__ = [
     "LEAF_TYPES",
     "Camera",
+    "DenseDepth",
     "IgnoreRegions",
     "Image",
     "LidarPose",

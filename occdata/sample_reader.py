@@ -13,7 +13,7 @@ import numpy as np
 
 from occdata.geometry.rigid import transform_points
 from occdata.geometry.rolling_shutter import points_at_capture
-from occdata.sample import Camera, IgnoreRegions, Image, LidarPose, Objects, Points, StoredLabels
+from occdata.sample import Camera, DenseDepth, IgnoreRegions, Image, LidarPose, Objects, Points, StoredLabels
 from occdata.store import Store
 
 OBJECT_COLUMNS = {
@@ -98,12 +98,14 @@ def read_sample(
     image : read the image (else the sample has only its camera's image size).
     classes : read the objects of these classes (None: no objects).
     points : read the points.
-    stored : names of stored labels to read (``depth_index``, ``voxel_occupancy``).
+    stored : names of stored labels to read (``depth_index``, ``voxel_occupancy``; ``depth_dense``, the
+        transforms' to carry, becomes a leaf of its own).
 
     Returns
     -------
     {"index": i, "frame_id": str, "camera": Camera, "lidar_pose": LidarPose, and as asked "image": Image,
-    "objects": Objects, "ignore_regions": IgnoreRegions, "points": Points, "stored_labels": StoredLabels}.
+    "objects": Objects, "ignore_regions": IgnoreRegions, "points": Points, "stored_labels": StoredLabels,
+    "stored_depth_dense": DenseDepth}.
     """
     camera = read_camera(store, i)
     sample: dict = {"index": i, "frame_id": store.frame_id(i), "camera": camera}
@@ -114,7 +116,9 @@ def read_sample(
         sample["objects"], sample["ignore_regions"] = read_objects(store, i, classes)
     if points:
         sample["points"] = read_points(store, i, camera.cam_to_frame)
-    if stored:
-        arrays = {name: store.read(i, f"labels/{label_set}/{name}") for name in stored}
+    arrays = {name: store.read(i, f"labels/{label_set}/{name}") for name in stored}
+    if "depth_dense" in arrays:
+        sample["stored_depth_dense"] = DenseDepth(arrays.pop("depth_dense"))
+    if arrays:
         sample["stored_labels"] = StoredLabels(camera, sample["lidar_pose"].lidar_to_frame, **arrays)
     return sample

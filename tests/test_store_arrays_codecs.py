@@ -109,6 +109,7 @@ def test_the_stores_json_of_the_codecs_is_unchanged():
         "laser": {"cname": "zstd", "clevel": 5, "shuffle": "noshuffle"},
         "labels/*/depth_index": {"cname": "zstd", "clevel": 5, "shuffle": "noshuffle"},
         "labels/*/voxel_occupancy": {"cname": "zstd", "clevel": 5, "shuffle": "noshuffle", "blocksize": 1048576},
+        "labels/*/depth_dense": {"cname": "lz4", "clevel": 5, "shuffle": "shuffle"},  # a set made with it only
     }
     assert {s.name: s.to_dict()["codec"] for s in DEFAULT_SPECS} == expect
     waymo = {s.name: s.to_dict()["codec"] for s in STORE_SPECS}

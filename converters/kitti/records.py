@@ -16,7 +16,7 @@ from occdata.errors import InputError
 from occdata.formats.kitti_files import KittiObjects, read_calib, read_labels
 from occdata.geometry import kitti_frame, kitti_to_boxes, points_in_boxes, transform_points
 from occdata.labels.config import LabelConfig
-from occdata.labels.stage import STORED_LABELS, make_labels
+from occdata.labels.stage import make_labels, stored_labels
 from occdata.sample import Camera, Points
 
 # KITTI's difficulty levels (devkit): min 2D height (px), max occlusion level, max truncation
@@ -150,7 +150,7 @@ def frame_record(
         raise ValueError(f"image_format must be 'raw' or 'png', got {image_format!r}")
     camera, lidar = Camera(geometry.K, geometry.cam_to_frame, (height, width)), Points(points_frame, origin)
     for name, config in label_sets.items():
-        labels = make_labels(STORED_LABELS, config, camera, lidar)
+        labels = make_labels(stored_labels(config), config, camera, lidar)
         for key, value in labels.items():
             arrays[f"labels/{name}/{key}"] = value
 

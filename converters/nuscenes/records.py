@@ -51,7 +51,7 @@ from occdata.geometry.nuscenes_frame import (
 from occdata.geometry.quaternion import pose_from_quaternion, quaternion_to_matrix
 from occdata.geometry.rigid import invert, transform_points
 from occdata.labels.config import LabelConfig
-from occdata.labels.stage import STORED_LABELS, make_labels
+from occdata.labels.stage import make_labels, stored_labels
 from occdata.sample import Camera, Points
 
 LIDAR = "LIDAR_TOP"
@@ -289,7 +289,7 @@ def camera_sample_record(
     camera = Camera(K, geometry.cam_to_frame, (height, width))
     arrays: dict[str, np.ndarray] = {"image_bytes": jpeg}
     for name, config in label_sets.items():
-        labels = make_labels(STORED_LABELS, config, camera, Points(points_frame, point_origins))
+        labels = make_labels(stored_labels(config), config, camera, Points(points_frame, point_origins))
         for key, value in labels.items():
             arrays[f"labels/{name}/{key}"] = value
     objects = objects_columns(scene, sample["token"], geometry, K, (height, width), points_frame)

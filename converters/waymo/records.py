@@ -41,7 +41,7 @@ from occdata.geometry.camera import affine_intrinsics, crop_resize_affine
 from occdata.geometry.fixed_order import arctan2
 from occdata.geometry.rolling_shutter import points_at_capture
 from occdata.labels.config import LabelConfig
-from occdata.labels.stage import STORED_LABELS, make_labels
+from occdata.labels.stage import make_labels, stored_labels
 from occdata.sample import Camera, Points
 from occdata.store import ArraySpec
 from occdata.store.point_codec import QuantizedDeltaCodec
@@ -439,7 +439,7 @@ def record_labels(
         in_camera = in_camera[np.isfinite(in_camera[:, 0])]
     # the label stage, with the points each label can use: the grid's for the voxels, the camera's seen ones
     points = Points(subset(points_frame, in_grid), subset(point_origins, in_grid), seen=in_camera)
-    return make_labels(STORED_LABELS, config, Camera(cam.K, cam.cam_to_frame, image_size), points)
+    return make_labels(stored_labels(config), config, Camera(cam.K, cam.cam_to_frame, image_size), points)
 
 
 def objects_columns(

@@ -69,7 +69,8 @@ def size_on_disk(root: Path) -> int:
 
 
 def describe_config(config: LabelConfig) -> str:
-    """A label set's configuration in words: grid (shape, voxel size, ranges), depth bins, stride, ray origin."""
+    """A label set's configuration in words: grid (shape, voxel size, ranges), depth bins, stride, ray origin,
+    and whether it stores dense depth maps."""
     g, b = config.grid, config.bins
     vs = g.voxel_size
     size = _num(vs[0]) if len(set(vs)) == 1 else "x".join(map(_num, vs))
@@ -79,6 +80,7 @@ def describe_config(config: LabelConfig) -> str:
     return (
         f"grid {'x'.join(map(str, g.shape))} of {size} m over {ranges} m; depth {b.mode} {b.num_bins} bins "
         f"{_num(b.depth_min)}..{_num(b.depth_max)} m; stride {config.stride}; rays from {config.ray_origin}"
+        + ("; dense depth maps stored" if config.depth_dense else "")
     )
 
 

@@ -49,6 +49,14 @@ def add_label_options(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="where free-space rays start: each point's LiDAR (default) or the camera centre",
     )
+    g.add_argument(
+        "--depth-dense",
+        action="store_true",
+        help="also store each frame's dense depth map (IP-Basic's completion of its LiDAR depth, float32, "
+        "~0.7 MiB a KITTI frame): OccDataset's depth_dense field then carries it through the augmentations "
+        "like the image (a flip mirrors it, a crop or resize takes each pixel's nearest source pixel) instead "
+        "of completing each sample's final sparse map at load (4-6 ms a sample)",
+    )
 
 
 def _snap_range(lo: float, hi: float, size: float, symmetric: bool) -> tuple[float, float]:
@@ -93,6 +101,7 @@ def label_config_from_args(args: argparse.Namespace, dataset: str) -> LabelConfi
         bins=bins,
         stride=args.stride if args.stride is not None else base.stride,
         ray_origin=args.ray_origin or base.ray_origin,
+        depth_dense=bool(getattr(args, "depth_dense", False)),
     )
 
 
@@ -106,7 +115,8 @@ def readable_name(config: LabelConfig, dataset: str) -> str:
     Parts, in this order and only where they differ: ``vox0.2`` (voxel edge; ``vox0.2x0.2x0.1`` if not
     cubic), ``x0to40`` / ``y-20to20`` / ``z-3to1`` (an axis whose range is not the paper's extent at this
     voxel size, :func:`default_grid`), ``ud64`` (depth mode and bins), ``d1to60`` (depth range, metres),
-    ``s8`` (stride), ``camerarays`` (ray origin); joined by ``_``. The paper default itself is ``paper``.
+    ``s8`` (stride), ``camerarays`` (ray origin), ``dense`` (dense depth maps stored); joined by ``_``. The
+    paper default itself is ``paper``.
     Numbers are written exactly (shortest round-trip form), so two configurations have the same name only if
     they are equal, unless the name is longer than :data:`MAX_NAME` characters: it is then cut, and the
     configuration's key (:attr:`LabelConfig.key`) appended. Letters, digits, ``.``, ``-`` and ``_`` only: a
@@ -135,6 +145,8 @@ def readable_name(config: LabelConfig, dataset: str) -> str:
         parts.append(f"s{config.stride}")
     if config.ray_origin != base.ray_origin:
         parts.append(f"{config.ray_origin}rays")
+    if config.depth_dense:
+        parts.append("dense")
     name = "_".join(parts) or "paper"
     if len(name) > MAX_NAME:
         name = f"{name[: MAX_NAME - 9]}-{config.key[:8]}"

@@ -11,7 +11,7 @@ from occdata.cli.info import describe_config
 from occdata.cli.label_options import add_label_options, label_config_from_args, readable_name
 from occdata.errors import StoreError
 from occdata.labels.config import LabelConfig
-from occdata.labels.stage import STORED_LABELS, make_labels
+from occdata.labels.stage import make_labels, stored_labels
 from occdata.pipeline.label_sets import add_label_set
 from occdata.progress import progress_bar
 from occdata.sample_reader import read_sample
@@ -67,7 +67,7 @@ def frame_labels(store: Store, i: int, config: LabelConfig) -> dict[str, np.ndar
     """Store frame i's labels for ``config`` ({"depth_index", "voxel_occupancy"}), made by the label stage
     from the stored points, camera and image size, as the conversion made them from the raw frame."""
     sample = read_sample(store, i, image=False, points=True)
-    return make_labels(STORED_LABELS, config, sample["camera"], sample["points"])
+    return make_labels(stored_labels(config), config, sample["camera"], sample["points"])
 
 
 def _compute(store: Store, i: int, config) -> dict:

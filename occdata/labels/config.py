@@ -27,12 +27,16 @@ class LabelConfig:
     stride : feature stride of the depth-index map.
     ray_origin : "lidar" (each point's own sensor: where free space was seen; the default) or "camera"
         (the image camera's centre, the paper's wording).
+    depth_dense : also store each frame's dense depth map (``depth_dense``, made at conversion from the frame's
+        sparse map): the dataset then carries it through the transforms like the image, instead of completing
+        each sample's final sparse map at load (:mod:`occdata.labels.stage`).
     """
 
     grid: VoxelGrid = field(default_factory=lambda: KITTI_GRID)
     bins: DepthBins = field(default_factory=DepthBins)
     stride: int = 4
     ray_origin: str = "lidar"
+    depth_dense: bool = False
 
     def __post_init__(self):
         if not isinstance(self.grid, VoxelGrid):
@@ -44,14 +48,19 @@ class LabelConfig:
         object.__setattr__(self, "stride", int(self.stride))
         if self.ray_origin not in RAY_ORIGINS:
             raise ValueError(f"ray_origin must be one of {', '.join(RAY_ORIGINS)}, got {self.ray_origin!r}")
+        if not isinstance(self.depth_dense, bool):
+            raise ValueError(f"depth_dense must be True or False, got {self.depth_dense!r}")
 
     def to_dict(self) -> dict:
-        return {
+        d = {
             "grid": self.grid.to_dict(),
             "bins": self.bins.to_dict(),
             "stride": self.stride,
             "ray_origin": self.ray_origin,
         }
+        if self.depth_dense:  # only then: a set without dense maps keeps its key and its stored bytes
+            d["depth_dense"] = True
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> LabelConfig:
@@ -61,6 +70,7 @@ class LabelConfig:
                 bins=DepthBins(**d["bins"]),
                 stride=d["stride"],
                 ray_origin=d["ray_origin"],
+                depth_dense=d.get("depth_dense", False),
             )
         except (KeyError, TypeError) as e:
             raise ValueError(f"not a label configuration: {d!r} ({e})") from None

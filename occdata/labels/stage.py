@@ -10,6 +10,10 @@ reads what they left:
   while the camera and the pose are still those it was made with (every value equal); otherwise it is made
   again: a warped or mirrored label map is not exact (a flip moves the cell boundaries whenever W is not a
   multiple of the stride, a resize moves them always);
+- the **dense depth map**: a label set made with ``depth_dense`` stores each frame's, which the transforms
+  carry like the image (:class:`~occdata.sample.DenseDepth`: a flip mirrors it, a crop or resize takes each
+  pixel from the source pixel nearest to its preimage), and the stage keeps it in the valid pixels; else it is
+  the completion of the final sparse map, made here;
 - the **voxel grid**: the stored one while the pose is the stored pose; after a mirror (the pose is
   ``MIRROR_Y`` times the stored one) the stored grid reversed along Y where that is exact (a y-symmetric grid:
   voxel iy covers [ymin + iy s, ymin + (iy + 1) s), its mirror voxel Y - 1 - iy, and the ray origins mirror
@@ -33,7 +37,7 @@ from occdata.labels.depth_index import depth_index_map, depth_map, frustum_occup
 from occdata.labels.image_content import valid_cells, valid_pixels
 from occdata.labels.packing import pack_voxel_occupancy
 from occdata.labels.voxel_labels import voxel_occupancy
-from occdata.sample import Camera, LidarPose, Points, StoredLabels, find_leaf, sample_camera
+from occdata.sample import Camera, DenseDepth, LidarPose, Points, StoredLabels, find_leaf, sample_camera
 
 
 @dataclass
@@ -46,6 +50,7 @@ class LabelInputs:
     pose: LidarPose | None = None
     stored: StoredLabels | None = None
     recompute_voxels: bool = False
+    dense: DenseDepth | None = None
     made: dict[str, np.ndarray] = field(default_factory=dict)
     _in_camera: np.ndarray | None = None
 
@@ -105,8 +110,13 @@ def _depth_map(inputs: LabelInputs) -> np.ndarray:
 
 
 def _depth_dense(inputs: LabelInputs) -> np.ndarray:
-    """(H, W) float32 metres, 0 where none: IP-Basic's fast completion of the final sparse map in the valid
-    pixels (:mod:`.depth_completion`)."""
+    """(H, W) float32 metres, 0 where none: the stored map the transforms carried, in the valid pixels; else
+    IP-Basic's fast completion of the final sparse map in the valid pixels (:mod:`.depth_completion`)."""
+    if inputs.dense is not None:
+        valid = inputs.label("image_valid")
+        if inputs.dense.size != valid.shape:
+            raise ValueError(f"the dense depth map is {inputs.dense.size}, the image {valid.shape} (H, W)")
+        return np.where(valid, np.asarray(inputs.dense.depth, dtype=np.float32), np.float32(0))
     return complete_depth(inputs.label("depth_map"), inputs.label("image_valid"))
 
 
@@ -180,26 +190,37 @@ LABELS: dict[str, Callable[[LabelInputs], np.ndarray]] = {
 """Every label the stage makes, by name: a new label is one entry (a function of :class:`LabelInputs`)."""
 
 STORED_LABELS = ("depth_index", "voxel_occupancy")
-"""The labels a store keeps per label set (the others follow from them and the camera)."""
+"""The labels every label set of a store keeps (the others follow from them and the camera)."""
+
+CARRIED_LABELS = ("depth_dense",)
+"""Labels a label set may store besides (``LabelConfig.depth_dense``), which the transforms carry: never made
+again from the points once stored."""
 
 _MADE_FROM = {
     "depth_index": "depth_index",
     "frustum_occupancy": "depth_index",
     "voxel_occupancy": "voxel_occupancy",
     "voxel_occupancy_packed": "voxel_occupancy",
+    "depth_dense": "depth_dense",
 }
 
 
 POINT_LABELS = ("depth_map", "depth_dense")
-"""Labels no store keeps: always made from the sample's points."""
+"""Labels made from the sample's points whenever the label set does not store them."""
 
 
-def made_from(wanted: Iterable[str]) -> tuple[str, ...]:
-    """The stored labels (of :data:`STORED_LABELS`) the ``wanted`` labels are made from while the sample's
-    camera and pose are the stored ones; :data:`POINT_LABELS` need the points, and the labels in neither
-    (valid pixels and cells) only the camera."""
+def stored_labels(config: LabelConfig) -> tuple[str, ...]:
+    """The labels a label set of ``config`` stores: :data:`STORED_LABELS`, and ``depth_dense`` if it asks."""
+    return STORED_LABELS + (("depth_dense",) if config.depth_dense else ())
+
+
+def made_from(wanted: Iterable[str], stored: Iterable[str] = STORED_LABELS) -> tuple[str, ...]:
+    """The labels of ``stored`` (what the label set keeps, :func:`stored_labels`) the ``wanted`` labels are made
+    from while the sample's camera and pose are the stored ones (a carried label: always); the
+    :data:`POINT_LABELS` not among them need the points, and the labels in neither (valid pixels and cells)
+    only the camera."""
     needed = {_MADE_FROM[w] for w in wanted if w in _MADE_FROM}
-    return tuple(name for name in STORED_LABELS if name in needed)
+    return tuple(name for name in stored if name in needed)
 
 
 def make_labels(
@@ -210,6 +231,7 @@ def make_labels(
     pose: LidarPose | None = None,
     stored: StoredLabels | None = None,
     recompute_voxels: bool = False,
+    dense: DenseDepth | None = None,
 ) -> dict[str, np.ndarray]:
     """The labels ``wanted`` (names of :data:`LABELS`) of one sample.
 
@@ -224,6 +246,7 @@ def make_labels(
     recompute_voxels : make a mirrored voxel grid again from the points even where reversing it is exact
         (the two could differ only where a point or a ray's crossing lies within an ulp of a voxel plane,
         never seen on real scans; the price is one ray traversal of the scan, benchmarks/README.md).
+    dense : the stored dense depth map as the transforms left it, if the label set stores one.
 
     Returns
     -------
@@ -234,15 +257,15 @@ def make_labels(
     unknown = [w for w in wanted if w not in LABELS]
     if unknown:
         raise ValueError(f"unknown labels {unknown}; the stage makes {', '.join(LABELS)}")
-    inputs = LabelInputs(config, camera, points, pose, stored, recompute_voxels)
+    inputs = LabelInputs(config, camera, points, pose, stored, recompute_voxels, dense)
     return {name: inputs.label(name) for name in wanted}
 
 
 def sample_labels(
     sample: Mapping[str, Any], wanted: Iterable[str], config: LabelConfig, recompute_voxels: bool = False
 ) -> dict[str, np.ndarray]:
-    """:func:`make_labels` of a typed sample (:mod:`occdata.sample`): its Camera, and its Points, LidarPose
-    and StoredLabels if it holds them, each found by its type (:func:`~occdata.sample.find_leaf`)."""
+    """:func:`make_labels` of a typed sample (:mod:`occdata.sample`): its Camera, and its Points, LidarPose,
+    StoredLabels and DenseDepth if it holds them, each found by its type (:func:`~occdata.sample.find_leaf`)."""
     return make_labels(
         wanted,
         config,
@@ -251,4 +274,5 @@ def sample_labels(
         find_leaf(sample, LidarPose),
         find_leaf(sample, StoredLabels),
         recompute_voxels,
+        find_leaf(sample, DenseDepth),
     )

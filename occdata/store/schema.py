@@ -345,6 +345,15 @@ SCHEMA: dict = {
             "frame": "sample",
             "doc": "(X, Y, Z) 1 occupied, 0 free, -1 unknown (CONVENTIONS.md)",
         },
+        "labels/*/depth_dense": {
+            "kind": "fixed",
+            "dtype": "float32",
+            "rank": 2,
+            "unit": "m",
+            "frame": "image",
+            "doc": "(H, W) the frame's dense depth map, 0 none: IP-Basic's fast completion of its sparse LiDAR "
+            "depth map; only in a label set made with depth_dense (occdata.labels.depth_completion)",
+        },
     },
 }
 

@@ -60,6 +60,8 @@ CODEC_FLOATS = (BytesCodec(), BloscCodec(cname="zstd", clevel=5, shuffle="shuffl
 # image: lz4, not zstd: decoding is the loader's limit (benchmarks/loader.py, 'decode floor'); lz4 decodes and
 # encodes several times faster, for somewhat more bytes
 CODEC_PIXELS = (BytesCodec(), BloscCodec(cname="lz4", clevel=5, shuffle="noshuffle"))
+# a stored dense depth map: lz4 by float32 bytes, for the same reason (zstd: 13 % smaller, 3.5x slower to decode)
+CODEC_DENSE_DEPTH = (BytesCodec(), BloscCodec(cname="lz4", clevel=5, shuffle="shuffle"))
 
 DEFAULT_CHUNK_ROWS = 1 << 16
 
@@ -367,6 +369,7 @@ DEFAULT_SPECS: tuple[ArraySpec, ...] = (
     ArraySpec("laser", "ragged", np.uint8, ()),
     ArraySpec("labels/*/depth_index", "fixed", np.int16, (None, None), fill_value=-1),
     ArraySpec("labels/*/voxel_occupancy", "fixed", np.int8, (None, None, None), fill_value=-1, codecs=CODEC_VOXELS),
+    ArraySpec("labels/*/depth_dense", "fixed", np.float32, (None, None), fill_value=0, codecs=CODEC_DENSE_DEPTH),
 )
 
 

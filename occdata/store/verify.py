@@ -29,6 +29,8 @@ def _expected_shapes(store: Store, i: int) -> dict[str, tuple[int, ...]]:
         s = config.stride
         shapes[f"labels/{name}/depth_index"] = (-(-h // s), -(-w // s))
         shapes[f"labels/{name}/voxel_occupancy"] = config.grid.shape
+        if config.depth_dense:
+            shapes[f"labels/{name}/depth_dense"] = (h, w)
     return shapes
 
 

@@ -12,6 +12,7 @@ points and camera (:mod:`occdata.labels.stage`). What each kernel does (CONVENTI
 leaf            flip (image u -> W - 1 - u, scene y -> -y)       affine A (crop / resize to out_size)
 =============== ================================================ ===============================================
 Image           ``pixels[:, ::-1]`` (C-contiguous)               ``cv2.warpAffine``, bilinear, zero padding
+DenseDepth      ``depth[:, ::-1]``                               ``cv2.warpAffine``, nearest, zero padding
 Camera          K: cx -> W - 1 - cx; source extent flipped;      K: ``A @ K``; source extent: A applied, never
                 cam_to_frame unchanged (checked)                 clipped; image size: out_size
 LidarPose       ``MIRROR_Y @ lidar_to_frame`` (determinant -1)   unchanged
@@ -43,7 +44,7 @@ from occdata.geometry.camera import (
     flip_intrinsics,
 )
 from occdata.geometry.rigid import MIRROR_Y, check_transform, mirror_y
-from occdata.sample import Camera, IgnoreRegions, Image, LidarPose, Objects, Points
+from occdata.sample import Camera, DenseDepth, IgnoreRegions, Image, LidarPose, Objects, Points
 
 Leaf = TypeVar("Leaf")
 
@@ -117,6 +118,12 @@ def flip_image(image: Image, width: int) -> Image:
     if p.dtype == np.uint8 and p.ndim == 3 and p.shape[2] <= 4 and p.size:
         return Image(cv2.flip(np.ascontiguousarray(p), 1))
     return Image(np.ascontiguousarray(p[:, ::-1]))
+
+
+@register_kernel(flip, DenseDepth)
+def flip_dense_depth(dense: DenseDepth, width: int) -> DenseDepth:
+    """``depth[:, ::-1]``: the map's pixel u moves to W - 1 - u, with the image's (cv2.flip: the same values)."""
+    return DenseDepth(cv2.flip(np.ascontiguousarray(dense.depth, dtype=np.float32), 1))
 
 
 @register_kernel(flip, Camera)
@@ -262,6 +269,23 @@ def affine_image(image: Image, A: np.ndarray, out_size: tuple[int, int], min_vis
         borderValue=0,
     )
     return Image(pixels)
+
+
+@register_kernel(affine, DenseDepth)
+def affine_dense_depth(dense: DenseDepth, A: np.ndarray, out_size: tuple[int, int], min_visible: float) -> DenseDepth:
+    """``cv2.warpAffine(depth, A[:2], (W_out, H_out), INTER_NEAREST, BORDER_CONSTANT, 0)``: each pixel takes the
+    value of the source pixel nearest to its preimage ``A^-1 x`` (a depth, never a blend of the two sides of an
+    edge), 0 where that falls outside the source map."""
+    h_out, w_out = out_size
+    depth = cv2.warpAffine(
+        np.ascontiguousarray(dense.depth, dtype=np.float32),
+        A[:2],
+        (w_out, h_out),
+        flags=cv2.INTER_NEAREST,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=0,
+    )
+    return DenseDepth(depth)
 
 
 @register_kernel(affine, Camera)
