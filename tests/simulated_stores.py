@@ -5,12 +5,15 @@ from __future__ import annotations
 from pathlib import Path
 
 
-def simulated_waymo_store(root: Path, frames: int, cameras: str | None = None, calibrations=None) -> Path:
+def simulated_waymo_store(
+    root: Path, frames: int, cameras: str | None = None, calibrations=None, options: tuple[str, ...] = ()
+) -> Path:
     """``root/store``: a Waymo store of one simulated validation segment of ``frames`` frames (v1 TFRecord at
     ``root/validation``, converted with the defaults), for evaluation tests: no real range image exists here.
 
     ``cameras``: ``--cameras`` (the simulator has FRONT and FRONT_LEFT; ``calibrations``, e.g. a real frame's
-    ``context.camera_calibrations``, add the cameras it lacks, so that ``"all"`` gives five)."""
+    ``context.camera_calibrations``, add the cameras it lacks, so that ``"all"`` gives five); ``options``: more
+    options of ``occdata convert waymo``."""
     from occdata.cli.main import main
     from occdata.synth import waymo as ws
 
@@ -25,6 +28,6 @@ def simulated_waymo_store(root: Path, frames: int, cameras: str | None = None, c
         sims = [_add_cameras(sim, calibrations) for sim in sims]
     (root / "validation").mkdir(parents=True)
     ws.write_v1(root / "validation" / f"segment-{segment}_with_camera_labels.tfrecord", sims)
-    options = ["--cameras", cameras] if cameras else []
+    options = [*(["--cameras", cameras] if cameras else []), *options]
     assert main(["convert", "waymo", str(root), str(root / "store"), "--no-progress", *options]) == 0
     return root / "store"

@@ -7,10 +7,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from simulated_stores import simulated_waymo_store
 
 from occdata.cli.main import main
 from occdata.dataset import OccDataset
 from occdata.labels import LabelConfig
+from occdata.labels.depth_completion import complete_depth
 from occdata.labels.stage import made_from, stored_labels
 from occdata.store import Store
 from occdata.transforms import Compose, RandomFlip, Resize, Transform, crop_scale_matrix
@@ -46,6 +48,18 @@ def test_the_stored_map_is_the_loaders_completion_of_the_frame(dense_store, kitt
         assert (a["depth_dense"] > 0).mean() > 0.3
         for key in FIELDS:
             np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+def test_a_waymo_store_keeps_each_cameras_completion_of_the_points_it_sees(tmp_path):
+    # a moving simulated segment whose store keeps each point's capture time: the stored map is the completion
+    # of the sparse map of the points where each camera's image shows them, as the loader makes it
+    store = simulated_waymo_store(tmp_path, frames=2, cameras="FRONT,FRONT_LEFT", options=("--depth-dense",))
+    ds = OccDataset(store, "val", fields=("depth_map", "depth_dense", "image_valid"))
+    assert len(ds) == 4
+    for i in range(len(ds)):
+        s = ds.load_numpy(i)
+        assert (s["depth_map"] > 0).sum() > 1000
+        np.testing.assert_array_equal(s["depth_dense"], complete_depth(s["depth_map"], s["image_valid"]))
 
 
 def test_a_flip_mirrors_the_stored_map(dense_store):
