@@ -46,7 +46,9 @@ Last, the time of each stage of one OccDataset sample, following ``OccDataset.lo
 frames, one process, flip and crop both forced so that every stage runs): ``read_sample`` (tables and camera,
 image, objects, points, stored labels), the transforms (RandomFlip, RandomCropScale, by leaf), the label stage
 (depth index made once after the transforms, the stored voxel grid mirrored, packed), ``sample_fields``,
-``to_tensors``, collate; the bytes a sample sends from a worker with the default fields and with the int8 grid;
+``to_tensors``, collate; the bytes a sample sends from a worker with the default fields and with the int8 grid,
+and what a worker pays to hand those bytes over (a new shared-memory block of that size, made and written: its
+pages fault on first write, per MB);
 on the training side, the frustum occupancy made from a batch's depth index with ``frustum_occupancy_batch``
 and the grid unpacked with ``unpack_voxel_occupancy``; and ``ours[i]`` itself as drawn.
 """
@@ -355,9 +357,22 @@ def stage_times(ours: OccDataset, batch_size: int) -> list[tuple[str, float]]:
             timed(one, OccDataset.collate, [tensors] * batch_size, top=False)
             steps[one][-1] /= batch_size
             torch.set_num_threads(threads)
+        # what a DataLoader worker pays to hand a batch over: its tensors in new shared memory (torch's way),
+        # whose pages fault on first write; here a block of the batch's bytes made and written once
+        block = "  (in a worker: a new shared-memory block of a sample's bytes, made and written)"
+        nbytes = sent_bytes(tensors)
+        timed(block, _shared_block, np.ones(nbytes, dtype=np.uint8), top=False)
+        steps.setdefault("  (the same, ms a MB)", []).append(steps[block][-1] / (nbytes / 1e6))
     order = [k for k in steps if k not in (total_key,)]
     order.insert(order.index("to_tensors") + 1, total_key)
     return [(k, statistics.median(steps[k])) for k in order]
+
+
+def _shared_block(src: np.ndarray) -> torch.Tensor:
+    """A new shared-memory tensor of ``src``'s bytes, written with them (what a worker's collate does)."""
+    block = torch.empty(len(src), dtype=torch.uint8).share_memory_()
+    block.numpy()[:] = src
+    return block
 
 
 def getitem_time(ours: OccDataset) -> float:
