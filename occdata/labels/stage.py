@@ -116,7 +116,8 @@ def _depth_dense(inputs: LabelInputs) -> np.ndarray:
         valid = inputs.label("image_valid")
         if inputs.dense.size != valid.shape:
             raise ValueError(f"the dense depth map is {inputs.dense.size}, the image {valid.shape} (H, W)")
-        return np.where(valid, np.asarray(inputs.dense.depth, dtype=np.float32), np.float32(0))
+        depth = np.asarray(inputs.dense.depth, dtype=np.float32)
+        return depth if valid.all() else np.where(valid, depth, np.float32(0))  # no copy when nothing is padding
     return complete_depth(inputs.label("depth_map"), inputs.label("image_valid"))
 
 
