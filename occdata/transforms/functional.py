@@ -255,37 +255,27 @@ def _area(boxes: np.ndarray) -> np.ndarray:
     return np.clip(boxes[:, 2] - boxes[:, 0], 0, None) * np.clip(boxes[:, 3] - boxes[:, 1], 0, None)
 
 
-@register_kernel(affine, Image)
-def affine_image(image: Image, A: np.ndarray, out_size: tuple[int, int], min_visible: float) -> Image:
-    """``cv2.warpAffine(pixels, A[:2], (W_out, H_out), INTER_LINEAR, BORDER_CONSTANT, 0)``: OpenCV samples
+def _warp(pixels: np.ndarray, A: np.ndarray, out_size: tuple[int, int], interpolation: int) -> np.ndarray:
+    """``cv2.warpAffine(pixels, A[:2], (W_out, H_out), interpolation, BORDER_CONSTANT, 0)``: OpenCV samples
     dst(x) = src(A^-1 x) at integer pixel coordinates, which is the pixel-centre convention."""
     h_out, w_out = out_size
-    pixels = cv2.warpAffine(
-        np.ascontiguousarray(image.pixels),
-        A[:2],
-        (w_out, h_out),
-        flags=cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_CONSTANT,
+    return cv2.warpAffine(
+        np.ascontiguousarray(pixels), A[:2], (w_out, h_out), flags=interpolation, borderMode=cv2.BORDER_CONSTANT,
         borderValue=0,
-    )
-    return Image(pixels)
+    )  # fmt: skip
+
+
+@register_kernel(affine, Image)
+def affine_image(image: Image, A: np.ndarray, out_size: tuple[int, int], min_visible: float) -> Image:
+    """The image warped bilinearly (:func:`_warp`), zeros outside the source."""
+    return Image(_warp(image.pixels, A, out_size, cv2.INTER_LINEAR))
 
 
 @register_kernel(affine, DenseDepth)
 def affine_dense_depth(dense: DenseDepth, A: np.ndarray, out_size: tuple[int, int], min_visible: float) -> DenseDepth:
-    """``cv2.warpAffine(depth, A[:2], (W_out, H_out), INTER_NEAREST, BORDER_CONSTANT, 0)``: each pixel takes the
-    value of the source pixel nearest to its preimage ``A^-1 x`` (a depth, never a blend of the two sides of an
-    edge), 0 where that falls outside the source map."""
-    h_out, w_out = out_size
-    depth = cv2.warpAffine(
-        np.ascontiguousarray(dense.depth, dtype=np.float32),
-        A[:2],
-        (w_out, h_out),
-        flags=cv2.INTER_NEAREST,
-        borderMode=cv2.BORDER_CONSTANT,
-        borderValue=0,
-    )
-    return DenseDepth(depth)
+    """Each pixel takes the value of the source pixel nearest to its preimage ``A^-1 x`` (:func:`_warp` with
+    INTER_NEAREST: a depth, never a blend of the two sides of an edge), 0 where that falls outside the map."""
+    return DenseDepth(_warp(np.asarray(dense.depth, dtype=np.float32), A, out_size, cv2.INTER_NEAREST))
 
 
 @register_kernel(affine, Camera)
