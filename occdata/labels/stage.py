@@ -212,7 +212,7 @@ POINT_LABELS = ("depth_map", "depth_dense")
 
 def stored_labels(config: LabelConfig) -> tuple[str, ...]:
     """The labels a label set of ``config`` stores: :data:`STORED_LABELS`, and ``depth_dense`` if it asks."""
-    return STORED_LABELS + (("depth_dense",) if config.depth_dense else ())
+    return STORED_LABELS + (CARRIED_LABELS if config.depth_dense else ())
 
 
 def made_from(wanted: Iterable[str], stored: Iterable[str] = STORED_LABELS) -> tuple[str, ...]:
