@@ -11,7 +11,7 @@ from occdata.labels.packing import pack_voxel_occupancy, packed_size, unpack_vox
 from occdata.transforms import Compose, RandomCropScale, RandomFlip
 
 
-@pytest.mark.parametrize("shape", [(1, 1, 1), (3, 5, 7), (4, 4, 4), (2, 3, 1)])
+@pytest.mark.parametrize("shape", [(1, 1, 1), (3, 5, 7), (4, 4, 4), (2, 3, 1), (3, 6, 5), (5, 3, 2), (2, 1, 3)])
 def test_round_trip_of_every_state_at_every_position(shape):
     rng = np.random.default_rng(sum(shape))
     grid = rng.integers(-1, 2, size=shape).astype(np.int8)
