@@ -133,3 +133,26 @@ def test_the_band_is_exact_wherever_the_points_lie(seed):
 def test_a_map_without_points_completes_to_zeros():
     assert not complete_depth(np.zeros((40, 60), np.float32)).any()
     assert not complete_depth(np.full((40, 60), 100.0, np.float32)).any()
+
+
+@pytest.mark.parametrize("frame_id", ["000000", "000006"])
+def test_the_completion_is_the_same_whichever_kernels_opencv_dispatches(kitti_root, frame_id):
+    # OpenCV picks its float kernels by the processor (AVX2, AVX-512, ...), and its bilateral filter's kernels round
+    # differently: with its dispatch on (this machine's best kernels) and off (the baseline every machine runs),
+    # the map must be the same bytes, so that a stored map does not depend on where it was converted
+    import cv2
+
+    s = load_kitti_sample(kitti_root, frame_id)
+    sparse = depth_map(transform_points(invert(s.frame.cam_to_frame), s.points_frame), s.frame.K, s.image_size)
+    before = cv2.useOptimized()
+    try:
+        maps = []
+        for optimized in (True, False):
+            cv2.setUseOptimized(optimized)
+            maps.append((complete_depth(sparse), ip_basic_fast(sparse)))
+            assert cv2.useOptimized() == optimized  # the completion leaves OpenCV's setting as it found it
+    finally:
+        cv2.setUseOptimized(before)
+    np.testing.assert_array_equal(maps[0][0], maps[1][0])
+    np.testing.assert_array_equal(maps[0][1], maps[1][1])
+    assert (maps[0][0] > 0).mean() > 0.3

@@ -56,7 +56,7 @@ def add_label_options(parser: argparse.ArgumentParser) -> None:
         "~0.7 MiB a KITTI frame, roughly 1.5 MiB a megapixel of image): OccDataset's depth_dense field then "
         "carries it through the augmentations "
         "like the image (a flip mirrors it, a crop or resize takes each pixel's nearest source pixel) instead "
-        "of completing each sample's final sparse map at load (4-6 ms a sample)",
+        "of completing each sample's final sparse map at load (~7 ms a sample)",
     )
 
 

@@ -4,8 +4,9 @@
 Image Processing: Fast Depth Completion on the CPU", CRV 2018), written again from the paper and its published
 description: depths inverted (``max_depth - z``, so that morphology's maximum keeps the nearest surface), a
 5 x 5 diamond dilation, a 5 x 5 closing, the holes left filled from a 7 x 7 dilation, a 5 x 5 median and a
-bilateral filter (5, 1.5, 2.0), inverted back; no extrapolation to the top of the image (the function's
-default). It is the baseline ``benchmarks/depth.py`` measures against.
+bilateral filter (5, 1.5, 2.0, by OpenCV's baseline kernel: the same bytes on every processor), inverted
+back; no extrapolation to the top of the image (the function's default). It is the baseline
+``benchmarks/depth.py`` measures against.
 
 :func:`complete_depth` is the dense map occdata serves (``depth_dense``): IP-Basic's fast variant on the
 sample's final sparse map (the map made after the augmentation, so that the dense map is exact under it by
@@ -68,8 +69,29 @@ def _filter_inverted(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     cv2.dilate(c, _FULL_7, dst=b)
     _fill_holes(c, b)
     cv2.medianBlur(c, 5, dst=a)
-    cv2.bilateralFilter(a, 5, 1.5, 2.0, dst=b)
+    _bilateral_baseline(a, b)
     return b
+
+
+_BASELINE_LOCK = threading.Lock()
+
+
+def _bilateral_baseline(src: np.ndarray, dst: np.ndarray) -> None:
+    """IP-Basic's bilateral filter (5, 1.5, 2.0) by OpenCV's baseline kernel, the same on every processor.
+
+    OpenCV picks its float kernels by the processor's instruction sets (AVX2, AVX-512, ...), and those round
+    differently: on the real KITTI frames ~40 % of a dense map's pixels moved, by up to 8e-5 m, between this
+    machine's AVX2 kernel and the baseline one. A stored map (``--depth-dense``) must not depend on where it was
+    converted, so dispatch is turned off for this call (``cv2.setUseOptimized``: process-wide, hence the lock and
+    the restore; 3x the optimized filter's time). The other steps are minima, maxima and order statistics:
+    exact on every path."""
+    with _BASELINE_LOCK:
+        optimized = cv2.useOptimized()
+        cv2.setUseOptimized(False)
+        try:
+            cv2.bilateralFilter(src, 5, 1.5, 2.0, dst=dst)
+        finally:
+            cv2.setUseOptimized(optimized)
 
 
 _BAND_MARGIN = 16
