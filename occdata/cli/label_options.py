@@ -102,7 +102,7 @@ def label_config_from_args(args: argparse.Namespace, dataset: str) -> LabelConfi
         bins=bins,
         stride=args.stride if args.stride is not None else base.stride,
         ray_origin=args.ray_origin or base.ray_origin,
-        depth_dense=bool(getattr(args, "depth_dense", False)),
+        depth_dense=args.depth_dense,
     )
 
 

@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def frame_labels(store: Store, i: int, config: LabelConfig) -> dict[str, np.ndarray]:
-    """Store frame i's labels for ``config`` ({"depth_index", "voxel_occupancy"}), made by the label stage
+    """Store frame i's labels for ``config`` (:func:`~occdata.labels.stage.stored_labels`), made by the label stage
     from the stored points, camera and image size, as the conversion made them from the raw frame."""
     sample = read_sample(store, i, image=False, points=True)
     return make_labels(stored_labels(config), config, sample["camera"], sample["points"])
