@@ -34,6 +34,7 @@ from occdata.sample import (
     sample_camera,
 )
 from occdata.sample_reader import OBJECT_KEYS, read_sample
+from occdata.shared_batches import BatchMemory
 from occdata.store import Store
 from occdata.store.selection import SPLIT_UNIONS, camera_rows, split_rows  # noqa: F401 - part of this module's API
 
@@ -461,8 +462,8 @@ def collate(samples: list[dict]) -> dict:
     if "num_objects" in counts:
         plan["object_mask"] = ((len(samples), max(counts["num_objects"])), torch.bool)
         batch["object_mask"] = None
-    out = _allocate(plan)
-    for key, dest in out.items():
+    memory = BatchMemory(plan)
+    for key, dest in memory.tensors.items():
         if key in counts:
             dest.copy_(torch.tensor(counts[key], dtype=torch.int64))
         elif key == "object_mask":
@@ -476,7 +477,7 @@ def collate(samples: list[dict]) -> dict:
             # threads, slower in a loader that already keeps every core busy (benchmarks/README.md, loader.py)
             np.stack([s[key].numpy() for s in samples], out=dest.numpy(), casting="no")
         batch[key] = dest
-    return batch
+    return memory.sent(batch)
 
 
 def _common_dtype(key: str, values: list) -> torch.dtype | None:
@@ -493,43 +494,6 @@ def _common_dtype(key: str, values: list) -> torch.dtype | None:
         torch.complex32,
     )
     return dtypes[0] if numpy_ok and len(set(dtypes)) == 1 else None
-
-
-SMALL_TENSOR_BYTES = 1 << 16
-
-
-def _allocate(plan: dict[str, tuple[tuple[int, ...], torch.dtype]]) -> dict[str, torch.Tensor]:
-    """Empty tensors of the planned shapes and dtypes; in a DataLoader worker, views of two shared-memory
-    blocks: one for the large fields (image, label maps), one for the small ones (<= 64 KiB: per-object
-    fields, counts, masks, matrices).
-
-    A worker sends every tensor storage to the main process as a shared-memory file of its own, its file
-    descriptor handed over by a connection of its own, each costing the main process CPU time: a batch of ~25
-    storages cost it more than decoding the image, two far less (benchmarks/README.md, loader.py). Two
-    blocks, not one, so that holding a small field (labels kept for evaluation, say) does not hold the batch's
-    images. As torch's own collate does, the batch is written straight into shared memory: sending it copies
-    nothing. A field is a view: ``resize_`` on it would write into its neighbours (torch does not reallocate a
-    shared storage); ``.clone()`` it first to grow it.
-    """
-    if torch.utils.data.get_worker_info() is None:
-        return {k: torch.empty(shape, dtype=dtype) for k, (shape, dtype) in plan.items()}
-    sizes = {k: int(np.prod(shape)) * dtype.itemsize for k, (shape, dtype) in plan.items()}
-    groups = [[k for k in plan if sizes[k] > SMALL_TENSOR_BYTES], [k for k in plan if sizes[k] <= SMALL_TENSOR_BYTES]]
-    out: dict[str, torch.Tensor] = {}
-    for keys in groups:
-        if not keys:
-            continue
-        offsets, total = {}, 0
-        for k in keys:
-            offsets[k] = total
-            total += -(-sizes[k] // 64) * 64  # 64-byte aligned: every dtype's view
-        # a new block moved to shared memory by share_memory_() (which copies its unwritten bytes there once);
-        # the batch is written into it, and the main process maps the same pages: sending it copies nothing
-        block = torch.empty(max(total, 1), dtype=torch.uint8).share_memory_()
-        for k in keys:
-            shape, dtype = plan[k]
-            out[k] = block[offsets[k] : offsets[k] + sizes[k]].view(dtype).view(shape)
-    return {k: out[k] for k in plan}
 
 
 class EpochSampler(torch.utils.data.DistributedSampler):

@@ -1,0 +1,195 @@
+"""How a DataLoader worker hands a batch to the main process: written into a slot of shared memory that the worker
+writes again once the main process has freed the batch.
+
+torch sends a worker's tensors as shared memory: each batch a new block, whose pages fault one by one when the
+worker writes them and again when the main process first reads them. Here each worker keeps one block of slots
+(a *pool*) that both processes map; a batch's large fields are written into a free slot, the pool's pages stay
+mapped on both sides, and a batch costs neither process new pages (benchmarks/README.md, "loader.py").
+
+Why reuse is safe: in the main process every large tensor of a batch is made with :func:`torch.frombuffer` from one
+numpy view of the batch's slot, which each tensor's storage holds; the view's finalizer marks the slot free. So a
+slot is written again only once every tensor of its batch is gone in the main process (views, ``.numpy()`` arrays
+and all); a batch a user keeps keeps its slot. When every slot is taken the worker makes a larger pool (up to
+``MAX_SLOTS``), then a block for that batch alone. Small fields (per-object arrays, counts, matrices) are sent by
+value with the batch's pickle: holding one holds no image.
+
+Outside a worker the batch is plain memory, and this module does nothing.
+"""
+
+from __future__ import annotations
+
+import os
+import weakref
+
+import numpy as np
+import torch
+
+SMALL_TENSOR_BYTES = 1 << 16
+"""Fields of at most this many bytes are sent by value; larger ones through a slot."""
+
+FIRST_SLOTS = 4
+"""Slots of a worker's first pool: the batches a worker has in flight (torch's default prefetch of 2) plus the one
+the training step holds and the one being received."""
+
+MAX_SLOTS = 16
+"""The largest pool; beyond it a batch gets a block of its own."""
+
+_ALIGN = 64  # every dtype's view of a byte offset, and a cache line
+_FLAG_BYTES = _ALIGN  # the pool's first bytes: one flag a slot, 0 free, 1 taken
+
+
+def _aligned(n: int) -> int:
+    return -(-n // _ALIGN) * _ALIGN
+
+
+class _Pool:
+    """A worker's shared block: ``_FLAG_BYTES`` of slot flags, then ``slots`` slots of ``slot_bytes`` each."""
+
+    def __init__(self, slots: int, slot_bytes: int):
+        self.slots, self.slot_bytes, self.pid = slots, slot_bytes, os.getpid()
+        # share_memory_() moves the new block to shared memory once: its pages exist from here on
+        self.block = torch.empty(_FLAG_BYTES + slots * slot_bytes, dtype=torch.uint8).share_memory_()
+        self.flags = self.block.numpy()[:slots]
+        self.flags[:] = 0
+
+    def take(self) -> int | None:
+        """A free slot, now taken (the lowest: its pages are the ones in use), or None."""
+        free = np.flatnonzero(self.flags == 0)
+        if not len(free):
+            return None
+        slot = int(free[0])
+        self.flags[slot] = 1
+        return slot
+
+    def start(self, slot: int) -> int:
+        return _FLAG_BYTES + slot * self.slot_bytes
+
+
+_pool: _Pool | None = None  # this worker's
+
+
+def _take_slot(nbytes: int) -> tuple[_Pool, int]:
+    """(pool, slot) with at least ``nbytes`` for this worker's next batch."""
+    global _pool
+    pool = _pool if _pool is not None and _pool.pid == os.getpid() else None
+    if pool is not None and pool.slot_bytes >= nbytes:
+        slot = pool.take()
+        if slot is not None:
+            return pool, slot
+        slots = pool.slots + 2  # every slot held: the main process keeps more batches than the pool has
+    else:
+        slots = pool.slots if pool is not None else FIRST_SLOTS  # the first batch, or a larger one
+    if slots > MAX_SLOTS:
+        alone = _Pool(1, nbytes)
+        return alone, alone.take()
+    # the old pool's slots stay valid: each batch in them holds the old block until it is freed
+    _pool = _Pool(slots, max(nbytes, pool.slot_bytes if pool is not None else 0))
+    return _pool, _pool.take()
+
+
+class BatchMemory:
+    """Where one batch is written: ``tensors``, empty, of a collate's plan; :meth:`sent` makes the written batch
+    the one to return."""
+
+    def __init__(self, plan: dict[str, tuple[tuple[int, ...], torch.dtype]]):
+        """``plan``: {field: (shape, dtype)}. In a DataLoader worker the large fields are views of a free slot.
+
+        A field is a view: ``resize_`` on it would write into its neighbours; ``.clone()`` it first to grow it.
+        """
+        self._slot = None
+        offsets, total = {}, 0
+        if torch.utils.data.get_worker_info() is not None:
+            for k, (shape, dtype) in plan.items():
+                nbytes = int(np.prod(shape)) * dtype.itemsize
+                if nbytes > SMALL_TENSOR_BYTES:
+                    offsets[k] = (total, nbytes)
+                    total += _aligned(nbytes)
+        if offsets:
+            pool, slot = _take_slot(total)
+            start = pool.start(slot)
+        self.tensors = {}
+        for k, (shape, dtype) in plan.items():
+            if k in offsets:
+                at, nbytes = offsets[k]
+                self.tensors[k] = pool.block[start + at : start + at + nbytes].view(dtype).view(shape)
+            else:
+                self.tensors[k] = torch.empty(shape, dtype=dtype)
+        if offsets:
+            self._slot = (pool, slot, total, {k: (at, self.tensors[k]) for k, (at, _) in offsets.items()})
+
+    def sent(self, batch: dict) -> dict:
+        """``batch`` (written into :attr:`tensors`) as the collate returns it: in a worker, one that travels
+        through its slot, its small fields by value."""
+        if torch.utils.data.get_worker_info() is None:
+            return batch
+        return _SentBatch(batch, self._slot)
+
+
+class _SentBatch(dict):
+    """A worker's batch, pickled for the main process as its slot and its small fields by value."""
+
+    def __init__(self, batch: dict, slot):
+        super().__init__(batch)
+        self._slot = slot  # (pool, slot, bytes, {field: (offset in the slot, the view written)}) or None
+        self._sent = False
+
+    def __reduce__(self):
+        if self._sent or self._slot is None:
+            # sent once already (a copy of it, say): the second goes as plain tensors, so that no two batches
+            # in the main process free one slot
+            fields = [(k, _BY_VALUE if _by_value(v) else _AS_IS, _value(v, clone=self._sent)) for k, v in self.items()]
+            return (_received, (None, 0, 0, 0, fields))
+        self._sent = True
+        pool, slot, nbytes, views = self._slot
+        fields = []
+        for k, v in self.items():
+            if k in views and v is views[k][1]:  # still the slot's view (a field replaced goes as it is)
+                fields.append((k, _IN_SLOT, (views[k][0], v.dtype, tuple(v.shape))))
+            else:
+                fields.append((k, _BY_VALUE if _by_value(v) else _AS_IS, _value(v, clone=False)))
+        return (_received, (pool.block, pool.start(slot), nbytes, slot, fields))
+
+
+_IN_SLOT, _BY_VALUE, _AS_IS = 0, 1, 2
+
+
+def _by_value(v) -> bool:
+    return isinstance(v, torch.Tensor) and v.nbytes <= SMALL_TENSOR_BYTES and v.dtype not in _NO_NUMPY
+
+
+_NO_NUMPY = (torch.bfloat16, torch.complex32)
+
+
+def _value(v, clone: bool):
+    if _by_value(v):
+        return v.numpy()
+    return v.clone() if clone and isinstance(v, torch.Tensor) else v
+
+
+def _received(block: torch.Tensor | None, start: int, nbytes: int, slot: int, fields: list) -> dict:
+    """The batch in the main process: its large fields views of the slot, freed with the last of them."""
+    region = None
+    if block is not None:
+        pool = block.numpy()
+        region = pool[start : start + nbytes]
+        weakref.finalize(region, _free, pool, slot, os.getpid()).atexit = False
+    out = {}
+    for k, how, value in fields:
+        if how == _IN_SLOT:
+            offset, dtype, shape = value
+            count = int(np.prod(shape))
+            out[k] = (
+                torch.frombuffer(region, dtype=dtype, count=count, offset=offset).view(shape)
+                if count
+                else torch.empty(shape, dtype=dtype)
+            )
+        elif how == _BY_VALUE:
+            out[k] = torch.from_numpy(value)
+        else:
+            out[k] = value
+    return out
+
+
+def _free(pool: np.ndarray, slot: int, owner: int) -> None:
+    if os.getpid() == owner:  # not in a process forked while the batch was alive
+        pool[slot] = 0
