@@ -38,7 +38,9 @@ with ``--batch-size`` and each ``--workers`` count, in the same run:
 
 Samples per second are steady-state: from the first batch's arrival to the last (worker start-up and the
 first batch excluded; the rate including them is printed too), best of ``--repeat`` runs (the machine is
-shared). Ratios: ours / raw folder with numpy labels (goal >= 10x), ours / raw folder with occdata's
+shared). Ours and the floor are also run with the main process reading every byte of each batch (copied into
+a buffer, as a training step's copy to the device reads them): a batch's pages cost the process that reads
+them too. Ratios: ours / raw folder with numpy labels (goal >= 10x), ours / raw folder with occdata's
 kernels (no goal: the share of a sample that a store saves when the labels are fast anyway), ours / decode
 floor (goal >= 1.2x at 2 workers, issue 20; >= 0.8x before it).
 
@@ -47,8 +49,9 @@ frames, one process, flip and crop both forced so that every stage runs): ``read
 image, objects, points, stored labels), the transforms (RandomFlip, RandomCropScale, by leaf), the label stage
 (depth index made once after the transforms, the stored voxel grid mirrored, packed), ``sample_fields``,
 ``to_tensors``, collate; the bytes a sample sends from a worker with the default fields and with the int8 grid,
-and what a worker pays to hand those bytes over (a new shared-memory block of that size, made and written: its
-pages fault on first write, per MB);
+and what a worker pays to hand those bytes over: torch's way, a new shared-memory block of that size made and
+written (its pages fault on first write; per MB), against occdata's, the bytes written into a slot that
+exists (``occdata.shared_batches``);
 on the training side, the frustum occupancy made from a batch's depth index with ``frustum_occupancy_batch``
 and the grid unpacked with ``unpack_voxel_occupancy``; and ``ours[i]`` itself as drawn.
 """
@@ -217,10 +220,25 @@ def cpu_seconds() -> float:
     return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
-def measure(dataset, collate, workers: int, batch_size: int) -> tuple[float, float, float]:
+def read_every_byte(batch, sink: torch.Tensor) -> None:
+    """Copy each tensor (or array) of a batch into ``sink``: what a training step's copy to the device reads."""
+    values = batch.values() if isinstance(batch, dict) else batch
+    at = 0
+    for v in values:
+        if isinstance(v, np.ndarray):
+            v = torch.from_numpy(v)
+        if isinstance(v, torch.Tensor) and v.numel():
+            flat = v.reshape(-1).view(torch.uint8)
+            sink[at : at + flat.numel()].copy_(flat)
+            at += flat.numel()
+
+
+def measure(dataset, collate, workers: int, batch_size: int, read: bool = False) -> tuple[float, float, float]:
     """(steady-state samples/s from the first batch to the last, samples/s including start-up, CPU ms a sample
-    of the main process and the workers together, start-up included) of one epoch. The CPU time is what a
-    shared machine's load leaves alone: at 2 workers on 2 busy cores the rate follows it."""
+    of the main process and the workers together, start-up included) of one epoch; with ``read`` the main
+    process reads every byte of each batch (:func:`read_every_byte`). The CPU time is what a shared machine's
+    load leaves alone: at 2 workers on 2 busy cores the rate follows it."""
+    sink = torch.empty(64 << 20, dtype=torch.uint8).fill_(0) if read else None
     cpu0 = cpu_seconds()
     loader = torch.utils.data.DataLoader(
         dataset, batch_size=batch_size, shuffle=False, num_workers=workers, collate_fn=collate
@@ -231,8 +249,9 @@ def measure(dataset, collate, workers: int, batch_size: int) -> tuple[float, flo
     first = next(it)
     t1 = time.perf_counter()
     first_n = len(first["index"]) if isinstance(first, dict) else len(first)
-    for _ in it:
-        pass
+    for batch in it:
+        if read:
+            read_every_byte(batch, sink)
     t2 = time.perf_counter()
     steady = (n - first_n) / (t2 - t1) if n > first_n else float("nan")
     del it, loader  # the workers end here: their CPU time is counted once they have
@@ -294,6 +313,7 @@ def stage_times(ours: OccDataset, batch_size: int) -> list[tuple[str, float]]:
         arrays = {name: store.read(idx, f"labels/{ours.label_set}/{name}") for name in stored_names}
         return StoredLabels(camera, pose.lidar_to_frame, **arrays)
 
+    slot = None  # a shared block written again, sample after sample
     for i in range(len(ours)):
         idx = int(ours.indices[i])
         rng = np.random.default_rng([0, 0, idx])
@@ -357,12 +377,18 @@ def stage_times(ours: OccDataset, batch_size: int) -> list[tuple[str, float]]:
             timed(one, OccDataset.collate, [tensors] * batch_size, top=False)
             steps[one][-1] /= batch_size
             torch.set_num_threads(threads)
-        # what a DataLoader worker pays to hand a batch over: its tensors in new shared memory (torch's way),
-        # whose pages fault on first write; here a block of the batch's bytes made and written once
-        block = "  (in a worker: a new shared-memory block of a sample's bytes, made and written)"
+        # what a DataLoader worker pays to hand a batch over: torch's way, its tensors in new shared memory
+        # whose pages fault on first write (a block of the sample's bytes made and written once), against
+        # occdata's, the bytes written into a slot that already exists (occdata.shared_batches)
+        block = "  (in a worker: a new shared-memory block of a sample's bytes, made and written: torch's way)"
         nbytes = sent_bytes(tensors)
-        timed(block, _shared_block, np.ones(nbytes, dtype=np.uint8), top=False)
+        src = np.ones(nbytes, dtype=np.uint8)
+        timed(block, _shared_block, src, top=False)
         steps.setdefault("  (the same, ms a MB)", []).append(steps[block][-1] / (nbytes / 1e6))
+        if slot is None or slot.numel() < nbytes:
+            slot = _shared_block(src)
+        timed("  (in a worker: the same bytes written into a reused slot: occdata's way)", slot.numpy().__setitem__,
+              slice(0, nbytes), src, top=False)  # fmt: skip
     order = [k for k in steps if k not in (total_key,)]
     order.insert(order.index("to_tensors") + 1, total_key)
     return [(k, statistics.median(steps[k])) for k in order]
@@ -429,11 +455,15 @@ def main(argv: list[str] | None = None) -> int:
                      ("decode floor (imread + RGB)", floor, as_list, args.repeat))  # fmt: skip
         rates: dict[tuple[str, int], tuple[float, float]] = {}
         cpu: dict[tuple[str, int], float] = {}
+        read_rates: dict[tuple[str, int], float] = {}
         for w in args.workers:
             for name, ds, collate, repeat in pipelines:
                 runs = [measure(ds, collate, w, args.batch_size) for _ in range(repeat)]
                 rates[(name, w)] = max(r[:2] for r in runs)
                 cpu[(name, w)] = min(r[2] for r in runs)
+            for name, ds, collate, repeat in (pipelines[0], pipelines[-1]):  # ours and the floor, batches read
+                read_rates[(name, w)] = max(measure(ds, collate, w, args.batch_size, read=True)[0]
+                                            for _ in range(repeat))  # fmt: skip
         rows = []
         for w in args.workers:
             for name, *_ in pipelines:
@@ -447,12 +477,16 @@ def main(argv: list[str] | None = None) -> int:
         ratio_rows = []
         for w in args.workers:
             o, o8, n, r, f = (rates[(p[0], w)][0] for p in pipelines)
+            read = read_rates[(pipelines[0][0], w)] / read_rates[(pipelines[-1][0], w)]
             ratio_rows.append([w, f"{o / n:.1f}x", "yes" if o / n >= 10 else "no", f"{o / r:.2f}x",
-                               f"{o / f:.2f}x", "yes" if o / f >= 1.2 else "no", f"{o8 / f:.2f}x"])  # fmt: skip
+                               f"{o / f:.2f}x", "yes" if o / f >= 1.2 else "no", f"{o8 / f:.2f}x",
+                               f"{read:.2f}x"])  # fmt: skip
         print()
         print(table(["workers", "ours / raw folder (numpy labels)", ">= 10x",
                      "ours / raw folder (occdata's kernels)", "ours / decode floor", ">= 1.2x",
-                     "ours with int8 voxels / decode floor"], ratio_rows, "Ratios (steady state)"))  # fmt: skip
+                     "ours with int8 voxels / decode floor",
+                     "ours / decode floor, the main process reading every byte"], ratio_rows,
+                    "Ratios (steady state)"))  # fmt: skip
         print()
         stages = stage_times(ours, args.batch_size)
         stages.append(("ours[i] as drawn (flip and crop each p = 0.5), median", getitem_time(ours)))

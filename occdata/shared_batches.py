@@ -66,6 +66,13 @@ class _Pool:
 
 
 _pool: _Pool | None = None  # this worker's
+_counts = {"pools": 0, "alone": 0}
+
+
+def pool_counts() -> dict[str, int]:
+    """What this process has made so far: ``pools`` of slots, and blocks for a batch ``alone`` (every slot of the
+    largest pool held)."""
+    return dict(_counts)
 
 
 def _take_slot(nbytes: int) -> tuple[_Pool, int]:
@@ -80,9 +87,11 @@ def _take_slot(nbytes: int) -> tuple[_Pool, int]:
     else:
         slots = pool.slots if pool is not None else FIRST_SLOTS  # the first batch, or a larger one
     if slots > MAX_SLOTS:
+        _counts["alone"] += 1
         alone = _Pool(1, nbytes)
         return alone, alone.take()
     # the old pool's slots stay valid: each batch in them holds the old block until it is freed
+    _counts["pools"] += 1
     _pool = _Pool(slots, max(nbytes, pool.slot_bytes if pool is not None else 0))
     return _pool, _pool.take()
 

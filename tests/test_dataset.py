@@ -744,7 +744,9 @@ class _TwoSamples(torch.utils.data.Dataset):
         return self.samples[i]
 
 
-def test_collate_in_a_worker_puts_small_fields_and_large_ones_in_two_blocks(store_root):
+def test_collate_in_a_worker_sends_large_fields_through_one_slot_and_small_ones_by_value(store_root):
+    # real samples: the large fields travel in one shared slot, each small one in memory of its own (holding the
+    # labels holds no image); occdata.shared_batches, tests/test_shared_batches.py
     ds = dataset(store_root, "trainval", "resize")
     samples = [ds[(0, i)] for i in range(4)]
     loader = DataLoader(_TwoSamples(samples), batch_size=2, num_workers=2, collate_fn=OccDataset.collate)
@@ -752,14 +754,15 @@ def test_collate_in_a_worker_puts_small_fields_and_large_ones_in_two_blocks(stor
         expected = OccDataset.collate(samples[2 * k : 2 * k + 2])
         _assert_batches_equal(batch, expected)
         assert list(batch) == list(expected)
-        small = {key: v.untyped_storage().data_ptr() for key, v in batch.items()
-                 if isinstance(v, torch.Tensor) and v.nbytes <= 1 << 16}  # fmt: skip
-        large = {key: v.untyped_storage() for key, v in batch.items()
-                 if isinstance(v, torch.Tensor) and key not in small}  # fmt: skip
-        assert {"labels", "num_objects", "object_mask", "K"} <= small.keys() and len(set(small.values())) == 1
+        tensors = {key: v for key, v in batch.items() if isinstance(v, torch.Tensor)}
+        small = {key for key, v in tensors.items() if v.nbytes <= 1 << 16}
+        assert {"labels", "num_objects", "object_mask", "K"} <= small
+        assert all(tensors[key].untyped_storage().nbytes() == tensors[key].nbytes for key in small)
+        large = {key: tensors[key] for key in tensors.keys() - small}
         assert {"image", "depth_index", "frustum_occupancy", "voxel_occupancy"} <= large.keys()
-        assert len({st.data_ptr() for st in large.values()}) == 1  # one block for the large ones ...
-        assert batch["labels"].untyped_storage().nbytes() < 1 << 16  # ... apart: labels do not hold images
+        starts = sorted((v.data_ptr(), v.nbytes) for v in large.values())
+        span = starts[-1][0] + starts[-1][1] - starts[0][0]
+        assert span <= sum(-(-n // 64) * 64 for _, n in starts)  # side by side in one slot
 
 
 # --- 9. splits and label sets ----------------------------------------------------------------------------
