@@ -19,6 +19,7 @@ Outside a worker the batch is plain memory, and this module does nothing.
 from __future__ import annotations
 
 import os
+import threading
 import weakref
 
 import numpy as np
@@ -147,7 +148,7 @@ class _SentBatch(dict):
             # sent once already (a copy of it, say): the second goes as plain tensors, so that no two batches
             # in the main process free one slot
             fields = [(k, _BY_VALUE if _by_value(v) else _AS_IS, _value(v, clone=self._sent)) for k, v in self.items()]
-            return (_received, (None, 0, 0, 0, fields))
+            return (_received, (None, 0, 0, 0, fields, 0))
         self._sent = True
         pool, slot, nbytes, views = self._slot
         fields = []
@@ -156,7 +157,7 @@ class _SentBatch(dict):
                 fields.append((k, _IN_SLOT, (views[k][0], v.dtype, tuple(v.shape))))
             else:
                 fields.append((k, _BY_VALUE if _by_value(v) else _AS_IS, _value(v, clone=False)))
-        return (_received, (pool.block, pool.start(slot), nbytes, slot, fields))
+        return (_received, (pool.block, pool.start(slot), nbytes, slot, fields, pool.pid))
 
 
 _IN_SLOT, _BY_VALUE, _AS_IS = 0, 1, 2
@@ -175,13 +176,14 @@ def _value(v, clone: bool):
     return v.clone() if clone and isinstance(v, torch.Tensor) else v
 
 
-def _received(block: torch.Tensor | None, start: int, nbytes: int, slot: int, fields: list) -> dict:
+def _received(block: torch.Tensor | None, start: int, nbytes: int, slot: int, fields: list, sender: int) -> dict:
     """The batch in the main process: its large fields views of the slot, freed with the last of them."""
     region = None
     if block is not None:
         pool = block.numpy()
         region = pool[start : start + nbytes]
         weakref.finalize(region, _free, pool, slot, os.getpid()).atexit = False
+        _keep_mapped(sender, block)
     out = {}
     for k, how, value in fields:
         if how == _IN_SLOT:
@@ -199,6 +201,39 @@ def _received(block: torch.Tensor | None, start: int, nbytes: int, slot: int, fi
     return out
 
 
+# The main process keeps each worker's latest pool while any batch of a pool lives: a pool no batch holds would
+# be unmapped, and the next batch's pages would fault again where the main process reads them (a training loop
+# holds the batch of one worker while the next comes from another). Released with the last batch.
+_mapped: dict[int, torch.Tensor] = {}  # worker pid -> its pool block
+_alive = [0]  # batches received with a slot and not yet freed
+_lock = threading.RLock()  # a finalizer can run in any thread, inside _keep_mapped's too
+
+
+def _keep_mapped(sender: int, block: torch.Tensor) -> None:
+    with _lock:
+        if sender not in _mapped:  # a new worker: forget those that have ended
+            for pid in [pid for pid in _mapped if not _running(pid)]:
+                del _mapped[pid]
+        _mapped[sender] = block
+        _alive[0] += 1
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def _free(pool: np.ndarray, slot: int, owner: int) -> None:
-    if os.getpid() == owner:  # not in a process forked while the batch was alive
-        pool[slot] = 0
+    if os.getpid() != owner:  # a process forked while the batch was alive: not its slot to free
+        return
+    pool[slot] = 0
+    with _lock:
+        _alive[0] -= 1
+        if _alive[0] <= 0:
+            _alive[0] = 0
+            _mapped.clear()

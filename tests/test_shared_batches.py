@@ -97,6 +97,24 @@ def test_small_fields_do_not_hold_the_slot():
     assert [b["worker_pools"][-1] for b in last][-1] == {"pools": 1, "alone": 0}
 
 
+def test_the_pools_stay_mapped_while_a_batch_lives_and_no_longer():
+    # the main process keeps each worker's pool mapped while it holds any batch (its pages do not fault again),
+    # forgets the workers that have ended, and lets every pool go with the last batch
+    ds = _Samples(24)
+    loader = DataLoader(ds, batch_size=2, num_workers=2, collate_fn=OccDataset.collate)
+    kept = next(iter(loader))  # held across the epochs
+    for _ in range(3):
+        for batch in loader:
+            assert 1 <= len(sb._mapped) <= 2  # this epoch's two workers; those of the epochs before have ended
+    assert sb._alive[0] == 2  # the last batch and the one kept
+    del batch
+    gc.collect()
+    assert sb._alive[0] == 1 and sb._mapped
+    del kept
+    gc.collect()
+    assert sb._alive[0] == 0 and not sb._mapped
+
+
 @pytest.fixture()
 def in_a_worker(monkeypatch):
     """This process taken for a DataLoader worker, with a pool of its own."""
