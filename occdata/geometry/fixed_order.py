@@ -61,6 +61,10 @@ def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         b = b[:, None]
     if a.ndim < 2 or b.ndim < 2 or a.shape[-1] != b.shape[-2]:
         raise ValueError(f"matmul: shapes {a.shape} and {b.shape} do not match")
+    if a.ndim == 2 and b.ndim == 2 and not (vec_a or vec_b):  # the common case, without broadcasting's overhead
+        out = np.empty((a.shape[0], b.shape[1]), dtype=np.float64)
+        _matmul_kernel(np.ascontiguousarray(a)[None], np.ascontiguousarray(b)[None], out[None])
+        return out
     batch = np.broadcast_shapes(a.shape[:-2], b.shape[:-2])
     n, k, m = a.shape[-2], a.shape[-1], b.shape[-1]
     size = math.prod(batch)

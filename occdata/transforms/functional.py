@@ -28,6 +28,7 @@ still applies). Every kernel returns a new leaf and never writes into its input.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import replace
 from typing import Any, TypeVar
@@ -84,8 +85,10 @@ def flip(leaf: Leaf, width: int) -> Leaf:
 
 
 def affine(leaf: Leaf, A: np.ndarray, out_size: tuple[int, int], min_visible: float = DEFAULT_MIN_VISIBLE) -> Leaf:
-    """The leaf after the pixel map A (3, 3) to an image of ``out_size`` (H, W) (:func:`check_affine`)."""
-    return _dispatch(affine, leaf, check_affine(A), check_out_size(out_size), min_visible)
+    """The leaf after the pixel map A (3, 3) to an image of ``out_size`` (H, W) (:func:`check_affine`; a leaf
+    without a kernel comes back unchanged, unchecked)."""
+    kernel = _KERNELS.get(affine, {}).get(type(leaf))
+    return leaf if kernel is None else kernel(leaf, check_affine(A), check_out_size(out_size), min_visible)
 
 
 # --- flip --------------------------------------------------------------------------------------------------
@@ -178,12 +181,15 @@ def check_affine(A: np.ndarray) -> np.ndarray:
     a, e > 0: an axis-aligned crop and/or resize without flip (the transforms here make a = e).
     """
     A = np.asarray(A, dtype=np.float64)
-    if A.shape != (3, 3) or not np.all(np.isfinite(A)):
+    if A.shape != (3, 3):
         raise ValueError(f"A must be a finite (3, 3) matrix, got shape {A.shape}")
-    if A[0, 1] != 0 or A[1, 0] != 0 or A[2, 0] != 0 or A[2, 1] != 0 or A[2, 2] != 1:
-        raise ValueError(f"A must be [[a, 0, b], [0, a, c], [0, 0, 1]], got {A.tolist()}")
-    if A[0, 0] <= 0 or A[1, 1] <= 0:
-        raise ValueError(f"A's scale must be positive (a flip is RandomFlip), got {A.tolist()}")
+    (a, z01, _), (z10, e, _), (z20, z21, one) = rows = A.tolist()  # Python floats: checked in microseconds
+    if not all(math.isfinite(v) for row in rows for v in row):
+        raise ValueError(f"A must be a finite (3, 3) matrix, got {rows}")
+    if z01 != 0 or z10 != 0 or z20 != 0 or z21 != 0 or one != 1:
+        raise ValueError(f"A must be [[a, 0, b], [0, a, c], [0, 0, 1]], got {rows}")
+    if a <= 0 or e <= 0:
+        raise ValueError(f"A's scale must be positive (a flip is RandomFlip), got {rows}")
     return A
 
 
