@@ -38,7 +38,8 @@ with ``--batch-size`` and each ``--workers`` count, in the same run:
 
 Samples per second are steady-state: from the first batch's arrival to the last (worker start-up and the
 first batch excluded; the rate including them is printed too), best of ``--repeat`` runs (the machine is
-shared). Ours and the floor are also run with the main process reading every byte of each batch (copied into
+shared; the pipelines' runs are interleaved, a round of each at a time, so that the ratios compare runs under
+the same load). Ours and the floor are also run with the main process reading every byte of each batch (copied into
 a buffer, as a training step's copy to the device reads them): a batch's pages cost the process that reads
 them too. Ratios: ours / raw folder with numpy labels (goal >= 10x), ours / raw folder with occdata's
 kernels (no goal: the share of a sample that a store saves when the labels are fast anyway), ours / decode
@@ -457,13 +458,21 @@ def main(argv: list[str] | None = None) -> int:
         cpu: dict[tuple[str, int], float] = {}
         read_rates: dict[tuple[str, int], float] = {}
         for w in args.workers:
-            for name, ds, collate, repeat in pipelines:
-                runs = [measure(ds, collate, w, args.batch_size) for _ in range(repeat)]
-                rates[(name, w)] = max(r[:2] for r in runs)
-                cpu[(name, w)] = min(r[2] for r in runs)
-            for name, ds, collate, repeat in (pipelines[0], pipelines[-1]):  # ours and the floor, batches read
-                read_rates[(name, w)] = max(measure(ds, collate, w, args.batch_size, read=True)[0]
-                                            for _ in range(repeat))  # fmt: skip
+            # the pipelines' runs interleaved (a round of each, --repeat times): a shared machine's load drifts
+            # over minutes, and the ratios compare runs made under the same load
+            runs: dict[str, list] = {name: [] for name, *_ in pipelines}
+            read_runs: dict[str, list] = {pipelines[0][0]: [], pipelines[-1][0]: []}
+            for rep in range(args.repeat):
+                for name, ds, collate, repeat in pipelines:
+                    if rep < repeat:
+                        runs[name].append(measure(ds, collate, w, args.batch_size))
+                for name, ds, collate, _ in (pipelines[0], pipelines[-1]):  # ours and the floor, batches read
+                    read_runs[name].append(measure(ds, collate, w, args.batch_size, read=True)[0])
+            for name in runs:
+                rates[(name, w)] = max(r[:2] for r in runs[name])
+                cpu[(name, w)] = min(r[2] for r in runs[name])
+            for name in read_runs:
+                read_rates[(name, w)] = max(read_runs[name])
         rows = []
         for w in args.workers:
             for name, *_ in pipelines:

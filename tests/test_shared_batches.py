@@ -89,6 +89,23 @@ def test_a_freed_batch_slot_is_written_again(persistent):
         assert last[-1] == {"pools": 1, "alone": 0}, epoch
 
 
+def test_spawned_workers_and_the_file_system_strategy():
+    # the other start method and torch's other way of sharing: the same batches, the slots written again
+    strategy = torch.multiprocessing.get_sharing_strategy()
+    torch.multiprocessing.set_sharing_strategy("file_system")
+    try:
+        ds = _Samples(40)
+        loader = DataLoader(ds, batch_size=2, num_workers=2, collate_fn=OccDataset.collate,
+                            multiprocessing_context="spawn")  # fmt: skip
+        last = None
+        for k, batch in enumerate(loader):
+            _equal(batch, OccDataset.collate([ds[2 * k], ds[2 * k + 1]]))
+            last = batch["worker_pools"]
+        assert last[-1] == {"pools": 1, "alone": 0}
+    finally:
+        torch.multiprocessing.set_sharing_strategy(strategy)
+
+
 def test_small_fields_do_not_hold_the_slot():
     ds = _Samples(40)
     kept = [batch["labels"] for batch in DataLoader(ds, batch_size=2, num_workers=1, collate_fn=OccDataset.collate)]
