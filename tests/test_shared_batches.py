@@ -122,6 +122,7 @@ def test_the_pools_stay_mapped_while_a_batch_lives_and_no_longer():
     kept = next(iter(loader))  # held across the epochs
     for _ in range(3):
         for batch in loader:
+            assert batch["image"].shape[0] == 2
             assert 1 <= len(sb._mapped) <= 2  # this epoch's two workers; those of the epochs before have ended
     assert sb._alive[0] == 2  # the last batch and the one kept
     del batch
