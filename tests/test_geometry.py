@@ -330,3 +330,47 @@ def test_points_at_capture_is_the_formula_bit_for_bit(dtype):
     assert np.array_equal(got[2::7], P[2::7])  # t = 0: the point itself
     with pytest.raises(ValueError, match="one time per point"):
         points_at_capture(p, t[:-1], c, u, w)
+
+
+def _written_out_product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    out = np.zeros((a.shape[0], b.shape[1]))
+    for i in range(a.shape[0]):
+        for j in range(b.shape[1]):
+            acc = 0.0
+            for k in range(a.shape[1]):
+                acc += float(a[i, k]) * float(b[k, j])
+            out[i, j] = acc
+    return out
+
+
+@pytest.mark.parametrize(
+    "shapes", [((3, 3), (3, 3)), ((7, 2), (2, 2)), ((4, 4), (4, 4)), ((0, 3), (3, 2)), ((5, 1), (1, 6))]
+)
+def test_fixed_order_matmul_is_the_sum_written_out(shapes):
+    # the two-matrix path and the broadcasting one: each entry 0 + a0 b0 + a1 b1 + ..., in that order, bit for bit
+    from occdata.geometry.fixed_order import matmul
+
+    rng = np.random.default_rng(len(shapes[0]) + shapes[0][0])
+    a, b = rng.standard_normal(shapes[0]) * 1e3, rng.standard_normal(shapes[1])
+    expected = _written_out_product(a, b)
+    for x, y in ((a, b), (np.asfortranarray(a), b), (a, np.asfortranarray(b)), (a.astype(np.float32), b)):
+        got = matmul(x, y)
+        assert got.dtype == np.float64 and got.shape == expected.shape
+        assert np.array_equal(got, _written_out_product(np.asarray(x, np.float64), y))
+    assert np.array_equal(matmul(a[None], b[None])[0], expected)  # the broadcasting path
+
+
+def test_mirrored_transform_is_mirror_y_times_t_to_the_sign_of_zero():
+    from occdata.geometry.rigid import MIRROR_Y, mirrored_transform
+
+    rng = np.random.default_rng(0)
+    T = np.eye(4)
+    T[:3] = rng.standard_normal((3, 4))
+    T[1, 2] = 0.0  # a zero of the mirrored row: -0.0 after, as negation gives it (a BLAS kernel may give +0.0)
+    got = mirrored_transform(T)
+    assert np.array_equal(got, MIRROR_Y @ T)
+    negated = np.vstack([T[0], np.negative(T[1]), T[2], T[3]])
+    np.testing.assert_array_equal(np.signbit(got), np.signbit(negated))
+    assert np.signbit(got[1, 2]) and not np.signbit(T[1, 2])
+    with pytest.raises(ValueError, match="last row"):
+        mirrored_transform(np.zeros((4, 4)))

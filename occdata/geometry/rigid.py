@@ -86,3 +86,11 @@ def homogeneous(R: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 MIRROR_Y = np.diag([1.0, -1.0, 1.0, 1.0])
 """The sample-frame mirror y -> -y that a horizontal image flip is (CONVENTIONS.md, 'The sample frame')."""
+
+
+def mirrored_transform(T: np.ndarray) -> np.ndarray:
+    """``MIRROR_Y @ T`` exactly: T (4, 4) with its row y negated. Not a BLAS product, whose zeros' signs and
+    last bits depend on the kernel."""
+    out = check_transform(T).copy()
+    out[1] = -out[1]
+    return out

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from occdata.geometry.rigid import MIRROR_Y, invert, transform_points
+from occdata.geometry.rigid import invert, mirrored_transform, transform_points
 from occdata.labels.config import LabelConfig
 from occdata.labels.depth_completion import complete_depth
 from occdata.labels.depth_index import depth_index_map, depth_map, frustum_occupancy
@@ -146,7 +146,8 @@ def _stored_voxels(inputs: LabelInputs) -> tuple[np.ndarray, bool] | None:
     pose = _pose(inputs)
     if np.array_equal(pose, stored.lidar_to_frame):
         return stored.voxel_occupancy, False
-    if np.array_equal(pose, MIRROR_Y @ stored.lidar_to_frame) and grid.is_y_symmetric() and not inputs.recompute_voxels:
+    mirrored = np.array_equal(pose, mirrored_transform(stored.lidar_to_frame))
+    if mirrored and grid.is_y_symmetric() and not inputs.recompute_voxels:
         return stored.voxel_occupancy, True
     return None
 

@@ -44,7 +44,7 @@ from occdata.geometry.camera import (
     flip_boxes_2d,
     flip_intrinsics,
 )
-from occdata.geometry.rigid import MIRROR_Y, check_transform, mirror_y
+from occdata.geometry.rigid import check_transform, mirror_y, mirrored_transform
 from occdata.sample import Camera, DenseDepth, IgnoreRegions, Image, LidarPose, Objects, Points
 
 Leaf = TypeVar("Leaf")
@@ -104,8 +104,9 @@ def _check_flip_plane(cam_to_frame: np.ndarray) -> None:
     the ones occdata.geometry builds satisfy it to the last bit (the entries are exact zeros).
     """
     C = check_transform(cam_to_frame, "cam_to_frame")
-    mirrored = MIRROR_Y @ C @ np.diag([-1.0, 1.0, 1.0, 1.0])
-    if not np.allclose(mirrored, C, rtol=0.0, atol=_FLIP_PLANE_TOLERANCE):
+    mirrored = mirrored_transform(C)
+    mirrored[:, 0] = -mirrored[:, 0]  # @ diag(-1, 1, 1, 1)
+    if not np.abs(mirrored - C).max() <= _FLIP_PLANE_TOLERANCE:
         raise ValueError(
             "cam_to_frame does not put the sample frame's plane y = 0 on the camera plane x_cam = 0 (with "
             "y = -x_cam), so an image flip is not the mirror y -> -y of the frame (CONVENTIONS, 'The sample "
@@ -141,7 +142,7 @@ def flip_camera(camera: Camera, width: int) -> Camera:
 
 @register_kernel(flip, LidarPose)
 def flip_lidar_pose(pose: LidarPose, width: int) -> LidarPose:
-    return LidarPose(MIRROR_Y @ check_transform(pose.lidar_to_frame, "lidar_to_frame"))
+    return LidarPose(mirrored_transform(check_transform(pose.lidar_to_frame, "lidar_to_frame")))
 
 
 @register_kernel(flip, Points)
