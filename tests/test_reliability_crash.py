@@ -94,6 +94,44 @@ def _alive(pid: int) -> bool:
     return bool(s) and "State:\tZ" not in s
 
 
+def _kill_group(pgid: int) -> None:
+    """SIGKILL the process group ``pgid`` (a ``kill -9`` of the whole conversion), but for Python's resource
+    tracker, which then unlinks the named semaphores of the processes it served and exits (killed with them,
+    it leaves them in /dev/shm, ~20 a run). The group is stopped first, so that no process escapes the kill."""
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(pgid, signal.SIGSTOP)
+    spared = []
+    for pid in _group(pgid):
+        if _is_resource_tracker(pid):
+            spared.append(pid)
+        else:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+    for pid in spared:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGCONT)
+
+
+def _group(pgid: int) -> list[int]:
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                fields = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[2]) == pgid:  # the stat line's pgrp
+                out.append(int(entry))
+    return out
+
+
+def _is_resource_tracker(pid: int) -> bool:
+    try:
+        return b"resource_tracker" in Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return False
+
+
 def _kill_pids(pids: list[int]) -> None:
     """SIGKILL processes this test started, by pid; wait until they are gone."""
     for pid in pids:
@@ -177,7 +215,7 @@ def _run_and_kill(
         running = p.poll() is None
         if running:
             if group:
-                os.killpg(p.pid, signal.SIGKILL)
+                _kill_group(p.pid)
             else:
                 os.kill(p.pid, signal.SIGKILL)
         p.wait(timeout=60)
@@ -190,7 +228,7 @@ def _run_and_kill(
         return running, [c for c in children if _alive(c)]
     finally:
         if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
+            _kill_group(p.pid)
             p.wait()
         p.stderr.close()
 
@@ -270,7 +308,7 @@ def _main_only_kill_then_rerun(cmd_args: list[str], store: Path, n_workers: int)
         assert not [c for c in orphans if _alive(c)], f"processes of the killed run outlived it: {survivors}"
     finally:
         if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
+            _kill_group(p.pid)
             p.wait()
         _kill_pids(orphans)
 
@@ -441,7 +479,7 @@ def test_second_conversion_into_the_same_store_is_refused_and_the_first_complete
         out, err1 = first.communicate(timeout=180)
     finally:
         if first.poll() is None:
-            os.killpg(first.pid, signal.SIGKILL)
+            _kill_group(first.pid)
             first.wait()
     assert first.returncode == 0, err1.decode()
     assert verify_store(store) == []

@@ -46,6 +46,7 @@ import numpy as np
 
 from occdata.classes import NUSCENES_DETECTION_CLASSES
 from occdata.errors import OccDataError
+from occdata.geometry.fixed_order import matmul
 
 __all__ = [
     "ATTRIBUTE_NAMES",
@@ -340,7 +341,9 @@ def in_bike_rack(centres: np.ndarray, sample: np.ndarray, racks: BikeRacks, n_sa
         [np.stack(c, axis=-1) for c in ((length, w, h), (-length, w, h), (length, -w, h), (length, w, -h))], axis=1
     )
     rot = rotation_matrices(np.asarray(racks.rotation)[order])
-    corners = np.einsum("rij,rkj->rki", rot, local) + np.asarray(racks.translation, np.float64)[order][:, None, :]
+    # R @ corner for each rack in a fixed order (numpy's einsum may contract with fused multiply-adds on some
+    # processors, and a centre on a face would then fall either side of it)
+    corners = matmul(local, np.swapaxes(rot, 1, 2)) + np.asarray(racks.translation, np.float64)[order][:, None, :]
     return _in_any_rack(centres, sample, rack_start, np.ascontiguousarray(corners))
 
 
