@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from fixed_window import Window
 from simulated_stores import simulated_waymo_store
 
 from occdata.cli.main import main
@@ -15,8 +16,7 @@ from occdata.labels import LabelConfig
 from occdata.labels.depth_completion import complete_depth
 from occdata.labels.stage import made_from, stored_labels
 from occdata.store import Store
-from occdata.transforms import Compose, RandomFlip, Resize, Transform, crop_scale_matrix
-from occdata.transforms import functional as F
+from occdata.transforms import Compose, RandomFlip, Resize
 
 FIELDS = ("image", "depth_index", "depth_dense", "image_valid")
 
@@ -26,16 +26,6 @@ def dense_store(kitti_root, tmp_path_factory):
     root = tmp_path_factory.mktemp("dense") / "store"
     assert main(["convert", "kitti", str(kitti_root), str(root), "--depth-dense", "--no-progress"]) == 0
     return root
-
-
-class Window(Transform):
-    """A fixed crop-scale: the window of ``width`` pixels about ``centre`` to ``out_size``."""
-
-    def __init__(self, centre, width, out_size=(384, 1280)):
-        self.matrix, self.out_size = crop_scale_matrix(centre, width, out_size), out_size
-
-    def transform(self, leaf, params):
-        return F.affine(leaf, self.matrix, self.out_size)
 
 
 def test_the_stored_map_is_the_loaders_completion_of_the_frame(dense_store, kitti_sample_store):

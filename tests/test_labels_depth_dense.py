@@ -5,14 +5,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from fixed_window import Window
 from reference_labels import load_kitti_sample
 
 from occdata.dataset import OccDataset
 from occdata.geometry import invert, transform_points
 from occdata.labels.depth_completion import complete_depth, ip_basic_fast
 from occdata.labels.depth_index import depth_map
-from occdata.transforms import Compose, RandomFlip, Transform, crop_scale_matrix
-from occdata.transforms import functional as F
+from occdata.transforms import Compose, RandomFlip
 
 K = np.array([[700.0, 0.0, 640.0], [0.0, 700.0, 190.0], [0.0, 0.0, 1.0]])
 SIZE = (384, 1280)
@@ -75,14 +75,6 @@ def test_on_a_real_frame_it_is_ip_basics_fast_completion(kitti_root, frame_id):
     point = sparse > 0
     moved = np.abs(dense[point] - sparse[point])
     assert np.median(moved) < 0.05 and moved.max() > 0
-
-
-class Window(Transform):
-    def __init__(self, centre, width, out_size=(384, 1280)):
-        self.matrix, self.out_size = crop_scale_matrix(centre, width, out_size), out_size
-
-    def transform(self, leaf, params):
-        return F.affine(leaf, self.matrix, self.out_size)
 
 
 def test_in_the_dataset_it_completes_the_final_sparse_map_and_leaves_padding_empty(kitti_sample_store):
