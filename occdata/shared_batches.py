@@ -25,6 +25,8 @@ import weakref
 import numpy as np
 import torch
 
+from occdata.errors import OccDataError
+
 SMALL_TENSOR_BYTES = 1 << 16
 """Fields of at most this many bytes are sent by value; larger ones through a slot."""
 
@@ -48,8 +50,18 @@ class _Pool:
 
     def __init__(self, slots: int, slot_bytes: int):
         self.slots, self.slot_bytes, self.pid = slots, slot_bytes, os.getpid()
-        # share_memory_() moves the new block to shared memory once: its pages exist from here on
-        self.block = torch.empty(_FLAG_BYTES + slots * slot_bytes, dtype=torch.uint8).share_memory_()
+        nbytes = _FLAG_BYTES + slots * slot_bytes
+        try:
+            # share_memory_() moves the new block to shared memory once: its pages exist from here on
+            self.block = torch.empty(nbytes, dtype=torch.uint8).share_memory_()
+        except RuntimeError as e:  # torch: "unable to allocate shared memory(shm) ...: No space left on device"
+            free = _shared_memory_free()
+            where = f" ({free / 1e6:.0f} MB free in {SHARED_MEMORY})" if free is not None else ""
+            raise OccDataError(
+                f"a DataLoader worker cannot get {nbytes / 1e6:.1f} MB of shared memory for a batch{where}: give "
+                "the machine or container more (docker run --shm-size=2g, say), or use fewer workers or smaller "
+                f"batches ({e})"
+            ) from None
         self.flags = self.block.numpy()[:slots]
         self.flags[:] = 0
 
@@ -76,6 +88,30 @@ def pool_counts() -> dict[str, int]:
     return dict(_counts)
 
 
+SHARED_MEMORY = "/dev/shm"
+"""Where shared memory lives (a tmpfs on Linux; a container's is often small: Docker gives 64 MB)."""
+
+
+def _shared_memory_free() -> int | None:
+    """Bytes free in :data:`SHARED_MEMORY`, or None where there is no such file system."""
+    try:
+        st = os.statvfs(SHARED_MEMORY)
+    except (OSError, AttributeError):
+        return None
+    return st.f_bavail * st.f_frsize
+
+
+def _slots_that_fit(slots: int, slot_bytes: int) -> int:
+    """``slots``, fewer if this worker's pool would take more than its share of the free shared memory (half
+    of it over the loader's workers: the rest is for the batches torch and the other workers send)."""
+    free = _shared_memory_free()
+    if free is None:
+        return slots
+    info = torch.utils.data.get_worker_info()
+    workers = max(1, int(getattr(info, "num_workers", 1) or 1))
+    return min(slots, free // (2 * workers * max(slot_bytes, 1)))
+
+
 def _take_slot(nbytes: int) -> tuple[_Pool, int]:
     """(pool, slot) with at least ``nbytes`` for this worker's next batch."""
     global _pool
@@ -84,16 +120,18 @@ def _take_slot(nbytes: int) -> tuple[_Pool, int]:
         slot = pool.take()
         if slot is not None:
             return pool, slot
-        slots = pool.slots + 2  # every slot held: the main process keeps more batches than the pool has
+        wanted, had = pool.slots + 2, pool.slots  # every slot held: the main process keeps more batches
     else:
-        slots = pool.slots if pool is not None else FIRST_SLOTS  # the first batch, or a larger one
-    if slots > MAX_SLOTS:
+        wanted, had = (pool.slots if pool is not None else FIRST_SLOTS), 0  # the first batch, or a larger one
+    slot_bytes = max(nbytes, pool.slot_bytes if pool is not None else 0)
+    slots = _slots_that_fit(wanted, slot_bytes) if wanted <= MAX_SLOTS else 0
+    if slots <= had or slots < 1:  # no larger pool (the largest, or no room for one): a block of its own
         _counts["alone"] += 1
         alone = _Pool(1, nbytes)
         return alone, alone.take()
     # the old pool's slots stay valid: each batch in them holds the old block until it is freed
     _counts["pools"] += 1
-    _pool = _Pool(slots, max(nbytes, pool.slot_bytes if pool is not None else 0))
+    _pool = _Pool(slots, slot_bytes)
     return _pool, _pool.take()
 
 

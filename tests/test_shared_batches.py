@@ -16,6 +16,7 @@ from torch.utils.data import DataLoader
 
 from occdata import OccDataset
 from occdata import shared_batches as sb
+from occdata.errors import OccDataError
 
 
 def _sample(i: int, objects: int) -> dict:
@@ -215,3 +216,32 @@ def test_a_batch_larger_than_the_slots_gets_a_pool_of_its_own_size(in_a_worker):
     batch = OccDataset.collate(big)
     assert sb._pool is not first and sb._pool.slot_bytes > first.slot_bytes
     assert torch.equal(_received(batch)["image"], torch.ones(2, 3, 256, 512, dtype=torch.uint8))
+
+
+def test_a_small_shared_memory_gets_fewer_slots_then_a_block_a_batch(in_a_worker, monkeypatch):
+    # a container's /dev/shm (Docker's 64 MB): a pool takes at most its share of half the free space
+    batch_bytes = OccDataset.collate([_sample(0, 1), _sample(1, 1)])  # the first pool, to learn a slot's size
+    slot = sb._pool.slot_bytes
+    del batch_bytes
+    monkeypatch.setattr(sb, "_pool", None)
+    monkeypatch.setattr(sb, "_shared_memory_free", lambda: 2 * 2 * slot)  # room for 2 slots
+    kept = [OccDataset.collate([_sample(0, 1), _sample(1, 1)]) for _ in range(3)]
+    assert sb._pool.slots == 2  # not FIRST_SLOTS
+    assert kept[2]._slot[0] is not sb._pool  # the third in a block of its own: no larger pool fits
+    monkeypatch.setattr(sb, "_shared_memory_free", lambda: slot)  # not even one slot: a block a batch
+    monkeypatch.setattr(sb, "_pool", None)
+    batch = OccDataset.collate([_sample(0, 1), _sample(1, 1)])
+    assert sb._pool is None and batch._slot[0].slots == 1
+    _equal(_received(batch), OccDataset.collate([_sample(0, 1), _sample(1, 1)]))
+
+
+def test_no_shared_memory_left_is_said_in_plain_words(in_a_worker, monkeypatch):
+    def full(self):
+        raise RuntimeError(
+            "unable to allocate shared memory(shm) for file </torch_1_2_0>: No space left on device (28)"
+        )
+
+    monkeypatch.setattr(torch.Tensor, "share_memory_", full)
+    monkeypatch.setattr(sb, "_shared_memory_free", lambda: 3_000_000)
+    with pytest.raises(OccDataError, match=r"cannot get .* MB of shared memory for a batch \(3 MB free in /dev/shm\)"):
+        OccDataset.collate([_sample(0, 1), _sample(1, 1)])
