@@ -36,8 +36,9 @@ with ``--batch-size`` and each ``--workers`` count, in the same run:
   mirror too);
 * **decode floor**: ``cv2.imread`` of the PNG and BGR -> RGB, nothing else (batches are lists).
 
-Samples per second are steady-state: from the first batch's arrival to the last (worker start-up and the
-first batch excluded; the rate including them is printed too), best of ``--repeat`` runs (the machine is
+Samples per second are steady-state: from the arrival of each worker's first batch to the last (worker
+start-up and each worker's first batch excluded: its first opens the store or the folder and makes its batch
+memory; the rate including them is printed too), best of ``--repeat`` runs (the machine is
 shared; the pipelines' runs are interleaved, a round of each at a time, so that the ratios compare runs under
 the same load). Ours and the floor are also run with the main process reading every byte of each batch (copied into
 a buffer, as a training step's copy to the device reads them): a batch's pages cost the process that reads
@@ -235,8 +236,10 @@ def read_every_byte(batch, sink: torch.Tensor) -> None:
 
 
 def measure(dataset, collate, workers: int, batch_size: int, read: bool = False) -> tuple[float, float, float]:
-    """(steady-state samples/s from the first batch to the last, samples/s including start-up, CPU ms a sample
-    of the main process and the workers together, start-up included) of one epoch; with ``read`` the main
+    """(steady-state samples/s, samples/s including start-up, CPU ms a sample of the main process and the
+    workers together, start-up included) of one epoch. The steady state runs from the arrival of each worker's
+    first batch (the first ``max(1, workers)`` batches: each worker opens the store and makes its batch memory
+    with its first) to the last. With ``read`` the main
     process reads every byte of each batch (:func:`read_every_byte`). The CPU time is what a shared machine's
     load leaves alone: at 2 workers on 2 busy cores the rate follows it."""
     sink = torch.empty(64 << 20, dtype=torch.uint8).fill_(0) if read else None
@@ -247,9 +250,13 @@ def measure(dataset, collate, workers: int, batch_size: int, read: bool = False)
     n = len(dataset)
     t0 = time.perf_counter()
     it = iter(loader)
-    first = next(it)
+    first_n = 0
+    for _ in range(max(1, workers)):
+        first = next(it, None)
+        if first is None:
+            break
+        first_n += len(first["index"]) if isinstance(first, dict) else len(first)
     t1 = time.perf_counter()
-    first_n = len(first["index"]) if isinstance(first, dict) else len(first)
     for batch in it:
         if read:
             read_every_byte(batch, sink)
