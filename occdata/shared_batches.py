@@ -140,10 +140,8 @@ class BatchMemory:
     the one to return."""
 
     def __init__(self, plan: dict[str, tuple[tuple[int, ...], torch.dtype]]):
-        """``plan``: {field: (shape, dtype)}. In a DataLoader worker the large fields are views of a free slot.
-
-        A field is a view: ``resize_`` on it would write into its neighbours; ``.clone()`` it first to grow it.
-        """
+        """``plan``: {field: (shape, dtype)}. In a DataLoader worker the large fields are views of a free slot
+        (``resize_`` on one is refused, in the worker and where it arrives; ``.clone()`` it first to grow it)."""
         self._slot = None
         offsets, total = {}, 0
         if torch.utils.data.get_worker_info() is not None:
@@ -195,7 +193,8 @@ class _SentBatch(dict):
                 fields.append((k, _IN_SLOT, (views[k][0], v.dtype, tuple(v.shape))))
             else:
                 fields.append((k, _BY_VALUE if _by_value(v) else _AS_IS, _value(v, clone=False)))
-        return (_received, (pool.block, pool.start(slot), nbytes, slot, fields, pool.pid))
+        keep = pool.pid if pool is _pool else 0  # a block for this batch alone is not kept mapped
+        return (_received, (pool.block, pool.start(slot), nbytes, slot, fields, keep))
 
 
 _IN_SLOT, _BY_VALUE, _AS_IS = 0, 1, 2
@@ -215,7 +214,8 @@ def _value(v, clone: bool):
 
 
 def _received(block: torch.Tensor | None, start: int, nbytes: int, slot: int, fields: list, sender: int) -> dict:
-    """The batch in the main process: its large fields views of the slot, freed with the last of them."""
+    """The batch in the main process: its large fields views of the slot, freed with the last of them;
+    ``sender``: the worker whose pool the block is, to keep mapped (0: a block for one batch)."""
     region = None
     if block is not None:
         pool = block.numpy()
@@ -249,11 +249,13 @@ _lock = threading.RLock()  # a finalizer can run in any thread, inside _keep_map
 
 def _keep_mapped(sender: int, block: torch.Tensor) -> None:
     with _lock:
+        _alive[0] += 1
+        if not sender:
+            return
         if sender not in _mapped:  # a new worker: forget those that have ended
             for pid in [pid for pid in _mapped if not _running(pid)]:
                 del _mapped[pid]
         _mapped[sender] = block
-        _alive[0] += 1
 
 
 def _running(pid: int) -> bool:
