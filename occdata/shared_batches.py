@@ -11,7 +11,8 @@ numpy view of the batch's slot, which each tensor's storage holds; the view's fi
 slot is written again only once every tensor of its batch is gone in the main process (views, ``.numpy()`` arrays
 and all); a batch a user keeps keeps its slot. When every slot is taken the worker makes a larger pool (up to
 ``MAX_SLOTS``), then a block for that batch alone. Small fields (per-object arrays, counts, matrices) are sent by
-value with the batch's pickle: holding one holds no image.
+value with the batch's pickle: holding one holds no image, and the batch is one storage to hand over (torch hands
+each storage over by a connection of its own, which costs the main process: benchmarks/README.md).
 
 Outside a worker the batch is plain memory, and this module does nothing.
 """
