@@ -10,9 +10,13 @@ Why reuse is safe: in the main process every large tensor of a batch is made wit
 numpy view of the batch's slot, which each tensor's storage holds; the view's finalizer marks the slot free. So a
 slot is written again only once every tensor of its batch is gone in the main process (views, ``.numpy()`` arrays
 and all); a batch a user keeps keeps its slot. When every slot is taken the worker makes a larger pool (up to
-``MAX_SLOTS``), then a block for that batch alone. Small fields (per-object arrays, counts, matrices) are sent by
-value with the batch's pickle: holding one holds no image, and the batch is one storage to hand over (torch hands
-each storage over by a connection of its own, which costs the main process: benchmarks/README.md).
+``MAX_SLOTS``), then a block for that batch alone. A batch that leaves the worker other than through its slot (a
+user's ``collate_fn`` that builds a new dict from it: torch then shares its views as any tensor) turns the pools
+off in that worker, since nothing would free its slot: a block a batch from then on, as torch does.
+
+Small fields (per-object arrays, counts, matrices) are sent by value with the batch's pickle: holding one holds no
+image, and the batch is one storage to hand over (torch hands each storage over by a connection of its own, which
+costs the main process: benchmarks/README.md).
 
 Outside a worker the batch is plain memory, and this module does nothing.
 """
@@ -80,13 +84,14 @@ class _Pool:
 
 
 _pool: _Pool | None = None  # this worker's
+_bypassed = False  # a batch of this worker left it other than through its slot: no more pools (see _SentBatch)
 _counts = {"pools": 0, "alone": 0}
 
 
 def pool_counts() -> dict[str, int]:
     """What this process has made so far: ``pools`` of slots, and blocks for a batch ``alone`` (every slot of the
-    largest pool held)."""
-    return dict(_counts)
+    largest pool held, or a batch sent other than through its slot), and whether it has been ``bypassed``."""
+    return {**_counts, "bypassed": _bypassed}
 
 
 SHARED_MEMORY = "/dev/shm"
@@ -116,6 +121,10 @@ def _slots_that_fit(slots: int, slot_bytes: int) -> int:
 def _take_slot(nbytes: int) -> tuple[_Pool, int]:
     """(pool, slot) with at least ``nbytes`` for this worker's next batch."""
     global _pool
+    if _bypassed:  # a block a batch, as torch sends them
+        _counts["alone"] += 1
+        alone = _Pool(1, nbytes)
+        return alone, alone.take()
     pool = _pool if _pool is not None and _pool.pid == os.getpid() else None
     if pool is not None and pool.slot_bytes >= nbytes:
         slot = pool.take()
@@ -179,6 +188,13 @@ class _SentBatch(dict):
         super().__init__(batch)
         self._slot = slot  # (pool, slot, bytes, {field: (offset in the slot, the view written)}) or None
         self._sent = False
+
+    def __del__(self):
+        # gone unsent: a collate_fn of the user's sent a new dict built from this one, whose views of the slot
+        # torch shares as it shares any tensor: nothing frees the slot, so this worker stops using pools
+        global _bypassed
+        if not self._sent and self._slot is not None and self._slot[0] is _pool:
+            _bypassed = True
 
     def __reduce__(self):
         if self._sent or self._slot is None:

@@ -73,7 +73,7 @@ def test_every_batch_kept_by_the_main_process_stays_as_collated():
     for k, batch in enumerate(held):
         _equal(batch, OccDataset.collate([ds[2 * k], ds[2 * k + 1]]))
     # (what a worker had made before its last batch)
-    assert held[-1]["worker_pools"][-1] == {"pools": len(pools), "alone": 4}
+    assert held[-1]["worker_pools"][-1] == {"pools": len(pools), "alone": 4, "bypassed": False}
 
 
 @pytest.mark.parametrize("persistent", [False, True])
@@ -87,7 +87,7 @@ def test_a_freed_batch_slot_is_written_again(persistent):
         for k, batch in enumerate(loader):
             _equal(batch, OccDataset.collate([ds[2 * k], ds[2 * k + 1]]))
             last = batch["worker_pools"]
-        assert last[-1] == {"pools": 1, "alone": 0}, epoch
+        assert last[-1] == {"pools": 1, "alone": 0, "bypassed": False}, epoch
 
 
 def test_spawned_workers_and_the_file_system_strategy():
@@ -102,7 +102,7 @@ def test_spawned_workers_and_the_file_system_strategy():
         for k, batch in enumerate(loader):
             _equal(batch, OccDataset.collate([ds[2 * k], ds[2 * k + 1]]))
             last = batch["worker_pools"]
-        assert last[-1] == {"pools": 1, "alone": 0}
+        assert last[-1] == {"pools": 1, "alone": 0, "bypassed": False}
     finally:
         torch.multiprocessing.set_sharing_strategy(strategy)
 
@@ -112,7 +112,7 @@ def test_small_fields_do_not_hold_the_slot():
     kept = [batch["labels"] for batch in DataLoader(ds, batch_size=2, num_workers=1, collate_fn=OccDataset.collate)]
     assert all(t.untyped_storage().nbytes() == t.nbytes for t in kept)  # a storage of its own, by value
     last = DataLoader(ds, batch_size=2, num_workers=1, collate_fn=OccDataset.collate)
-    assert [b["worker_pools"][-1] for b in last][-1] == {"pools": 1, "alone": 0}
+    assert [b["worker_pools"][-1] for b in last][-1] == {"pools": 1, "alone": 0, "bypassed": False}
 
 
 def test_the_pools_stay_mapped_while_a_batch_lives_and_no_longer():
@@ -134,11 +134,28 @@ def test_the_pools_stay_mapped_while_a_batch_lives_and_no_longer():
     assert sb._alive[0] == 0 and not sb._mapped
 
 
+def _new_dict_collate(samples):
+    """A user's collate_fn that builds a new dict from occdata's batch (what torch then sends as any batch)."""
+    return {**OccDataset.collate(samples), "note": "mine"}
+
+
+def test_a_collate_of_ones_own_that_makes_a_new_dict_stops_the_pools():
+    # its batches leave the worker as torch sends any: nothing frees their slots, so the worker stops using
+    # pools after the first (a block a batch, as torch does) instead of growing them to MAX_SLOTS
+    ds = _Samples(40)
+    loader = DataLoader(ds, batch_size=2, num_workers=1, collate_fn=_new_dict_collate)
+    batches = list(loader)
+    for k, batch in enumerate(batches):
+        _equal({key: v for key, v in batch.items() if key != "note"}, OccDataset.collate([ds[2 * k], ds[2 * k + 1]]))
+    assert batches[-1]["worker_pools"][-1] == {"pools": 1, "alone": 18, "bypassed": True}
+
+
 @pytest.fixture()
 def in_a_worker(monkeypatch):
     """This process taken for a DataLoader worker, with a pool of its own."""
     monkeypatch.setattr(torch.utils.data, "get_worker_info", lambda: object())
     monkeypatch.setattr(sb, "_pool", None)
+    monkeypatch.setattr(sb, "_bypassed", False)
 
 
 def _sent() -> tuple[dict, sb._Pool, int]:
@@ -210,20 +227,21 @@ def test_a_field_replaced_after_the_collate_goes_as_it_is(in_a_worker):
 
 
 def test_a_batch_larger_than_the_slots_gets_a_pool_of_its_own_size(in_a_worker):
-    OccDataset.collate([_sample(0, 1), _sample(1, 1)])
+    small = OccDataset.collate([_sample(0, 1), _sample(1, 1)])
     first = sb._pool
     big = [{**_sample(i, 1), "image": torch.ones(3, 256, 512, dtype=torch.uint8)} for i in range(2)]
     batch = OccDataset.collate(big)
     assert sb._pool is not first and sb._pool.slot_bytes > first.slot_bytes
     assert torch.equal(_received(batch)["image"], torch.ones(2, 3, 256, 512, dtype=torch.uint8))
+    _equal(_received(small), OccDataset.collate([_sample(0, 1), _sample(1, 1)]))
 
 
 def test_a_small_shared_memory_gets_fewer_slots_then_a_block_a_batch(in_a_worker, monkeypatch):
     # a container's /dev/shm (Docker's 64 MB): a pool takes at most its share of half the free space
     batch_bytes = OccDataset.collate([_sample(0, 1), _sample(1, 1)])  # the first pool, to learn a slot's size
     slot = sb._pool.slot_bytes
-    del batch_bytes
     monkeypatch.setattr(sb, "_pool", None)
+    del batch_bytes  # (unsent, but no longer of this worker's pool)
     monkeypatch.setattr(sb, "_shared_memory_free", lambda: 2 * 2 * slot)  # room for 2 slots
     kept = [OccDataset.collate([_sample(0, 1), _sample(1, 1)]) for _ in range(3)]
     assert sb._pool.slots == 2  # not FIRST_SLOTS
