@@ -122,9 +122,7 @@ def _take_slot(nbytes: int) -> tuple[_Pool, int]:
     """(pool, slot) with at least ``nbytes`` for this worker's next batch."""
     global _pool
     if _bypassed:  # a block a batch, as torch sends them
-        _counts["alone"] += 1
-        alone = _Pool(1, nbytes)
-        return alone, alone.take()
+        return _alone(nbytes)
     pool = _pool if _pool is not None and _pool.pid == os.getpid() else None
     if pool is not None and pool.slot_bytes >= nbytes:
         slot = pool.take()
@@ -136,13 +134,18 @@ def _take_slot(nbytes: int) -> tuple[_Pool, int]:
     slot_bytes = max(nbytes, pool.slot_bytes if pool is not None else 0)
     slots = _slots_that_fit(wanted, slot_bytes) if wanted <= MAX_SLOTS else 0
     if slots <= had or slots < 1:  # no larger pool (the largest, or no room for one): a block of its own
-        _counts["alone"] += 1
-        alone = _Pool(1, nbytes)
-        return alone, alone.take()
+        return _alone(nbytes)
     # the old pool's slots stay valid: each batch in them holds the old block until it is freed
     _counts["pools"] += 1
     _pool = _Pool(slots, slot_bytes)
     return _pool, _pool.take()
+
+
+def _alone(nbytes: int) -> tuple[_Pool, int]:
+    """A block for one batch, not kept by the worker (as torch sends every batch)."""
+    _counts["alone"] += 1
+    alone = _Pool(1, nbytes)
+    return alone, alone.take()
 
 
 class BatchMemory:
@@ -153,8 +156,9 @@ class BatchMemory:
         """``plan``: {field: (shape, dtype)}. In a DataLoader worker the large fields are views of a free slot
         (``resize_`` on one is refused, in the worker and where it arrives; ``.clone()`` it first to grow it)."""
         self._slot = None
+        self._in_worker = torch.utils.data.get_worker_info() is not None
         offsets, total = {}, 0
-        if torch.utils.data.get_worker_info() is not None:
+        if self._in_worker:
             for k, (shape, dtype) in plan.items():
                 nbytes = int(np.prod(shape)) * dtype.itemsize
                 if nbytes > SMALL_TENSOR_BYTES:
@@ -176,9 +180,7 @@ class BatchMemory:
     def sent(self, batch: dict) -> dict:
         """``batch`` (written into :attr:`tensors`) as the collate returns it: in a worker, one that travels
         through its slot, its small fields by value."""
-        if torch.utils.data.get_worker_info() is None:
-            return batch
-        return _SentBatch(batch, self._slot)
+        return _SentBatch(batch, self._slot) if self._in_worker else batch
 
 
 class _SentBatch(dict):

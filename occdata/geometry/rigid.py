@@ -88,9 +88,9 @@ MIRROR_Y = np.diag([1.0, -1.0, 1.0, 1.0])
 """The sample-frame mirror y -> -y that a horizontal image flip is (CONVENTIONS.md, 'The sample frame')."""
 
 
-def mirrored_transform(T: np.ndarray) -> np.ndarray:
+def mirrored_transform(T: np.ndarray, name: str = "transform") -> np.ndarray:
     """``MIRROR_Y @ T`` exactly: T (4, 4) with its row y negated. Not a BLAS product, whose zeros' signs and
-    last bits depend on the kernel."""
-    out = check_transform(T).copy()
+    last bits depend on the kernel. ``name``: T's, for the error if it is not a transform."""
+    out = check_transform(T, name).copy()
     out[1] = -out[1]
     return out

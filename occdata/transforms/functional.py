@@ -44,7 +44,7 @@ from occdata.geometry.camera import (
     flip_boxes_2d,
     flip_intrinsics,
 )
-from occdata.geometry.rigid import check_transform, mirror_y, mirrored_transform
+from occdata.geometry.rigid import mirror_y, mirrored_transform
 from occdata.sample import Camera, DenseDepth, IgnoreRegions, Image, LidarPose, Objects, Points
 
 Leaf = TypeVar("Leaf")
@@ -74,8 +74,12 @@ def register_kernel(functional: Callable, leaf_type: type) -> Callable[[Callable
     return decorate
 
 
+def _kernel(functional: Callable, leaf: Any) -> Callable | None:
+    return _KERNELS.get(functional, {}).get(type(leaf))
+
+
 def _dispatch(functional: Callable, leaf: Any, *params) -> Any:
-    kernel = _KERNELS.get(functional, {}).get(type(leaf))
+    kernel = _kernel(functional, leaf)
     return leaf if kernel is None else kernel(leaf, *params)
 
 
@@ -87,7 +91,7 @@ def flip(leaf: Leaf, width: int) -> Leaf:
 def affine(leaf: Leaf, A: np.ndarray, out_size: tuple[int, int], min_visible: float = DEFAULT_MIN_VISIBLE) -> Leaf:
     """The leaf after the pixel map A (3, 3) to an image of ``out_size`` (H, W) (:func:`check_affine`; a leaf
     without a kernel comes back unchanged, unchecked)."""
-    kernel = _KERNELS.get(affine, {}).get(type(leaf))
+    kernel = _kernel(affine, leaf)
     return leaf if kernel is None else kernel(leaf, check_affine(A), check_out_size(out_size), min_visible)
 
 
@@ -103,8 +107,8 @@ def _check_flip_plane(cam_to_frame: np.ndarray) -> None:
     x_cam = 0 (translation y = 0). CONVENTIONS' frame (y = -x_cam, origin in x_cam = 0) is such a frame, and
     the ones occdata.geometry builds satisfy it to the last bit (the entries are exact zeros).
     """
-    C = check_transform(cam_to_frame, "cam_to_frame")
-    mirrored = mirrored_transform(C)
+    mirrored = mirrored_transform(cam_to_frame, "cam_to_frame")
+    C = np.asarray(cam_to_frame, dtype=np.float64)  # checked by mirrored_transform
     mirrored[:, 0] = -mirrored[:, 0]  # @ diag(-1, 1, 1, 1)
     if not np.abs(mirrored - C).max() <= _FLIP_PLANE_TOLERANCE:
         raise ValueError(
@@ -142,7 +146,7 @@ def flip_camera(camera: Camera, width: int) -> Camera:
 
 @register_kernel(flip, LidarPose)
 def flip_lidar_pose(pose: LidarPose, width: int) -> LidarPose:
-    return LidarPose(mirrored_transform(check_transform(pose.lidar_to_frame, "lidar_to_frame")))
+    return LidarPose(mirrored_transform(pose.lidar_to_frame, "lidar_to_frame"))
 
 
 @register_kernel(flip, Points)
