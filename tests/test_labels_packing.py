@@ -8,6 +8,7 @@ import torch
 
 from occdata.dataset import OccDataset
 from occdata.labels.packing import pack_voxel_occupancy, packed_size, unpack_voxel_occupancy
+from occdata.labels.voxel_grid import mirrored_occupancy
 from occdata.transforms import Compose, RandomCropScale, RandomFlip
 
 
@@ -26,6 +27,32 @@ def test_round_trip_of_every_state_at_every_position(shape):
     flat = grid.reshape(-1)
     for k in range(flat.size):
         assert (int(packed[k // 4]) >> (2 * (k % 4))) & 3 == codes[int(flat[k])]
+
+
+@pytest.mark.parametrize("shape", [(1, 1, 1), (3, 5, 7), (2, 1, 3), (1, 6, 1), (4, 9, 25), (0, 3, 2), (3, 0, 2)])
+def test_the_mirrored_grid_is_numpys_reversed_copy(shape):
+    rng = np.random.default_rng(len(shape) + sum(shape))
+    grid = rng.integers(-1, 2, size=shape).astype(np.int8)
+    expected = np.ascontiguousarray(grid[:, ::-1, :])
+    got = mirrored_occupancy(grid)
+    assert got.dtype == np.int8 and got.flags.c_contiguous and not np.shares_memory(got, grid)
+    np.testing.assert_array_equal(got, expected)
+    out = np.full(shape, 7, dtype=np.int8)
+    assert mirrored_occupancy(grid, out=out) is out
+    np.testing.assert_array_equal(out, expected)
+    # a view of a larger array (not C-contiguous) is read as its values
+    wide = np.zeros((shape[0], shape[1], shape[2] + 2), np.int8)
+    wide[:, :, 1:-1] = grid
+    np.testing.assert_array_equal(mirrored_occupancy(wide[:, :, 1:-1]), expected)
+
+
+def test_the_mirror_refuses_what_it_cannot_write():
+    with pytest.raises(ValueError, match="grid of bytes"):
+        mirrored_occupancy(np.zeros((2, 2, 2), np.int16))
+    with pytest.raises(ValueError, match="out must be"):
+        mirrored_occupancy(np.zeros((2, 2, 2), np.int8), out=np.zeros((2, 2, 3), np.int8))
+    with pytest.raises(ValueError, match="out must be"):
+        mirrored_occupancy(np.zeros((2, 2, 2), np.int8), out=np.zeros((2, 2, 4), np.int8)[:, :, ::2])
 
 
 def test_refuses_what_it_cannot_pack_or_unpack():

@@ -14,6 +14,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from occdata.labels.voxel_grid import mirrored_occupancy
+
 
 def packed_size(grid_shape: tuple[int, ...]) -> int:
     """Bytes of a packed grid of ``grid_shape``: ceil(X Y Z / 4)."""
@@ -23,43 +25,32 @@ def packed_size(grid_shape: tuple[int, ...]) -> int:
 def pack_voxel_occupancy(occupancy: np.ndarray, mirror_y: bool = False) -> np.ndarray:
     """(X, Y, Z) int8 in {-1, 0, 1} -> (ceil(X Y Z / 4),) uint8, four voxels a byte (module docstring).
 
-    ``mirror_y``: the packed grid of ``occupancy[:, ::-1, :]`` (a flipped sample's), made in the same one pass
-    without the mirrored copy.
+    ``mirror_y``: the packed grid of ``occupancy[:, ::-1, :]`` (a flipped sample's,
+    :func:`~occdata.labels.voxel_grid.mirrored_occupancy`).
     """
     occupancy = np.asarray(occupancy)
     if occupancy.dtype != np.int8 or occupancy.ndim != 3:
         raise ValueError(f"voxel occupancy must be an (X, Y, Z) int8 grid, got {occupancy.dtype} {occupancy.shape}")
     out = np.empty(packed_size(occupancy.shape), dtype=np.uint8)
-    _pack_kernel(np.ascontiguousarray(occupancy), bool(mirror_y), out)
+    n = occupancy.size
+    if not mirror_y and n % 4 == 0:
+        ordered = np.ascontiguousarray(occupancy).reshape(-1).view(np.uint8)  # in packed order already: no copy
+    else:
+        ordered = np.empty(out.size * 4, dtype=np.uint8)
+        ordered[n:] = 0  # the last byte's unused voxels
+        grid = ordered[:n].view(np.int8).reshape(occupancy.shape)
+        if mirror_y:
+            mirrored_occupancy(occupancy, out=grid)
+        else:
+            grid[...] = occupancy
+    _pack_words(ordered.view(np.uint32), out)
     return out
 
 
 @numba.njit(cache=True, nogil=True)
-def _pack_kernel(occupancy, mirror_y, out):  # pragma: no cover - compiled
-    # the grid's bytes in packed order (rows of Z in reverse Y for a mirror), then four voxels a byte from each
-    # little-endian 32-bit word by word-wide bit operations: a bit buffer filled voxel by voxel is 2x slower; the
-    # rows copied by plain loops, not slices (105k slice copies of a KITTI grid took 1.5 of its 2.1 ms)
-    nx, ny, nz = occupancy.shape
-    n = nx * ny * nz
-    flat = occupancy.reshape(-1).view(np.uint8)
-    if not mirror_y and n % 4 == 0:
-        ordered = flat  # already in packed order, whole words: no copy
-    else:
-        ordered = np.empty(out.size * 4, dtype=np.uint8)
-        for k in range(n, ordered.size):
-            ordered[k] = 0  # the last byte's unused voxels
-        if mirror_y:
-            rows = occupancy.reshape(nx * ny, nz).view(np.uint8)
-            for ix in range(nx):
-                for jy in range(ny):
-                    k = (ix * ny + jy) * nz
-                    r = ix * ny + ny - 1 - jy
-                    for z in range(nz):
-                        ordered[k + z] = rows[r, z]
-        else:
-            for k in range(n):
-                ordered[k] = flat[k]
-    words = ordered[: out.size * 4].view(np.uint32)
+def _pack_words(words, out):  # pragma: no cover - compiled
+    # four voxels a byte from each little-endian 32-bit word by word-wide bit operations: a bit buffer filled
+    # voxel by voxel is 2x slower
     for j in range(out.size):
         w = words[j] & np.uint32(0x03030303)  # each voxel's code: -1 (0xff) -> 3, 0 -> 0, 1 -> 1
         out[j] = np.uint8((w | (w >> np.uint32(6)) | (w >> np.uint32(12)) | (w >> np.uint32(18))) & np.uint32(0xFF))

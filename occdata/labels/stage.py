@@ -36,6 +36,7 @@ from occdata.labels.depth_completion import complete_depth
 from occdata.labels.depth_index import depth_index_map, depth_map, frustum_occupancy
 from occdata.labels.image_content import valid_cells, valid_pixels
 from occdata.labels.packing import pack_voxel_occupancy
+from occdata.labels.voxel_grid import mirrored_occupancy
 from occdata.labels.voxel_labels import voxel_occupancy
 from occdata.sample import Camera, DenseDepth, LidarPose, Points, StoredLabels, find_leaf, sample_camera
 
@@ -157,7 +158,7 @@ def _voxel_occupancy(inputs: LabelInputs) -> np.ndarray:
     stored = _stored_voxels(inputs)
     if stored is not None:
         grid, mirrored = stored
-        return np.ascontiguousarray(grid[:, ::-1, :]) if mirrored else grid
+        return mirrored_occupancy(grid) if mirrored else grid
     points = inputs.need_points("voxel_occupancy")
     if not points.complete:
         raise ValueError(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 _WHOLE_TOLERANCE = 1e-6  # relative: (max - min) / size may miss an integer by float rounding only
@@ -115,3 +116,30 @@ NUSCENES_GRID = VoxelGrid((2.0, -25.6, -1.0), (53.2, 25.6, 3.0), (0.16, 0.16, 0.
 51.2 m of depth from 2 m covers the detection benchmark's class ranges (50 m for vehicles, 40 for pedestrians and
 cycles, 30 for barriers and cones); +-25.6 m across as the paper's Waymo grid; 4 m of height from 1 m below the
 ego origin, which nuScenes puts on the ground under the rear axle (the paper's grids: 4 m, 25 voxels)."""
+
+
+def mirrored_occupancy(occupancy: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """``occupancy[:, ::-1, :]`` as a C-contiguous copy: voxel iy moved to Y - 1 - iy (a flipped sample's grid).
+
+    Parameters
+    ----------
+    occupancy : (X, Y, Z) array of 1-byte items (the int8 occupancy).
+    out : (X, Y, Z) C-contiguous array of the same dtype to write into (default: a new one).
+
+    Two ``cv2.flip`` passes: the (X Y, Z) rows reversed (X and Y reversed), then the X slabs reversed back. The
+    same bytes as numpy's strided copy, which moves the grid one Z row at a time (benchmarks/README.md).
+    """
+    occupancy = np.asarray(occupancy)
+    if occupancy.ndim != 3 or occupancy.itemsize != 1:
+        raise ValueError(f"occupancy must be an (X, Y, Z) grid of bytes, got {occupancy.dtype} {occupancy.shape}")
+    if out is None:
+        out = np.empty(occupancy.shape, dtype=occupancy.dtype)
+    elif out.shape != occupancy.shape or out.dtype != occupancy.dtype or not out.flags.c_contiguous:
+        raise ValueError(f"out must be a C-contiguous {occupancy.dtype} {occupancy.shape} array")
+    nx, ny, nz = occupancy.shape
+    if occupancy.size == 0:
+        return out
+    rows = np.ascontiguousarray(occupancy).view(np.uint8).reshape(nx * ny, nz)
+    both = cv2.flip(rows, 0)
+    cv2.flip(both.reshape(nx, ny * nz), 0, dst=out.view(np.uint8).reshape(nx, ny * nz))
+    return out
