@@ -107,9 +107,8 @@ def store_sizes(store: Path) -> dict[str, float]:
 def stage_profile(root: Path, repeat: int = 3) -> list[tuple[str, float]]:
     """Median ms per frame of each step of one frame's conversion, single process, on the real frames."""
     from occdata.converters.kitti.layout import find_frames
-    from occdata.converters.kitti.parse import read_image, read_velodyne
     from occdata.converters.kitti.records import frame_record, keep_points, objects_columns
-    from occdata.formats.kitti_files import read_calib, read_labels
+    from occdata.formats.kitti_files import read_calib, read_image, read_labels, read_velodyne
     from occdata.geometry import kitti_frame, transform_points
     from occdata.labels import LabelConfig
     from occdata.labels.stage import make_labels

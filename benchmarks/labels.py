@@ -42,8 +42,7 @@ STRIDE = 4
 
 def read_frame(root: Path, frame_id: str):
     """Calibration geometry, velodyne points (N, 3) and image size (H, W) of one training frame."""
-    from occdata.converters.kitti.parse import read_image_size, read_velodyne
-    from occdata.formats.kitti_files import read_calib
+    from occdata.formats.kitti_files import read_calib, read_image_size, read_velodyne
 
     base = root / "training"
     frame = kitti_frame(read_calib(base / "calib" / f"{frame_id}.txt"))

@@ -23,9 +23,8 @@ from tolerance import assert_close
 from torch.utils.data import DataLoader
 
 from occdata.converters.kitti.convert import convert_kitti
-from occdata.converters.kitti.parse import read_velodyne
 from occdata.dataset import ALL_FIELDS, EpochSampler, OccDataset, channels_first
-from occdata.formats.kitti_files import read_calib, read_labels
+from occdata.formats.kitti_files import read_calib, read_labels, read_velodyne
 from occdata.geometry import box_corners, invert, kitti_corners_rect, project, transform_points
 from occdata.labels import frustum_occupancy, voxel_occupancy
 from occdata.sample import Camera

@@ -15,9 +15,18 @@ from occdata.converters.kitti.layout import (
     find_frames,
     standard_split_ids,
 )
-from occdata.converters.kitti.parse import count_nonfinite, read_image, read_image_size, read_velodyne
 from occdata.errors import InputError
-from occdata.formats.kitti_files import KittiObjects, read_calib, read_labels, write_calib, write_labels
+from occdata.formats.kitti_files import (
+    KittiObjects,
+    count_nonfinite,
+    read_calib,
+    read_image,
+    read_image_size,
+    read_labels,
+    read_velodyne,
+    write_calib,
+    write_labels,
+)
 from occdata.geometry import KittiCalibration
 
 TRAIN_IDS = ("000000", "000001", "000003", "000006")

@@ -46,10 +46,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from occdata.classes import KITTI_CLASSES
-from occdata.converters.kitti.parse import read_image, read_image_size, read_velodyne
 from occdata.errors import OccDataError
 from occdata.formats import tfrecord
-from occdata.formats.kitti_files import read_calib, read_labels
+from occdata.formats.kitti_files import read_calib, read_image, read_image_size, read_labels, read_velodyne
 
 TIME_LIMIT = 5.0
 """Seconds one input may take (a real KITTI PNG decodes in ~15 ms)."""

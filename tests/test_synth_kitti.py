@@ -9,9 +9,8 @@ import pytest
 from tolerance import assert_close
 
 from occdata.converters.kitti.layout import find_frames
-from occdata.converters.kitti.parse import read_image, read_velodyne
 from occdata.errors import OccDataError
-from occdata.formats.kitti_files import read_calib, read_labels
+from occdata.formats.kitti_files import read_calib, read_image, read_labels, read_velodyne
 from occdata.geometry import box_corners, frame_to_cam, kitti_frame, kitti_to_boxes, project, transform_points
 from occdata.synth.kitti import BOX0, GROUND, WALL0, generate_frame, write_synthetic_kitti
 

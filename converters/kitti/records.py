@@ -11,9 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from occdata.converters.kitti.layout import KittiEntry
-from occdata.converters.kitti.parse import read_image, read_velodyne
 from occdata.errors import InputError
-from occdata.formats.kitti_files import KittiObjects, read_calib, read_labels
+from occdata.formats.kitti_files import KittiObjects, read_calib, read_image, read_labels, read_velodyne
 from occdata.geometry import kitti_frame, kitti_to_boxes, points_in_boxes, transform_points
 from occdata.labels.config import LabelConfig
 from occdata.labels.stage import make_labels, stored_labels

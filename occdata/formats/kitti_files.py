@@ -1,8 +1,11 @@
-"""KITTI's text files, read and written as the benchmark writes them: calib, label_2 (and result files).
+"""KITTI's files, read and written as the benchmark writes them: calib, label_2 (and result files), velodyne,
+image_2, depth_2 and the split lists.
 
-Shared by the converter (``occdata.converters.kitti``), the synthesiser (:mod:`occdata.synth.kitti`) and the
-evaluation's prediction reader (:mod:`occdata.eval.kitti_files`), so that a bad byte or a bad number is refused in
-the same words wherever it is met: the file, the 1-based line, the field's name and position, and the value.
+Shared by the converter (``occdata.converters.kitti``), the synthesiser (:mod:`occdata.synth.kitti`), the export
+to a KITTI folder (:mod:`occdata.export.kitti_folder`) and the evaluation's prediction reader
+(:mod:`occdata.eval.kitti_files`), so that a bad byte or a bad number is refused in the same words wherever it is
+met: the file, the 1-based line, the field's name and position, and the value. Each reader reads one file and
+nothing else, and turns every malformed input into an :class:`occdata.errors.InputError` that names the file.
 Nothing here interprets geometry: :func:`occdata.geometry.kitti_frame` and :func:`occdata.geometry.kitti_to_boxes`
 do that (../shared/CONVENTIONS.md).
 
@@ -12,11 +15,15 @@ Formats (KITTI object devkit, ``readme.txt``):
   Tr_imu_to_velo 3x4 where given (optional). Other keys (calib_time, ...) are ignored.
 - ``label_2/*.txt``: one object per line, 15 whitespace-separated fields
   ``type truncated occluded alpha x1 y1 x2 y2 h w l x y z rotation_y``, plus a 16th ``score`` in result files.
+- ``velodyne/*.bin``: little-endian float32 records (x, y, z, reflectance) in the velodyne frame, metres.
+- ``image_2/*.png``: 8-bit colour PNG.
 """
 
 from __future__ import annotations
 
 import math
+import struct
+import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -434,7 +441,39 @@ def _label_number(v: float, digits: int | None) -> str:
 
 
 # --------------------------------------------------------------------------------------------------------
-# velodyne, split lists
+# velodyne
+
+
+def read_velodyne(path: str | Path) -> np.ndarray:
+    """Read a KITTI ``velodyne/*.bin`` scan.
+
+    Returns
+    -------
+    (N, 4) float32
+        x, y, z (velodyne frame: x forward, y left, z up, metres) and reflectance (0..1). Non-finite values
+        are returned as they are (see :func:`count_nonfinite`): whether to drop them is the caller's choice.
+
+    Raises
+    ------
+    InputError
+        The file size is not a multiple of 16 bytes (4 float32 per point).
+    """
+    path = Path(path)
+    data = read_file_bytes(path)
+    if len(data) % 16:
+        raise InputError(
+            path,
+            f"holds {len(data)} bytes, not a multiple of 16 (4 float32 per point): truncated or not a scan",
+        )
+    return np.frombuffer(data, dtype="<f4").astype(np.float32).reshape(-1, 4)
+
+
+def count_nonfinite(points: np.ndarray) -> int:
+    """Number of points (rows) with at least one NaN or infinite value, of an (N, C) array."""
+    p = np.asarray(points)
+    if p.ndim != 2:
+        raise ValueError(f"points must be an (N, C) array, got shape {p.shape}")
+    return int(np.count_nonzero(~np.all(np.isfinite(p), axis=1)))
 
 
 def write_velodyne(path: str | Path, points: np.ndarray) -> None:
@@ -451,6 +490,110 @@ def write_velodyne(path: str | Path, points: np.ndarray) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(np.ascontiguousarray(a, dtype="<f4").tobytes())
+
+
+# --------------------------------------------------------------------------------------------------------
+# image_2, depth_2
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+MAX_IMAGE_PIXELS = 1 << 26
+"""Largest image accepted (67 M pixels, 27x a Waymo camera image): a header declaring more is refused before
+OpenCV allocates the declared buffer."""
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """Read an image_2 file as RGB.
+
+    A PNG's chunk structure is checked in full first (signature, every chunk's length and CRC, IHDR first,
+    IEND last), because OpenCV decodes a truncated PNG partially, without an error. Other formats OpenCV
+    reads (JPEG, ...) are only checked by decoding.
+
+    Returns
+    -------
+    (H, W, 3) uint8
+        RGB (grey images are expanded to 3 channels, 16-bit ones reduced to 8).
+
+    Raises
+    ------
+    InputError
+        The file is truncated, corrupt, or not an image.
+    """
+    path = Path(path)
+    data = read_file_bytes(path)
+    if not data:
+        raise InputError(path, "is empty (0 bytes): an interrupted copy, or a full disk?")
+    if not data.startswith(_PNG_SIGNATURE):
+        # KITTI's image_2 is PNG; other formats would reach OpenCV's decoders with sizes no one checked
+        raise InputError(path, "is not a PNG file (KITTI's image_2 files are PNG)")
+    _check_png(path, data)
+    width, height = struct.unpack(">II", data[16:24])
+    if width * height > MAX_IMAGE_PIXELS:
+        raise InputError(path, f"declares a {width} x {height} image, more than the {MAX_IMAGE_PIXELS} pixels accepted")
+    import cv2
+
+    try:
+        image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    except cv2.error as e:
+        raise InputError(path, f"cannot be decoded as an image: {str(e).strip().splitlines()[-1]}") from None
+    if image is None or image.ndim != 3 or image.shape[2] != 3 or image.size == 0:
+        raise InputError(path, "cannot be decoded as an image: corrupt, or not an image file")
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)  # the same bytes as image[:, :, ::-1], faster (benchmarks/README.md)
+
+
+def read_image_size(path: str | Path) -> tuple[int, int]:
+    """Size ``(H, W)`` of a PNG, read from its IHDR header only (the first 33 bytes), for fast listing.
+
+    Raises
+    ------
+    InputError
+        The file does not start with a PNG signature and a valid IHDR chunk. (A truncated tail is not
+        detected here: :func:`read_image` does that.)
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(33)
+    except FileNotFoundError:
+        raise InputError(path, "the file does not exist") from None
+    except OSError as e:
+        raise InputError(path, f"cannot be read: {e.strerror or e}") from None
+    if not head.startswith(_PNG_SIGNATURE):
+        raise InputError(path, "is not a PNG file (no PNG signature)")
+    if len(head) < 33:
+        raise InputError(path, "is truncated: the PNG header (IHDR) is incomplete")
+    length, ctype = struct.unpack(">I4s", head[8:16])
+    if ctype != b"IHDR" or length != 13:
+        raise InputError(path, "is not a valid PNG: the first chunk is not a 13-byte IHDR")
+    if zlib.crc32(head[12:29]) != struct.unpack(">I", head[29:33])[0]:
+        raise InputError(path, "is corrupt: the PNG header (IHDR) fails its CRC check")
+    width, height = struct.unpack(">II", head[16:24])
+    if width == 0 or height == 0:
+        raise InputError(path, f"is not a valid PNG: its size is {width}x{height}")
+    return int(height), int(width)
+
+
+def _check_png(path: Path, data: bytes) -> None:
+    """Walk the chunks of a PNG; raise InputError unless it is complete and every CRC matches."""
+    pos = len(_PNG_SIGNATURE)
+    first = True
+    view = memoryview(data)  # CRCs over views: no copy of each chunk
+    while True:
+        if pos + 8 > len(data):
+            raise InputError(path, "is a truncated PNG: it ends before its IEND chunk")
+        length, ctype = struct.unpack(">I4s", data[pos : pos + 8])
+        end = pos + 12 + length
+        if end > len(data):
+            raise InputError(path, f"is a truncated PNG: its {ctype!r} chunk at byte {pos} is cut short")
+        if first and ctype != b"IHDR":
+            raise InputError(path, "is not a valid PNG: the first chunk is not IHDR")
+        first = False
+        crc = struct.unpack(">I", data[end - 4 : end])[0]
+        if zlib.crc32(view[pos + 4 : end - 4]) != crc:
+            raise InputError(path, f"is a corrupt PNG: its {ctype!r} chunk at byte {pos} fails its CRC check")
+        if ctype == b"IEND":
+            return
+        pos = end
 
 
 def write_image_png(path: str | Path, rgb: np.ndarray) -> None:
@@ -494,6 +637,10 @@ def _write_png(path: Path, pixels: np.ndarray) -> None:
         raise ValueError(f"OpenCV could not encode {path} as PNG")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(png.tobytes())
+
+
+# --------------------------------------------------------------------------------------------------------
+# split lists
 
 
 def write_image_set(path: str | Path, frame_ids: list[str]) -> None:
