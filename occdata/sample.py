@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from occdata.geometry.camera import check_image_size, full_extent
+from occdata.geometry.camera import check_extent, check_image_size, full_extent
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,8 +65,8 @@ class Camera:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "image_size", check_image_size(self.image_size))
-        if self.source_extent is None:
-            object.__setattr__(self, "source_extent", full_extent(self.image_size))
+        extent = full_extent(self.image_size) if self.source_extent is None else check_extent(self.source_extent)
+        object.__setattr__(self, "source_extent", extent)
 
     def same_as(self, other: Camera) -> bool:
         """True if both cameras project the same points to the same pixels of the same image (every value)."""

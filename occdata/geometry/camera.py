@@ -45,6 +45,14 @@ def check_image_size(image_size) -> tuple[int, int]:
     return h, w
 
 
+def check_extent(extent) -> np.ndarray:
+    """Return ``extent`` as a (4,) float64 array ``(x1, y1, x2, y2)``, or raise ValueError."""
+    e = np.asarray(extent, dtype=np.float64)
+    if e.shape != (4,) or not np.all(np.isfinite(e)):
+        raise ValueError(f"a source extent must be 4 finite numbers (x1, y1, x2, y2), got {extent!r}")
+    return e
+
+
 def full_extent(image_size) -> np.ndarray:
     """The extent (4,) float64 ``(-0.5, -0.5, W - 0.5, H - 0.5)`` of an un-augmented (H, W) image: its outer
     pixel edges (:mod:`occdata.labels.image_content`)."""

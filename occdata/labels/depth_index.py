@@ -12,6 +12,7 @@ import numba
 import numpy as np
 
 from occdata.geometry.camera import (
+    check_extent,
     check_image_size,
     check_intrinsics,
     check_points,
@@ -20,7 +21,6 @@ from occdata.geometry.camera import (
     project_point,
 )
 from occdata.labels.depth_bins import DepthBins
-from occdata.labels.image_content import check_extent
 
 NO_POINT = -1
 

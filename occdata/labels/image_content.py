@@ -25,15 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from occdata.geometry.camera import check_image_size, feature_shape
-
-
-def check_extent(extent) -> np.ndarray:
-    """Return ``extent`` as a (4,) float64 array ``(x1, y1, x2, y2)``, or raise ValueError."""
-    e = np.asarray(extent, dtype=np.float64)
-    if e.shape != (4,) or not np.all(np.isfinite(e)):
-        raise ValueError(f"a source extent must be 4 finite numbers (x1, y1, x2, y2), got {extent!r}")
-    return e
+from occdata.geometry.camera import check_extent, check_image_size, feature_shape
 
 
 def _valid_lines(lo: float, hi: float, n: int) -> np.ndarray:
