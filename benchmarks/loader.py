@@ -36,6 +36,11 @@ with ``--batch-size`` and each ``--workers`` count, in the same run:
   mirror too);
 * **decode floor**: ``cv2.imread`` of the PNG and BGR -> RGB, nothing else (batches are lists).
 
+The main process keeps the memory it frees (``--main-heap kept``, the default; :func:`keep_freed_memory`): the
+floor's arrays, pickled through the workers' pipes, then land on pages already mapped, as in a training process
+that has run a while, and the floor runs at its best whatever the process did before. ``--main-heap default``
+leaves glibc's thresholds, under which the floor is bound by the main process's page faults.
+
 Samples per second are steady-state: from the arrival of each worker's first batch to the last (worker
 start-up and each worker's first batch excluded: its first opens the store or the folder and makes its batch
 memory; the rate including them is printed too), best of ``--repeat`` runs (the machine is
@@ -419,6 +424,30 @@ def getitem_time(ours: OccDataset) -> float:
     return statistics.median(times)
 
 
+def keep_freed_memory() -> str:
+    """Make this process (and the workers it forks) keep freed memory for reuse: glibc's mmap threshold at
+    32 MiB (the most its own dynamic threshold reaches) and its trim threshold at 128 MiB. What it returns says
+    what was set.
+
+    Why: the floor's batches are numpy arrays pickled through a pipe; each one the main process receives is a
+    fresh 1.4 MB allocation, and with glibc's default thresholds whether its pages fault depends on what the
+    process allocated before (the floor measured 121-146 samples/s in a fresh process, 167-186 after a
+    conversion, interleaved with ours). Kept, the floor runs at its best, whatever ran before."""
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("c")
+    try:
+        libc = ctypes.CDLL(name)
+        libc.gnu_get_libc_version  # noqa: B018 - glibc only: other allocators' mallopt means other things
+    except (OSError, AttributeError, TypeError):
+        return "the allocator's defaults (not glibc)"
+    m_trim_threshold, m_mmap_threshold = -1, -3
+    if not (libc.mallopt(m_mmap_threshold, 32 << 20) and libc.mallopt(m_trim_threshold, 128 << 20)):
+        return "glibc's default thresholds (mallopt refused)"
+    return "freed memory kept (glibc mmap threshold 32 MiB, trim threshold 128 MiB)"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
@@ -431,7 +460,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="samples for the raw folder with numpy labels (~2 s each; default 8)")  # fmt: skip
     ap.add_argument("--tmp", type=Path, default=None, help="scratch folder (default: a temporary one)")
     ap.add_argument("--keep", action="store_true", help="keep the scratch folder")
+    ap.add_argument("--main-heap", choices=("kept", "default"), default="kept",
+                    help="kept (default): the main process keeps the memory it frees (glibc), so arrays received "
+                         "from workers land on mapped pages; default: glibc's own thresholds")  # fmt: skip
     args = ap.parse_args(argv)
+    heap = keep_freed_memory() if args.main_heap == "kept" else "glibc's default thresholds"
     src = args.kitti_root or default_kitti_root()
     scratch = Path(tempfile.mkdtemp(prefix="occdata-bench-loader-", dir=args.tmp))
     try:
@@ -441,6 +474,7 @@ def main(argv: list[str] | None = None) -> int:
         repeated_root(src, root, args.frames, 0)
         t = time.perf_counter()
         convert_kitti(root, scratch / "store", workers=2, progress=False)
+        print(f"main process heap: {heap}")
         print(f"{args.frames} frames (repeating the {len(source_ids(src, 'training'))} real training frames of "
               f"{src}) converted in {time.perf_counter() - t:.1f} s; torch {torch.__version__}, "
               f"{torch.get_num_threads()} torch threads, {cv2.getNumThreads()} OpenCV threads")  # fmt: skip
