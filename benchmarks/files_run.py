@@ -3,9 +3,10 @@
 Converts one raw frame (a real KITTI frame of ../shared/data, or the shipped sample; a simulated Waymo v1
 frame) in this process, then loads one batch of it through ``OccDataset`` with a random flip and a
 crop-scale (both forced on) and the default fields, and lists the project's ``.py`` files whose functions
-ran, by tracing every Python call (functions only: a module or class body run on import is not
-counted). Package ``__init__`` files and the CLI are not counted (they run on any
-path). The list is printed with the count; the goal of issue 20 is at most 28 files for KITTI, 36 for Waymo.
+ran, by tracing every Python call (functions only: a module or class body run on import, and the functions
+it calls while the module is imported, are not counted). Package ``__init__`` files and the CLI are not counted
+(they run on any path). The list is printed with the count; the goal of issue 20 is at most 28 files for KITTI,
+36 for Waymo.
 
     python benchmarks/files_run.py [--source kitti|waymo|both] [--list]
 """
@@ -46,6 +47,16 @@ def project_file(filename: str) -> str | None:
     return None
 
 
+def _importing(frame) -> bool:
+    """Whether ``frame`` runs under the body of a module being imported (any module but ``__main__``)."""
+    f = frame.f_back
+    while f is not None:
+        if f.f_code.co_name == "<module>" and f.f_globals.get("__name__") != "__main__":
+            return True
+        f = f.f_back
+    return False
+
+
 class CallTracer:
     """Collects the project files whose code is called while active (every thread of this process)."""
 
@@ -54,10 +65,11 @@ class CallTracer:
         self._seen: set[str] = set()
 
     def _profile(self, frame, event, arg):
-        # functions only (CO_OPTIMIZED): a module or class body executed on import is not a function run
+        # functions only (CO_OPTIMIZED), and not while a module is being imported: a module or class body run on
+        # import, and what it calls to build its tables, is not a function run on the path
         if event == "call" and frame.f_code.co_flags & inspect.CO_OPTIMIZED:
             name = frame.f_code.co_filename
-            if name not in self._seen:
+            if name not in self._seen and not _importing(frame):
                 self._seen.add(name)
                 shown = project_file(name)
                 if shown:

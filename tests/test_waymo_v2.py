@@ -7,6 +7,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from occdata.converters.waymo import layout
 from occdata.converters.waymo import v2_parquet as v2
 from occdata.converters.waymo.frame import lidar_points
 from occdata.converters.waymo.model import Source
@@ -46,7 +47,7 @@ def test_real_vehicle_pose(v2_root):
 
 
 def test_real_camera_hkp(v2_root):
-    path = v2.component_path(v2_root, "camera_hkp", SEGMENT)
+    path = layout.component_path(v2_root, "camera_hkp", SEGMENT)
     names = pq.read_schema(path).names
     assert names[:4] == [
         "key.segment_context_name",
@@ -66,21 +67,21 @@ def test_real_camera_hkp(v2_root):
 
 
 def test_detect_format(shared_data, tmp_path):
-    assert v2.detect_format(shared_data / "waymo" / "v2") == "v2"
-    assert v2.detect_format(shared_data / "waymo" / "v1") == "v1"
-    assert v2.detect_format(shared_data / "waymo" / "v1" / "mmdet3d_val.tfrecord") == "v1"
-    assert v2.list_segments(shared_data / "waymo" / "v2") == [SEGMENT]
+    assert layout.detect_format(shared_data / "waymo" / "v2") == "v2"
+    assert layout.detect_format(shared_data / "waymo" / "v1") == "v1"
+    assert layout.detect_format(shared_data / "waymo" / "v1" / "mmdet3d_val.tfrecord") == "v1"
+    assert layout.list_segments(shared_data / "waymo" / "v2") == [SEGMENT]
     with pytest.raises(InputError, match="neither"):
-        v2.detect_format(tmp_path)
+        layout.detect_format(tmp_path)
     # a dataset root with split folders
     split = tmp_path / "ds" / "training" / "vehicle_pose"
     split.mkdir(parents=True)
     pq.write_table(pa.table({"key.segment_context_name": ["s"]}), split / "s.parquet")
-    assert v2.detect_format(tmp_path / "ds") == "v2"
-    assert v2.split_dirs(tmp_path / "ds") == [tmp_path / "ds" / "training"]
+    assert layout.detect_format(tmp_path / "ds") == "v2"
+    assert layout.split_dirs(tmp_path / "ds") == [tmp_path / "ds" / "training"]
     (tmp_path / "ds" / "segment-s_with_camera_labels.tfrecord").write_bytes(b"")
     with pytest.raises(InputError, match="both"):
-        v2.detect_format(tmp_path / "ds")
+        layout.detect_format(tmp_path / "ds")
 
 
 def test_official_column_names():
@@ -109,7 +110,7 @@ def sims():
 @pytest.mark.parametrize("names_as_strings", [False, True])
 def test_simulated_segment_reads_like_v1(tmp_path, sims, names_as_strings):
     ws.write_v2(tmp_path, sims, camera_name_as_string=names_as_strings)
-    t = pq.read_table(v2.component_path(tmp_path, "lidar", sims[0].frame.context.name))
+    t = pq.read_table(layout.component_path(tmp_path, "lidar", sims[0].frame.context.name))
     assert t.schema.field("[LiDARComponent].range_image_return1.shape").type == pa.list_(pa.int32(), 3)
     assert t.schema.field("key.laser_name").type == pa.int8()
     seg = v2.V2Segment(tmp_path, sims[0].frame.context.name)
@@ -146,7 +147,7 @@ def test_simulated_segment_reads_like_v1(tmp_path, sims, names_as_strings):
 def test_missing_column_names_the_file(tmp_path, sims):
     ws.write_v2(tmp_path, sims)
     seg = sims[0].frame.context.name
-    path = v2.component_path(tmp_path, "lidar_calibration", seg)
+    path = layout.component_path(tmp_path, "lidar_calibration", seg)
     t = pq.read_table(path)
     pq.write_table(t.drop_columns(["[LiDARCalibrationComponent].extrinsic.transform"]), path)
     with pytest.raises(InputError, match="lacks the column") as e:
@@ -157,7 +158,7 @@ def test_missing_column_names_the_file(tmp_path, sims):
 def test_values_not_filling_their_shape(tmp_path, sims):
     ws.write_v2(tmp_path, sims)
     seg = sims[0].frame.context.name
-    path = v2.component_path(tmp_path, "lidar", seg)
+    path = layout.component_path(tmp_path, "lidar", seg)
     t = pq.read_table(path)
     col = "[LiDARComponent].range_image_return1.shape"
     shapes = t[col].to_pylist()

@@ -23,6 +23,7 @@ from occdata.converters.waymo.frame import (
     undistort_points,
     undistorted_intrinsics,
 )
+from occdata.converters.waymo.layout import detect_format, list_segments, split_dirs, v1_files
 from occdata.converters.waymo.model import (
     Boxes2D,
     Boxes3D,
@@ -48,13 +49,9 @@ from occdata.converters.waymo.v1 import frame_from_proto, parse_frame, read_v1_f
 from occdata.converters.waymo.v2_parquet import (
     COLUMNS,
     V2Segment,
-    detect_format,
-    list_segments,
     read_component,
     read_v2_frames,
     read_vehicle_poses,
-    split_dirs,
-    v1_files,
 )
 from occdata.formats.tfrecord import iter_records, read_record, scan_records, write_tfrecord
 

@@ -47,10 +47,11 @@ from occdata.pipeline.loop import BadFrame, ConvertReport, source_kind
 from occdata.pipeline.tasks import check_runner
 from occdata.store import StoreWriter
 
+from .layout import component_path, detect_format, list_segments, split_dirs, v1_files
 from .model import Source, WaymoFrame
 from .records import RecordOptions, SegmentContext, conversion_key, frame_record, sample_id, store_specs
 from .v1 import frame_from_proto, parse_frame
-from .v2_parquet import V2Segment, component_path, detect_format, list_segments, split_dirs, v1_files
+from .v2_parquet import V2Segment
 
 __all__ = [
     "SPLIT_FOLDERS",

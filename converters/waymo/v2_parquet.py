@@ -1,8 +1,8 @@
 """Waymo v2: Parquet components ``{split}/{component}/{segment}.parquet`` -> :class:`~.model.WaymoFrame`.
 
-Every component is one Parquet file per segment, one row per key. Keys are ``key.segment_context_name``,
-``key.frame_timestamp_micros`` and, by component, ``key.camera_name`` / ``key.laser_name`` /
-``key.laser_object_id`` / ``key.camera_object_id``. Value columns are named
+Every component is one Parquet file per segment (where they lie: :mod:`.layout`), one row per key. Keys are
+``key.segment_context_name``, ``key.frame_timestamp_micros`` and, by component, ``key.camera_name`` /
+``key.laser_name`` / ``key.laser_object_id`` / ``key.camera_object_id``. Value columns are named
 ``[<ComponentClass>].<field path>`` as the official ``v2/perception/*.py`` dataclasses flatten (e.g.
 ``[LiDARComponent].range_image_return1.values``, ``[CameraCalibrationComponent].intrinsic.f_u``); the names
 used here are collected in :data:`COLUMNS`.
@@ -32,6 +32,7 @@ import pyarrow.parquet as pq
 
 from occdata.errors import InputError
 
+from .layout import COMPONENTS, component_path, list_segments, split_dirs
 from .model import (
     Boxes2D,
     Boxes3D,
@@ -49,16 +50,10 @@ from .range_image import check_scans, shape_values
 
 __all__ = [
     "COLUMNS",
-    "COMPONENTS",
     "V2Segment",
-    "component_path",
-    "detect_format",
-    "list_segments",
     "read_component",
     "read_v2_frames",
     "read_vehicle_poses",
-    "split_dirs",
-    "v1_files",
 ]
 
 KEY_SEGMENT = "key.segment_context_name"
@@ -67,29 +62,6 @@ KEY_CAMERA = "key.camera_name"
 KEY_LASER = "key.laser_name"
 KEY_LASER_OBJECT = "key.laser_object_id"
 KEY_CAMERA_OBJECT = "key.camera_object_id"
-
-COMPONENTS = MappingProxyType(
-    {
-        "camera_box": "CameraBoxComponent",
-        "camera_calibration": "CameraCalibrationComponent",
-        "camera_hkp": "CameraHumanKeypointsComponent",
-        "camera_image": "CameraImageComponent",
-        "camera_segmentation": "CameraSegmentationLabelComponent",
-        "camera_to_lidar_box_association": "CameraToLiDARBoxAssociationComponent",
-        "lidar_box": "LiDARBoxComponent",
-        "lidar_calibration": "LiDARCalibrationComponent",
-        "lidar_camera_projection": "LiDARCameraProjectionComponent",
-        "lidar_camera_synced_box": "LiDARCameraSyncedBoxComponent",
-        "lidar": "LiDARComponent",
-        "lidar_hkp": "LiDARHumanKeypointsComponent",
-        "lidar_pose": "LiDARPoseComponent",
-        "lidar_segmentation": "LiDARSegmentationLabelComponent",
-        "projected_lidar_box": "ProjectedLiDARBoxComponent",
-        "stats": "StatsComponent",
-        "vehicle_pose": "VehiclePoseComponent",
-    }
-)
-"""Component folder name (the official ``TAG_BY_COMPONENT``) -> component class (the column prefix)."""
 
 
 def _c(component: str, path: str) -> str:
@@ -190,72 +162,6 @@ _OPTIONAL = frozenset(
 )
 
 _LARGE = ("camera_image", "lidar", "lidar_pose", "lidar_camera_projection")
-
-
-# ----------------------------------------------------------------------------------------------------
-# Layout
-
-
-def _component_dirs(d: Path) -> list[Path]:
-    try:
-        return [p for p in d.iterdir() if p.is_dir() and p.name in COMPONENTS and any(p.glob("*.parquet"))]
-    except OSError:
-        return []
-
-
-def split_dirs(root: str | os.PathLike) -> list[Path]:
-    """The v2 split folders under ``root``: ``root`` itself if it holds component folders, else its children
-    that do (``training/``, ``validation/``, ...)."""
-    root = Path(root)
-    if _component_dirs(root):
-        return [root]
-    return sorted(p for p in root.iterdir() if p.is_dir() and _component_dirs(p)) if root.is_dir() else []
-
-
-def v1_files(root: str | os.PathLike) -> list[Path]:
-    """The v1 TFRecord files under ``root`` (the file itself, ``root/*.tfrecord`` or ``root/*/*.tfrecord``).
-
-    The official names are ``segment-<name>_with_camera_labels.tfrecord``; any ``*.tfrecord`` is accepted.
-    """
-    root = Path(root)
-    if root.is_file():
-        return [root] if root.suffix == ".tfrecord" else []
-    if not root.is_dir():
-        return []
-    return sorted(root.glob("*.tfrecord")) or sorted(root.glob("*/*.tfrecord"))
-
-
-def detect_format(root: str | os.PathLike) -> str:
-    """'v1' (TFRecords of Frames) or 'v2' (component folders of Parquet) for a dataset folder or file.
-
-    Raises
-    ------
-    InputError
-        If ``root`` holds neither, or both (point at one version's folder).
-    """
-    has_v1 = bool(v1_files(root))
-    has_v2 = bool(split_dirs(root))
-    if has_v1 and has_v2:
-        raise InputError(root, "holds both v1 TFRecord files and v2 Parquet components; point at one of them")
-    if has_v1:
-        return "v1"
-    if has_v2:
-        return "v2"
-    raise InputError(
-        root,
-        "is neither a Waymo v1 folder (*.tfrecord files) nor a v2 folder (component folders such as "
-        "vehicle_pose/, lidar/, camera_image/ holding <segment>.parquet files)",
-    )
-
-
-def component_path(split_dir: str | os.PathLike, component: str, segment: str) -> Path:
-    """``split_dir/component/segment.parquet``."""
-    return Path(split_dir) / component / f"{segment}.parquet"
-
-
-def list_segments(split_dir: str | os.PathLike, component: str = "vehicle_pose") -> list[str]:
-    """Segment names that have a file of ``component`` in ``split_dir``, sorted."""
-    return sorted(p.stem for p in (Path(split_dir) / component).glob("*.parquet"))
 
 
 # ----------------------------------------------------------------------------------------------------
