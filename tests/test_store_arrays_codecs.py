@@ -4,6 +4,7 @@ not run are refused (the reader leaves them to zarr)."""
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
@@ -23,6 +24,7 @@ from occdata.store.shards import (
     open_array,
     resolve_codecs,
     split_codecs,
+    transposed,
     write_sharded,
 )
 from occdata.store.specs import (
@@ -175,3 +177,31 @@ def test_spec_table_iterates_and_extends():
         and [s.name for s in table] == [s.name for s in DEFAULT_SPECS]
     )
     assert wider("labels/vox/depth_index").name == "labels/vox/depth_index"
+
+
+@pytest.mark.parametrize(
+    "shape", [(3, 4, 5), (1, 7, 2), (1, 36, 32, 25), (2, 3), (4, 1, 6, 2), (2, 3, 4, 5), (5,), (0, 3, 2)]
+)
+def test_the_transpose_is_numpys_to_the_byte_for_every_order(shape, monkeypatch):
+    import cv2
+
+    calls = []
+    real = cv2.transpose
+    monkeypatch.setattr(cv2, "transpose", lambda *a, **k: calls.append(1) or real(*a, **k))
+    rng = np.random.default_rng(len(shape))
+    for dtype in (np.int8, np.uint8, np.int16, np.float32, np.float64, np.int64, np.bool_):
+        a = (rng.normal(size=shape) * 100).astype(dtype)
+        if dtype == np.float32 and a.size:
+            a.view(np.uint32).reshape(-1)[-1] = 0x7FC00001  # a NaN with a payload moves as its bits
+        for order in itertools.permutations(range(len(shape))):
+            calls.clear()
+            got = transposed(a, order)
+            want = np.ascontiguousarray(a.transpose(order))
+            assert got.dtype == want.dtype and got.shape == want.shape and got.flags.c_contiguous
+            assert got.tobytes() == want.tobytes(), (dtype, order)
+            n = len(shape)
+            j = next((i for i, k in enumerate(order) if k != i), n)
+            rotation = j < n and order[j:] == (*range(order[j], n), *range(j, order[j]))
+            # the first axes kept and the others rotated, of 1-, 2- and 4-byte items: OpenCV's blocked transpose
+            # (the voxel grids' layouts)
+            assert bool(calls) == (rotation and a.dtype.itemsize in (1, 2, 4) and a.size > 0), (dtype, order)

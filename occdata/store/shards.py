@@ -210,7 +210,7 @@ class ChunkCodecs:
         data = np.ascontiguousarray(chunk.astype(self.dtype, copy=False))
         for f in self.filters:
             if isinstance(f, TransposeCodec):
-                data = np.ascontiguousarray(data.transpose(self.order))
+                data = transposed(data, self.order)
             else:
                 quantum, columns, nan = self.quantized
                 data = point_codec.encode(data, quantum, columns, where, nan)
@@ -243,10 +243,41 @@ class ChunkCodecs:
         codes decoded in place, a transpose undone (a copy)."""
         for f in reversed(self.filters):
             if isinstance(f, TransposeCodec):
-                buf = np.ascontiguousarray(buf.transpose(np.argsort(self.order)))
+                buf = transposed(buf, tuple(int(a) for a in np.argsort(self.order)))
             else:
                 buf = point_codec.decode_into(buf, *self.quantized)
         return buf
+
+
+_CV2_ELEMENTS = {1: np.uint8, 2: np.uint16, 4: np.int32}  # an item's bytes as a type OpenCV moves bit for bit
+
+
+def transposed(a: np.ndarray, order: Sequence[int]) -> np.ndarray:
+    """``np.ascontiguousarray(a.transpose(order))``, the same bytes.
+
+    An ``order`` that keeps its first axes and rotates the others (``(0, .., j - 1, k, .., n - 1, j, .., k - 1)``:
+    the store's voxel layouts, a chunk's frame axis first) is a 2-D transpose of each (rows, cols) matrix of
+    ``a``: ``cv2.transpose`` moves it in cache-sized blocks, ~6x faster than numpy's copy, which reads one input
+    element per output element at the input's stride (a Waymo voxel grid 1.55 -> 0.26 ms, benchmarks/README.md).
+    Any other order, or an item size OpenCV does not move as a whole, takes numpy's copy.
+    """
+    a = np.ascontiguousarray(a)
+    order = tuple(int(k) for k in order)
+    n = a.ndim
+    j = next((i for i, k in enumerate(order) if k != i), n)  # the axes kept in place
+    k = order[j] if j < n else j
+    element = _CV2_ELEMENTS.get(a.dtype.itemsize)
+    if j < k < n and order[j:] == (*range(k, n), *range(j, k)) and element is not None and a.size:
+        import cv2  # here: reading a store needs OpenCV only for its transposed arrays
+
+        rows, cols = int(np.prod(a.shape[j:k])), int(np.prod(a.shape[k:]))
+        out = np.empty(tuple(a.shape[i] for i in order), dtype=a.dtype)
+        src = a.view(element).reshape(-1, rows, cols)
+        dst = out.view(element).reshape(-1, cols, rows)
+        for m in range(src.shape[0]):
+            cv2.transpose(src[m], dst=dst[m])
+        return out
+    return np.ascontiguousarray(a.transpose(order))
 
 
 def check_crc32c(data: memoryview, where) -> memoryview:
