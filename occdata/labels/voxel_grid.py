@@ -126,8 +126,9 @@ def mirrored_occupancy(occupancy: np.ndarray, out: np.ndarray | None = None) -> 
     occupancy : (X, Y, Z) array of 1-byte items (the int8 occupancy).
     out : (X, Y, Z) C-contiguous array of the same dtype to write into (default: a new one).
 
-    Two ``cv2.flip`` passes: the (X Y, Z) rows reversed (X and Y reversed), then the X slabs reversed back. The
-    same bytes as numpy's strided copy, which moves the grid one Z row at a time (benchmarks/README.md).
+    Two ``cv2.flip`` passes: the (X Y, Z) rows reversed (X and Y reversed), then the X slabs reversed back in
+    place. The same bytes as numpy's strided copy, which moves the grid one Z row at a time
+    (benchmarks/README.md).
     """
     occupancy = np.asarray(occupancy)
     if occupancy.ndim != 3 or occupancy.itemsize != 1:
@@ -140,6 +141,7 @@ def mirrored_occupancy(occupancy: np.ndarray, out: np.ndarray | None = None) -> 
     if occupancy.size == 0:
         return out
     rows = np.ascontiguousarray(occupancy).view(np.uint8).reshape(nx * ny, nz)
-    both = cv2.flip(rows, 0)
-    cv2.flip(both.reshape(nx, ny * nz), 0, dst=out.view(np.uint8).reshape(nx, ny * nz))
+    cv2.flip(rows, 0, dst=out.view(np.uint8).reshape(nx * ny, nz))
+    slabs = out.view(np.uint8).reshape(nx, ny * nz)
+    cv2.flip(slabs, 0, dst=slabs)  # in place (OpenCV swaps the rows pairwise): no grid-sized scratch
     return out
