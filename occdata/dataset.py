@@ -328,7 +328,7 @@ def sample_fields(sample: dict, labels: dict[str, np.ndarray], fields: Sequence[
             out["ignore_boxes_2d"] = leaf.boxes_2d
         elif isinstance(leaf, Points):
             if "points" in fields:
-                out.update(points=leaf.xyz, point_origins=leaf.origins)
+                out.update(points=leaf.xyz, point_origins=leaf.point_origins)
         elif not isinstance(leaf, (StoredLabels, DenseDepth)):  # used by the label stage, not a field
             out[key] = leaf
     out.update(kitti_fields(sample, fields))

@@ -92,18 +92,27 @@ class Points:
     Attributes
     ----------
     xyz : (N, 3) float64, sample frame, metres.
-    origins : (3,) or (N, 3) float64, each point's sensor origin, sample frame.
+    origins : float64, sample frame: (3,) the one sensor's origin, (N, 3) each point's, or with ``laser`` (L, 3)
+        each LiDAR's.
     seen : (N', 3) float64 or None: the points where a rolling-shutter image shows them (each displaced by the
         camera's motion to its capture time; the image labels are made from these); None: the camera is
         static, the image shows ``xyz``.
     complete : False when the points are only those of the camera window (a Waymo store converted with
         ``--points camera``): the voxel grid was made from rays they do not hold, so it cannot be made again.
+    laser : (N,) integers or None: the row of ``origins`` of each point's LiDAR (a store with several LiDARs).
+        A flip then mirrors L origins, not N; :attr:`point_origins` gives each point's.
     """
 
     xyz: np.ndarray
     origins: np.ndarray
     seen: np.ndarray | None = None
     complete: bool = True
+    laser: np.ndarray | None = None
+
+    @property
+    def point_origins(self) -> np.ndarray:
+        """(3,) or (N, 3) float64: each point's sensor origin (the one sensor's for all)."""
+        return self.origins if self.laser is None else self.origins[np.asarray(self.laser, dtype=np.intp)]
 
     @property
     def in_image(self) -> np.ndarray:

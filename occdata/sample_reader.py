@@ -60,7 +60,8 @@ def read_points(store: Store, i: int, cam_to_frame: np.ndarray) -> Points:
         )
         seen = q[np.isfinite(t)]
     complete = "point_selection" not in store.frames.column_names or store.column("point_selection")[i] != "camera"
-    return Points(xyz, store.point_origins(i, raw), seen, bool(complete))
+    origins, laser = store.lidar_origins(i, raw)
+    return Points(xyz, origins, seen, bool(complete), laser)
 
 
 def read_objects(store: Store, i: int, classes: Sequence[str]) -> tuple[Objects, IgnoreRegions]:

@@ -483,6 +483,34 @@ def test_point_quantum(tmp_path, v1_root):
     np.testing.assert_array_equal(again["depth_index"], s.read(0, "labels/default/depth_index"))
 
 
+def test_a_flip_mirrors_each_lidars_origin_and_every_point_keeps_its_own(tmp_path, v1_root, monkeypatch):
+    from occdata.errors import StoreError
+    from occdata.sample_reader import read_sample
+    from occdata.transforms import RandomFlip, functional
+
+    store = tmp_path / "all"
+    convert_waymo(v1_root, store, splits=["val"], options=RecordOptions(points="all"), progress=False)
+    s = Store(store)
+    per_point = s.point_origins(0)
+    points = read_sample(s, 0, points=True)["points"]
+    lidars = np.asarray(s.matrix("lidar_origins", 0)).reshape(-1, 3)
+    assert len(lidars) > 1 and points.origins.shape == lidars.shape and points.laser.shape == (len(points.xyz),)
+    np.testing.assert_array_equal(points.point_origins, per_point)
+    flipped = functional.flip(points, int(s.image_size(0)[1]))
+    assert flipped.origins.shape == lidars.shape  # L origins mirrored, not N
+    np.testing.assert_array_equal(flipped.point_origins, per_point * [1.0, -1.0, 1.0])
+    ds = OccDataset(store, split="val", fields=("points", "voxel_occupancy"), transforms=RandomFlip(p=1.0))
+    sample = ds.load_numpy(0, epoch=0)
+    np.testing.assert_array_equal(sample["point_origins"], per_point * [1.0, -1.0, 1.0])
+    # a laser index naming a LiDAR the frame does not have is refused by name, not served as another's origin
+    laser = s.read(0, "laser").copy()
+    laser[0] = len(lidars)
+    real_read = s.read
+    monkeypatch.setattr(s, "read", lambda i, name: laser if name == "laser" else real_read(i, name))
+    with pytest.raises(StoreError, match=f"names LiDAR {len(lidars)} of {len(lidars)}"):
+        s.lidar_origins(0)
+
+
 # ----------------------------------------------------------------------------------------------------------
 # v2, workers, dask: the same store
 

@@ -167,7 +167,7 @@ def _voxel_occupancy(inputs: LabelInputs) -> np.ndarray:
             "from rays it does not hold; convert with --points grid (Waymo) or --points all to make voxel grids "
             "again (or flip y-symmetric grids without recompute_voxels)"
         )
-    origins = ray_origins(inputs.config, points.origins, inputs.camera.cam_to_frame)
+    origins = ray_origins(inputs.config, points.point_origins, inputs.camera.cam_to_frame)
     return voxel_occupancy(np.asarray(points.xyz, dtype=np.float64)[:, :3], origins, inputs.config.grid)
 
 

@@ -360,27 +360,36 @@ class Store:
             return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
         raise KeyError(f"{self.root} holds no image (neither 'image' nor 'image_bytes')")
 
-    def point_origins(self, i: int, points: np.ndarray | None = None) -> np.ndarray:
-        """The sample-frame origin of the LiDAR that measured each point of frame i.
+    def lidar_origins(self, i: int, points: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+        """The sample-frame origins of frame i's LiDARs, and which LiDAR measured each point.
 
         Parameters
         ----------
         i : frame index.
-        points : the frame's ``points`` if read already (only their count is used).
+        points : the frame's ``points`` if read already (only their count is used, checked against ``laser``).
 
         Returns
         -------
-        (3,) when the frame has one LiDAR (KITTI); (N, 3) from the ``laser`` array otherwise.
+        ``(origin, None)``, origin (3,) float64, when the frame has one LiDAR (KITTI); else ``(origins, laser)``:
+        (L, 3) float64 and the (N,) ``laser`` array (each point's row of ``origins``).
         """
         origins = np.asarray(self.matrix("lidar_origins", i), dtype=np.float64).reshape(-1, 3)
         if len(origins) == 1:
-            return origins[0].copy()
+            return origins[0].copy(), None
         if "laser" not in self._array_names:
             raise KeyError(f"{self.root}: frame {i} has {len(origins)} LiDARs but the store has no 'laser' array")
         laser = self.read(i, "laser")
         if points is not None and len(points) != len(laser):
             raise ValueError(f"frame {i}: {len(points)} points but {len(laser)} laser indices")
-        return origins[laser.astype(np.intp)]
+        if len(laser) and int(laser.max()) >= len(origins):
+            raise StoreError(f"{self.root}: frame {i} names LiDAR {int(laser.max())} of {len(origins)}")
+        return origins, laser
+
+    def point_origins(self, i: int, points: np.ndarray | None = None) -> np.ndarray:
+        """The sample-frame origin of the LiDAR that measured each point of frame i: (3,) when the frame has one
+        LiDAR (KITTI); (N, 3) from the ``laser`` array otherwise (:meth:`lidar_origins`)."""
+        origins, laser = self.lidar_origins(i, points)
+        return origins if laser is None else origins[laser.astype(np.intp)]
 
     # ------------------------------------------------------------------ maintenance
 
