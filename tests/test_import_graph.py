@@ -341,7 +341,8 @@ LABEL_KERNELS = ("occdata.labels.depth_index", "occdata.labels.voxel_labels", "o
 
 
 def test_store_import_is_light():
-    """``import occdata.store`` (every reader, every DataLoader worker) loads no numba, label kernel or converter."""
+    """``import occdata.store`` (every reader, every DataLoader worker) loads no numba, OpenCV, label kernel or
+    converter (OpenCV alone takes ~140 ms to import)."""
     modules = find_modules(ROOTS)
     assert [k for k in LABEL_KERNELS if k not in modules] == [], "a kernel module was renamed: update LABEL_KERNELS"
     code = textwrap.dedent(
@@ -351,7 +352,7 @@ def test_store_import_is_light():
         kernels = {set(LABEL_KERNELS)!r}
         for name in sorted(sys.modules):
             if (
-                name == "numba" or name.startswith("numba.") or name in kernels
+                name in ("numba", "cv2") or name.startswith(("numba.", "cv2.")) or name in kernels
                 or name == "occdata.converters" or name.startswith("occdata.converters.")
             ):
                 print(name)
@@ -360,11 +361,11 @@ def test_store_import_is_light():
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=False)
     assert result.returncode == 0, result.stderr
     loaded = result.stdout.split()
-    numba = [n for n in loaded if n == "numba" or n.startswith("numba.")]
-    others = [n for n in loaded if n not in numba]
+    heavy = {p: [n for n in loaded if n == p or n.startswith(p + ".")] for p in ("numba", "cv2")}
+    others = [n for n in loaded if not any(n in group for group in heavy.values())]
     if loaded:
-        listed = others + ([f"numba (and {len(numba) - 1} numba.* modules)"] if numba else [])
-        chains = _import_chains("occdata.store", others + numba[:1])
+        listed = others + [f"{p} (and {len(g) - 1} {p}.* modules)" for p, g in heavy.items() if g]
+        chains = _import_chains("occdata.store", others + [g[0] for g in heavy.values() if g])
         pytest.fail(f"import occdata.store loads modules it must not: {', '.join(listed)}\n{chains}", pytrace=False)
 
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 _WHOLE_TOLERANCE = 1e-6  # relative: (max - min) / size may miss an integer by float rounding only
@@ -140,6 +139,8 @@ def mirrored_occupancy(occupancy: np.ndarray, out: np.ndarray | None = None) -> 
     nx, ny, nz = occupancy.shape
     if occupancy.size == 0:
         return out
+    import cv2  # here: the label configuration, which the store reads, must not load OpenCV
+
     rows = np.ascontiguousarray(occupancy).view(np.uint8).reshape(nx * ny, nz)
     cv2.flip(rows, 0, dst=out.view(np.uint8).reshape(nx * ny, nz))
     slabs = out.view(np.uint8).reshape(nx, ny * nz)
