@@ -53,8 +53,10 @@ def _aligned(n: int) -> int:
 class _Pool:
     """A worker's shared block: ``_FLAG_BYTES`` of slot flags, then ``slots`` slots of ``slot_bytes`` each."""
 
-    def __init__(self, slots: int, slot_bytes: int):
+    def __init__(self, slots: int, slot_bytes: int, serial: int = 0):
         self.slots, self.slot_bytes, self.pid = slots, slot_bytes, os.getpid()
+        self.serial = serial  # this worker's pool number (0: a block for one batch)
+        self.announced = False  # its block sent to the main process once: later batches name it
         nbytes = _FLAG_BYTES + slots * slot_bytes
         try:
             # share_memory_() moves the new block to shared memory once: its pages exist from here on
@@ -137,7 +139,7 @@ def _take_slot(nbytes: int) -> tuple[_Pool, int]:
         return _alone(nbytes)
     # the old pool's slots stay valid: each batch in them holds the old block until it is freed
     _counts["pools"] += 1
-    _pool = _Pool(slots, slot_bytes)
+    _pool = _Pool(slots, slot_bytes, _counts["pools"])
     return _pool, _pool.take()
 
 
@@ -203,7 +205,7 @@ class _SentBatch(dict):
             # sent once already (a copy of it, say): the second goes as plain tensors, so that no two batches
             # in the main process free one slot
             fields = [(k, _BY_VALUE if _by_value(v) else _AS_IS, _value(v, clone=self._sent)) for k, v in self.items()]
-            return (_received, (None, 0, 0, 0, fields, 0))
+            return (_received, (None, 0, 0, 0, 0, fields, 0))
         self._sent = True
         pool, slot, nbytes, views = self._slot
         fields = []
@@ -212,8 +214,15 @@ class _SentBatch(dict):
                 fields.append((k, _IN_SLOT, (views[k][0], v.dtype, tuple(v.shape))))
             else:
                 fields.append((k, _BY_VALUE if _by_value(v) else _AS_IS, _value(v, clone=False)))
-        keep = pool.pid if pool is _pool else 0  # a block for this batch alone is not kept mapped
-        return (_received, (pool.block, pool.start(slot), nbytes, slot, fields, keep))
+        if pool is not _pool:  # a block for this batch alone: sent with it, not kept mapped
+            return (_received, (pool.block, 0, pool.start(slot), nbytes, slot, fields, 0))
+        # The pool's block goes with its first batch only; later batches name it. torch hands a block over as a
+        # file descriptor, a connection to this worker each time (0.25 ms in each process, benchmarks/README.md).
+        # The main process has it by then: a worker's batches are unpickled in the order they were sent, and it
+        # keeps the block for as long as the worker runs.
+        block = None if pool.announced else pool.block
+        pool.announced = True
+        return (_received, (block, pool.serial, pool.start(slot), nbytes, slot, fields, pool.pid))
 
 
 _IN_SLOT, _BY_VALUE, _AS_IS = 0, 1, 2
@@ -232,15 +241,22 @@ def _value(v, clone: bool):
     return v.clone() if clone and isinstance(v, torch.Tensor) else v
 
 
-def _received(block: torch.Tensor | None, start: int, nbytes: int, slot: int, fields: list, sender: int) -> dict:
-    """The batch in the main process: its large fields views of the slot, freed with the last of them;
-    ``sender``: the worker whose pool the block is, to keep mapped (0: a block for one batch)."""
+def _received(
+    block: torch.Tensor | None, serial: int, start: int, nbytes: int, slot: int, fields: list, sender: int
+) -> dict:
+    """The batch in the main process: its large fields views of the slot, freed with the last of them.
+
+    ``block``: the slot's block, or None when the batch names pool ``serial`` of worker ``sender``, whose block
+    came with an earlier batch (``serial`` 0 and no block: a batch without a slot; ``sender`` 0: a block for
+    one batch)."""
     region = None
+    if block is None and serial:
+        block = _pool_of(sender, serial)
     if block is not None:
         pool = block.numpy()
         region = pool[start : start + nbytes]
         weakref.finalize(region, _free, pool, slot, os.getpid()).atexit = False
-        _keep_mapped(sender, block)
+        _keep_mapped(sender, serial, block)
     out = {}
     for k, how, value in fields:
         if how == _IN_SLOT:
@@ -258,23 +274,42 @@ def _received(block: torch.Tensor | None, start: int, nbytes: int, slot: int, fi
     return out
 
 
-# The main process keeps each worker's latest pool while any batch of a pool lives: a pool no batch holds would
-# be unmapped, and the next batch's pages would fault again where the main process reads them (a training loop
-# holds the batch of one worker while the next comes from another). Released with the last batch.
-_mapped: dict[int, torch.Tensor] = {}  # worker pid -> its pool block
+# The main process keeps each worker's latest pool for as long as the worker runs: its later batches name the pool
+# instead of sending its block, and its pages stay mapped (a pool no batch held would be unmapped, and the next
+# batch's pages would fault again where the main process reads them). The pools of workers that have ended go
+# when a new worker's first batch arrives and when the last batch received is freed.
+_mapped: dict[int, tuple[int, torch.Tensor]] = {}  # worker pid -> (its latest pool's serial, the pool's block)
 _alive = [0]  # batches received with a slot and not yet freed
 _lock = threading.RLock()  # a finalizer can run in any thread, inside _keep_mapped's too
 
 
-def _keep_mapped(sender: int, block: torch.Tensor) -> None:
+def _keep_mapped(sender: int, serial: int, block: torch.Tensor) -> None:
     with _lock:
         _alive[0] += 1
         if not sender:
             return
         if sender not in _mapped:  # a new worker: forget those that have ended
-            for pid in [pid for pid in _mapped if not _running(pid)]:
-                del _mapped[pid]
-        _mapped[sender] = block
+            _forget_ended()
+        _mapped[sender] = (serial, block)
+
+
+def _pool_of(sender: int, serial: int) -> torch.Tensor:
+    with _lock:
+        held = _mapped.get(sender)
+    if held is None or held[0] != serial:
+        # cannot happen while a worker's batches arrive in the order it sent them (torch's queue): said, not
+        # served as another pool's bytes
+        raise OccDataError(
+            f"a batch from DataLoader worker {sender} names its shared-memory pool {serial}, which this process "
+            f"{'does not hold' if held is None else f'does not hold (it holds pool {held[0]})'}: its batches "
+            "arrived out of order or from another process"
+        )
+    return held[1]
+
+
+def _forget_ended() -> None:
+    for pid in [pid for pid in _mapped if not _running(pid)]:
+        del _mapped[pid]
 
 
 def _running(pid: int) -> bool:
@@ -295,4 +330,4 @@ def _free(pool: np.ndarray, slot: int, owner: int) -> None:
         _alive[0] -= 1
         if _alive[0] <= 0:
             _alive[0] = 0
-            _mapped.clear()
+            _forget_ended()

@@ -134,6 +134,34 @@ def test_the_pools_stay_mapped_while_a_batch_lives_and_no_longer():
     assert sb._alive[0] == 0 and not sb._mapped
 
 
+@pytest.mark.parametrize("persistent", [False, True])
+def test_a_pools_block_goes_with_its_first_batch_only(persistent, monkeypatch):
+    # torch hands a block over as a file descriptor, a connection to the worker each time: each pool's block goes
+    # once, and the worker's later batches name it, across the epochs of persistent workers too
+    named = []
+    real = sb._pool_of
+    monkeypatch.setattr(sb, "_pool_of", lambda sender, serial: named.append((sender, serial)) or real(sender, serial))
+    ds = _Samples(40)
+    loader = DataLoader(ds, batch_size=2, num_workers=2, collate_fn=OccDataset.collate,
+                        persistent_workers=persistent)  # fmt: skip
+    for epoch in range(2):
+        named.clear()
+        for k, batch in enumerate(loader):
+            _equal(batch, OccDataset.collate([ds[2 * k], ds[2 * k + 1]]))
+        # 20 batches: each worker's first of the epoch brings its block (persistent workers: only the first epoch)
+        assert len(named) == (20 if persistent and epoch else 18), epoch
+        assert len({sender for sender, _ in named}) == 2 and {serial for _, serial in named} == {1}
+        del batch
+        gc.collect()
+        # no batch held: the pools of running workers stay (their next batches name them), of ended ones go
+        assert sb._alive[0] == 0 and len(sb._mapped) == (2 if persistent else 0), epoch
+
+
+def test_a_batch_naming_a_pool_this_process_does_not_hold_is_refused():
+    with pytest.raises(OccDataError, match="worker 4242 names its shared-memory pool 3, which this process does not"):
+        sb._received(None, 3, sb._FLAG_BYTES, 64, 0, [], 4242)
+
+
 def _new_dict_collate(samples):
     """A user's collate_fn that builds a new dict from occdata's batch (what torch then sends as any batch)."""
     return {**OccDataset.collate(samples), "note": "mine"}
