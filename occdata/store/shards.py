@@ -243,7 +243,7 @@ class ChunkCodecs:
         codes decoded in place, a transpose undone (a copy)."""
         for f in reversed(self.filters):
             if isinstance(f, TransposeCodec):
-                buf = transposed(buf, tuple(int(a) for a in np.argsort(self.order)))
+                buf = transposed(buf, np.argsort(self.order))
             else:
                 buf = point_codec.decode_into(buf, *self.quantized)
         return buf
