@@ -36,7 +36,6 @@ from occdata.sample import (
 from occdata.sample_reader import OBJECT_KEYS, read_sample
 from occdata.shared_batches import BatchMemory
 from occdata.store import Store
-from occdata.store.selection import SPLIT_UNIONS, camera_rows, split_rows  # noqa: F401 - part of this module's API
 
 ALL_FIELDS = (
     "image",
@@ -152,10 +151,10 @@ class OccDataset(torch.utils.data.Dataset):
             classes = DEFAULT_CLASSES.get(store.dataset, DEFAULT_CLASSES["kitti"])
         self.classes = check_classes(classes, store_classes(store), self.root)
         self.split = split
-        self._indices = split_rows(store, split)
+        self._indices = store.frame_indices(split)
         self.cameras = None if cameras is None else tuple(cameras)
         if self.cameras is not None:
-            self._indices = self._indices[camera_rows(store, self.cameras)[self._indices]]
+            self._indices = self._indices[store.camera_rows(self.cameras)[self._indices]]
         if len(self._indices) == 0:
             raise ValueError(f"{self.root}: the store holds no frame of split {split!r}")
         self.label_set = label_set or store.default_label_set

@@ -12,6 +12,7 @@ import pyarrow.parquet as pq
 import pytest
 from store_records import CFG, record
 
+from occdata.errors import StoreError
 from occdata.store import Store, StoreWriter
 
 
@@ -60,7 +61,7 @@ def test_tables_round_trip(store_root):
     np.testing.assert_array_equal(s.frame_indices("val"), [5, 6, 7])
     assert s.frame_indices("train").dtype == np.int64
     np.testing.assert_array_equal(s.frame_indices(["train", "val"]), np.arange(8))
-    with pytest.raises(KeyError, match="no split 'test'"):
+    with pytest.raises(StoreError, match="no split 'test'"):
         s.frame_indices("test")
 
 

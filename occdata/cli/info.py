@@ -20,7 +20,6 @@ from occdata.errors import OccDataError
 from occdata.labels import LabelConfig
 from occdata.pipeline.empty_views import EMPTY_LABELS
 from occdata.store import Store
-from occdata.store.selection import camera_rows, split_rows
 
 SHOWN_IDS = 5
 """Frames named per reason in a summary of skipped frames."""
@@ -255,9 +254,9 @@ def sample_ids(store: Store, split: str | None = None, camera: str | None = None
     rows = np.ones(len(store), dtype=bool)
     if split is not None:
         rows[:] = False
-        rows[split_rows(store, split)] = True
+        rows[store.frame_indices(split)] = True
     if camera is not None:
-        rows &= camera_rows(store, (camera,))
+        rows &= store.camera_rows((camera,))
     return np.asarray(store.column("frame_id")).astype(str)[rows].tolist() if len(store) else []
 
 

@@ -98,9 +98,7 @@ class Evaluator:
         self._waymo = self.dataset == "waymo"
         self.split = split
         self.classes = tuple(classes) if classes is not None else DEFAULT_CLASSES.get(self.dataset, ())
-        from occdata.store.selection import split_rows  # the splits a split name stands for, as the dataset reads them
-
-        self._rows = split_rows(store, split)
+        self._rows = store.frame_indices(split)  # the splits a split name stands for, as the dataset reads them
         ids = store.column("frame_id").astype(str)
         self._row_of = {str(ids[r]): int(r) for r in self._rows}
         self._store: Store | None = store

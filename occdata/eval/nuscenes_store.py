@@ -27,7 +27,6 @@ from occdata.geometry.fixed_order import arctan2, cos, matmul, sin
 from occdata.geometry.nuscenes_frame import visible_any
 from occdata.geometry.rigid import invert, transform_points
 from occdata.store import Store
-from occdata.store.selection import camera_rows, split_rows
 
 BIKE_RACK = "static_object.bicycle_rack"
 
@@ -59,9 +58,9 @@ def ground_truth(store: Store, split: str, cameras: Sequence[str] | None = None)
     """
     if store.dataset != "nuscenes":
         raise OccDataError(f"{store.root}: the nuScenes metric needs a nuScenes store, this one is {store.dataset}")
-    rows = split_rows(store, split)
+    rows = store.frame_indices(split)
     if cameras:
-        rows = rows[camera_rows(store, cameras)[rows]]
+        rows = rows[store.camera_rows(cameras)[rows]]
     tokens = np.asarray(store.column("sample_token")).astype(str)
     order: dict[str, list[int]] = {}
     for r in rows.tolist():

@@ -77,7 +77,6 @@ from occdata.progress import progress_bar
 from occdata.sample_reader import read_points, read_sample
 from occdata.store import Store
 from occdata.store.atomic import publish_dir, remove_tree, staging_name
-from occdata.store.selection import camera_rows, split_rows
 
 DEPTH_LABELS = {"sparse": "depth_map", "dense": "depth_dense"}
 """``--depth`` -> the label of :mod:`occdata.labels.stage` written as ``depth_2``."""
@@ -129,11 +128,11 @@ def plan_export(store: Store, splits: Sequence[str] | None = None, cameras: Sequ
     keep = np.zeros(len(store), dtype=bool)
     if splits:
         for split in splits:
-            keep[split_rows(store, split)] = True
+            keep[store.frame_indices(split)] = True
     else:
         keep[:] = True
     if cameras:
-        keep &= camera_rows(store, cameras)
+        keep &= store.camera_rows(cameras)
     rows = np.flatnonzero(keep)
     if rows.size == 0:
         raise OccDataError(f"{store.root}: no frame to export (splits {splits or 'all'}, cameras {cameras or 'all'})")

@@ -13,7 +13,7 @@ process.
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +27,9 @@ from occdata.store.atomic import sha256_file
 from occdata.store.schema import check_arrays, check_table
 from occdata.store.shards import chunks_checksummed
 from occdata.store.tables import numpy_column, read_table
+
+SPLIT_UNIONS = {"trainval": ("train", "val", "trainval")}
+"""Split names made of others: KITTI's trainval is every training frame, stored once under train or val."""
 
 
 class Store:
@@ -188,24 +191,54 @@ class Store:
         return chunks_checksummed(array.dir)
 
     def frame_indices(self, split: str | Iterable[str] | None = None) -> np.ndarray:
-        """Frame indices (int64, ascending) of a split, of several splits, or of all frames (None).
+        """(N,) int64, ascending: the rows of a split name, of a list of splits, or of every frame (None).
+
+        A split name may stand for several (:data:`SPLIT_UNIONS`: ``"trainval"`` is KITTI's train and val, or a
+        ``trainval`` split stored as such): the rows of those the store holds. Each split of a list must be
+        held.
 
         Raises
         ------
-        KeyError
-            A split the store does not hold.
+        StoreError
+            A split the store does not hold (a name none of whose splits it holds), naming those it has.
         """
         if split is None:
             return np.arange(self._n, dtype=np.int64)
-        wanted = [split] if isinstance(split, str) else list(split)
         have = self._manifest.get("splits", {})
-        unknown = [s for s in wanted if s not in have]
+        if isinstance(split, str):
+            wanted = [s for s in SPLIT_UNIONS.get(split, (split,)) if s in have]
+            unknown = [] if wanted else [split]
+        else:
+            wanted = list(split)
+            unknown = [s for s in wanted if s not in have]
         if unknown:
-            raise KeyError(
-                f"{self.root} has no split {', '.join(map(repr, unknown))} (splits: "
-                f"{', '.join(f'{k} ({v})' for k, v in have.items()) or 'none'})"
+            raise StoreError(
+                f"{self.root}: the store has no split {', '.join(map(repr, unknown))} "
+                f"(it has: {', '.join(sorted(have)) or 'none'})"
             )
         return np.flatnonzero(np.isin(self.column("split"), wanted)).astype(np.int64)
+
+    @property
+    def cameras(self) -> np.ndarray:
+        """(F,) str: the camera of each row. A store without a ``camera`` column (KITTI; Waymo stores converted
+        before cameras were selectable) holds FRONT (Waymo) or the left colour camera (KITTI, ``image_2``) only."""
+        if "camera" in self.frames.column_names:
+            return np.asarray(self.column("camera")).astype(str)
+        return np.full(self._n, "FRONT" if self.dataset == "waymo" else "image_2")
+
+    def camera_rows(self, cameras: Sequence[str]) -> np.ndarray:
+        """(F,) bool: the rows whose sample is the image of one of ``cameras``.
+
+        Raises StoreError naming the cameras the store holds if one asked for is not among them.
+        """
+        held = self.cameras
+        have = sorted(set(held.tolist()))
+        unknown = [c for c in cameras if c not in have]
+        if unknown:
+            raise StoreError(
+                f"{self.root}: no camera {', '.join(map(repr, unknown))} (the store holds {', '.join(have)})"
+            )
+        return np.isin(held, list(cameras))
 
     # ------------------------------------------------------------------ tables as numpy
 
