@@ -24,6 +24,7 @@ from tolerance import close
 
 from occdata.geometry import invert, transform_points
 from occdata.labels import DepthBins, depth_index_map, frustum_occupancy
+from occdata.labels.depth_index import depth_map
 
 KITTI_FRAMES = ("000000", "000001", "000003", "000006")
 PAPER = DepthBins("LID", 80, 2.0, 46.8)
@@ -224,6 +225,26 @@ def test_kitti_depth_index_map_other_modes(kitti_cam, mode):
     exact = ref_depth_bins(np.where(pts[:, 2] > 0, pts[:, 2], np.nan), mode, 80, 2.0, 46.8)
     want = ref_depth_index_map(pts, K, size, 4, mode, 80, 2.0, 46.8, bins_of_points=exact)
     assert np.array_equal(got, want)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_points_moved_on_the_way_are_the_moved_points(kitti_root, dtype):
+    """``to_camera`` (sample-frame points, the transform to the camera): the maps of the points
+    ``transform_points`` moves, to the bit, for the depth-index map at several strides and the sparse depth map;
+    float32 points read as float64 exactly; an extent too."""
+    s = load_kitti_sample(kitti_root, "000001")
+    pts = np.asarray(s.points_frame, dtype=dtype)
+    to_camera = invert(s.frame.cam_to_frame)
+    moved = transform_points(to_camera, pts)
+    extent = (13.5, 20.0, s.image_size[1] - 40.25, s.image_size[0])
+    for stride in (1, 4, 8):
+        want = depth_index_map(moved, s.frame.K, s.image_size, stride, PAPER, extent)
+        got = depth_index_map(pts, s.frame.K, s.image_size, stride, PAPER, extent, to_camera=to_camera)
+        assert np.array_equal(got, want) and np.count_nonzero(got >= 0) > 500
+    want = depth_map(moved, s.frame.K, s.image_size)
+    assert np.array_equal(depth_map(pts, s.frame.K, s.image_size, to_camera=to_camera), want)
+    with pytest.raises(ValueError, match="to_camera"):
+        depth_index_map(pts, s.frame.K, s.image_size, 4, PAPER, to_camera=np.eye(3))
 
 
 def test_kitti_frame_image_sizes_are_not_stride_multiples(kitti_cam):

@@ -34,16 +34,24 @@ def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
+def rigid_point(R, t, x, y, z):  # pragma: no cover - compiled
+    """R (x, y, z) + t of one float64 point, each coordinate ``R[r, 0] x + R[r, 1] y + R[r, 2] z + t[r]`` left to
+    right. Written out rather than a BLAS matmul, in one fixed order of operations (no fused multiply-add):
+    bit-identical on every machine. Compiled; the one definition :func:`transform_points` and the label
+    kernels that move points on the fly call."""
+    return (
+        R[0, 0] * x + R[0, 1] * y + R[0, 2] * z + t[0],
+        R[1, 0] * x + R[1, 1] * y + R[1, 2] * z + t[1],
+        R[2, 0] * x + R[2, 1] * y + R[2, 2] * z + t[2],
+    )
+
+
+@numba.njit(cache=True, nogil=True)
 def _transform(R, t, p, out):  # pragma: no cover - compiled
-    # Written out rather than a BLAS matmul, in one fixed order of operations (no fused multiply-add):
-    # bit-identical on every machine, which the tests of "exactly the same labels" rely on; one pass over
-    # the points (float32 read as float64 exactly) instead of numpy's dozen temporaries (benchmarks/README.md).
+    # one pass over the points (float32 read as float64 exactly) instead of numpy's dozen temporaries
     for k in range(p.shape[0]):
-        x = np.float64(p[k, 0])
-        y = np.float64(p[k, 1])
-        z = np.float64(p[k, 2])
-        for r in range(3):
-            out[k, r] = R[r, 0] * x + R[r, 1] * y + R[r, 2] * z + t[r]
+        x, y, z = np.float64(p[k, 0]), np.float64(p[k, 1]), np.float64(p[k, 2])
+        out[k, 0], out[k, 1], out[k, 2] = rigid_point(R, t, x, y, z)
 
 
 def mirror_y(points: np.ndarray) -> np.ndarray:

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from occdata.geometry.rigid import invert, mirrored_transform, transform_points
+from occdata.geometry.rigid import invert, mirrored_transform
 from occdata.labels.config import LabelConfig
 from occdata.labels.depth_completion import complete_depth
 from occdata.labels.depth_index import depth_index_map, depth_map, frustum_occupancy
@@ -53,19 +53,16 @@ class LabelInputs:
     recompute_voxels: bool = False
     dense: DenseDepth | None = None
     made: dict[str, np.ndarray] = field(default_factory=dict)
-    _in_camera: np.ndarray | None = None
 
     def need_points(self, label: str) -> Points:
         if self.points is None:
             raise ValueError(f"{label} must be made from the sample's points, and the sample holds none")
         return self.points
 
-    def points_in_camera(self, label: str) -> np.ndarray:
-        """(N', 3) float64: the points as the image shows them, in the image camera's frame (made once)."""
-        if self._in_camera is None:
-            xyz = np.asarray(self.need_points(label).in_image, dtype=np.float64)[:, :3]
-            self._in_camera = transform_points(invert(self.camera.cam_to_frame), xyz)
-        return self._in_camera
+    def image_points(self, label: str) -> tuple[np.ndarray, np.ndarray]:
+        """(N', 3) the points as the image shows them, in the sample frame, and (4, 4) the transform to the
+        image camera's frame, which the image labels' kernels apply to each point on the way."""
+        return np.asarray(self.need_points(label).in_image)[:, :3], invert(self.camera.cam_to_frame)
 
     def label(self, name: str) -> np.ndarray:
         """Label ``name``, made once (a label may need another: the frustum needs the depth index)."""
@@ -98,16 +95,19 @@ def _depth_index(inputs: LabelInputs) -> np.ndarray:
         and np.array_equal(_pose(inputs), stored.lidar_to_frame)  # the points where they were
     ):
         return stored.depth_index
-    points_cam = inputs.points_in_camera("depth_index")
+    points, to_camera = inputs.image_points("depth_index")
     config = inputs.config
-    return depth_index_map(points_cam, camera.K, camera.image_size, config.stride, config.bins, camera.source_extent)
+    return depth_index_map(
+        points, camera.K, camera.image_size, config.stride, config.bins, camera.source_extent, to_camera
+    )
 
 
 def _depth_map(inputs: LabelInputs) -> np.ndarray:
     """(H, W) float32 metres, 0 where no point: the sparse depth map (:func:`~.depth_index.depth_map`), made
     from the points as the image shows them (a rolling-shutter image: each at its capture), never stored."""
     camera = inputs.camera
-    return depth_map(inputs.points_in_camera("depth_map"), camera.K, camera.image_size, camera.source_extent)
+    points, to_camera = inputs.image_points("depth_map")
+    return depth_map(points, camera.K, camera.image_size, camera.source_extent, to_camera)
 
 
 def _depth_dense(inputs: LabelInputs) -> np.ndarray:
