@@ -183,6 +183,11 @@ def sha256_file(path: str | Path, block: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
+def file_digest(path: str | Path) -> dict:
+    """``{"sha256": hex, "bytes": size}`` of one file: how part descriptions and the manifest list a file."""
+    return {"sha256": sha256_file(path), "bytes": Path(path).stat().st_size}
+
+
 def file_digests(root: str | Path, exclude: tuple[str, ...] = ()) -> dict[str, dict]:
     """sha256 and size of every file under ``root``.
 
@@ -206,5 +211,5 @@ def file_digests(root: str | Path, exclude: tuple[str, ...] = ()) -> dict[str, d
             rel = p.relative_to(root).as_posix()
             if rel in exclude:
                 continue
-            out[rel] = {"sha256": sha256_file(p), "bytes": p.stat().st_size}
+            out[rel] = file_digest(p)
     return dict(sorted(out.items()))

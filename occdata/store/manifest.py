@@ -41,7 +41,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 from occdata.errors import StoreError
-from occdata.store.atomic import atomic_write_bytes, sha256_file
+from occdata.store.atomic import atomic_write_bytes, file_digest
 
 SCHEMA_VERSION = 1
 SUPPORTED_VERSIONS = (1,)
@@ -155,11 +155,6 @@ def merge_skipped(items: Iterable[Mapping]) -> list[dict]:
             seen.add(key)
             out.append(dict(s))
     return out
-
-
-def file_digest(path: Path) -> dict:
-    """``{"sha256", "bytes"}`` of one file, as the manifest lists it."""
-    return {"sha256": sha256_file(path), "bytes": path.stat().st_size}
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -38,6 +38,7 @@ from occdata.store.atomic import (
     SCRATCH_PREFIX,
     STAGING_PREFIX,
     atomic_symlink,
+    file_digest,
     fsync_dir,
     fsync_tree,
     publish_dir,
@@ -430,7 +431,7 @@ class StoreWriter:
                     "path": f"{self.generation}/parts/{name}",
                     "frame_start": start,
                     "n_frames": info["n_frames"],
-                    "files": {**info["files"], mf.PART_JSON: mf.file_digest(self.parts_dir / name / mf.PART_JSON)},
+                    "files": {**info["files"], mf.PART_JSON: file_digest(self.parts_dir / name / mf.PART_JSON)},
                 }
             )
             start += info["n_frames"]
@@ -574,8 +575,7 @@ class StoreWriter:
                     "path": f"{tables_rel}/{fname}",
                     "rows": t.num_rows,
                     "columns": column_types(t),
-                    "sha256": sha256_file(staging / fname),
-                    "bytes": (staging / fname).stat().st_size,
+                    **file_digest(staging / fname),
                 }
                 if tname == "frames":
                     splits = value_counts(t, "split")
