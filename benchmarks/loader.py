@@ -36,10 +36,12 @@ with ``--batch-size`` and each ``--workers`` count, in the same run:
   mirror too);
 * **decode floor**: ``cv2.imread`` of the PNG and BGR -> RGB, nothing else (batches are lists).
 
-The main process keeps the memory it frees (``--main-heap kept``, the default; :func:`keep_freed_memory`): the
-floor's arrays, pickled through the workers' pipes, then land on pages already mapped, as in a training process
-that has run a while, and the floor runs at its best whatever the process did before. ``--main-heap default``
-leaves glibc's thresholds, under which the floor is bound by the main process's page faults.
+The processes keep the memory they free (``--main-heap kept``, the default): ``OccDataset`` sets that in every
+process that opens a store (:func:`occdata.dataset.keep_freed_memory`), and this one sets it at its start, so
+every pipeline measured here, the floor too, runs with it: the floor's arrays, pickled through the workers'
+pipes, land on pages already mapped, and it runs at its best whatever the process did before.
+``--main-heap default`` (``OCCDATA_KEEP_FREED_MEMORY=0``) leaves glibc's thresholds everywhere, ours included;
+the floor is then bound by the main process's page faults, ours at 0 workers too.
 
 Samples per second are steady-state: from the arrival of each worker's first batch to the last (worker
 start-up and each worker's first batch excluded: its first opens the store or the folder and makes its batch
@@ -84,7 +86,7 @@ from common import default_kitti_root, repeated_root, source_ids, table  # noqa:
 from numpy_baseline import depth_index_map_numpy, voxel_occupancy_numpy  # noqa: E402
 
 from occdata.converters.kitti.records import keep_points, objects_columns  # noqa: E402
-from occdata.dataset import DEFAULT_FIELDS, OccDataset, sample_fields, to_tensors  # noqa: E402
+from occdata.dataset import DEFAULT_FIELDS, OccDataset, keep_freed_memory, sample_fields, to_tensors  # noqa: E402
 from occdata.formats.kitti_files import read_calib, read_labels  # noqa: E402
 from occdata.geometry import invert, kitti_frame, transform_points  # noqa: E402
 from occdata.labels import frustum_occupancy  # noqa: E402
@@ -424,30 +426,6 @@ def getitem_time(ours: OccDataset) -> float:
     return statistics.median(times)
 
 
-def keep_freed_memory() -> str:
-    """Make this process (and the workers it forks) keep freed memory for reuse: glibc's mmap threshold at
-    32 MiB (the most its own dynamic threshold reaches) and its trim threshold at 128 MiB. What it returns says
-    what was set.
-
-    Why: the floor's batches are numpy arrays pickled through a pipe; each one the main process receives is a
-    fresh 1.4 MB allocation, and with glibc's default thresholds whether its pages fault depends on what the
-    process allocated before (the floor measured 121-146 samples/s in a fresh process, 167-186 after a
-    conversion, interleaved with ours). Kept, the floor runs at its best, whatever ran before."""
-    import ctypes
-    import ctypes.util
-
-    name = ctypes.util.find_library("c")
-    try:
-        libc = ctypes.CDLL(name)
-        libc.gnu_get_libc_version  # noqa: B018 - glibc only: other allocators' mallopt means other things
-    except (OSError, AttributeError, TypeError):
-        return "the allocator's defaults (not glibc)"
-    m_trim_threshold, m_mmap_threshold = -1, -3
-    if not (libc.mallopt(m_mmap_threshold, 32 << 20) and libc.mallopt(m_trim_threshold, 128 << 20)):
-        return "glibc's default thresholds (mallopt refused)"
-    return "freed memory kept (glibc mmap threshold 32 MiB, trim threshold 128 MiB)"
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
@@ -461,10 +439,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tmp", type=Path, default=None, help="scratch folder (default: a temporary one)")
     ap.add_argument("--keep", action="store_true", help="keep the scratch folder")
     ap.add_argument("--main-heap", choices=("kept", "default"), default="kept",
-                    help="kept (default): the main process keeps the memory it frees (glibc), so arrays received "
-                         "from workers land on mapped pages; default: glibc's own thresholds")  # fmt: skip
+                    help="kept (default): this process and its workers keep the memory they free, as "
+                         "OccDataset sets it; default: glibc's thresholds everywhere "
+                         "(OCCDATA_KEEP_FREED_MEMORY=0)")  # fmt: skip
     args = ap.parse_args(argv)
-    heap = keep_freed_memory() if args.main_heap == "kept" else "glibc's default thresholds"
+    if args.main_heap == "default":
+        os.environ["OCCDATA_KEEP_FREED_MEMORY"] = "0"  # read by OccDataset here and in the workers
+    heap = keep_freed_memory()
     src = args.kitti_root or default_kitti_root()
     scratch = Path(tempfile.mkdtemp(prefix="occdata-bench-loader-", dir=args.tmp))
     try:

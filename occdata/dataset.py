@@ -163,6 +163,7 @@ class OccDataset(torch.utils.data.Dataset):
         self.label_config: LabelConfig = store.label_sets[self.label_set]
         self._store: Store | None = store
         self._pid = os.getpid()
+        keep_freed_memory()
 
     # --- store access, reopened lazily after a fork (DataLoader workers) ---------------------------------
 
@@ -171,6 +172,7 @@ class OccDataset(torch.utils.data.Dataset):
         if self._store is None or self._pid != os.getpid():
             self._store = Store(self.root)
             self._pid = os.getpid()
+            keep_freed_memory()
         return self._store
 
     def __getstate__(self):
@@ -255,6 +257,47 @@ class OccDataset(torch.utils.data.Dataset):
         RandomCropScale, which warp to ``out_size``). ``frame_id`` and ``index`` become lists.
         """
         return collate(samples)
+
+
+_GLIBC_MALLOC_VARIABLES = ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_TOP_PAD_", "MALLOC_MMAP_MAX_")
+_KEPT_IN: int | None = None  # the process whose allocator keep_freed_memory() has set
+
+
+def keep_freed_memory() -> str:
+    """Make this process keep the memory it frees for its next samples; returns what was done, in words.
+
+    Each sample allocates and frees some MB (decoded arrays, a warped image, the labels). Under glibc's default
+    thresholds the freed top of the heap goes back to the system and every new sample faults its pages in
+    again: ~1,000-1,300 page faults and 3-4 ms of system time a KITTI sample in a process that draws samples
+    itself (``num_workers=0``, a loop over ``dataset[i]``), a third of its CPU time (benchmarks/README.md,
+    "loader.py"). Set here: glibc's mmap threshold at 32 MiB (the most its own dynamic threshold reaches) and
+    its trim threshold at 128 MiB, so up to 128 MiB that is free stays mapped.
+
+    ``OccDataset`` calls it in every process that opens the store (at construction, and in each DataLoader
+    worker). It leaves the allocator alone where the user has chosen: ``OCCDATA_KEEP_FREED_MEMORY=0``, glibc's
+    own ``MALLOC_*_`` variables or a ``glibc.malloc`` tunable in ``GLIBC_TUNABLES``, or another allocator
+    than glibc's (its ``mallopt`` would mean something else).
+    """
+    global _KEPT_IN
+    if _KEPT_IN == os.getpid():
+        return "freed memory kept (glibc mmap threshold 32 MiB, trim threshold 128 MiB)"
+    if os.environ.get("OCCDATA_KEEP_FREED_MEMORY", "1").strip().lower() in ("0", "false", "no", "off"):
+        return "the allocator as it was (OCCDATA_KEEP_FREED_MEMORY=0)"
+    chosen = [v for v in _GLIBC_MALLOC_VARIABLES if v in os.environ]
+    if chosen or "glibc.malloc" in os.environ.get("GLIBC_TUNABLES", ""):
+        return f"the allocator as the environment sets it ({', '.join(chosen) or 'GLIBC_TUNABLES'})"
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None)  # the process's own symbols: the C library it runs with
+        libc.gnu_get_libc_version  # noqa: B018 - glibc only
+    except (OSError, AttributeError, TypeError):
+        return "the allocator's defaults (not glibc)"
+    m_trim_threshold, m_mmap_threshold = -1, -3
+    if not (libc.mallopt(m_mmap_threshold, 32 << 20) and libc.mallopt(m_trim_threshold, 128 << 20)):
+        return "glibc's default thresholds (mallopt refused)"
+    _KEPT_IN = os.getpid()
+    return "freed memory kept (glibc mmap threshold 32 MiB, trim threshold 128 MiB)"
 
 
 def store_classes(store: Store) -> tuple[str, ...]:
