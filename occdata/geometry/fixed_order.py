@@ -127,58 +127,98 @@ def norm(v: np.ndarray) -> np.ndarray:
 
 
 # --- elementwise functions of the C library, whatever numpy's dispatch ---------------------------------------
-# numba ufuncs: each element is one call of libm's function (math.* compiles to it), no SIMD approximation.
+# numba ufuncs: each element is one call of libm's function (math.* compiles to it), no SIMD approximation. Each
+# is made on its first call (compiled, or read from numba's cache), not at import: nine made at import cost every
+# process that imports the geometry ~0.6 s.
+
+_UFUNCS: dict = {}
 
 
-@numba.vectorize(["float64(float64)"], cache=True)
-def sin(x):  # pragma: no cover - compiled
-    """``sin(x)``, the C library's, element by element (float64)."""
+def _libm_ufunc(element, nargs: int):
+    """The float64 numba ufunc of ``element`` (a function of ``nargs`` floats calling ``math.*``), made once."""
+    ufunc = _UFUNCS.get(element)
+    if ufunc is None:
+        signature = f"float64({', '.join(['float64'] * nargs)})"
+        ufunc = _UFUNCS[element] = numba.vectorize([signature], cache=True)(element)
+    return ufunc
+
+
+def _sin(x):  # pragma: no cover - compiled
     return math.sin(x)
 
 
-@numba.vectorize(["float64(float64)"], cache=True)
-def cos(x):  # pragma: no cover - compiled
-    """``cos(x)``, the C library's, element by element (float64)."""
+def _cos(x):  # pragma: no cover - compiled
     return math.cos(x)
 
 
-@numba.vectorize(["float64(float64, float64)"], cache=True)
-def arctan2(y, x):  # pragma: no cover - compiled
-    """``atan2(y, x)``, the C library's, element by element (float64, radians in [-pi, pi])."""
+def _atan2(y, x):  # pragma: no cover - compiled
     return math.atan2(y, x)
 
 
-@numba.vectorize(["float64(float64)"], cache=True)
-def arcsin(x):  # pragma: no cover - compiled
-    """``asin(x)``, the C library's, element by element (float64)."""
+def _asin(x):  # pragma: no cover - compiled
     return math.asin(x)
 
 
-@numba.vectorize(["float64(float64)"], cache=True)
-def tan(x):  # pragma: no cover - compiled
-    """``tan(x)``, the C library's, element by element (float64)."""
+def _tan(x):  # pragma: no cover - compiled
     return math.tan(x)
 
 
-@numba.vectorize(["float64(float64, float64)"], cache=True)
-def power(x, y):  # pragma: no cover - compiled
-    """``pow(x, y)``, the C library's, element by element (float64; what ``x ** y`` is for a non-integer y)."""
+def _pow(x, y):  # pragma: no cover - compiled
     return math.pow(x, y)
 
 
-@numba.vectorize(["float64(float64, float64)"], cache=True)
-def hypot(x, y):  # pragma: no cover - compiled
-    """``hypot(x, y)``, the C library's, element by element (float64)."""
+def _hypot(x, y):  # pragma: no cover - compiled
     return math.hypot(x, y)
 
 
-@numba.vectorize(["float64(float64)"], cache=True)
-def log1p(x):  # pragma: no cover - compiled
-    """``log1p(x)``, the C library's, element by element (float64)."""
+def _log1p(x):  # pragma: no cover - compiled
     return math.log1p(x)
 
 
-@numba.vectorize(["float64(float64)"], cache=True)
-def expm1(x):  # pragma: no cover - compiled
-    """``expm1(x)``, the C library's, element by element (float64)."""
+def _expm1(x):  # pragma: no cover - compiled
     return math.expm1(x)
+
+
+def sin(x, **kwargs):
+    """``sin(x)``, the C library's, element by element (float64; ``kwargs``: a ufunc's, e.g. ``out=``)."""
+    return _libm_ufunc(_sin, 1)(x, **kwargs)
+
+
+def cos(x, **kwargs):
+    """``cos(x)``, the C library's, element by element (float64)."""
+    return _libm_ufunc(_cos, 1)(x, **kwargs)
+
+
+def arctan2(y, x, **kwargs):
+    """``atan2(y, x)``, the C library's, element by element (float64, radians in [-pi, pi])."""
+    return _libm_ufunc(_atan2, 2)(y, x, **kwargs)
+
+
+def arcsin(x, **kwargs):
+    """``asin(x)``, the C library's, element by element (float64)."""
+    return _libm_ufunc(_asin, 1)(x, **kwargs)
+
+
+def tan(x, **kwargs):
+    """``tan(x)``, the C library's, element by element (float64)."""
+    return _libm_ufunc(_tan, 1)(x, **kwargs)
+
+
+def power(x, y, **kwargs):
+    """``pow(x, y)``, the C library's, element by element (float64; what ``x ** y`` is for a non-integer y)."""
+    return _libm_ufunc(_pow, 2)(x, y, **kwargs)
+
+
+def hypot(x, y, **kwargs):
+    """``hypot(x, y)``, the C library's, element by element (float64)."""
+    return _libm_ufunc(_hypot, 2)(x, y, **kwargs)
+
+
+def log1p(x, **kwargs):
+    """``log1p(x)``, the C library's, element by element (float64)."""
+    return _libm_ufunc(_log1p, 1)(x, **kwargs)
+
+
+def expm1(x, **kwargs):
+    """``expm1(x)``, the C library's, element by element (float64)."""
+    return _libm_ufunc(_expm1, 1)(x, **kwargs)
