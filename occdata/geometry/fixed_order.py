@@ -21,6 +21,7 @@ All functions take and return float64 (other floats are converted exactly).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numba
@@ -131,94 +132,71 @@ def norm(v: np.ndarray) -> np.ndarray:
 # is made on its first call (compiled, or read from numba's cache), not at import: nine made at import cost every
 # process that imports the geometry ~0.6 s.
 
-_UFUNCS: dict = {}
+
+def _libm_ufunc(element):
+    """``element`` (a function of float64s calling ``math.*``) as a float64 numba ufunc made on the first call;
+    the function returned takes the ufunc's arguments (arrays or scalars, ``out=``...)."""
+    signature = f"float64({', '.join(['float64'] * element.__code__.co_argcount)})"
+    made = []
+
+    @functools.wraps(element)
+    def call(*args, **kwargs):
+        if not made:
+            made.append(numba.vectorize([signature], cache=True)(element))
+        return made[0](*args, **kwargs)
+
+    return call
 
 
-def _libm_ufunc(element, nargs: int):
-    """The float64 numba ufunc of ``element`` (a function of ``nargs`` floats calling ``math.*``), made once."""
-    ufunc = _UFUNCS.get(element)
-    if ufunc is None:
-        signature = f"float64({', '.join(['float64'] * nargs)})"
-        ufunc = _UFUNCS[element] = numba.vectorize([signature], cache=True)(element)
-    return ufunc
-
-
-def _sin(x):  # pragma: no cover - compiled
+@_libm_ufunc
+def sin(x):  # pragma: no cover - compiled
+    """``sin(x)``, the C library's, element by element (float64)."""
     return math.sin(x)
 
 
-def _cos(x):  # pragma: no cover - compiled
+@_libm_ufunc
+def cos(x):  # pragma: no cover - compiled
+    """``cos(x)``, the C library's, element by element (float64)."""
     return math.cos(x)
 
 
-def _atan2(y, x):  # pragma: no cover - compiled
+@_libm_ufunc
+def arctan2(y, x):  # pragma: no cover - compiled
+    """``atan2(y, x)``, the C library's, element by element (float64, radians in [-pi, pi])."""
     return math.atan2(y, x)
 
 
-def _asin(x):  # pragma: no cover - compiled
+@_libm_ufunc
+def arcsin(x):  # pragma: no cover - compiled
+    """``asin(x)``, the C library's, element by element (float64)."""
     return math.asin(x)
 
 
-def _tan(x):  # pragma: no cover - compiled
+@_libm_ufunc
+def tan(x):  # pragma: no cover - compiled
+    """``tan(x)``, the C library's, element by element (float64)."""
     return math.tan(x)
 
 
-def _pow(x, y):  # pragma: no cover - compiled
+@_libm_ufunc
+def power(x, y):  # pragma: no cover - compiled
+    """``pow(x, y)``, the C library's, element by element (float64; what ``x ** y`` is for a non-integer y)."""
     return math.pow(x, y)
 
 
-def _hypot(x, y):  # pragma: no cover - compiled
+@_libm_ufunc
+def hypot(x, y):  # pragma: no cover - compiled
+    """``hypot(x, y)``, the C library's, element by element (float64)."""
     return math.hypot(x, y)
 
 
-def _log1p(x):  # pragma: no cover - compiled
+@_libm_ufunc
+def log1p(x):  # pragma: no cover - compiled
+    """``log1p(x)``, the C library's, element by element (float64)."""
     return math.log1p(x)
 
 
-def _expm1(x):  # pragma: no cover - compiled
-    return math.expm1(x)
-
-
-def sin(x, **kwargs):
-    """``sin(x)``, the C library's, element by element (float64; ``kwargs``: a ufunc's, e.g. ``out=``)."""
-    return _libm_ufunc(_sin, 1)(x, **kwargs)
-
-
-def cos(x, **kwargs):
-    """``cos(x)``, the C library's, element by element (float64)."""
-    return _libm_ufunc(_cos, 1)(x, **kwargs)
-
-
-def arctan2(y, x, **kwargs):
-    """``atan2(y, x)``, the C library's, element by element (float64, radians in [-pi, pi])."""
-    return _libm_ufunc(_atan2, 2)(y, x, **kwargs)
-
-
-def arcsin(x, **kwargs):
-    """``asin(x)``, the C library's, element by element (float64)."""
-    return _libm_ufunc(_asin, 1)(x, **kwargs)
-
-
-def tan(x, **kwargs):
-    """``tan(x)``, the C library's, element by element (float64)."""
-    return _libm_ufunc(_tan, 1)(x, **kwargs)
-
-
-def power(x, y, **kwargs):
-    """``pow(x, y)``, the C library's, element by element (float64; what ``x ** y`` is for a non-integer y)."""
-    return _libm_ufunc(_pow, 2)(x, y, **kwargs)
-
-
-def hypot(x, y, **kwargs):
-    """``hypot(x, y)``, the C library's, element by element (float64)."""
-    return _libm_ufunc(_hypot, 2)(x, y, **kwargs)
-
-
-def log1p(x, **kwargs):
-    """``log1p(x)``, the C library's, element by element (float64)."""
-    return _libm_ufunc(_log1p, 1)(x, **kwargs)
-
-
-def expm1(x, **kwargs):
+@_libm_ufunc
+def expm1(x):  # pragma: no cover - compiled
     """``expm1(x)``, the C library's, element by element (float64)."""
-    return _libm_ufunc(_expm1, 1)(x, **kwargs)
+    return math.expm1(x)
