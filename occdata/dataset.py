@@ -121,6 +121,9 @@ class OccDataset(torch.utils.data.Dataset):
     ``valid_cells`` bool (Hf, Wf), ``P2`` float32 (3, 4) and per object ``boxes_kitti`` float32 (M, 7) (x, y, z
     bottom centre, h, w, l, ry: KITTI's boxes of the final sample, :func:`kitti_fields`) when asked for; and
     ``frame_id`` (str, the dataset's own id), ``index`` (int, row in the store).
+
+    Every process that opens the store (this one, each DataLoader worker) keeps the memory it frees for its next
+    samples (:func:`keep_freed_memory`: glibc's thresholds raised; ``OCCDATA_KEEP_FREED_MEMORY=0`` leaves them).
     """
 
     def __init__(
