@@ -271,10 +271,10 @@ def keep_freed_memory() -> str:
 
     Each sample allocates and frees some MB (decoded arrays, a warped image, the labels). Under glibc's default
     thresholds the freed top of the heap goes back to the system and every new sample faults its pages in
-    again: ~1,000-1,300 page faults and 3-4 ms of system time a KITTI sample in a process that draws samples
-    itself (``num_workers=0``, a loop over ``dataset[i]``), a third of its CPU time (benchmarks/README.md,
-    "loader.py"). Set here: glibc's mmap threshold at 32 MiB (the most its own dynamic threshold reaches) and
-    its trim threshold at 128 MiB, so up to 128 MiB that is free stays mapped.
+    again, which costs a process that draws samples itself (``num_workers=0``, a loop over ``dataset[i]``) a
+    third of its CPU time (benchmarks/README.md, "loader.py"). Set here: glibc's mmap threshold at 32 MiB (the
+    most its own dynamic threshold reaches) and its trim threshold at 128 MiB, so up to 128 MiB that is free
+    stays mapped.
 
     ``OccDataset`` calls it in every process that opens the store (at construction, and in each DataLoader
     worker). It leaves the allocator alone where the user has chosen: ``OCCDATA_KEEP_FREED_MEMORY=0``, glibc's

@@ -59,7 +59,7 @@ def read_points(store: Store, i: int, cam_to_frame: np.ndarray) -> Points:
             store.matrix("camera_angular_velocity", i),
         )
         finite = np.isfinite(t)
-        # rows kept by np.compress: a boolean index of an (N, 3) array takes 4x as long (~1 ms for 35k points)
+        # rows kept by np.compress: a boolean index of an (N, 3) array takes 4x as long (benchmarks/README.md)
         seen = q if finite.all() else np.compress(finite, q, axis=0)
     complete = "point_selection" not in store.frames.column_names or store.column("point_selection")[i] != "camera"
     origins, laser = store.lidar_origins(i, raw)

@@ -135,7 +135,7 @@ def frame_record(
     origin = geometry.lidar_origin
     if points == "front":
         keep = keep_points(points_frame, origin)
-        # np.compress: a boolean row index of these arrays takes 5x as long (2.2 against 0.4 ms a frame)
+        # np.compress: a boolean row index of these arrays takes 5x as long (benchmarks/README.md, convert.py)
         points_frame, stored = np.compress(keep, points_frame, axis=0), np.compress(keep, raw, axis=0)
     else:
         stored = raw  # every row, as the file holds it

@@ -129,8 +129,8 @@ def norm(v: np.ndarray) -> np.ndarray:
 
 # --- elementwise functions of the C library, whatever numpy's dispatch ---------------------------------------
 # numba ufuncs: each element is one call of libm's function (math.* compiles to it), no SIMD approximation. Each
-# is made on its first call (compiled, or read from numba's cache), not at import: nine made at import cost every
-# process that imports the geometry ~0.6 s.
+# is made on its first call (compiled, or read from numba's cache), not at import, which every process that
+# imports the geometry would pay for all nine (benchmarks/README.md, "loader.py").
 
 
 def _libm_ufunc(element):
