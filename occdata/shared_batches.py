@@ -217,7 +217,7 @@ class _SentBatch(dict):
         if pool is not _pool:  # a block for this batch alone: sent with it, not kept mapped
             return (_received, (pool.block, 0, pool.start(slot), nbytes, slot, fields, 0))
         # The pool's block goes with its first batch only; later batches name it. torch hands a block over as a
-        # file descriptor, a connection to this worker each time (0.25 ms in each process, benchmarks/README.md).
+        # file descriptor, a connection to this worker each time (its cost: benchmarks/README.md, "loader.py").
         # The main process has it by then: a worker's batches are unpickled in the order they were sent, and it
         # keeps the block for as long as the worker runs.
         block = None if pool.announced else pool.block

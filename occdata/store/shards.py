@@ -257,8 +257,8 @@ def transposed(a: np.ndarray, order: Sequence[int]) -> np.ndarray:
 
     An ``order`` that keeps its first axes and rotates the others (``(0, .., j - 1, k, .., n - 1, j, .., k - 1)``:
     the store's voxel layouts, a chunk's frame axis first) is a 2-D transpose of each (rows, cols) matrix of
-    ``a``: ``cv2.transpose`` moves it in cache-sized blocks, ~6x faster than numpy's copy, which reads one input
-    element per output element at the input's stride (a Waymo voxel grid 1.55 -> 0.26 ms, benchmarks/README.md).
+    ``a``: ``cv2.transpose`` moves it in cache-sized blocks, where numpy's copy reads one input element per
+    output element at the input's stride (the figures: benchmarks/README.md, Waymo codecs).
     Any other order, or an item size OpenCV does not move as a whole, takes numpy's copy.
     """
     a = np.ascontiguousarray(a)
