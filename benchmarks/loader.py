@@ -53,6 +53,12 @@ them too. Ratios: ours / raw folder with numpy labels (goal >= 10x), ours / raw 
 kernels (no goal: the share of a sample that a store saves when the labels are fast anyway), ours / decode
 floor (goal >= 1.2x at 2 workers, issue 20; >= 0.8x before it).
 
+Then a new epoch's start as a user's training script sees it (``--repeat`` fresh processes, each building
+``OccDataset`` and running 3 epochs at 2 workers that the DataLoader forks anew each epoch, its default): the
+seconds to build the dataset, to each epoch's first batch and to its end, with the compiled kernels loaded when
+the dataset is built (``OccDataset._load_kernels``, as shipped) and without (each forked worker then loads them
+from numba's cache on its first samples).
+
 Last, the time of each stage of one OccDataset sample, following ``OccDataset.load_numpy`` (median over the
 frames, one process, flip and crop both forced so that every stage runs): ``read_sample`` (tables and camera,
 image, objects, points, stored labels), the transforms (RandomFlip, RandomCropScale, by leaf), the label stage
@@ -68,10 +74,12 @@ and the grid unpacked with ``unpack_voxel_occupancy``; and ``ours[i]`` itself as
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import resource
 import shutil
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -426,6 +434,45 @@ def getitem_time(ours: OccDataset) -> float:
     return statistics.median(times)
 
 
+EPOCH_START = """
+import json, sys, time
+import torch
+import occdata.dataset as dataset
+sys.path.insert(0, sys.argv[3])
+from loader import augmentation
+
+if __name__ == "__main__":
+    if sys.argv[2] == "off":  # each worker loads the kernels on its first samples, as before they were loaded here
+        dataset.OccDataset._load_kernels = lambda self: None
+    t = time.perf_counter()
+    ds = dataset.OccDataset(sys.argv[1], "trainval", transforms=augmentation())
+    built = time.perf_counter() - t
+    loader = torch.utils.data.DataLoader(ds, batch_size=int(sys.argv[4]), num_workers=2,
+                                         collate_fn=dataset.OccDataset.collate)
+    first, epoch = [], []
+    for _ in range(int(sys.argv[5])):
+        t = time.perf_counter()
+        it = iter(loader)
+        next(it)
+        first.append(time.perf_counter() - t)
+        for _ in it:
+            pass
+        epoch.append(time.perf_counter() - t)
+    print(json.dumps({"built": built, "first": first, "epoch": epoch}))
+"""
+
+
+def epoch_start(store: Path, kernels: str, batch_size: int, epochs: int) -> dict:
+    """A fresh process that builds ``OccDataset`` and runs ``epochs`` epochs at 2 workers, new ones each epoch
+    (``persistent_workers=False``, the DataLoader's default): seconds to build the dataset, to each epoch's first
+    batch and to its end. ``kernels="off"``: without ``OccDataset._load_kernels``, so that each forked worker
+    loads the compiled kernels on its first samples."""
+    args = [sys.executable, "-c", EPOCH_START, str(store), kernels, str(Path(__file__).resolve().parent),
+            str(batch_size), str(epochs)]  # fmt: skip
+    out = subprocess.run(args, capture_output=True, text=True, check=True, timeout=600)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
@@ -518,6 +565,25 @@ def main(argv: list[str] | None = None) -> int:
                      "ours with int8 voxels / decode floor",
                      "ours / decode floor, the main process reading every byte"], ratio_rows,
                     "Ratios (steady state)"))  # fmt: skip
+        print()
+        # a new epoch's start as a user's script sees it: a fresh process that only built the dataset, whose
+        # workers are forked anew each epoch; with the kernels loaded at construction, and without
+        starts = {k: [] for k in ("on", "off")}
+        for _ in range(args.repeat):
+            for kernels in starts:
+                starts[kernels].append(epoch_start(scratch / "store", kernels, args.batch_size, 3))
+        start_rows = []
+        for kernels, label in (("on", "loaded when the dataset is built (OccDataset._load_kernels)"),
+                               ("off", "loaded by each worker on its first samples")):  # fmt: skip
+            runs = starts[kernels]
+            first = statistics.median(x for r in runs for x in r["first"])
+            epoch = statistics.median(x for r in runs for x in r["epoch"])
+            built = statistics.median(r["built"] for r in runs)
+            start_rows.append([label, f"{built:.2f}", f"{first:.2f}", f"{epoch:.2f}", f"{len(ours) / epoch:.1f}"])
+        print(table(["kernels", "building the dataset, s", "an epoch's first batch, s", "an epoch, s",
+                     "samples/s over the epoch"], start_rows,
+                    f"A new epoch at 2 workers forked anew (persistent_workers=False), {len(ours)} samples, batch "
+                    f"{args.batch_size}: medians of {args.repeat} fresh processes x 3 epochs"))  # fmt: skip
         print()
         stages = stage_times(ours, args.batch_size)
         stages.append(("ours[i] as drawn (flip and crop each p = 0.5), median", getitem_time(ours)))

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from occdata.classes import DATASET_CLASSES, DEFAULT_CLASSES, check_classes
+from occdata.errors import StoreError
 from occdata.geometry import boxes_to_kitti, wrap_angle
 from occdata.labels.config import LabelConfig
 from occdata.labels.stage import CARRIED_LABELS, LABELS, POINT_LABELS, made_from, sample_labels, stored_labels
@@ -36,6 +37,7 @@ from occdata.sample import (
 from occdata.sample_reader import OBJECT_KEYS, read_sample
 from occdata.shared_batches import BatchMemory
 from occdata.store import Store
+from occdata.transforms.functional import flip
 
 ALL_FIELDS = (
     "image",
@@ -167,6 +169,32 @@ class OccDataset(torch.utils.data.Dataset):
         self._store: Store | None = store
         self._pid = os.getpid()
         keep_freed_memory()
+        self._load_kernels()
+
+    def _load_kernels(self) -> None:
+        """Make the first sample's labels here once, as stored and flipped, so that this process holds the
+        compiled label and point kernels before a DataLoader forks its workers.
+
+        numba loads each kernel from its cache on its first call in a process, ~0.45 s in all
+        (benchmarks/README.md, "loader.py"). A forked worker inherits what its parent has loaded; otherwise every
+        worker of every epoch (``persistent_workers=False``, the DataLoader's default) pays that on its first
+        sample. Only code is loaded: no image is read and no augmentation drawn (the samples stay those of the
+        seed), and a frame that cannot be read or labelled raises when it is drawn, naming what is wrong, as it
+        always did.
+        """
+        transformed = self.transforms is not None
+        labels, stored, points = self._label_reads(transformed)
+        try:
+            sample = read_sample(self.store, int(self._indices[0]), self.label_set, image=False, points=points,
+                                 stored=stored)  # fmt: skip
+            samples = [sample]
+            if transformed:  # a moved camera: the image labels made from the points, the grid mirrored
+                width = sample["camera"].image_size[1]
+                samples.append({key: flip(leaf, width) for key, leaf in sample.items()})
+            for leaves in samples:
+                sample_labels(leaves, labels, self.label_config, self.recompute_voxels)
+        except (StoreError, ValueError):
+            pass
 
     # --- store access, reopened lazily after a fork (DataLoader workers) ---------------------------------
 
@@ -225,26 +253,36 @@ class OccDataset(torch.utils.data.Dataset):
         """
         idx = int(self._indices[i])
         transformed = self.transforms is not None
-        labels = [f for f in self.fields if f in LABELS]
-        stored = made_from(labels, stored_labels(self.label_config))
-        remade = [s for s in stored if s not in CARRIED_LABELS]
-        # the points are read when asked for, for a label made from them, or when a transform may move the camera
-        # or the pose away from the stored labels' (the label stage then makes those labels again from the points)
+        labels, stored, points = self._label_reads(transformed)
         sample = read_sample(
             self.store,
             idx,
             self.label_set,
             image="image" in self.fields,
             classes=self.classes if "objects" in self.fields or "boxes_kitti" in self.fields else None,
-            points="points" in self.fields
-            or any(f in POINT_LABELS and f not in stored for f in labels)
-            or (transformed and bool(remade)),
+            points=points,
             stored=stored,
         )
         if transformed:
             sample = self.transforms(sample, self.augmentation_rng(idx, epoch))
         made = sample_labels(sample, labels, self.label_config, self.recompute_voxels)
         return sample_fields(sample, made, self.fields)
+
+    def _label_reads(self, transformed: bool) -> tuple[list[str], tuple[str, ...], bool]:
+        """(the labels among the fields, the stored labels they are made from, whether the points are read).
+
+        The points are read when asked for, for a label made from them, or when a transform may move the camera or
+        the pose away from the stored labels' (the label stage then makes those labels again from the points).
+        """
+        labels = [f for f in self.fields if f in LABELS]
+        stored = made_from(labels, stored_labels(self.label_config))
+        remade = [s for s in stored if s not in CARRIED_LABELS]
+        points = (
+            "points" in self.fields
+            or any(f in POINT_LABELS and f not in stored for f in labels)
+            or (transformed and bool(remade))
+        )
+        return labels, stored, points
 
     def __getitem__(self, item) -> dict:
         epoch, i = item if isinstance(item, tuple) else (None, item)

@@ -120,7 +120,8 @@ def test_with_transforms_and_only_dense_depth_asked_the_points_are_not_read(dens
     # the stored depth index is re-made after a flip, so asking for it reads the points again
     ds = OccDataset(dense_store, "trainval", fields=("depth_index", "depth_dense"), transforms=RandomFlip(p=1.0))
     ds.load_numpy(0, epoch=0)
-    assert calls == [False, True]
+    # each construction reads the first frame once too, as its samples will (OccDataset._load_kernels)
+    assert calls == [False, False, True, True]
 
 
 def test_a_label_set_without_dense_maps_is_stored_as_before():
