@@ -1,9 +1,12 @@
 """A process that draws samples keeps the memory it frees (``occdata.dataset.keep_freed_memory``).
 
-Under glibc's default thresholds the freed top of the heap goes back to the system after each sample and the
-next one faults its pages in again; counted here as page faults (``ru_minflt``) in a fresh process reading the
-shipped real KITTI frames with a flip and a crop-scale, with the setting and with it turned off
-(``OCCDATA_KEEP_FREED_MEMORY=0``). Page faults are counted, not timed: the count does not depend on the load.
+Under glibc's thresholds the freed top of the heap can go back to the system after each sample, and the next
+one faults its pages in again; counted here as page faults (``ru_minflt``) in a fresh process reading the
+shipped real KITTI frames with a flip and a crop-scale, with the setting and against glibc's initial thresholds
+held (``MALLOC_MMAP_THRESHOLD_`` and ``MALLOC_TRIM_THRESHOLD_`` at 128 KiB, which occdata then leaves alone).
+The control holds them because glibc moves its own thresholds up as the process frees large blocks, so left
+dynamic they depend on everything the process did before (one CI run drew 0.1 faults a sample with them,
+others 570-1,400). Page faults are counted, not timed: the count does not depend on the load.
 """
 
 from __future__ import annotations
@@ -50,7 +53,7 @@ if __name__ == "__main__":
             ds[i]
     faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / (rounds * len(ds))
     worker = None
-    if os.environ.get("OCCDATA_KEEP_FREED_MEMORY") != "0":
+    if dataset.keep_freed_memory().startswith("freed memory kept"):
         ctx = torch.multiprocessing.get_context("spawn")  # nothing inherited from this process
         loader = torch.utils.data.DataLoader(ds, num_workers=1, collate_fn=probe, multiprocessing_context=ctx)
         worker = next(iter(loader))
@@ -75,13 +78,14 @@ def _draw(store, tmp_path, **env) -> dict:
 
 
 def test_a_process_drawing_samples_keeps_its_freed_memory(kitti_sample_store, tmp_path):
-    """Kept: a sample faults (almost) no new page; glibc's defaults: hundreds a sample. A spawned DataLoader
-    worker sets its own allocator too."""
+    """Kept: a sample faults (almost) no new page; glibc's initial thresholds held: thousands a sample. A spawned
+    DataLoader worker sets its own allocator too."""
     kept = _draw(kitti_sample_store, tmp_path)
-    default = _draw(kitti_sample_store, tmp_path, OCCDATA_KEEP_FREED_MEMORY="0")
-    assert kept["said"].startswith("freed memory kept") and "OCCDATA_KEEP_FREED_MEMORY=0" in default["said"]
-    assert default["faults"] > 200, default
-    assert kept["faults"] < default["faults"] / 5, (kept, default)
+    initial = _draw(kitti_sample_store, tmp_path, MALLOC_MMAP_THRESHOLD_="131072", MALLOC_TRIM_THRESHOLD_="131072")
+    assert kept["said"].startswith("freed memory kept")
+    assert initial["said"].startswith("the allocator as the environment sets it (MALLOC_MMAP_THRESHOLD_")
+    assert initial["faults"] > 200, initial
+    assert kept["faults"] < initial["faults"] / 5, (kept, initial)
     assert kept["worker"] == [True, True]
 
 
