@@ -126,6 +126,8 @@ class OccDataset(torch.utils.data.Dataset):
 
     Every process that opens the store (this one, each DataLoader worker) keeps the memory it frees for its next
     samples (:func:`keep_freed_memory`: glibc's thresholds raised; ``OCCDATA_KEEP_FREED_MEMORY=0`` leaves them).
+    Building the dataset makes its first frame's labels once, so that the workers a DataLoader forks start with the
+    compiled kernels loaded (:meth:`_load_kernels`).
     """
 
     def __init__(
@@ -175,12 +177,11 @@ class OccDataset(torch.utils.data.Dataset):
         """Make the first sample's labels here once, as stored and flipped, so that this process holds the
         compiled label and point kernels before a DataLoader forks its workers.
 
-        numba loads each kernel from its cache on its first call in a process, ~0.45 s in all
-        (benchmarks/README.md, "loader.py"). A forked worker inherits what its parent has loaded; otherwise every
-        worker of every epoch (``persistent_workers=False``, the DataLoader's default) pays that on its first
-        sample. Only code is loaded: no image is read and no augmentation drawn (the samples stay those of the
-        seed), and a frame that cannot be read or labelled raises when it is drawn, naming what is wrong, as it
-        always did.
+        numba loads each kernel from its cache on its first call in a process. A forked worker inherits what its
+        parent has loaded; otherwise every worker of every epoch (``persistent_workers=False``, the DataLoader's
+        default) loads them on its first samples (the cost: benchmarks/README.md, "loader.py"). Only code is
+        loaded: no image is read and no augmentation drawn (the samples stay those of the seed), and a frame that
+        cannot be read or labelled raises when it is drawn, naming what is wrong, as it always did.
         """
         transformed = self.transforms is not None
         labels, stored, points = self._label_reads(transformed)
